@@ -18,8 +18,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from gateway.control.faults import FaultCode
-from gateway.plc.signals import GatewayState
+from gateway.codes import FaultCode, GatewayState
 from gateway.service import ServiceSnapshot
 
 STALE_CYCLES = 10

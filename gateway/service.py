@@ -24,9 +24,9 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from gateway.codes import FAULT_TEXT, FaultCode, GatewayState
 from gateway.control.channel import Reset, Stop
 from gateway.control.cycle_host import CycleHost, CycleProcessStatus, CycleUnavailable
-from gateway.control.faults import FAULT_TEXT, FaultCode
 from gateway.control.from_profile import payload_from_plc
 from gateway.control.metrics import CycleMetrics
 from gateway.control.metrics_export import register_service_metrics
@@ -34,7 +34,6 @@ from gateway.control.payload_plans import check_controllable
 from gateway.control.realtime import RealtimeConfig
 from gateway.control.supervisor import SupervisorStatus
 from gateway.control.telemetry import TelemetryBuffer
-from gateway.plc.signals import GatewayState
 from gateway.profiles import Profile, atomic_write_text, load_profile, update_profile_file
 from gateway.running_profile import (
     Applies,

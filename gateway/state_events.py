@@ -26,10 +26,9 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from gateway.control.faults import FaultCode
+from gateway.codes import FaultCode, GatewayState
 from gateway.events import EventLog
 from gateway.logs import rate_limit
-from gateway.plc.signals import GatewayState
 from gateway.service import ServiceSnapshot
 
 POLL_S = 0.05

@@ -22,7 +22,8 @@ from dataclasses import dataclass
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from gateway.plc.signals import GatewayState, PlcOutputs
+from gateway.codes import GatewayState
+from gateway.plc.signals import PlcOutputs
 
 _KNOWN_STATES = frozenset(int(state) for state in GatewayState)
 

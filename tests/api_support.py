@@ -25,10 +25,10 @@ from fastapi import FastAPI
 
 from gateway.api.app import create_app
 from gateway.api.server import ApiServer
+from gateway.codes import GatewayState
 from gateway.demo.runner import at_rest, clear_start_up_fault
 from gateway.demo.simulator import SimulatorProcess, free_port
 from gateway.jobs.solve_jobs import ErlJob, ErlJobRunner
-from gateway.plc.signals import GatewayState
 from gateway.service import GatewayService
 from tests.sim_support import LAB_RIG_MODBUS
 

@@ -10,10 +10,9 @@ from pathlib import Path
 
 import numpy as np
 
-from gateway.control.faults import FaultCode
+from gateway.codes import FaultCode, GatewayState
 from gateway.demo.runner import RECORDER_FLUSH_S, DemoRig, stalls_during
 from gateway.demo.swing_report import TransitionSwing, load_recording, transition_swings
-from gateway.plc.signals import GatewayState
 
 CALM_DEG = 0.01  # DESIGN.md section 4: residual with the realistic drive
 

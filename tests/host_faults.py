@@ -27,10 +27,9 @@ from typing import Any, TypeVar
 import httpx
 import pytest
 
-from gateway.control.faults import FaultCode
+from gateway.codes import FaultCode, GatewayState
 from gateway.control.telemetry import Sample
 from gateway.demo.runner import DemoRig
-from gateway.plc.signals import GatewayState
 
 ATTEMPTS = 3
 Test = TypeVar("Test", bound=Callable[..., None])

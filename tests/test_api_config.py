@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from gateway import audit
+from gateway.codes import GatewayState
 from gateway.control.payload_plans import PayloadPlan, plan_payloads
-from gateway.plc.signals import GatewayState
 from gateway.profiles import load_profile
 from tests.api_support import AUTH, TOKEN, Rig, gateway_state, rig, running_app, started_service
 from tests.api_support import wait_until as wait_for

@@ -19,14 +19,13 @@ from pathlib import Path
 import pytest
 from prometheus_client import generate_latest
 
+from gateway.codes import FaultCode, GatewayState
 from gateway.control import cycle_host
 from gateway.control.channel import Stop
 from gateway.control.cycle_host import CycleHost, CycleUnavailable, RestartPolicy
-from gateway.control.faults import FaultCode
 from gateway.control.realtime import RealtimeConfig
 from gateway.control.telemetry import TelemetryBuffer
 from gateway.demo.simulator import free_port
-from gateway.plc.signals import GatewayState
 from gateway.profiles import load_profile
 from gateway.service import GatewayService
 from tests.api_support import profile_copy

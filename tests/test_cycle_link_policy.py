@@ -16,13 +16,13 @@ import time
 
 import pytest
 
+from gateway.codes import FaultCode, GatewayState
 from gateway.control.cycle import ControlLoop
-from gateway.control.faults import FaultCode
 from gateway.control.metrics import CycleMetrics
 from gateway.control.supervisor import Supervisor
 from gateway.control.telemetry import TelemetryBuffer
 from gateway.plc.link import LinkError
-from gateway.plc.signals import GatewayState, PlcInputs, PlcOutputs
+from gateway.plc.signals import PlcInputs, PlcOutputs
 from tests.test_cycle_schedule import PROFILE, InMemoryPlc
 
 LOSS_S = PROFILE.control.link_loss_s

@@ -12,15 +12,14 @@ import multiprocessing
 
 from prometheus_client import generate_latest
 
+from gateway.codes import FaultCode, GatewayState
 from gateway.control import shared_block
 from gateway.control.cycle_record import RECORD, CycleCounters, RecordWriter, decode
-from gateway.control.faults import FaultCode
 from gateway.control.metrics import CycleMetrics
 from gateway.control.shared_ring import HEAD_BYTES, RingReader, RingWriter, ring_bytes
 from gateway.control.supervisor import SupervisorStatus
 from gateway.control.telemetry import Sample
 from gateway.plc.link import LinkCounters, LinkState
-from gateway.plc.signals import GatewayState
 
 SAMPLE = Sample(
     seq=0,

@@ -37,9 +37,8 @@ import pytest
 from gateway.api.app import create_app
 from gateway.api.dashboard.routes import FILES, STATIC
 from gateway.api.server import ApiServer
-from gateway.control.faults import FAULT_TEXT, FaultCode
+from gateway.codes import FAULT_TEXT, FaultCode, GatewayState
 from gateway.demo.runner import DemoRig
-from gateway.plc.signals import GatewayState
 from tests.api_support import TOKEN
 from tests.browser_support import CHROMIUM, CHROMIUM_FLAGS, require_chromium
 from tests.hil_support import recover, wait_until

@@ -12,8 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from gateway.control.faults import FaultCode
-from gateway.plc.signals import GatewayState
+from gateway.codes import FaultCode, GatewayState
 from gateway.profiles import ControlConfig, load_profile
 from gateway.shaping.registry import make_shaper
 from tests.drive_support import SINAMICS, template_copy

@@ -9,12 +9,12 @@ from pathlib import Path
 import pytest
 from pymodbus.client import AsyncModbusTcpClient
 
-from gateway.control.faults import FaultCode
+from gateway.codes import FaultCode, GatewayState
 from gateway.control.from_profile import rope_full_scale
 from gateway.control.scaling import drive_command
 from gateway.control.supervisor import Supervisor
 from gateway.plc.register_codec import decode_block, encode_block
-from gateway.plc.signals import GatewayState, PlcInputs, PlcOutputs
+from gateway.plc.signals import PlcInputs, PlcOutputs
 from gateway.profiles import load_profile
 from sim_plant.commands import SimpleCommand
 from sim_plant.config import sim_config_from_profile

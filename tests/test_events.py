@@ -14,9 +14,8 @@ from typing import Any
 
 import pytest
 
-from gateway.control.faults import FAULT_TEXT, FaultCode
+from gateway.codes import FAULT_TEXT, FaultCode, GatewayState
 from gateway.events import EventLog
-from gateway.plc.signals import GatewayState
 from gateway.service import ServiceSnapshot
 from gateway.state_events import StateEvents
 from tests.api_support import AUTH, TOKEN, offline_service, running_app

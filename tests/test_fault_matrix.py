@@ -33,10 +33,10 @@ import pytest
 import pytest_asyncio
 from asyncua import ua
 
-from gateway.control.faults import FaultCode
+from gateway.codes import FaultCode, GatewayState
 from gateway.control.telemetry import Sample
 from gateway.demo.simulator import free_port
-from gateway.plc.signals import GatewayState, PlcOutputs
+from gateway.plc.signals import PlcOutputs
 from gateway.profiles import Profile, load_profile
 from gateway.service import GatewayService
 from sim_plant.opcua_server import SoftPlcOpcUaServer, serve_opcua

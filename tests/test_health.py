@@ -10,10 +10,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from gateway.codes import FAULT_TEXT, FaultCode, GatewayState
 from gateway.control.cycle_host import CycleProcessStatus
-from gateway.control.faults import FAULT_TEXT, FaultCode
 from gateway.health import cycle_alive, readiness, stale_after_s
-from gateway.plc.signals import GatewayState
 from gateway.service import ServiceSnapshot
 from tests.api_support import offline_service
 

@@ -23,9 +23,8 @@ import pytest
 
 from gateway.api.app import create_app
 from gateway.api.server import ApiServer
-from gateway.control.faults import FaultCode
+from gateway.codes import FaultCode, GatewayState
 from gateway.demo.runner import DemoRig
-from gateway.plc.signals import GatewayState
 from tests.api_support import AUTH, TOKEN
 from tests.hil_support import idle, press_until_cruising, state, wait_until
 

@@ -20,11 +20,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gateway.control.faults import FaultCode
+from gateway.codes import FaultCode, GatewayState
 from gateway.demo.runner import DemoRig, clear_start_up_fault, measure
 from gateway.demo.simulator import SimulatorProcess, free_port
 from gateway.demo.swing_report import load_recording
-from gateway.plc.signals import GatewayState
 from gateway.profiles import load_profile
 from gateway.service import GatewayService
 from sim_plant.config import sim_config_from_profile

@@ -13,9 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from gateway.control.faults import FaultCode
+from gateway.codes import FaultCode, GatewayState
 from gateway.demo.runner import DemoPlan, DemoRig, play
-from gateway.plc.signals import GatewayState
 from tests.hil_support import (
     calm_bound,
     fault,

@@ -18,12 +18,11 @@ from pathlib import Path
 import pytest
 
 from gateway.analysis import metrics as offline
-from gateway.control.faults import FAULT_TEXT, FaultCode
+from gateway.codes import FAULT_TEXT, FaultCode, GatewayState
 from gateway.control.supervisor import SupervisorStatus
 from gateway.control.telemetry import Sample
 from gateway.demo.runner import DemoPlan, DemoRig, play
 from gateway.payloads import Payload
-from gateway.plc.signals import GatewayState
 from gateway.profiles import load_profile
 from gateway.shaping.registry import make_shaper
 from tests.hil_support import CALM_DEG, calm_bound, idle, measure_recorded, recover, wait_until

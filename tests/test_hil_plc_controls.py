@@ -15,9 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gateway.control.faults import FaultCode
+from gateway.codes import FaultCode, GatewayState
 from gateway.demo.runner import DemoRig, measure
-from gateway.plc.signals import GatewayState
 from tests.hil_support import calm_bound, describe, fault, idle, recover, state, wait_until
 from tests.host_faults import rerun_after_host_stalls
 

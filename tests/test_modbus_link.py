@@ -17,10 +17,11 @@ from typing import Any
 
 import pytest
 
+from gateway.codes import GatewayState
 from gateway.plc.link import LinkError, LinkState
 from gateway.plc.maps import ModbusMap
 from gateway.plc.modbus_link import ModbusLink
-from gateway.plc.signals import GatewayState, PlantSensors, PlcInputs, PlcOutputs
+from gateway.plc.signals import PlantSensors, PlcInputs, PlcOutputs
 from gateway.profiles import ControlConfig, load_profile
 from sim_plant.modbus_server import ModbusServerHandle, serve_modbus
 from sim_plant.process_image import ProcessImage

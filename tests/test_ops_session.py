@@ -24,7 +24,7 @@ import tomlkit
 
 from gateway import logs
 from gateway.audit import read_audit
-from gateway.plc.signals import GatewayState
+from gateway.codes import GatewayState
 from gateway.service import GatewayService
 from gateway.tokens import Role, add_token
 from tests.api_support import (

@@ -127,12 +127,16 @@ async def test_ready_watchdog_readiness_state_dir_and_sigterm(tmp_path: Path) ->
             plc.stop()  # the PLC is gone: the link is lost and LINK_LOST latches
 
             async def not_ready() -> bool:
-                return (await client.get("/api/v1/ready")).status_code == 503
+                answer = await client.get("/api/v1/ready")
+                return answer.status_code == 503 and "PLC link" in str(answer.json())
 
-            await _until(not_ready, 15, "readiness to turn 503")
+            await _until(not_ready, 15, "readiness to turn 503 with the link down")
             body = (await client.get("/api/v1/ready")).json()
             reasons = " | ".join(body["reasons"])
-            assert "PLC link" in reasons and "fault 1 latched" in reasons, body
+            # Either fault is the PLC being gone: a soft-PLC that stops its scan before it
+            # closes its server leaves the heartbeat stale (2) before the link drops (1).
+            latched = "fault 1 latched" in reasons or "fault 2 latched" in reasons
+            assert "PLC link" in reasons and latched, body
             assert (await client.get("/api/v1/health")).status_code == 200, "still alive"
             before = len(notify.times("WATCHDOG=1"))
             await asyncio.sleep(2.0)

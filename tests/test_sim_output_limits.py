@@ -6,7 +6,8 @@ import math
 
 import pytest
 
-from gateway.plc.signals import GatewayState, PlcOutputs
+from gateway.codes import GatewayState
+from gateway.plc.signals import PlcOutputs
 from sim_plant.output_limits import LimitedValue, OutputLimits
 from sim_plant.softplc import SoftPlc
 from tests.sim_support import lab_rig

@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gateway.control.faults import FaultCode
+from gateway.codes import FaultCode, GatewayState
 from gateway.control.supervisor import RESET_PULSE_S, Supervisor
-from gateway.plc.signals import GatewayState, PlcInputs
+from gateway.plc.signals import PlcInputs
 from gateway.profiles import load_profile
 from gateway.shaping.plan import Command, plan_commands
 from gateway.shaping.registry import make_shaper

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from gateway.control.faults import FaultCode
+from gateway.codes import FaultCode
 from gateway.control.supervisor import Supervisor
 from gateway.plc.signals import PlcInputs
 from gateway.profiles import Profile

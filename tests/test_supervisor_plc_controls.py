@@ -9,9 +9,8 @@ import math
 import numpy as np
 import pytest
 
-from gateway.control.faults import FaultCode
+from gateway.codes import FaultCode, GatewayState
 from gateway.control.supervisor import RESET_PULSE_S
-from gateway.plc.signals import GatewayState
 from tests.supervisor_bench import DT, SupervisorBench
 from tests.test_supervisor import PROFILE
 

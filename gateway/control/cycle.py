@@ -28,13 +28,13 @@ import math
 import threading
 import time
 
-from gateway.control.faults import FAULT_TEXT, FaultCode
+from gateway.codes import FAULT_TEXT, FaultCode, GatewayState
 from gateway.control.metrics import CycleMetrics
 from gateway.control.rate_log import RateLimitedLog
 from gateway.control.supervisor import Supervisor
 from gateway.control.telemetry import Sample, TelemetryBuffer
 from gateway.plc.link import LinkError, PlcLink
-from gateway.plc.signals import GatewayState, PlantSensors, PlcInputs, PlcOutputs
+from gateway.plc.signals import PlantSensors, PlcInputs, PlcOutputs
 
 SPIN_S = 0.0015  # the last stretch before a deadline is spun, not slept
 SENSOR_PERIOD_CYCLES = 5  # evaluation sensors are read every 5th cycle, after the write

@@ -36,6 +36,7 @@ from dataclasses import dataclass
 from multiprocessing.connection import Connection
 
 from gateway import logs
+from gateway.codes import FaultCode
 from gateway.control import realtime
 from gateway.control.channel import (
     Command,
@@ -52,7 +53,6 @@ from gateway.control.channel import (
 )
 from gateway.control.cycle import ControlLoop
 from gateway.control.cycle_record import CycleCounters, RecordWriter
-from gateway.control.faults import FaultCode
 from gateway.control.from_profile import make_link, payload_from_plc, rope_full_scale
 from gateway.control.metrics import CycleMetrics
 from gateway.control.shared_block import Block, metrics_view, ring_writer

@@ -19,12 +19,11 @@ import struct
 from collections import namedtuple
 from dataclasses import dataclass
 
-from gateway.control.faults import FaultCode
+from gateway.codes import FaultCode, GatewayState
 from gateway.control.shared_ring import RingWriter
 from gateway.control.supervisor import SupervisorStatus
 from gateway.control.telemetry import Sample
 from gateway.plc.link import LinkCounters, LinkState
-from gateway.plc.signals import GatewayState
 
 # utf-8 bytes kept of each text, in this order
 TEXT_SHARES = {

@@ -15,7 +15,7 @@ Pure, like the supervisor that owns it: the cycle's time comes in as an argument
 
 from __future__ import annotations
 
-from gateway.control.faults import FaultCode
+from gateway.codes import FaultCode
 from gateway.profiles import Profile
 
 SIGNAL = "drive_enabled"

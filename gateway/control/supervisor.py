@@ -43,11 +43,11 @@ from dataclasses import dataclass
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from gateway.codes import FAULT_TEXT, FaultCode, GatewayState
 from gateway.control.drive_enable import DriveEnableGate
-from gateway.control.faults import FAULT_TEXT, FaultCode
 from gateway.control.payload_plans import PayloadPlan, plan_payloads
 from gateway.control.scaling import drive_command
-from gateway.plc.signals import GatewayState, PlcInputs, PlcOutputs
+from gateway.plc.signals import PlcInputs, PlcOutputs
 from gateway.profiles import Profile
 from gateway.shaping.hoist_prediction import HoistSpeedEstimator, mid_transition_length
 from gateway.shaping.methods import Shaper, TrapezoidShaper

@@ -20,9 +20,9 @@ import httpx
 import tomlkit
 from pydantic import BaseModel
 
+from gateway.codes import GatewayState
 from gateway.demo.simulator import LOOPBACK, SimulatorProcess, free_port
 from gateway.demo.swing_report import TransitionSwing, load_recording, transition_swings
-from gateway.plc.signals import GatewayState
 from gateway.profiles import load_profile
 from gateway.service import GatewayService
 from gateway.shaping.registry import make_shaper

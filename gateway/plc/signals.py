@@ -7,21 +7,9 @@ names here are the single vocabulary that maps, tests and telemetry share.
 
 from __future__ import annotations
 
-from enum import IntEnum
-
 from pydantic import BaseModel, ConfigDict
 
-
-class GatewayState(IntEnum):
-    """Gateway state codes written to the PLC (DESIGN.md section 3, register 13)."""
-
-    IDLE = 0
-    ACCELERATING = 1
-    CRUISING = 2
-    DECELERATING = 3
-    STOPPING = 4
-    FAULT = 5
-    DISABLED = 6
+from gateway.codes import GatewayState
 
 
 class PlcInputs(BaseModel):

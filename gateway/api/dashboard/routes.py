@@ -17,8 +17,7 @@ from pathlib import Path
 from fastapi import APIRouter, HTTPException, status
 from fastapi.responses import FileResponse
 
-from gateway.control.faults import FAULT_TEXT, FaultCode
-from gateway.plc.signals import GatewayState
+from gateway.codes import FAULT_TEXT, FaultCode, GatewayState
 
 STATIC = Path(__file__).resolve().parent / "static"
 

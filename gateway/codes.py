@@ -1,4 +1,10 @@
-"""Fault and refusal codes written to the PLC (register 15 / Gateway.FaultCode).
+"""The codes the PLC and the dashboard see: gateway states, faults, refusals, and their texts.
+
+One module, below every package that uses them (``plc`` writes the state and fault-code
+registers, ``control`` decides them, ``api`` and the dashboard show them), so that a code
+and its text are defined once. States go to register 13 / ``Gateway.State``; faults and
+refusals to register 15 / ``Gateway.FaultCode`` (and to each axis's own registers on a
+two-axis profile).
 
 Faults (1-9) are latched: setpoint 0 at once, and motion needs a reset and a fresh
 button press. Refusals (10-21) are not latched: the gateway stays at rest and reports
@@ -10,6 +16,18 @@ valid speed reference). The README lists them.
 from __future__ import annotations
 
 from enum import IntEnum
+
+
+class GatewayState(IntEnum):
+    """Gateway state codes written to the PLC (register 13 / Gateway.State)."""
+
+    IDLE = 0
+    ACCELERATING = 1
+    CRUISING = 2
+    DECELERATING = 3
+    STOPPING = 4
+    FAULT = 5
+    DISABLED = 6
 
 
 class FaultCode(IntEnum):
