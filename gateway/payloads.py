@@ -10,7 +10,7 @@ it, the speed and acceleration limits) on the same hook, ropes and trolley.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Self
+from typing import Any, Protocol, Self
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -31,6 +31,19 @@ MAX_PAYLOAD_ID = 15  # four bits of the PLC's status word
 Table = ErlTable | RobustTable
 
 
+class RecipeBridge(BaseModel):
+    """A recipe's bridge plane (``[payloads.bridge]``): its extent there, own limits, tables."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    l_p: Real = PAYLOAD_LENGTH.field("the payload's extent in the bridge plane")
+    v_max: Real | None = TROLLEY_SPEED.field("own bridge cruise speed", None)
+    a_max: Real | None = TROLLEY_ACCELERATION.field("own bridge acceleration limit", None)
+    erl: ErlTable | None = None
+    erl_paper: ErlTable | None = None
+    robust: RobustTable | None = None
+
+
 class PayloadRecipe(BaseModel):
     """One payload besides payload 0: geometry, mass, optional own limits and tables."""
 
@@ -47,6 +60,11 @@ class PayloadRecipe(BaseModel):
     erl: ErlTable | None = None
     erl_paper: ErlTable | None = None
     robust: RobustTable | None = None
+    bridge: RecipeBridge | None = Field(
+        default=None,
+        description="the bridge plane on a two-axis crane; without it, payload 0's extent "
+        "there and the bridge's limits, and no tables",
+    )
 
     @model_validator(mode="after")
     def _geometry_given(self) -> Self:
@@ -66,6 +84,44 @@ class PayloadRecipe(BaseModel):
             a_max=self.a_max or crane.a_max,
         )
         return CraneParams.model_validate(fields)
+
+    def on_bridge(self, crane: CraneParams, bridge: BridgeLike, location: str) -> Payload:
+        """This payload as the bridge swings it (``crane``: ``crane_on`` the profile's)."""
+        own = self.bridge
+        plane = plane_crane(
+            crane,
+            own.l_p if own is not None else bridge.l_p,
+            (own.v_max if own is not None else None) or bridge.v_max,
+            (own.a_max if own is not None else None) or bridge.a_max,
+        )
+        tables = {key: getattr(own, key, None) for key in ("erl", "erl_paper", "robust")}
+        return Payload(self.id, self.name, plane, tables, f"{location}bridge.")
+
+
+class BridgeLike(Protocol):
+    """What ``on_bridge`` reads of the profile's ``[bridge]``: payload 0's extent and limits."""
+
+    @property
+    def l_p(self) -> float: ...
+    @property
+    def v_max(self) -> float: ...
+    @property
+    def a_max(self) -> float: ...
+
+
+def plane_crane(crane: CraneParams, l_p: float, v_max: float, a_max: float) -> CraneParams:
+    """``crane`` as seen in the other vertical plane: the payload's extent there is ``l_p``.
+
+    The slings run from the hook to the payload's ends in the trolley's plane; seen along
+    the trolley they are one link from the hook to the payload's centre, of the same
+    vertical length l_h, and the payload rotates about the hook with its cross-section's
+    inertia m2 l_p^2 / 12. That is the same double pendulum with a distributed mass, with
+    l_h kept and l_p replaced (the sling length l_2 is derived again from the two). Valid
+    for small angles, where the two planes decouple.
+    """
+    fields: dict[str, Any] = crane.model_dump(exclude={"l_2", "l_h", "l_p", "v_max", "a_max"})
+    fields.update(l_p=l_p, l_h=crane.hook_to_dmp, v_max=v_max, a_max=a_max)
+    return CraneParams.model_validate(fields)
 
 
 @dataclass(frozen=True)

@@ -17,6 +17,7 @@ import stat
 import tempfile
 import tomllib
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, Self
 
@@ -24,17 +25,21 @@ import tomlkit
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 from pydantic_core import ErrorDetails
 
+from gateway.axes import AXIS_INPUT_SIGNALS, AXIS_OUTPUT_SIGNALS, AxisName
 from gateway.bounds import (
     DRIVE_FREQUENCY,
     HOIST_SPEED,
     HZ_PER_MPS,
+    PAYLOAD_LENGTH,
+    TROLLEY_ACCELERATION,
+    TROLLEY_SPEED,
     Bound,
     Flag,
     Loc,
     Real,
     Refusal,
 )
-from gateway.payloads import Payload, PayloadRecipe
+from gateway.payloads import Payload, PayloadRecipe, plane_crane
 from gateway.physics.erl_table import ErlTable
 from gateway.physics.params import CraneParams
 from gateway.physics.robust_spec import RobustSpec
@@ -205,6 +210,45 @@ class PositioningConfig(BaseModel):
         return self
 
 
+class BridgeAxisConfig(BaseModel):
+    """The bridge of a two-axis crane: its own drive, limits, method and tables.
+
+    The bridge moves the hook perpendicular to the trolley, so it swings the payload in the
+    other vertical plane. The rope, hook, rigging and mass are the same; what differs is
+    the payload's extent in that plane (``l_p``): a beam hung along the trolley, which is
+    a distributed mass in the trolley's plane, is nearly a point mass in the bridge's (its
+    width). Small angles decouple the two planes, so each axis is shaped on its own plane
+    exactly as the trolley is (``gateway.payloads.plane_crane``).
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    v_max: Real = TROLLEY_SPEED.field("bridge cruise speed")
+    a_max: Real = TROLLEY_ACCELERATION.field("bridge acceleration the drive allows")
+    l_p: Real = PAYLOAD_LENGTH.field(
+        "payload 0's extent in the bridge plane (a beam along the trolley: its width)"
+    )
+    shaping: ShapingConfig = ShapingConfig()
+    inverter: InverterConfig = InverterConfig()
+    positioning: PositioningConfig | None = Field(
+        default=None, description="travel limits of the bridge for its go_to_target"
+    )
+    erl: ErlTable | None = Field(default=None, description="the bridge plane's ERL table")
+    erl_paper: ErlTable | None = None
+    robust: RobustTable | None = None
+
+
+@dataclass(frozen=True)
+class AxisSettings:
+    """What one axis is configured with, wherever the profile keeps it."""
+
+    name: AxisName
+    shaping: ShapingConfig
+    inverter: InverterConfig
+    positioning: PositioningConfig | None
+    location: str  # where its settings live in the profile: "" or "bridge."
+
+
 class PlcConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -251,6 +295,9 @@ class Profile(BaseModel):
     positioning: PositioningConfig | None = Field(
         default=None, description="travel limits for go_to_target; without them it is refused"
     )
+    bridge: BridgeAxisConfig | None = Field(
+        default=None, description="the bridge axis; without it the profile has the trolley only"
+    )
     plc: PlcConfig | None = None
     simulator: dict[str, Any] = Field(
         default_factory=dict, description="read by crane-sim only and validated there"
@@ -270,6 +317,36 @@ class Profile(BaseModel):
                     f"payloads: payload {recipe.id} ({recipe.name}) on this crane: "
                     f"{format_validation_error(error)}"
                 ) from None
+            if recipe.bridge is not None and self.bridge is None:
+                raise ValueError(
+                    f"payloads: payload {recipe.id} ({recipe.name}) has a [payloads.bridge] "
+                    "table but the profile has no [bridge] axis"
+                )
+        return self
+
+    @model_validator(mode="after")
+    def _axes_mapped(self) -> Self:
+        """A bridge axis needs its signals in the map, and a map with bridge signals needs
+        the axis: either half alone is a bridge whose buttons are silently ignored."""
+        if self.plc is None:
+            return self
+        mapped = self.plc.link_map.signals()
+        bridge = [
+            *AXIS_INPUT_SIGNALS["bridge"].values(),
+            *AXIS_OUTPUT_SIGNALS["bridge"].values(),
+        ]
+        carried = [name for name in bridge if name in mapped]
+        if self.bridge is None and carried:
+            raise ValueError(
+                f"plc.{self.plc.transport}: the map carries bridge signals ({carried[0]} ...) "
+                "but the profile has no [bridge] axis"
+            )
+        needed = ("bridge_forward", "bridge_reverse", "bridge_run", "bridge_frequency_setpoint_hz")
+        missing = [name for name in needed if name not in mapped]
+        if self.bridge is not None and missing:
+            raise ValueError(
+                f"plc.{self.plc.transport}: the [bridge] axis needs {', '.join(missing)} in the map"
+            )
         return self
 
     @model_validator(mode="after")
@@ -277,17 +354,20 @@ class Profile(BaseModel):
         """drive_command clamps at max_frequency_hz, and a clamped cruise silently distorts
         the anti-sway profile: every payload's v_max must be reachable unclamped."""
         refusal = Refusal("Profile")
-        inverter = self.inverter
-        for where, v_max in self._cruise_speeds():
-            hz = v_max * inverter.hz_per_mps
-            if hz > inverter.max_frequency_hz * (1 + 1e-9):
-                refusal.add(
-                    f"v_max = {v_max} m/s at hz_per_mps = {inverter.hz_per_mps:g} asks "
-                    f"{hz:.4g} Hz, above max_frequency_hz = {inverter.max_frequency_hz:g} Hz",
-                    (where, v_max),
-                    (("inverter", "hz_per_mps"), inverter.hz_per_mps),
-                    (("inverter", "max_frequency_hz"), inverter.max_frequency_hz),
-                )
+        for axis in self.axis_names:
+            settings = self.axis(axis)
+            inverter, at = settings.inverter, _loc(settings.location)
+            for where, v_max in self._cruise_speeds(axis):
+                hz = v_max * inverter.hz_per_mps
+                if hz > inverter.max_frequency_hz * (1 + 1e-9):
+                    refusal.add(
+                        f"v_max = {v_max} m/s at hz_per_mps = {inverter.hz_per_mps:g} asks "
+                        f"{hz:.4g} Hz, above max_frequency_hz = "
+                        f"{inverter.max_frequency_hz:g} Hz",
+                        (where, v_max),
+                        ((*at, "inverter", "hz_per_mps"), inverter.hz_per_mps),
+                        ((*at, "inverter", "max_frequency_hz"), inverter.max_frequency_hz),
+                    )
         refusal.raise_any()
         return self
 
@@ -299,19 +379,27 @@ class Profile(BaseModel):
             return self
         refusal = Refusal("Profile")
         link_map = self.plc.link_map
-        inverter = self.inverter
-        speed_at, fastest = max(self._cruise_speeds(), key=lambda where_speed: where_speed[1])
-        limits: tuple[tuple[str, Loc, float, str | None], ...] = (
-            (
-                "frequency_setpoint_hz",
-                ("inverter", "max_frequency_hz"),
-                inverter.max_frequency_hz,
-                "direction 'signed' writes reverse setpoints negative"
-                if inverter.direction == "signed"
-                else None,
-            ),
-            ("planned_speed_mps", speed_at, fastest, "reverse moves plan negative speeds"),
-        )
+        limits: list[tuple[str, Loc, float, str | None]] = []
+        for axis in self.axis_names:
+            settings = self.axis(axis)
+            inverter, names = settings.inverter, AXIS_OUTPUT_SIGNALS[axis]
+            speed_at, fastest = max(self._cruise_speeds(axis), key=lambda where: where[1])
+            limits += [
+                (
+                    names["frequency_setpoint_hz"],
+                    (*_loc(settings.location), "inverter", "max_frequency_hz"),
+                    inverter.max_frequency_hz,
+                    "direction 'signed' writes reverse setpoints negative"
+                    if inverter.direction == "signed"
+                    else None,
+                ),
+                (
+                    names["planned_speed_mps"],
+                    speed_at,
+                    fastest,
+                    "reverse moves plan negative speeds",
+                ),
+            ]
         for signal, where, largest, negative in limits:
             found = link_map.output_entry(signal)
             if found is None:
@@ -331,33 +419,74 @@ class Profile(BaseModel):
         refusal.raise_any()
         return self
 
-    def _cruise_speeds(self) -> list[tuple[Loc, float]]:
-        """Payload 0's v_max and each recipe's own, where each is set in the profile."""
-        speeds: list[tuple[Loc, float]] = [(("crane", "v_max"), self.crane.v_max)]
+    def _cruise_speeds(self, axis: AxisName = "trolley") -> list[tuple[Loc, float]]:
+        """Payload 0's v_max on ``axis`` and each recipe's own, where set in the profile."""
+        if axis == "bridge":
+            assert self.bridge is not None
+            speeds: list[tuple[Loc, float]] = [(("bridge", "v_max"), self.bridge.v_max)]
+            for index, recipe in enumerate(self.payloads):
+                if recipe.bridge is not None and recipe.bridge.v_max is not None:
+                    speeds.append((("payloads", index, "bridge", "v_max"), recipe.bridge.v_max))
+            return speeds
+        speeds = [(("crane", "v_max"), self.crane.v_max)]
         for index, recipe in enumerate(self.payloads):
             if recipe.v_max is not None:
                 speeds.append((("payloads", index, "v_max"), recipe.v_max))
         return speeds
 
     @property
+    def axis_names(self) -> tuple[AxisName, ...]:
+        """The travel axes this crane has: the trolley, and the bridge where configured."""
+        return ("trolley", "bridge") if self.bridge is not None else ("trolley",)
+
+    def axis(self, name: AxisName) -> AxisSettings:
+        """``name``'s method, inverter and travel; ValueError for an axis the crane lacks."""
+        if name == "trolley":
+            return AxisSettings(name, self.shaping, self.inverter, self.positioning, "")
+        if name == "bridge" and self.bridge is not None:
+            bridge = self.bridge
+            return AxisSettings(
+                name, bridge.shaping, bridge.inverter, bridge.positioning, "bridge."
+            )
+        raise ValueError(f"axis '{name}': this crane has {' and '.join(self.axis_names)} only")
+
+    @property
     def payload_ids(self) -> tuple[int, ...]:
         return (0, *(recipe.id for recipe in self.payloads))
 
-    def payload(self, payload_id: int) -> Payload | None:
-        """Payload ``payload_id`` with its crane and tables; None if the profile has no such."""
+    def payload(self, payload_id: int, axis: AxisName = "trolley") -> Payload | None:
+        """Payload ``payload_id`` as ``axis`` swings it: the crane of that plane and the
+        tables solved for it; None if the profile has no such payload. ValueError for an
+        axis the crane lacks."""
+        self.axis(axis)
         if payload_id == 0:
+            if axis == "bridge":
+                assert self.bridge is not None
+                bridge = self.bridge
+                crane = plane_crane(self.crane, bridge.l_p, bridge.v_max, bridge.a_max)
+                tables = {key: getattr(bridge, key) for key in TABLE_KEYS}
+                return Payload(0, self.payload_name, crane, tables, "bridge.")
             tables = {key: getattr(self, key) for key in TABLE_KEYS}
             return Payload(0, self.payload_name, self.crane, tables, "")
         for index, recipe in enumerate(self.payloads):
             if recipe.id == payload_id:
-                tables = {key: getattr(recipe, key) for key in TABLE_KEYS}
-                location = f"payloads.{index}."
                 crane = recipe.crane_on(self.crane)
+                location = f"payloads.{index}."
+                if axis == "bridge":
+                    assert self.bridge is not None
+                    return recipe.on_bridge(crane, self.bridge, location)
+                tables = {key: getattr(recipe, key) for key in TABLE_KEYS}
                 return Payload(recipe.id, recipe.name, crane, tables, location)
         return None
 
-    def all_payloads(self) -> list[Payload]:
-        return [p for p in (self.payload(pid) for pid in self.payload_ids) if p is not None]
+    def all_payloads(self, axis: AxisName = "trolley") -> list[Payload]:
+        found = (self.payload(pid, axis) for pid in self.payload_ids)
+        return [p for p in found if p is not None]
+
+
+def _loc(location: str) -> Loc:
+    """A dotted location prefix ("bridge.", "payloads.1.") as a validation ``loc``."""
+    return tuple(int(part) if part.isdigit() else part for part in location.split(".") if part)
 
 
 class ProfileError(ValueError):

@@ -136,7 +136,8 @@ async def test_sensors_are_served_as_float32(
     assert lab_map.sensors is not None
     words = registers_of(await client.ask(read_pdu(20, 10)))
     served = decode_block(lab_map.sensors, words)
-    assert served == pytest.approx(image.sensors.model_dump(), rel=1e-6)
+    sent = {name: value for name, value in image.sensors.model_dump().items() if name in served}
+    assert len(served) == 5 and served == pytest.approx(sent, rel=1e-6)
 
 
 async def test_a_write_reaches_the_image_and_reads_back(

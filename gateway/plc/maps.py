@@ -12,6 +12,7 @@ refused when the profile is loaded, not found every cycle while the crane runs.
 from __future__ import annotations
 
 import ipaddress
+import itertools
 from typing import Literal, Self
 from urllib.parse import urlsplit
 
@@ -184,6 +185,24 @@ class RegisterBlock(BaseModel):
                 words[address] = label
 
 
+class ModbusAxisBlocks(BaseModel):
+    """A second travel axis's registers (``[plc.modbus.bridge]``), in blocks of their own.
+
+    A two-axis PLC usually keeps each axis's words together (the lab map mirrors the
+    trolley's layout 40 registers up), so the axis gets its own input, output and sensor
+    blocks rather than stretching the trolley's over the gap between them.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    inputs: RegisterBlock
+    outputs: RegisterBlock
+    sensors: RegisterBlock | None = None
+
+
+Blocks = list[tuple[Loc, RegisterBlock]]
+
+
 class ModbusMap(BaseModel):
     """Modbus TCP transport and register map of one PLC."""
 
@@ -196,20 +215,59 @@ class ModbusMap(BaseModel):
     inputs: RegisterBlock
     outputs: RegisterBlock
     sensors: RegisterBlock | None = None
+    bridge: ModbusAxisBlocks | None = Field(
+        default=None, description="the bridge axis's blocks on a two-axis crane"
+    )
 
     @model_validator(mode="after")
     def _check_blocks(self) -> Self:
-        self.inputs.check(INPUT_SIGNALS, "inputs")
-        self.outputs.check(OUTPUT_SIGNALS, "outputs")
-        if self.sensors is not None:
-            self.sensors.check(SENSOR_SIGNALS, "sensors")
+        for blocks, allowed in (
+            (self.input_blocks(), INPUT_SIGNALS),
+            (self.output_blocks(), OUTPUT_SIGNALS),
+            (self.sensor_blocks(), SENSOR_SIGNALS),
+        ):
+            for loc, block in blocks:
+                block.check(allowed, ".".join(str(part) for part in loc))
+        spans = sorted(
+            (block.start, block.start + block.count, ".".join(str(part) for part in loc))
+            for loc, block in self.all_blocks()
+        )
+        for (_, end, name), (start, _, other) in itertools.pairwise(spans):
+            if start < end:
+                raise ValueError(f"{other}: block starts at {start}, inside {name}")
         return self
+
+    def _blocks(self, kind: Literal["inputs", "outputs", "sensors"]) -> Blocks:
+        found: Blocks = []
+        for prefix, owner in ((), self), (("bridge",), self.bridge):
+            block = getattr(owner, kind) if owner is not None else None
+            if block is not None:
+                found.append(((*prefix, kind), block))
+        return found
+
+    def input_blocks(self) -> Blocks:
+        """Every block the gateway reads inputs from, with its location in the map."""
+        return self._blocks("inputs")
+
+    def output_blocks(self) -> Blocks:
+        return self._blocks("outputs")
+
+    def sensor_blocks(self) -> Blocks:
+        return self._blocks("sensors")
+
+    def all_blocks(self) -> Blocks:
+        return [*self.input_blocks(), *self.output_blocks(), *self.sensor_blocks()]
+
+    def signals(self) -> set[str]:
+        """Every signal the map carries."""
+        return {e.signal for _, b in self.all_blocks() for e in b.entries if e.signal}
 
     def output_entry(self, signal: str) -> tuple[Loc, RegisterEntry] | None:
         """The output entry of ``signal`` and where it is in the map, or None."""
-        for index, entry in enumerate(self.outputs.entries):
-            if entry.signal == signal:
-                return ("outputs", "entries", index), entry
+        for loc, block in self.output_blocks():
+            for index, entry in enumerate(block.entries):
+                if entry.signal == signal:
+                    return (*loc, "entries", index), entry
         return None
 
 
@@ -348,6 +406,10 @@ class OpcUaMap(BaseModel):
                 "use a secure policy, or set security.allow_insecure = true on an isolated network"
             )
         return self
+
+    def signals(self) -> set[str]:
+        """Every signal the map carries."""
+        return {entry.signal for entry in (*self.inputs, *self.outputs, *self.sensors)}
 
     def output_entry(self, signal: str) -> tuple[Loc, NodeEntry] | None:
         """The output node of ``signal`` and where it is in the map, or None."""

@@ -38,6 +38,19 @@ class PlcInputs(BaseModel):
     # "Operation enabled" of a drive with a state machine (SINAMICS ZSW1 bit 2): a start
     # holds its profile until it is set. Maps that do not carry it leave it True.
     drive_enabled: bool = True
+    # The bridge axis of a two-axis profile (``gateway.axes``): the trolley's signals above,
+    # prefixed. A one-axis map carries none of them and they keep these defaults.
+    bridge_forward: bool = False
+    bridge_reverse: bool = False
+    bridge_drive_ready: bool = False
+    bridge_drive_fault: bool = False
+    bridge_drive_enabled: bool = True
+    bridge_speed_mps: float = 0.0
+    bridge_position_m: float = 0.0
+    bridge_drive_frequency_hz: float = 0.0
+    bridge_go_to_target: bool = False
+    bridge_speed_reference: float = 0.0
+    bridge_target_position_m: float = 0.0
 
 
 class PlcOutputs(BaseModel):
@@ -55,6 +68,15 @@ class PlcOutputs(BaseModel):
     state: int = int(GatewayState.IDLE)
     planned_speed_mps: float = 0.0
     fault_code: int = 0
+    # The bridge axis (``gateway.axes``): its drive, its own state and fault code.
+    bridge_frequency_setpoint_hz: float = 0.0
+    bridge_run: bool = False
+    bridge_reverse: bool = False
+    bridge_fault_reset: bool = False
+    bridge_anti_sway_active: bool = False
+    bridge_state: int = int(GatewayState.IDLE)
+    bridge_planned_speed_mps: float = 0.0
+    bridge_fault_code: int = 0
 
 
 class PlantSensors(BaseModel):
@@ -67,6 +89,11 @@ class PlantSensors(BaseModel):
     hook_x_m: float = 0.0
     dmp_x_m: float = 0.0
     sim_time_s: float = 0.0
+    # The bridge plane (perpendicular to the trolley's): angles and positions along the bridge.
+    bridge_theta1_rad: float = 0.0
+    bridge_theta2_rad: float = 0.0
+    bridge_hook_x_m: float = 0.0
+    bridge_dmp_x_m: float = 0.0
 
 
 INPUT_SIGNALS: tuple[str, ...] = tuple(PlcInputs.model_fields)
