@@ -15,7 +15,7 @@ in ``signals.py``.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict
 
@@ -104,7 +104,7 @@ def axis_sensors(sensors: PlantSensors, axis: AxisName) -> AxisSensors:
     )
 
 
-def output_fields(outputs: AxisOutputs, axis: AxisName) -> dict[str, object]:
+def output_fields(outputs: AxisOutputs, axis: AxisName) -> dict[str, Any]:
     """``outputs`` as ``PlcOutputs`` keyword arguments for ``axis``."""
     return {
         field: getattr(outputs, generic) for generic, field in AXIS_OUTPUT_SIGNALS[axis].items()

@@ -98,7 +98,7 @@ async def test_a_timing_change_waits_for_a_restart_and_says_so(gw: Rig) -> None:
     assert (await gw.client.get("/api/v1/state")).json()["cycle"]["cycle_s"] == 0.02
     assert (await gw.client.get("/api/v1/health")).json()["restart_required"] is True
     assert gw.service.running.control.plc_heartbeat_timeout_s == 0.3
-    assert gateway_state(gw.service) is GatewayState.IDLE
+    assert gateway_state(gw.service) is GatewayState.IDLE, gw.service.snapshot().supervisor
 
 
 async def test_change_during_a_move_is_409(gw: Rig) -> None:

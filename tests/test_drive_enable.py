@@ -45,7 +45,7 @@ def test_the_profile_starts_at_the_first_enabled_cycle(sinamics: Bench) -> None:
         if t >= enabled_at:
             expected = crane.v_max * shape.value(t - enabled_at)
             assert out.planned_speed_mps == pytest.approx(expected, abs=1e-9)
-    assert bench.sup.drive_gate.waited_s == pytest.approx(0.3)
+    assert bench.sup.trolley.drive_gate.waited_s == pytest.approx(0.3)
 
 
 def test_a_release_while_waiting_gives_the_start_up(sinamics: Bench) -> None:
@@ -97,7 +97,7 @@ def test_leaving_operation_enabled_mid_move_latches_fault_8(sinamics: Bench) -> 
 def test_a_map_without_drive_enabled_starts_at_once() -> None:
     bench = Bench(LAB_RIG_MODBUS)  # drive_enabled False in the inputs, but not in the map
     out = bench.run(DT, forward=True)
-    assert out.run and not bench.sup.drive_gate.waiting
+    assert out.run and not bench.sup.trolley.drive_gate.waiting
     out = bench.run(0.2)
     assert out.planned_speed_mps > 0.0
 
@@ -143,4 +143,4 @@ def test_a_positioning_move_also_waits_for_the_drive_and_still_ends_on_target(
     assert bench.sup.status.state is GatewayState.IDLE and bench.sup.fault is FaultCode.NONE
     travelled = sum(out.planned_speed_mps * DT for _, out in bench.outputs[enabled_from:])
     assert travelled == pytest.approx(0.6, abs=0.005)
-    assert bench.sup.drive_gate.waited_s == pytest.approx(0.4, abs=DT)
+    assert bench.sup.trolley.drive_gate.waited_s == pytest.approx(0.4, abs=DT)

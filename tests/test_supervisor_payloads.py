@@ -106,15 +106,15 @@ def test_with_hoisting_allowed_a_transition_is_planned_for_its_middle(hoist_spee
     for _ in range(40):  # the encoder sees the hoist move, 1 mm resolution
         length += hoist_speed * DT
         cycles.run(DT, rope_length_m=round(length, 3))
-    duration = cycles.sup.shaper.transition(length).duration
+    duration = cycles.sup.trolley.shaper.transition(length).duration
     cycles.run(DT, forward=True, rope_length_m=round(length + hoist_speed * DT, 3))
     predicted = length + hoist_speed * DT + 0.5 * duration * hoist_speed
-    assert cycles.sup.rope_used == pytest.approx(predicted, abs=0.005)
-    assert abs(cycles.sup.rope_used - length) > 0.04  # not the start length
+    assert cycles.sup.trolley.rope_used == pytest.approx(predicted, abs=0.005)
+    assert abs(cycles.sup.trolley.rope_used - length) > 0.04  # not the start length
 
 
 def test_with_hoisting_inhibited_a_transition_is_planned_for_its_start() -> None:
     cycles = Cycles()
     cycles.run(0.5, rope_length_m=1.0)
     cycles.run(DT, forward=True, rope_length_m=1.0)
-    assert cycles.sup.rope_used == 1.0
+    assert cycles.sup.trolley.rope_used == 1.0

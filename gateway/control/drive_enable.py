@@ -15,29 +15,23 @@ Pure, like the supervisor that owns it: the cycle's time comes in as an argument
 
 from __future__ import annotations
 
+from gateway.axes import AXIS_INPUT_SIGNALS, AxisName
 from gateway.codes import FaultCode
 from gateway.profiles import Profile
 
-SIGNAL = "drive_enabled"
 
-
-def map_carries_drive_enabled(profile: Profile) -> bool:
-    """Whether the profile's PLC map reads ``drive_enabled`` (over either transport)."""
+def map_carries_drive_enabled(profile: Profile, axis: AxisName = "trolley") -> bool:
+    """Whether the profile's PLC map reads ``axis``'s ``drive_enabled`` (either transport)."""
     plc = profile.plc
-    if plc is None:
-        return False
-    if plc.transport == "modbus" and plc.modbus is not None:
-        return any(entry.signal == SIGNAL for entry in plc.modbus.inputs.entries)
-    if plc.transport == "opcua" and plc.opcua is not None:
-        return any(node.signal == SIGNAL for node in plc.opcua.inputs)
-    return False
+    signal = AXIS_INPUT_SIGNALS[axis]["drive_enabled"]
+    return plc is not None and signal in plc.link_map.signals()
 
 
 class DriveEnableGate:
     """Holds one start (its target speed and rope length) until the drive is enabled."""
 
-    def __init__(self, profile: Profile) -> None:
-        self.carried = map_carries_drive_enabled(profile)
+    def __init__(self, profile: Profile, axis: AxisName = "trolley") -> None:
+        self.carried = map_carries_drive_enabled(profile, axis)
         self.timeout_s = profile.control.drive_enable_timeout_s
         self._since: float | None = None
         self._start: tuple[float, float] | None = None  # (target speed, rope length)

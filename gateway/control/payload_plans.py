@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gateway.axes import AxisName
 from gateway.payloads import Payload
 from gateway.planning.freshness import check_tables_current
 from gateway.profiles import Profile, ProfileError
@@ -57,18 +58,22 @@ def plan_payload(payload: Payload, method: str) -> PayloadPlan:
     return PayloadPlan(payload, shaper, rope_range, "")
 
 
-def plan_payloads(profile: Profile) -> dict[int, PayloadPlan]:
-    """Every payload's plan. Raises ProfileError when the profile cannot serve its crane:
-    a stale table, a table that cannot plan, or payload 0 without the table its method needs.
+def plan_payloads(profile: Profile, axis: AxisName = "trolley") -> dict[int, PayloadPlan]:
+    """Every payload's plan on ``axis``. Raises ProfileError when the profile cannot serve
+    its crane: a stale table, a table that cannot plan, or payload 0 without the table its
+    method needs.
     """
     check_tables_current(profile)
-    plans = {p.id: plan_payload(p, profile.shaping.method) for p in profile.all_payloads()}
+    settings = profile.axis(axis)
+    method = settings.shaping.method
+    plans = {p.id: plan_payload(p, method) for p in profile.all_payloads(axis)}
     if plans[0].shaper is None:
-        key = TABLE_OF_METHOD.get(profile.shaping.method, "shaping")
-        raise ProfileError(f"{key}: {plans[0].problem}")
+        key = TABLE_OF_METHOD.get(method, "shaping")
+        raise ProfileError(f"{settings.location}{key}: {plans[0].problem}")
     return plans
 
 
 def check_controllable(profile: Profile) -> None:
-    """Raise ProfileError unless the profile can serve its crane (see ``plan_payloads``)."""
-    plan_payloads(profile)
+    """Raise ProfileError unless the profile can serve its crane on every axis."""
+    for axis in profile.axis_names:
+        plan_payloads(profile, axis)

@@ -31,7 +31,12 @@ write back. The rules are the ones a crane engineer expects:
   Buttons and reference changes do not act during it. Rising edges count only between two
   readings: the first reading after start-up or a lost link never starts anything;
 - where the map carries the drive's "operation enabled", a start sets run with setpoint 0
-  and the profile begins only once the drive reports it (`drive_enable`).
+  and the profile begins only once the drive reports it (`drive_enable`);
+- on a two-axis crane (trolley and bridge) each axis runs these rules on its own buttons,
+  drive and tables (``gateway.control.axis_control``), and both may move at once; the
+  e-stop, remote enable, both heartbeats, the link, the reset, the rope length and the
+  payload are shared; a latched fault stops every axis and names the axis it came from
+  (none for a shared cause); the hoist is inhibited while any axis is in transition.
 
 Time is the cycle's scheduled time (seconds, monotonic), so a replay gives the same answer.
 """
@@ -40,33 +45,59 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from gateway.axes import AxisInputs, AxisName, AxisOutputs, axis_inputs, output_fields
 from gateway.codes import FAULT_TEXT, FaultCode, GatewayState
+from gateway.control.axis_control import AxisController, Shared
 from gateway.control.drive_enable import DriveEnableGate
 from gateway.control.payload_plans import PayloadPlan, plan_payloads
-from gateway.control.scaling import drive_command
 from gateway.plc.signals import PlcInputs, PlcOutputs
 from gateway.profiles import Profile
-from gateway.shaping.hoist_prediction import HoistSpeedEstimator, mid_transition_length
-from gateway.shaping.methods import Shaper, TrapezoidShaper
-from gateway.shaping.online import OnlineShaper
-from gateway.shaping.positioning import lag, plan_point_to_point
+from gateway.shaping.hoist_prediction import HoistSpeedEstimator
 
 RESET_PULSE_S = 0.2  # fault-reset bit held this long so a scanning PLC sees it
 JUMP_HOLD_OFF_S = 0.5  # after an encoder jump, starts stay refused this long
-_IMPLAUSIBLE = (FaultCode.ROPE_IMPLAUSIBLE, FaultCode.ROPE_JUMP)  # the encoder, not the rope
+
+
+class AxisStatus(BaseModel):
+    """What one axis did in the last cycle (telemetry, REST)."""
+
+    model_config = ConfigDict(frozen=True)
+
+    state: GatewayState
+    fault: FaultCode = Field(description="the latched fault if it is shared or this axis's")
+    refusal: FaultCode
+    refusal_text: str
+    direction: int
+    setpoint_mps: float  # signed
+    target_mps: float  # signed
+    rope_length_used_m: float | None
+    method: str
+    bypass: bool
+    speed_reference: float
+    positioning: bool
+    target_position_m: float | None
+    v_max_mps: float = Field(description="the cruise speed of the payload on this axis")
 
 
 class SupervisorStatus(BaseModel):
-    """What the supervisor decided in its last cycle (telemetry, REST)."""
+    """What the supervisor decided in its last cycle (telemetry, REST).
+
+    The top-level motion fields are the trolley's (every one-axis client reads them);
+    ``axes`` has every axis, the trolley included.
+    """
 
     model_config = ConfigDict(frozen=True)
 
     state: GatewayState
     fault: FaultCode
     fault_text: str
+    fault_axis: AxisName | None = Field(
+        default=None, description="the axis the latched fault came from; null: shared or none"
+    )
     refusal: FaultCode
     refusal_text: str
     direction: int
@@ -87,19 +118,7 @@ class SupervisorStatus(BaseModel):
     target_position_m: float | None = Field(
         default=None, description="the positioning target in effect; null when not positioning"
     )
-
-
-@dataclass
-class _Positioning:
-    """A running go-to-target move (see ``gateway.shaping.positioning``)."""
-
-    target_m: float
-    start: float
-    distance_m: float
-    peak_mps: float
-    hold_s: float
-    accel_lag_s: float
-    decelerating: bool = False
+    axes: dict[AxisName, AxisStatus] = Field(default_factory=dict, description="every axis")
 
 
 @dataclass
@@ -109,7 +128,6 @@ class _Rope:
     last_value: float | None = None
     last_time: float = 0.0
     jump_until: float = -math.inf
-    last_good: float | None = None
 
 
 class Supervisor:
@@ -124,19 +142,13 @@ class Supervisor:
         self.payload_from_plc = payload_from_plc
         self.payload_id = 0
         self.payload_requested = 0
-        self.bypass = False
-        self.speed_reference = 1.0
-        self._positioning: _Positioning | None = None
         self._previous: PlcInputs | None = None  # last reading, for rising edges
+        self.axes: dict[AxisName, AxisController] = {}
         self._configure(profile, rope_full_scale_m)
         self.fault = FaultCode.NONE
+        self.fault_axis: AxisName | None = None
         self.fault_detail = ""
-        self.refusal = FaultCode.NONE
-        self.direction = 0
-        self.stopping = False
-        self.armed = False  # a start needs both buttons seen released first
         self.heartbeat = 0
-        self.rope_used: float | None = None
         self._rope = _Rope()
         self._hoist_speed = HoistSpeedEstimator()
         self._stop_requested = False
@@ -145,35 +157,43 @@ class Supervisor:
         self._plc_heartbeat: int | None = None
         self._plc_heartbeat_changed = 0.0
         self._ever_connected = False
-        self.status = self._status(0.0, None, 0.0)
+        self.status = self._status(0.0, None)
 
     def _configure(self, profile: Profile, rope_full_scale_m: float) -> None:
-        plans = plan_payloads(profile)  # raises before anything changes
+        plans = {axis: plan_payloads(profile, axis) for axis in profile.axis_names}  # may raise
+        previous = self.axes
         self.profile = profile
         self.rope_full_scale_m = rope_full_scale_m
-        self.plans = plans
-        self.drive_gate = DriveEnableGate(profile)
-        self._select_payload(self.payload_id)
+        self.axes = {
+            axis: AxisController(
+                profile.axis(axis),
+                profile.control,
+                plans[axis],
+                DriveEnableGate(profile, axis),
+                self.payload_id,
+                previous[axis].bypass if axis in previous else False,
+            )
+            for axis in profile.axis_names
+        }
+        for axis, controller in self.axes.items():
+            if axis in previous:
+                controller.armed = previous[axis].armed
 
-    def _select_payload(self, payload_id: int) -> None:
-        """Plan for ``payload_id`` from now on (at rest only: the online shaper restarts)."""
-        self.payload_id = payload_id
-        plan = self.plans.get(payload_id)
-        usable = plan if plan is not None and plan.shaper is not None else self.plans[0]
-        assert usable.shaper is not None
-        self.rope_range = usable.rope_range
-        self._planned_shaper = usable.shaper
-        self._install_shaper()
+    def axis(self, name: AxisName) -> AxisController:
+        return self.axes[name]
 
-    def _install_shaper(self) -> None:
-        """The payload's method, or a plain a_max ramp under the bypass (at rest only)."""
-        planned = self._planned_shaper
-        self.shaper: Shaper = TrapezoidShaper(planned.crane) if self.bypass else planned
-        self.online = OnlineShaper(self.shaper)
+    @property
+    def trolley(self) -> AxisController:
+        return self.axes["trolley"]
+
+    @property
+    def plans(self) -> dict[int, PayloadPlan]:
+        """The trolley's payload plans (every payload has one per axis)."""
+        return self.trolley.plans
 
     @property
     def active_plan(self) -> PayloadPlan | None:
-        return self.plans.get(self.payload_id)
+        return self.trolley.active_plan
 
     def reconfigure(self, profile: Profile, rope_full_scale_m: float = math.inf) -> None:
         """Take a new profile at rest; latched faults and button arming carry over."""
@@ -195,7 +215,7 @@ class Supervisor:
 
     @property
     def moving(self) -> bool:
-        return self.direction != 0
+        return any(axis.moving for axis in self.axes.values())
 
     # -- the cycle ------------------------------------------------------------------------------
 
@@ -203,52 +223,60 @@ class Supervisor:
         """Decide this cycle's outputs from the PLC's inputs (None: the read failed)."""
         self.heartbeat = (self.heartbeat + 1) & 0xFFFF
         previous, self._previous = self._previous, inputs
-        go_edge = False
-        if inputs is not None and previous is not None:
-            if inputs.fault_reset_request and not previous.fault_reset_request:
-                self._reset_requested = True  # the pendant's reset: the REST reset's path
-            go_edge = inputs.go_to_target and not previous.go_to_target
+        if (
+            inputs is not None
+            and previous is not None
+            and inputs.fault_reset_request
+            and not previous.fault_reset_request
+        ):
+            self._reset_requested = True  # the pendant's reset: the REST reset's path
         if self._reset_requested:
             self._reset_requested = False
             self._reset_until = now + RESET_PULSE_S
         if inputs is None:
             if self._ever_connected:
                 self._latch(FaultCode.LINK_LOST)
-            else:
-                self.refusal = FaultCode.LINK_LOST  # not up yet: nothing to latch
+            for axis in self.axes.values():
+                axis.idle_step(None)
+                if not self._ever_connected:
+                    axis.refusal = FaultCode.LINK_LOST  # not up yet: nothing to latch
             self._plc_heartbeat = None
             self._rope.last_value = None
-            return self._outputs(now, None, 0.0)
+            return self._outputs(now, None)
         self._ever_connected = True
         if self.payload_from_plc:
             self.payload_requested = inputs.payload_id
         if not self.moving and self.payload_requested != self.payload_id:
-            self._select_payload(self.payload_requested)
-        if not self.moving and inputs.anti_sway_bypass != self.bypass:
-            self.bypass = inputs.anti_sway_bypass
-            self._install_shaper()
-        cause = self._fault_cause(now, inputs)
+            self.payload_id = self.payload_requested
+            for axis in self.axes.values():
+                axis.select_payload(self.payload_id)
+        for axis in self.axes.values():
+            if not axis.moving:
+                axis.take_bypass(inputs.anti_sway_bypass)
+        views = {name: axis_inputs(inputs, name) for name in self.axes}
+        cause, where = self._fault_cause(now, inputs, views)
         if cause is not FaultCode.NONE:
-            self._latch(cause)
+            self._latch(cause, where)
         elif self.fault is not FaultCode.NONE and now < self._reset_until:
             self.fault = FaultCode.NONE  # reset asked and every cause has cleared
-            self.fault_detail = ""
-            self.armed = False
-        rope_ok, rope_refusal = self._check_rope(now, inputs.rope_length_m)
-        if not (inputs.forward or inputs.reverse):
-            self.armed = True
+            self.fault_axis, self.fault_detail = None, ""
+            for axis in self.axes.values():
+                axis.armed = False
+        shared = self._shared(now, inputs)
         if self.fault is not FaultCode.NONE:
-            return self._outputs(now, inputs, 0.0)
-        self.refusal = FaultCode.NONE
-        if self.moving and rope_refusal in _IMPLAUSIBLE:
-            self.refusal = FaultCode.ROPE_IMPLAUSIBLE_MOVING
+            for name, axis in self.axes.items():
+                axis.idle_step(views[name])
+            return self._outputs(now, inputs)
         try:
-            self._operate(now, inputs, rope_ok, rope_refusal, go_edge)
-            speed = self.online.setpoint(now)
+            for name, axis in self.axes.items():
+                edge = previous is not None and views[name].go_to_target
+                if edge and previous is not None:
+                    edge = not axis_inputs(previous, name).go_to_target
+                axis.step(now, views[name], edge, shared)
         except ValueError as error:  # e.g. a table that cannot serve this rope length
             self.fail_internal(str(error))
-            speed = 0.0
-        return self._outputs(now, inputs, speed)
+        self._stop_requested = False
+        return self._outputs(now, inputs)
 
     def latch(self, cause: FaultCode, detail: str = "") -> None:
         """Latch a fault found outside the cycle's inputs (a restarted cycle process): run
@@ -263,330 +291,154 @@ class Supervisor:
         self.fault_detail = detail
 
     def safe_outputs(self) -> PlcOutputs:
-        """Run off, setpoint 0, state FAULT: what to write when the cycle itself must stop."""
-        return PlcOutputs(
-            heartbeat=self.heartbeat,
-            state=int(GatewayState.FAULT),
-            fault_code=int(self.fault or FaultCode.INTERNAL),
-        )
+        """Run off, setpoint 0, state FAULT on every axis: what to write when the cycle
+        itself must stop."""
+        fault = self.fault or FaultCode.INTERNAL
+        fields: dict[str, Any] = {"heartbeat": self.heartbeat}
+        for name in self.axes:
+            words = AxisOutputs(
+                state=int(GatewayState.FAULT),
+                fault_code=int(self._axis_code(name, fault, FaultCode.NONE)),
+            )
+            fields.update(output_fields(words, name))
+        return PlcOutputs(**fields)
 
-    def _fault_cause(self, now: float, inputs: PlcInputs) -> FaultCode:
+    def _fault_cause(
+        self, now: float, inputs: PlcInputs, views: dict[AxisName, AxisInputs]
+    ) -> tuple[FaultCode, AxisName | None]:
         if self._plc_heartbeat != inputs.plc_heartbeat:
             self._plc_heartbeat = inputs.plc_heartbeat
             self._plc_heartbeat_changed = now
         if not inputs.estop_ok:
-            return FaultCode.ESTOP
-        if inputs.drive_fault:
-            return FaultCode.DRIVE_FAULT
+            return FaultCode.ESTOP, None
+        for name, axis in self.axes.items():
+            cause = axis.fault_cause(now, views[name])
+            if cause is not FaultCode.NONE:
+                return cause, name
         if now - self._plc_heartbeat_changed > self.profile.control.plc_heartbeat_timeout_s:
-            return FaultCode.PLC_HEARTBEAT
-        if self.moving and not inputs.drive_ready:
-            return FaultCode.DRIVE_NOT_READY
-        return self.drive_gate.fault(now, self.moving, inputs.drive_enabled)
+            return FaultCode.PLC_HEARTBEAT, None
+        for name, axis in self.axes.items():
+            cause = axis.motion_fault(now, views[name])
+            if cause is not FaultCode.NONE:
+                return cause, name
+        return FaultCode.NONE, None
 
-    def _latch(self, cause: FaultCode) -> None:
+    def _latch(self, cause: FaultCode, where: AxisName | None = None) -> None:
         if self.fault is FaultCode.NONE:
-            self.fault = cause
+            self.fault, self.fault_axis = cause, where
             self.fault_detail = ""
-        self.online.reset()
-        self.drive_gate.cancel()
-        self.direction = 0
-        self.stopping = False
-        self.armed = False
-        self.rope_used = None
-        self._positioning = None
+        for axis in self.axes.values():
+            axis.halt()
 
-    def _check_rope(self, now: float, l1: float) -> tuple[bool, FaultCode]:
-        """Whether ``l1`` may be planned for, else why not. An implausible reading leaves the
-        last plausible one in place, so that the first reading after it is still checked
-        for a jump (an encoder that comes back elsewhere)."""
+    def _shared(self, now: float, inputs: PlcInputs) -> Shared:
+        """The rope length's plausibility (shared by the axes: one hoist, one encoder) and
+        what else every axis acts on. An implausible reading leaves the last plausible one
+        in place, so that the first reading after it is still checked for a jump (an
+        encoder that comes back elsewhere)."""
+        l1 = inputs.rope_length_m
         rope = self._rope
+        refusal = FaultCode.NONE
         if not math.isfinite(l1) or l1 <= 0.0 or l1 >= self.rope_full_scale_m:
-            return False, FaultCode.ROPE_IMPLAUSIBLE
-        if rope.last_value is not None:
-            allowed = self.profile.control.hoist_speed_max_mps * (now - rope.last_time) + 0.0015
-            if abs(l1 - rope.last_value) > allowed:
-                rope.jump_until = now + JUMP_HOLD_OFF_S
-        rope.last_value, rope.last_time = l1, now
-        if now < rope.jump_until:
-            return False, FaultCode.ROPE_JUMP
-        low, high = self.rope_range
-        if not low <= l1 <= high:
-            return False, FaultCode.ROPE_OUT_OF_TABLE
-        rope.last_good = l1
-        if not self.profile.control.hoist_inhibit_during_transition:
-            self._hoist_speed.update(now, l1)  # only read where hoisting may go on
-        return True, FaultCode.NONE
-
-    def _transition_length(self, inputs: PlcInputs, rope_ok: bool) -> float:
-        """The rope length a new transition is planned for: now, or the last good one."""
-        if rope_ok:
-            return self._planned_length(inputs.rope_length_m)
-        assert self._rope.last_good is not None or self.rope_used is not None
-        return self._rope.last_good if self._rope.last_good is not None else self.rope_used
-
-    def _planned_length(self, measured: float) -> float:
-        """Where hoisting may go on during a transition, the length predicted for its
-        middle from the measured hoist speed (about a third of the residual of planning
-        for the start length, on the soft-PLC's plant); else the measured length."""
-        if self.profile.control.hoist_inhibit_during_transition:
-            return measured
-        duration = self.shaper.transition(measured).duration
-        return mid_transition_length(
-            measured, self._hoist_speed.speed_mps, duration, *self.rope_range
+            refusal = FaultCode.ROPE_IMPLAUSIBLE
+        else:
+            if rope.last_value is not None:
+                allowed = self.profile.control.hoist_speed_max_mps * (now - rope.last_time)
+                if abs(l1 - rope.last_value) > allowed + 0.0015:
+                    rope.jump_until = now + JUMP_HOLD_OFF_S
+            rope.last_value, rope.last_time = l1, now
+            if now < rope.jump_until:
+                refusal = FaultCode.ROPE_JUMP
+            elif not self.profile.control.hoist_inhibit_during_transition:
+                self._hoist_speed.update(now, l1)  # only read where hoisting may go on
+        return Shared(
+            rope_length_m=l1,
+            rope_plausible=refusal is FaultCode.NONE,
+            rope_refusal=refusal,
+            hoist_speed_mps=self._hoist_speed.speed_mps,
+            remote_enable=inputs.remote_enable,
+            stop_requested=self._stop_requested,
         )
-
-    def _payload_refusal(self) -> FaultCode:
-        plan = self.active_plan
-        if plan is None:
-            return FaultCode.PAYLOAD_UNKNOWN
-        return FaultCode.PAYLOAD_NO_TABLE if plan.shaper is None else FaultCode.NONE
-
-    def _take_reference(self, raw: float) -> bool:
-        """Take the PLC's speed reference if valid (0 = full); else report it, keep the last."""
-        if not (math.isfinite(raw) and 0.0 <= raw <= 1.0):
-            self.refusal = FaultCode.SPEED_REFERENCE_INVALID
-            return False
-        self.speed_reference = raw if raw > 0.0 else 1.0
-        return True
-
-    def _start_refusal(
-        self, inputs: PlcInputs, rope_ok: bool, refusal: FaultCode, reference_ok: bool
-    ) -> FaultCode:
-        """Why a start (button or go-to-target) may not begin now; NONE if it may."""
-        payload_refusal = self._payload_refusal()
-        if payload_refusal is not FaultCode.NONE:
-            return payload_refusal
-        if not rope_ok:
-            return refusal
-        if not inputs.drive_ready:
-            return FaultCode.DRIVE_NOT_READY_AT_START
-        if not reference_ok:
-            return FaultCode.SPEED_REFERENCE_INVALID
-        return FaultCode.NONE
-
-    def _target_refusal(self, inputs: PlcInputs) -> FaultCode:
-        limits = self.profile.positioning
-        target = inputs.target_position_m
-        if limits is None or not (
-            math.isfinite(target) and limits.travel_min_m <= target <= limits.travel_max_m
-        ):
-            return FaultCode.TARGET_OUT_OF_TRAVEL
-        if not math.isfinite(inputs.trolley_position_m):
-            return FaultCode.POSITION_IMPLAUSIBLE
-        return FaultCode.NONE
-
-    def _await_drive(self, now: float, inputs: PlcInputs, rope_ok: bool) -> bool:
-        """A start held until the drive reports "operation enabled" (`drive_enable`): True
-        while it is handled here, the profile starting at the first enabled cycle. Released
-        (button or go-to-target) or stopped meanwhile, it is given up before anything moved
-        (False: the rules at rest take over; after a stop a start needs a fresh press)."""
-        wanted = (1 if inputs.forward else 0) - (1 if inputs.reverse else 0)
-        positioning = self._positioning
-        held = inputs.go_to_target if positioning is not None else wanted == self.direction
-        stop = self._stop_requested or not inputs.remote_enable
-        if not held or stop:
-            self.drive_gate.cancel()
-            self.direction, self.rope_used, self._positioning = 0, None, None
-            self.armed = self.armed and not stop
-            return False
-        start = self.drive_gate.release(now, inputs.drive_enabled)
-        if start is not None:
-            speed, rope = start
-            if positioning is not None:
-                positioning.start = now  # its plan was made for that rope length
-            else:
-                self.rope_used = self._planned_length(inputs.rope_length_m) if rope_ok else rope
-            self.online.command(now, speed, self.rope_used)
-        return True
-
-    def _operate(
-        self, now: float, inputs: PlcInputs, rope_ok: bool, refusal: FaultCode, go_edge: bool
-    ) -> None:
-        if self.drive_gate.waiting and self._await_drive(now, inputs, rope_ok):
-            return
-        plan = self.active_plan
-        v_max = plan.v_max if plan is not None else 0.0
-        at_rest = self.online.target == 0.0 and not self.online.in_transition(now)
-        if at_rest and self.moving:
-            self.direction, self.stopping, self.rope_used = 0, False, None
-            self._positioning = None
-        reference_ok = self._take_reference(inputs.speed_reference)
-        wanted = (1 if inputs.forward else 0) - (1 if inputs.reverse else 0)
-        both = inputs.forward and inputs.reverse
-        released = self._positioning is not None and not inputs.go_to_target
-        stop = self._stop_requested or both or not inputs.remote_enable or released
-        self._stop_requested = False
-        if both:
-            self.refusal = FaultCode.BOTH_BUTTONS
-        if stop and self.moving:
-            if self.online.target != 0.0:
-                self.online.command(now, 0.0, self._transition_length(inputs, rope_ok))
-            self.stopping = True
-            self.armed = False
-            self._positioning = None
-            return
-        if not self.moving:
-            if inputs.go_to_target and not (inputs.forward or inputs.reverse):
-                edge = go_edge and not stop
-                self._go_to_target(now, inputs, rope_ok, refusal, reference_ok, edge)
-                return
-            if stop or wanted == 0:
-                if not inputs.remote_enable and (inputs.forward or inputs.reverse):
-                    self.refusal = FaultCode.NOT_ENABLED
-                return
-            if not self.armed:
-                return
-            start_refusal = self._start_refusal(inputs, rope_ok, refusal, reference_ok)
-            if start_refusal is not FaultCode.NONE:
-                self.refusal = start_refusal
-                return
-            self.direction = wanted
-            self.rope_used = self._planned_length(inputs.rope_length_m)
-            cruise = v_max * self.speed_reference
-            if not self.drive_gate.hold(now, inputs.drive_enabled, cruise, self.rope_used):
-                self.online.command(now, cruise, self.rope_used)
-            return
-        if self.stopping:
-            return  # a stop runs to rest; a new start needs a fresh press afterwards
-        if self._positioning is not None:
-            self._decelerate_in_time(now, inputs, rope_ok)
-            return
-        if wanted != self.direction:
-            if self.online.target != 0.0:  # released: at once
-                self.online.command(now, 0.0, self._transition_length(inputs, rope_ok))
-            return
-        cruise = v_max * self.speed_reference
-        if self.online.target == cruise:
-            return
-        if self.online.target != 0.0 and self.online.in_transition(now):
-            return  # a reference change waits for the running steps: accelerations never add
-        self.online.command(now, cruise, self._transition_length(inputs, rope_ok))
-
-    def _go_to_target(
-        self,
-        now: float,
-        inputs: PlcInputs,
-        rope_ok: bool,
-        refusal: FaultCode,
-        reference_ok: bool,
-        edge: bool,
-    ) -> None:
-        """At rest with go_to_target held: report why a move could not run, and start one
-        on the rising edge (like a press, it needs the buttons seen released since a fault)."""
-        reason = self._target_refusal(inputs)
-        if reason is FaultCode.NONE:
-            reason = self._start_refusal(inputs, rope_ok, refusal, reference_ok)
-        if reason is not FaultCode.NONE:
-            self.refusal = reason
-            return
-        if not (edge and self.armed):
-            return
-        limits = self.profile.positioning
-        assert limits is not None
-        distance = inputs.target_position_m - inputs.trolley_position_m
-        if abs(distance) <= limits.tolerance_m:
-            return  # already there
-        plan = self.active_plan
-        assert plan is not None
-        l1 = self._planned_length(inputs.rope_length_m)
-        move = plan_point_to_point(
-            self.shaper, l1, abs(distance), plan.v_max * self.speed_reference
-        )
-        self.direction = 1 if distance > 0 else -1
-        self.rope_used = l1
-        if not self.drive_gate.hold(now, inputs.drive_enabled, move.peak_mps, l1):
-            self.online.command(now, move.peak_mps, l1)
-        self._positioning = _Positioning(
-            inputs.target_position_m,
-            now,
-            abs(distance),
-            move.peak_mps,
-            move.hold_s,
-            move.accel_lag_s,
-        )
-
-    def _decelerate_in_time(self, now: float, inputs: PlcInputs, rope_ok: bool) -> None:
-        """Schedule the decelerating step once it falls within the next two cycles, at the
-        moment that ends the move on the target for the rope length of now (the two steps'
-        lags differ when the hoist moved in between)."""
-        move = self._positioning
-        assert move is not None
-        if move.decelerating or now + 2 * self.profile.control.cycle_s < move.start + move.hold_s:
-            return
-        l1 = self._transition_length(inputs, rope_ok)
-        decel_lag = lag(self.shaper.transition_for(l1, move.peak_mps))
-        at = move.start + move.hold_s + move.accel_lag_s - decel_lag
-        self.online.command(max(at, now), 0.0, l1)
-        move.decelerating = True
 
     # -- outputs --------------------------------------------------------------------------------
 
-    def _state(self, now: float, inputs: PlcInputs | None) -> GatewayState:
-        if self.fault is not FaultCode.NONE:
-            return GatewayState.FAULT
-        if not self.moving:
-            enabled = inputs is not None and inputs.remote_enable and inputs.estop_ok
-            return GatewayState.IDLE if enabled else GatewayState.DISABLED
-        if self.stopping:
-            return GatewayState.STOPPING
-        if self.drive_gate.waiting:
-            return GatewayState.ACCELERATING  # run on, setpoint 0: the drive is switching on
-        if self.online.in_transition(now):
-            return (
-                GatewayState.ACCELERATING if self.online.target > 0 else GatewayState.DECELERATING
-            )
-        return GatewayState.CRUISING
+    def _axis_code(self, name: AxisName, fault: FaultCode, refusal: FaultCode) -> FaultCode:
+        """An axis reports a shared fault and its own; another axis's fault stops it (state
+        FAULT) but is not its code, so the PLC sees which drive caused the stop."""
+        if fault is FaultCode.NONE:
+            return refusal
+        return fault if self.fault_axis in (None, name) else FaultCode.NONE
 
-    def _outputs(self, now: float, inputs: PlcInputs | None, speed: float) -> PlcOutputs:
+    def _outputs(self, now: float, inputs: PlcInputs | None) -> PlcOutputs:
         profile = self.profile
-        command = drive_command(speed, self.direction, profile.inverter)
-        state = self._state(now, inputs)
-        code = self.fault if self.fault is not FaultCode.NONE else self.refusal
-        transition = self.moving and self.online.in_transition(now)
-        self.status = self._status(now, inputs, speed, state)
-        return PlcOutputs(
-            frequency_setpoint_hz=command.frequency_hz,
-            run=self.moving and self.fault is FaultCode.NONE,
-            reverse=command.reverse,
-            fault_reset=now < self._reset_until,
-            hoist_inhibit=transition and profile.control.hoist_inhibit_during_transition,
-            anti_sway_active=self.shaper.anti_sway and self.fault is FaultCode.NONE,
-            heartbeat=self.heartbeat,
-            state=int(state),
-            planned_speed_mps=speed * (self.direction or 1),
-            fault_code=int(code),
+        faulted = self.fault is not FaultCode.NONE
+        enabled = inputs is not None and inputs.remote_enable and inputs.estop_ok
+        reset = now < self._reset_until
+        fields: dict[str, Any] = {}
+        states: dict[AxisName, GatewayState] = {}
+        for name, axis in self.axes.items():
+            states[name] = axis.state(now, faulted, enabled)
+            code = self._axis_code(name, self.fault, axis.refusal)
+            fields.update(output_fields(axis.outputs(states[name], code, faulted, reset), name))
+        transition = any(axis.in_transition(now) for axis in self.axes.values())
+        self.status = self._status(now, inputs, states)
+        fields["hoist_inhibit"] = transition and profile.control.hoist_inhibit_during_transition
+        return PlcOutputs(heartbeat=self.heartbeat, **fields)
+
+    def _axis_status(self, name: AxisName, axis: AxisController, state: GatewayState) -> AxisStatus:
+        sign = axis.direction or 1
+        refusal = axis.refusal
+        plan = axis.active_plan
+        return AxisStatus(
+            state=state,
+            fault=self._axis_code(name, self.fault, FaultCode.NONE),
+            refusal=refusal,
+            refusal_text=FAULT_TEXT[refusal],
+            direction=axis.direction,
+            setpoint_mps=axis.speed_mps * sign,
+            target_mps=axis.online.target * sign,
+            rope_length_used_m=axis.rope_used,
+            method=axis.shaper.name,
+            bypass=axis.bypass,
+            speed_reference=axis.speed_reference,
+            positioning=axis.positioning is not None,
+            target_position_m=axis.positioning.target_m if axis.positioning else None,
+            v_max_mps=plan.v_max if plan is not None else 0.0,
         )
 
     def _status(
         self,
         now: float,
         inputs: PlcInputs | None,
-        speed: float,
-        state: GatewayState = GatewayState.DISABLED,
+        states: dict[AxisName, GatewayState] | None = None,
     ) -> SupervisorStatus:
-        sign = self.direction or 1
+        axes = {
+            name: self._axis_status(name, axis, (states or {}).get(name, GatewayState.DISABLED))
+            for name, axis in self.axes.items()
+        }
+        trolley = axes["trolley"]
         detail = f": {self.fault_detail}" if self.fault_detail else ""
+        where = f" ({self.fault_axis})" if self.fault_axis and len(axes) > 1 else ""
+        plan = self.active_plan
         return SupervisorStatus(
-            state=state,
+            state=trolley.state,
             fault=self.fault,
-            fault_text=FAULT_TEXT[self.fault] + detail,
-            refusal=self.refusal,
-            refusal_text=FAULT_TEXT[self.refusal],
-            direction=self.direction,
-            setpoint_mps=speed * sign,
-            target_mps=self.online.target * sign,
+            fault_text=FAULT_TEXT[self.fault] + where + detail,
+            fault_axis=self.fault_axis,
+            refusal=trolley.refusal,
+            refusal_text=trolley.refusal_text,
+            direction=trolley.direction,
+            setpoint_mps=trolley.setpoint_mps,
+            target_mps=trolley.target_mps,
             rope_length_m=inputs.rope_length_m if inputs is not None else None,
-            rope_length_used_m=self.rope_used,
-            method=self.shaper.name,
+            rope_length_used_m=trolley.rope_length_used_m,
+            method=trolley.method,
             plc_heartbeat_age_s=now - self._plc_heartbeat_changed,
             payload_id=self.payload_id,
-            payload_name=plan.payload.name if (plan := self.active_plan) is not None else "",
+            payload_name=plan.payload.name if plan is not None else "",
             payload_requested=self.payload_requested,
-            bypass=self.bypass,
-            speed_reference=self.speed_reference,
-            positioning=self._positioning is not None,
-            target_position_m=(
-                self._positioning.target_m if self._positioning is not None else None
-            ),
+            bypass=trolley.bypass,
+            speed_reference=trolley.speed_reference,
+            positioning=trolley.positioning,
+            target_position_m=trolley.target_position_m,
+            axes=axes,
         )

@@ -53,8 +53,10 @@ def _spec_change(then: RobustSpec, now: RobustSpec) -> str:
 
 def check_tables_current(profile: Profile) -> None:
     """Raise StaleTable for the first table of any payload that no longer fits."""
-    for payload in profile.all_payloads():
-        for key in payload.tables:
-            problem = table_problem(payload, key, profile.shaping.robust)
-            if problem is not None:
-                raise StaleTable(f"{payload.location}{key}", f"{problem}; {SOLVE_HINT}")
+    for axis in profile.axis_names:
+        robust_spec = profile.axis(axis).shaping.robust
+        for payload in profile.all_payloads(axis):
+            for key in payload.tables:
+                problem = table_problem(payload, key, robust_spec)
+                if problem is not None:
+                    raise StaleTable(f"{payload.location}{key}", f"{problem}; {SOLVE_HINT}")
