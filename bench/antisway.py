@@ -16,7 +16,7 @@ the baseline row where the payload has its table.
 Part 2, model mismatch at the ends and the middle of the range: each method planned for
 the profile's crane, swung on the plants of gateway.planning.mismatch.PlantSet.
 
-Targets (DESIGN.md section 4): `erl` residual <= 3e-4 of the unshaped step's at every
+Targets (docs/DESIGN.md section 8): `erl` residual <= 3e-4 of the unshaped step's at every
 length checked (0.001 deg on the lab rig), acceleration within a_max, each transition no
 longer than the paper's method at the same length where that method has a table. Part 2
 has no target yet (the robust method's will be <= 0.01 deg on that set); its worst per

@@ -8,10 +8,10 @@ at 20 ms against `crane-sim` in its own process while the soft-PLC operator pres
 releases the forward button every few seconds. Printed per run: cycle lateness
 p50/p99/p99.9 and max, late cycles (overran into the next slot), the delay from a button
 change in the simulator to the changed setpoint (1 ms recording), gateway CPU and RSS.
-Targets (DESIGN.md section 4): p99 < 1 ms and p99.9 < 3 ms over 10 000 cycles with the
+Targets (docs/DESIGN.md section 8): p99 < 1 ms and p99.9 < 3 ms over 10 000 cycles with the
 REST load; a button change reaches the setpoint within 2 cycles.
 
-``isolation`` (DESIGN.md section 4, "Isolation"; under 3 minutes): one gateway against
+``isolation`` (docs/DESIGN.md section 8, "Isolation"; under 3 minutes): one gateway against
 crane-sim over Modbus, the same button presses, ``--seconds`` idle, then twice
 ``--seconds`` with 200 REST requests/s, 50 telemetry streams and an unauthenticated
 10 MB PUT every second at once (bench/api_load.py, a process of its own): first from

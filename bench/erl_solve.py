@@ -11,7 +11,7 @@ Then the whole `erl solve` of one table as a user runs it, PSO plus the check be
 grid points plus any refinement, for the lab rig and for the industrial example crane
 (2-8 m ropes), each on its own range.
 
-Targets (DESIGN.md section 4): PSO solve under 5 s and at least 50x faster than the
+Targets (docs/DESIGN.md section 8): PSO solve under 5 s and at least 50x faster than the
 baseline; solve plus check within 10 s for both cranes, the checked residual <= 3e-4 of
 the unshaped step's everywhere.
 

@@ -8,7 +8,7 @@ of the set), its worst residual over the set (linear) and on the nominal plant (
 and Huang's smoother: its duration, its worst over the set, and how fast a robust profile
 is that leaves no more than the smoother does.
 
-Targets (DESIGN.md section 4): <= 0.01 deg over the set, <= 0.001 deg nominal, a <= a_max,
+Targets (docs/DESIGN.md section 8): <= 0.01 deg over the set, <= 0.001 deg nominal, a <= a_max,
 within 10 % of the set's own limit, and at least 1.3x faster than the smoother at equal or
 smaller worst-case residual.
 

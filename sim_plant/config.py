@@ -4,7 +4,7 @@ The profile's `[inverter]` table is what the *gateway* believes about the drive;
 what the simulated drive, encoder and PLC *are*. Keeping them apart lets a test give the
 gateway a wrong belief (a mis-scaled drive, a slower ramp) and watch what happens.
 
-Every default is the lab rig's (DESIGN.md sections 2-3), so a profile without a
+Every default is the lab rig's (docs/DESIGN.md sections 4.7 and 6.1), so a profile without a
 `[simulator]` table simulates the lab rig. Numbers are finite, strictly typed and bounded
 like the gateway's own settings (``gateway.bounds``); the simulated drive shares the
 gateway's frequency ranges, and its ramps reach up to an ideal drive's (any setpoint

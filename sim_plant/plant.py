@@ -14,7 +14,7 @@ acceleration is the mean over the step of the drive's speed output (the conventi
 a quadratic in time inside each step and RK4 sees l1, l1' and l1'' at every stage. Trolley
 position and rope length on the step grid are exact.
 
-Rope-rate terms (Lagrange with l1 = l1(t); DESIGN.md section 2): the right-hand side of
+Rope-rate terms (Lagrange with l1 = l1(t); docs/DESIGN.md section 4.4): the right-hand side of
 eq. (3) loses 2 (1 + R) l1 l1' theta1' + R q and that of eq. (4) loses q, with
 q = l_h (2 cos(theta2) l1' theta1' - sin(theta2) l1''). The first is the Coriolis term of a
 lengthening rope; q is what the payload sees of the hook's motion along the rope (speed and

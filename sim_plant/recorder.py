@@ -9,7 +9,7 @@ Columns are the fields of `RecordRow`, in that order, with a header line:
 - ``theta1_rad``, ``theta2_rad``: hook-rope angle and DMP angle relative to it
 - ``rope_length_m``: true hoist rope length l1 (not the encoder reading)
 - ``hook_x_m``, ``dmp_x_m``: absolute positions of the hook and the DMP centre
-- states, 0/1 unless noted: ``gateway_run``, ``gateway_state`` (code of DESIGN.md section 3),
+- states, 0/1 unless noted: ``gateway_run``, ``gateway_state`` (code of docs/DESIGN.md section 6.3),
   ``forward``, ``reverse`` (operator buttons), ``estop_ok``, ``remote_enable``,
   ``drive_ready``, ``drive_fault``, ``watchdog_tripped``, ``hoist_moving``
 

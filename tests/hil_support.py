@@ -14,7 +14,7 @@ from gateway.codes import FaultCode, GatewayState
 from gateway.demo.runner import RECORDER_FLUSH_S, DemoRig, stalls_during
 from gateway.demo.swing_report import TransitionSwing, load_recording, transition_swings
 
-CALM_DEG = 0.01  # DESIGN.md section 4: residual with the realistic drive
+CALM_DEG = 0.01  # docs/DESIGN.md section 8: residual with the realistic drive
 
 
 def wait_until(condition: Callable[[], bool], timeout_s: float, what: str) -> float:

@@ -20,7 +20,7 @@ CYCLE_S = 0.020
 CRUISE_HZ = 0.176 * 50.0 / 0.30
 
 
-# DESIGN.md section 3's second lab-rig payload, until the shipped profiles carry recipes.
+# docs/DESIGN.md section 4.7's second lab-rig payload, until the shipped profiles carry recipes.
 def lab_rig() -> CraneParams:
     return load_profile(LAB_RIG_MODBUS).crane
 

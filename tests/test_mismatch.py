@@ -1,8 +1,9 @@
 """Model mismatch (`compare --mismatch`): plans for the nominal crane, swung on other plants.
 
 Checked against the table check's own code path, against the single-pendulum limit
-(an unshaped step leaves v omega / g), against DESIGN.md's measured figures, and through
-the CLI on the lab rig and on the industrial example crane with freshly solved tables.
+(an unshaped step leaves v omega / g), against the figures of docs/DESIGN.md section 4.8,
+and through the CLI on the lab rig and on the industrial example crane with freshly solved
+tables.
 """
 
 from __future__ import annotations
@@ -80,8 +81,8 @@ def test_unshaped_step_on_a_single_pendulum_leaves_v_omega_over_g() -> None:
 
 
 def test_lab_rig_at_one_metre_leaves_designs_figures_and_the_smoother_stays_small() -> None:
-    """DESIGN.md: erl and ZV-ZV leave 0.10 deg at a 10 % rope error, 0.13 at half the mass,
-    0.18 at 10 % shorter rigging; the smoother under 0.01 on each of them."""
+    """docs/DESIGN.md section 4.8: erl and ZV-ZV leave 0.10 deg at a 10 % rope error, 0.13
+    at half the mass, 0.18 at 10 % shorter rigging; the smoother under 0.01 on each of them."""
     payload = LAB.payload(0)
     assert payload is not None
     table = mismatch_table(payload, 1.0)
@@ -96,8 +97,9 @@ def test_lab_rig_at_one_metre_leaves_designs_figures_and_the_smoother_stays_smal
 
 
 def test_designs_figures_are_the_worst_over_the_rope_lengths() -> None:
-    """At 1.0 m the mass and rigging errors cost erl less than DESIGN.md's figures: those
-    figures are its worst over the range, at the short rope (0.31 m). 5 % rope error: 0.05."""
+    """At 1.0 m the mass and rigging errors cost erl less than the figures of docs/DESIGN.md
+    section 4.8: those figures are its worst over the range, at the short rope (0.31 m).
+    5 % rope error: 0.05."""
     payload = LAB.payload(0)
     assert payload is not None
     tables = [mismatch_table(payload, l1) for l1 in (0.31, 1.0, 1.3)]

@@ -25,7 +25,7 @@ from sim_plant.process_image import ProcessImage
 
 LAB_RIG = Path(__file__).resolve().parents[1] / "plc_profiles" / "lab-rig-modbus.toml"
 ANSWER_TIMEOUT_S = 1.0
-INPUTS = 10  # the lab map's input block, registers 0..9 (DESIGN.md section 3, additions)
+INPUTS = 10  # the lab map's input block, registers 0..9 (docs/DESIGN.md section 6.1)
 
 
 def frame(transaction_id: int, pdu: bytes, unit_id: int = 1, protocol_id: int = 0) -> bytes:

@@ -1,6 +1,6 @@
 """Robust transitions: checked on the nonlinear model, on plants the LP never saw.
 
-Two cranes: the lab rig of DESIGN.md section 2 and the industrial example (ropes 2-8 m, a
+Two cranes: the lab rig of docs/DESIGN.md section 4.7 and the industrial example (ropes 2-8 m, a
 6 m / 2000 kg beam on 4.5 m slings). Residual = max |theta1 + theta2| over the 10 s after
 the transition, ideal drive, v_max step, integrated by ``simulate`` on perturbed crane
 parameters built here, independently of the solver's own plant sample.
@@ -134,7 +134,7 @@ def test_a_set_whose_rigging_cannot_reach_the_payload_is_refused() -> None:
         solve_robust(LAB, 1.0, spec)
 
 
-# --- the limits DESIGN.md section 2 quotes --------------------------------------------------
+# --- the limits docs/DESIGN.md section 4.8 quotes ---------------------------------------------
 
 
 @pytest.mark.parametrize(("l1", "expected"), [(0.31, 1.67), (0.77, 1.88), (1.0, 1.97), (1.3, 2.07)])
@@ -148,7 +148,8 @@ def test_minimum_time_limit_matches_design_and_leaves_no_swing(l1: float, expect
 
 @pytest.mark.parametrize(("l1", "expected"), [(0.31, 2.62), (0.77, 3.02), (1.0, 3.20), (1.3, 3.42)])
 def test_one_error_at_a_time_reproduces_the_design_durations(l1: float, expected: float) -> None:
-    """DESIGN.md's 2.62 .. 3.42 s hold for the set's axes, not for the whole box."""
+    """The 2.62 .. 3.42 s of docs/DESIGN.md section 4.8 hold for the set's axes, not for the
+    whole box."""
     profile = solve_robust(LAB, l1, RobustSpec(vary="one_at_a_time"))
     assert profile.duration_s == pytest.approx(expected, abs=0.05)
 
@@ -229,8 +230,9 @@ def test_infeasible_specs_name_the_part_that_is_too_wide() -> None:
 def hoisting_residual_deg(
     crane: CraneParams, l1: float, speed: float, profile: RobustProfile
 ) -> float:
-    """Eqs. (3)-(4) with DESIGN.md's rope-rate terms, hoisting at ``speed`` through the
-    transition (solve_ivp, tight tolerances), then 10 s at the rope length reached."""
+    """Eqs. (3)-(4) with the rope-rate terms of docs/DESIGN.md section 4.4, hoisting at
+    ``speed`` through the transition (solve_ivp, tight tolerances), then 10 s at the rope
+    length reached."""
     r, lh, i2, g = crane.mass_ratio, crane.hook_to_dmp, crane.inertia_sq, crane.g
     dt, n = profile.step_s, len(profile.accel)
     accel = crane.v_max * profile.accel

@@ -58,7 +58,8 @@ def test_erl_leaves_no_residual_on_the_equivalent_single_pendulum(l1: float) -> 
     shape = shaper("erl").transition(l1)
     l_v = TABLE.lookup(l1).l_v
     assert single_pendulum_residual(shape, l_v, CRANE.v_max) < 1e-9
-    # ...while the relation as printed, with the same l_v and t_alpha, does not (DESIGN.md 2)
+    # ...while the relation as printed, with the same l_v and t_alpha, does not
+    # (docs/DESIGN.md section 4)
     unlimited = CRANE.model_copy(update={"a_max": 10.0})
     paper = ErlShaper(unlimited, TABLE, "paper").transition(l1)
     assert single_pendulum_residual(paper, l_v, CRANE.v_max) > 1e-3

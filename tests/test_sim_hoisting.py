@@ -8,7 +8,7 @@
   differences, exact on L's quadratic dependence), never from the equations of motion.
 - Point-pendulum limit (m2 -> 0): the hook is a pendulum of slowly varying length, whose
   adiabatic invariant E / omega gives an amplitude proportional to l^(-3/4).
-- DESIGN.md section 2 on the lab rig: hoisting during an `erl` acceleration, the profile
+- docs/DESIGN.md section 4.4 on the lab rig: hoisting during an `erl` acceleration, the profile
   planned for the mid-transition rope length leaves about a third of the residual of the
   one planned for the length at the start.
 """
@@ -320,8 +320,9 @@ def test_without_hoisting_erl_leaves_no_residual_on_the_plant() -> None:
 def test_erl_planned_for_the_mid_transition_length_leaves_a_third_of_the_residual(
     speed: float, start_band: tuple[float, float]
 ) -> None:
-    """DESIGN.md: planned at the start length `erl` leaves 0.05 deg at 0.05 m/s hoisting and
-    0.11 deg at 0.1 m/s; planned at the predicted mid-transition length, about 3x less."""
+    """docs/DESIGN.md section 4.4: planned at the start length `erl` leaves 0.05 deg at
+    0.05 m/s hoisting and 0.11 deg at 0.1 m/s; planned at the predicted mid-transition
+    length, about 3x less."""
     at_start = _residual_hoisting_through_erl(speed, "start")
     at_mid = _residual_hoisting_through_erl(speed, "mid")
     assert start_band[0] < at_start < start_band[1]

@@ -1,8 +1,8 @@
 """The soft-PLC carries a selectable payload: it swings that payload and serves its id.
 
-The profile is the lab rig with DESIGN.md's short beam as payload 1, written per test (the
-shipped profiles get their recipes and tables elsewhere). Served ids are read back with
-the gateway's own links over real loopback sockets.
+The profile is the lab rig with the short beam of docs/DESIGN.md section 4.7 as payload 1,
+written per test (the shipped profiles get their recipes and tables elsewhere). Served ids
+are read back with the gateway's own links over real loopback sockets.
 """
 
 from __future__ import annotations

@@ -87,7 +87,7 @@ async def _drive_through_modbus(method: str, record: Path) -> tuple[float, float
 async def test_erl_through_modbus_leaves_the_offline_residual(tmp_path: Path) -> None:
     recorded, offline = await _drive_through_modbus("erl", tmp_path / "erl.csv")
     assert offline < 0.001
-    # The realistic drive's target (DESIGN.md section 4): 20 ms cycle, 0.01 Hz, lag.
+    # The realistic drive's target (docs/DESIGN.md section 8): 20 ms cycle, 0.01 Hz, lag.
     assert recorded < 0.01
 
 

@@ -1,6 +1,6 @@
 """Measure a press-hold-release move on the nonlinear model, as the paper's tables do.
 
-Definitions (DESIGN.md section 2): residual swing = max |theta1 + theta2| (DMP) or
+Definitions (docs/DESIGN.md section 4.7): residual swing = max |theta1 + theta2| (DMP) or
 |theta1| (hook) from the moment the velocity stops changing, over the next 10 s; max swing
 over the whole run; transition time = first to last change of velocity in one
 acceleration or deceleration.

@@ -3,7 +3,7 @@
 The trolley acceleration is the input (an inverter-driven trolley follows its speed
 setpoint), so the trolley mass and friction drop out. Angles are positive when the load
 lags behind a positively accelerating trolley (the paper's signs, checked against our own
-Lagrangian; see DESIGN.md section 2).
+Lagrangian; see docs/DESIGN.md section 4.7).
 
 A model holds the coefficients of the equations for a batch of hoist rope lengths, one
 column per particle or rope length; the equations themselves are evaluated in

@@ -64,7 +64,7 @@ COARSE_STEPS = 4  # without a hint, a pass on 4x the step finds where to start t
 NOMINAL_AIM = 0.95
 NONLINEAR_RETRIES = 3
 NONLINEAR_STEPS_PER_SAMPLE = 4
-NONLINEAR_WINDOW_S = 10.0  # DESIGN.md section 2: residual over the 10 s after a transition
+NONLINEAR_WINDOW_S = 10.0  # docs/DESIGN.md section 4.7: residual over the 10 s after a transition
 
 
 class RobustInfeasible(ValueError):
@@ -416,7 +416,7 @@ def minimum_time(crane: CraneParams, l1: float, step_s: float = 0.01) -> RobustP
     """The minimum-time limit: zero residual in both modes of the nominal plant only.
 
     What no profile with 0 <= a <= a_max on this step can beat, and the reference the price
-    of robustness is measured against (DESIGN.md section 2 quotes it for 10 ms steps).
+    of robustness is measured against (docs/DESIGN.md section 4.8 quotes it for 10 ms steps).
     """
     started = time.perf_counter()
     crane.check_rope_length(l1)

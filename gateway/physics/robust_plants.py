@@ -281,7 +281,7 @@ def _local_maxima(values: FloatArray) -> NDArray[np.bool_]:
 class HoistPlants:
     """Plants hoisting at constant speed s during the transition: l1(t) = l1 + s t.
 
-    Linearised with the rope-rate terms of DESIGN.md section 2 (l1'' = 0 while hoisting at
+    Linearised with the rope-rate terms of docs/DESIGN.md section 4.4 (l1'' = 0 while hoisting at
     constant speed), the Coriolis term 2 l1' theta1' enters exactly like a trolley
     acceleration: M(l1) q'' + K(l1) q = B(l1) (a - 2 l1' theta1'). Every matrix is quadratic
     in l1 (the Lagrangian is), so three evaluations of ``linear_matrices`` give it at every

@@ -2,7 +2,7 @@
 
 The fast methods (``erl``, ZV-ZV, the minimum-time profile) null the swing of one plant and
 leave 0.05-0.18 deg when the rope length, the payload's mass or its rigging is off by the
-amounts a crane really sees (DESIGN.md section 2). A robust profile is asked instead to keep
+amounts a crane really sees (docs/DESIGN.md section 4.8). A robust profile is asked instead to keep
 the residual within ``tolerance_deg`` on *every* plant of a stated set, and within the much
 tighter ``nominal_tolerance_deg`` on the crane as configured. The set is a box of factors on
 the nominal crane, plus hoisting during the transition; ``robust_lp`` turns it into plants.
@@ -33,7 +33,7 @@ class RobustSpec(BaseModel):
     ``vary = "jointly"`` (the default) means every combination of the factors, a box: the
     errors are independent, so a heavier payload on a mis-measured rope is as likely as
     either alone. ``"one_at_a_time"`` takes only the box's axes through the nominal crane
-    (one error at a time); it is what DESIGN.md section 2 measured (2.62 .. 3.42 s on the
+    (one error at a time); it is what docs/DESIGN.md section 4.8 measured (2.62 .. 3.42 s on the
     lab rig), and a profile robust to it can leave more on a combination of errors.
     """
 

@@ -1,7 +1,7 @@
 """The two-pulse acceleration profile of eq. (7): both relations, vectorised.
 
-``exact`` is the phase-plane solution for the equivalent single pendulum (DESIGN.md
-section 2): two equal pulses of length t_alpha, the second starting half a period
+``exact`` is the phase-plane solution for the equivalent single pendulum (docs/DESIGN.md
+section 4): two equal pulses of length t_alpha, the second starting half a period
 pi/omega_v after the first, so that the second pulse cancels the swing the first one
 started. ``paper`` is the relation as printed: a = v/(2 t_alpha - t_beta), second pulse
 t_alpha - t_beta long, sin(beta/2 + alpha) = 2 sin(beta/2). It does not null the swing even

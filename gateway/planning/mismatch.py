@@ -4,11 +4,11 @@ the cranes it may really be.
 The gateway plans from its profile: the rope length the encoder reports, the payload's
 mass, length and rigging as the rigger entered them. None of these is exact, and a method
 that cancels both swing modes exactly on the nominal model leaves swing on any other
-(DESIGN.md section 2, "Model mismatch is the weakness of every fast method"). This use
-case measures how much: each method's v_max step is planned once for the nominal crane at
-the nominal rope length, then simulated on the nonlinear model of every plant of a
-``PlantSet`` (all methods x plants in one batch). A rope-length error means the plant
-swings on a rope of l1 x factor while the plan was made for l1.
+(docs/DESIGN.md section 4.8). This use case measures how much: each method's v_max step is
+planned once for the nominal crane at the nominal rope length, then simulated on the
+nonlinear model of every plant of a ``PlantSet`` (all methods x plants in one batch). A
+rope-length error means the plant swings on a rope of l1 x factor while the plan was made
+for l1.
 
 The measure is the one of ``residual_check`` (max |theta1 + theta2| over 10 s after the
 velocity stops changing, ideal drive), so the nominal plant's column is the residual the
@@ -40,7 +40,7 @@ PARAMETERS: tuple[str, ...] = ("l1", "m2", "l_p", "l_2")
 class PlantSet(BaseModel):
     """How far each plant parameter may lie from the profile's value, as (low, high) factors.
 
-    Defaults: the uncertainty set of DESIGN.md section 2 (rope length +-10 %, payload mass
+    Defaults: the uncertainty set of docs/DESIGN.md section 4.8 (rope length +-10 %, payload mass
     half to double, payload length +-25 %, rigging +-10 %), the set the robust method is
     to be held to.
     """
@@ -160,7 +160,7 @@ class MismatchTable(BaseModel):
 
 def mismatch_table(payload: Payload, l1: float, plant_set: PlantSet | None = None) -> MismatchTable:
     """Residual swing of each method's v_max step, planned at ``l1`` on the nominal crane,
-    on every plant of ``plant_set`` (default: DESIGN.md's uncertainty set).
+    on every plant of ``plant_set`` (default: the uncertainty set of docs/DESIGN.md section 4.8).
 
     A method that cannot plan at l1, and a plant that cannot exist, are left out with a note.
     """

@@ -3,7 +3,7 @@
 This is the check a table must pass between its grid points: the PSO only ever saw the
 grid points, and interpolating between two optima on different branches of its landscape
 leaves tenths of a degree (measured on a 2-8 m crane). The measure is the one of the
-paper's tables (DESIGN.md section 2): max |theta1 + theta2| over the 10 s after the
+paper's tables (docs/DESIGN.md section 4.7): max |theta1 + theta2| over the 10 s after the
 velocity stops changing, for a 0 -> v_max step with an ideal drive. It is compared to the
 residual of the unshaped step at the same rope length, so one target ratio serves cranes
 of any size (3e-4 is 0.001 deg on the lab rig).

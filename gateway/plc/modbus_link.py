@@ -1,8 +1,8 @@
 """The PLC link over Modbus TCP (pymodbus ``AsyncModbusTcpClient``).
 
-Each cycle costs one block read (``read_inputs``) and one block write (``write_outputs``), as
-DESIGN.md section 3 has it; ``read_sensors`` reads the soft-PLC's evaluation block when the map
-has one. Every request is bounded by ``request_timeout_s`` through ``asyncio.timeout``.
+Each cycle costs one block read (``read_inputs``) and one block write (``write_outputs``),
+as docs/DESIGN.md section 6.1 has it; ``read_sensors`` reads the soft-PLC's evaluation block
+when the map has one. Every request is bounded by ``request_timeout_s`` through ``asyncio.timeout``.
 pymodbus gets twice that as its own timeout, so ours always fires first: pymodbus counts its
 own timeouts and closes the connection after four in a row, a policy by count that must not
 act beside the one by time in ``LinkHealth``. pymodbus uses the same timeout for connecting:

@@ -3,7 +3,7 @@
 A transition shape is solved for one rope length, but a crane that hoists while the trolley
 accelerates swings at a length that changes under the profile. Planned for the length the
 rope will have halfway through the transition, `erl` leaves about a third of the residual
-it leaves when planned for the length at the start (DESIGN.md section 2, measured on the
+it leaves when planned for the length at the start (docs/DESIGN.md section 4.4, measured on the
 soft-PLC's plant in `tests/test_sim_hoisting.py`). To predict that length the gateway
 needs the hoist speed, which it has to estimate from the rope encoder.
 
