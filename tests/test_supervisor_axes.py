@@ -1,7 +1,6 @@
 """The supervisor on a two-axis crane, rule by rule, without I/O.
 
-The two-axis lab profile with a closed-form method on the bridge (its shipped table is
-solved elsewhere): each axis follows its own buttons with its own limits, both move at
+The two-axis lab profile with a slower bridge and a closed-form method on it: each axis follows its own buttons with its own limits, both move at
 once, a fault from either stops both and names its axis on that axis's fault code only,
 the hoist is inhibited while either is in transition, and a one-axis profile writes nothing
 to the bridge's signals.
@@ -29,7 +28,10 @@ def two_axis(bridge_method: str = "zv-zv", bridge_v_max: float = 0.12) -> Profil
     profile = load_profile(TWO_AXIS)
     assert profile.bridge is not None
     shaping = profile.bridge.shaping.model_copy(update={"method": bridge_method})
-    bridge = profile.bridge.model_copy(update={"shaping": shaping, "v_max": bridge_v_max})
+    # Another v_max than the shipped table was solved for: without the table, which would
+    # be refused as stale.
+    changes = {"shaping": shaping, "v_max": bridge_v_max, "erl": None}
+    bridge = profile.bridge.model_copy(update=changes)
     return profile.model_copy(update={"bridge": bridge})
 
 

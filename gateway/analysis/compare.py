@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from gateway.analysis.metrics import MoveMetrics, SimulatedMove, measure, plan_cycle, simulate_moves
+from gateway.axes import AxisName
 from gateway.payloads import Payload
 from gateway.physics.erl_table import PAPER_RANGE, paper_table
 from gateway.profiles import Profile
@@ -25,6 +26,7 @@ class Comparison:
     moves: list[SimulatedMove]
     labels: list[str]
     notes: list[str]
+    axis: AxisName = "trolley"
 
 
 CLOSED_FORM = ("zv-zv", "smoother", "trapezoid", "none")
@@ -57,13 +59,17 @@ def comparison_shapers(payload: Payload, l1: float) -> tuple[list[tuple[str, Sha
 
 
 def compare(
-    profile: Profile, l1: float, cruise_s: float = PAPER_CRUISE_S, payload_id: int = 0
+    profile: Profile,
+    l1: float,
+    cruise_s: float = PAPER_CRUISE_S,
+    payload_id: int = 0,
+    axis: AxisName = "trolley",
 ) -> Comparison:
-    """Simulate every method at rope length ``l1`` and measure it.
+    """Simulate every method at rope length ``l1`` on ``axis``'s plane and measure it.
 
-    A method that fails raises ValueError naming it.
+    A method that fails raises ValueError naming it; so does an axis the crane lacks.
     """
-    payload = profile.payload(payload_id)
+    payload = profile.payload(payload_id, axis)
     if payload is None:
         raise ValueError(f"no payload {payload_id} in profile '{profile.name}'")
     crane = payload.crane
@@ -81,7 +87,7 @@ def compare(
         for (label, shaper), move in zip(named, moves, strict=True)
     ]
     labels = [label for label, _ in named]
-    return Comparison(l1=l1, rows=rows, moves=moves, labels=labels, notes=notes)
+    return Comparison(l1=l1, rows=rows, moves=moves, labels=labels, notes=notes, axis=axis)
 
 
 def format_table(comparison: Comparison) -> str:
@@ -90,7 +96,10 @@ def format_table(comparison: Comparison) -> str:
         f"{'method':<16} {'t_trans s':>9} {'t_op s':>7} {'a_max':>7} {'dist m':>7} "
         f"{'max DMP°':>9} {'max hook°':>9} {'res DMP°':>9} {'res hook°':>9}"
     )
-    lines = [f"rope length l1 = {comparison.l1:.3f} m, cruise {PAPER_CRUISE_S:g} s", header]
+    lines = [
+        f"{comparison.axis}, rope length l1 = {comparison.l1:.3f} m, cruise {PAPER_CRUISE_S:g} s",
+        header,
+    ]
     for row in comparison.rows:
         accel = "step" if row.max_accel == float("inf") else f"{row.max_accel:.3f}"
         lines.append(

@@ -11,6 +11,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from gateway.axes import AxisName
 from gateway.control.telemetry import Sample
 from gateway.physics.erl_table import ErlTable
 from gateway.physics.params import CraneParams
@@ -105,6 +106,7 @@ class ProfileList(BaseModel):
 class PayloadTables(BaseModel):
     id: int
     name: str
+    axis: AxisName = Field(default="trolley", description="the axis whose plane they serve")
     erl: ErlTable | None = None
     erl_paper: ErlTable | None = None
 
@@ -157,6 +159,7 @@ class PlanResponse(BaseModel):
     """One forward press at t = 0, held ``hold_s``, released; rows until the speed is 0."""
 
     method: ShaperName
+    axis: AxisName = "trolley"
     payload_id: int
     l1: float
     v_max: float

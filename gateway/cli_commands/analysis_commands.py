@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 from pydantic import ValidationError
 
+from gateway.axes import AXIS_NAMES
 from gateway.physics.pso import PsoSettings
 from gateway.planning.freshness import check_tables_current
 from gateway.planning.plan_press import PlanError, PlanRequest, payload_of, plan_press
@@ -30,7 +31,9 @@ PLAN_FLAGS = {
     "method": "--method",
     "dt": "--dt",
     "payload_id": "--payload",
+    "axis": "--axis",
 }
+AXIS_HELP = "the travel axis whose plane to use (default trolley)"
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -43,6 +46,7 @@ def register(commands: argparse._SubParsersAction) -> None:
     plan.add_argument("--dt", type=float, default=0.01, help="sample step, s")
     plan.add_argument("--format", choices=("csv", "json"), default="csv")
     plan.add_argument("--payload", type=int, default=0, help="payload id (default 0)")
+    plan.add_argument("--axis", choices=AXIS_NAMES, default="trolley", help=AXIS_HELP)
     plan.set_defaults(handler=run_plan)
 
     comp = commands.add_parser("compare", help="the paper's method comparison in simulation")
@@ -51,6 +55,7 @@ def register(commands: argparse._SubParsersAction) -> None:
     comp.add_argument("--plot", default=None, help="write Figure 7 as PNG to this file")
     comp.add_argument("--format", choices=("text", "json"), default="text")
     comp.add_argument("--payload", type=int, default=0, help="payload id (default 0)")
+    comp.add_argument("--axis", choices=AXIS_NAMES, default="trolley", help=AXIS_HELP)
     comp.add_argument(
         "--mismatch",
         action="store_true",
@@ -72,6 +77,9 @@ def register(commands: argparse._SubParsersAction) -> None:
     )
     solve.add_argument(
         "--payload", type=int, default=None, help="payload id (default: every payload)"
+    )
+    solve.add_argument(
+        "--axis", choices=AXIS_NAMES, default=None, help="the axis to solve (default: every axis)"
     )
     solve.add_argument(
         "--robust",
@@ -131,6 +139,7 @@ def run_plan(args: argparse.Namespace) -> int:
             method=args.method,
             dt=args.dt,
             payload_id=args.payload,
+            axis=args.axis,
         )
     except ValidationError as error:
         raise ValueError(format_validation_error(error)) from None
@@ -144,6 +153,7 @@ def run_plan(args: argparse.Namespace) -> int:
             json.dumps(
                 {
                     "method": press.method,
+                    "axis": args.axis,
                     "payload_id": args.payload,
                     "l1": args.l1,
                     "v_max": press.v_max,
@@ -166,11 +176,16 @@ def run_compare(args: argparse.Namespace) -> int:
     profile = _current_profile(args.profile)
     if args.mismatch:
         return _run_mismatch(profile, args)
-    comparison = compare(profile, args.l1, payload_id=args.payload)
+    try:
+        profile.axis(args.axis)
+    except ValueError as error:
+        raise ValueError(f"--axis: {error}") from None
+    comparison = compare(profile, args.l1, payload_id=args.payload, axis=args.axis)
     if args.format == "json":
         print(
             json.dumps(
                 {
+                    "axis": comparison.axis,
                     "rows": [row.model_dump() for row in comparison.rows],
                     "notes": comparison.notes,
                 },
@@ -194,10 +209,11 @@ def _run_mismatch(profile: Profile, args: argparse.Namespace) -> int:
     if args.plot:
         raise ValueError("--plot draws the nominal comparison; leave it out with --mismatch")
     try:
-        payload = payload_of(profile, args.payload)
+        payload = payload_of(profile, args.payload, args.axis)
     except PlanError as error:
-        raise ValueError(f"--payload: {error}") from None
-    table = mismatch_table(payload, args.l1, PlantSet.of_spec(profile.shaping.robust))
+        raise ValueError(f"{PLAN_FLAGS[error.field]}: {error}") from None
+    spec = profile.axis(args.axis).shaping.robust
+    table = mismatch_table(payload, args.l1, PlantSet.of_spec(spec))
     if args.format == "json":
         print(json.dumps(table.model_dump(mode="json"), indent=2))
     else:
@@ -216,13 +232,16 @@ def run_erl_solve(args: argparse.Namespace) -> int:
             payload_id=args.payload,
             target_ratio=args.target_ratio,
             robust=args.robust,
+            axis=args.axis,
         )
     except ValidationError as error:
         raise ValueError(format_validation_error(error)) from None
     try:
         solved = solve_tables(profile, request, say=lambda text: print(text, file=sys.stderr))
     except SolveError as error:
-        flag = {"grid": "--grid", "payload_id": "--payload"}.get(error.field, error.field)
+        flag = {"grid": "--grid", "payload_id": "--payload", "axis": "--axis"}.get(
+            error.field, error.field
+        )
         raise ValueError(f"{flag}: {error}") from None
     update_profile_file(args.profile, solved.tables)
     for note in solved.notes:

@@ -30,6 +30,7 @@ from typing import Any
 from gateway.api.models import ErlJobStatus, ErlSolveRequest, JobProgress, JobState
 from gateway.jobs import solve_worker
 from gateway.physics.erl_table import ErlTable
+from gateway.planning.solve_tables import payloads_to_solve
 from gateway.profiles import Profile
 
 POLL_S = 0.25  # how long one pipe wait may hold a pool thread
@@ -130,8 +131,10 @@ class ErlJobRunner:
         active = next((job for job in self._jobs.values() if job.active), None)
         if active is not None:
             raise JobBusy(f"ERL solve job {active.id} is still {active.state}")
-        payloads = 1 if request.payload_id is not None else len(profile.payload_ids)
-        total = payloads * (len(request.relations) + request.wants_robust(profile))
+        total = sum(
+            len(request.relations) + request.wants_robust(profile, axis)
+            for axis, _ in payloads_to_solve(profile, request)
+        )
         job = ErlJob(id=uuid.uuid4().hex[:12], request=request, profile=profile, total=total)
         self._jobs[job.id] = job
         for old in [j for j in self._jobs.values() if not j.active][:-KEEP_JOBS]:

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from gateway.axes import AxisName
 from gateway.payloads import MAX_PAYLOAD_ID, Payload
 from gateway.physics.robust_spec import RobustSpec
 from gateway.planning.freshness import SOLVE_HINT, table_problem
@@ -29,6 +30,7 @@ class PlanRequest(BaseModel):
     method: ShaperName | None = Field(default=None, description="default: the profile's")
     dt: float = Field(default=0.01, ge=0.001, le=1.0, description="sample step, s")
     payload_id: int = Field(default=0, ge=0, le=MAX_PAYLOAD_ID)
+    axis: AxisName = Field(default="trolley", description="the axis that moves (its plane)")
 
 
 class PlanError(ValueError):
@@ -44,8 +46,12 @@ class PlannedPress:
     plan: Plan
 
 
-def payload_of(profile: Profile, payload_id: int) -> Payload:
-    payload = profile.payload(payload_id)
+def payload_of(profile: Profile, payload_id: int, axis: AxisName = "trolley") -> Payload:
+    """The payload as ``axis`` swings it; PlanError naming the axis or the payload."""
+    try:
+        payload = profile.payload(payload_id, axis)
+    except ValueError as error:
+        raise PlanError("axis", str(error)) from None
     if payload is None:
         known = ", ".join(str(i) for i in profile.payload_ids)
         raise PlanError("payload_id", f"no payload {payload_id} in the profile (known: {known})")
@@ -65,7 +71,8 @@ def shaper_for(payload: Payload, method: str, robust_spec: RobustSpec) -> Shaper
 
 
 def plan_press(profile: Profile, request: PlanRequest, max_rows: int | None = None) -> PlannedPress:
-    payload = payload_of(profile, request.payload_id)
+    payload = payload_of(profile, request.payload_id, request.axis)
+    shaping = profile.axis(request.axis).shaping
     crane = payload.crane
     try:
         crane.check_rope_length(request.l1)
@@ -74,8 +81,8 @@ def plan_press(profile: Profile, request: PlanRequest, max_rows: int | None = No
     v_max = crane.v_max if request.v_max is None else request.v_max
     if not 0 < v_max <= crane.v_max:
         raise PlanError("v_max", f"v_max {v_max} must lie in (0, {crane.v_max}] m/s")
-    method = request.method or profile.shaping.method
-    shaper = shaper_for(payload, method, profile.shaping.robust)
+    method = request.method or shaping.method
+    shaper = shaper_for(payload, method, shaping.robust)
     try:
         duration = request.hold_s + 2 * shaper.transition(request.l1).duration
     except ValueError as error:  # outside the table's range

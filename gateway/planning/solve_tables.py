@@ -16,7 +16,8 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from gateway.payloads import MAX_PAYLOAD_ID
+from gateway.axes import AxisName
+from gateway.payloads import MAX_PAYLOAD_ID, Payload
 from gateway.physics.erl_solve import Relation
 from gateway.physics.erl_table import Fitness
 from gateway.physics.params import CraneParams
@@ -63,6 +64,11 @@ class SolveRequest(BaseModel):
     payload_id: int | None = Field(
         default=None, ge=0, le=MAX_PAYLOAD_ID, description="default: every payload"
     )
+    axis: AxisName | None = Field(
+        default=None,
+        description="the axis whose plane to solve (trolley or bridge); default: every axis "
+        "of the crane",
+    )
     robust: bool | None = Field(
         default=None,
         description="solve the `robust` table too (an LP per rope length, 1-2 min per payload "
@@ -80,11 +86,21 @@ class SolveRequest(BaseModel):
     def relations(self) -> tuple[Relation, ...]:
         return ("exact", "paper") if self.relation == "both" else (self.relation,)
 
-    def wants_robust(self, profile: Profile) -> bool:
+    def wants_robust(self, profile: Profile, axis: AxisName) -> bool:
         if self.robust is not None:
             return self.robust
-        has_robust = any(p.table("robust") is not None for p in profile.all_payloads())
-        return profile.shaping.method == "robust" or has_robust
+        has_robust = any(p.table("robust") is not None for p in profile.all_payloads(axis))
+        return profile.axis(axis).shaping.method == "robust" or has_robust
+
+    def axes(self, profile: Profile) -> tuple[AxisName, ...]:
+        """The axes to solve; SolveError naming ``axis`` for one the crane lacks."""
+        if self.axis is None:
+            return profile.axis_names
+        try:
+            profile.axis(self.axis)
+        except ValueError as error:
+            raise SolveError("axis", str(error)) from None
+        return (self.axis,)
 
 
 class SolveError(ValueError):
@@ -131,50 +147,74 @@ def solve_tables(
     for another crane would block every later change. An `erl` table that misses its
     target fails the solve (TableCheckFailed).
     """
-    ids = profile.payload_ids if request.payload_id is None else (request.payload_id,)
     solved: dict[str, dict[str, Any] | None] = {}
     notes: list[str] = []
-    for payload_id in ids:
-        payload = profile.payload(payload_id)
-        if payload is None:
-            known = ", ".join(str(i) for i in profile.payload_ids)
-            raise SolveError("payload_id", f"no payload {payload_id} (known: {known})")
-        grid = crane_grid(payload.crane, request.grid)
-        tag = f"payload {payload.id} ({payload.name})"
-        for relation in request.relations:
-            settings = TableSolveSettings(
-                relation=relation,
-                fitness=request.fitness,
-                seed=request.seed,
-                target_ratio=request.target_ratio,
-            )
-            location = f"{payload.location}{TABLE_KEY[relation]}"
-            try:
-                table = solve_checked_table(
-                    payload.crane,
-                    payload.id,
-                    grid,
-                    settings,
-                    say=lambda text, tag=tag: say(f"{tag} {text}"),
-                )
-            except TableCheckFailed as error:
-                if relation == "exact":
-                    raise
-                solved[location] = None
-                removed = ", the old one removed" if payload.table(TABLE_KEY[relation]) else ""
-                notes.append(f"{location}: not written{removed}: {error}")
-            else:
-                solved[location] = table.model_dump(mode="json", exclude_none=True)
-            on_table(location)
-        if request.wants_robust(profile):
-            location = f"{payload.location}robust"
-            robust = solve_checked_robust(
+    for axis, payload in payloads_to_solve(profile, request):
+        _solve_payload(profile, request, axis, payload, solved, notes, say, on_table)
+    return SolvedTables(solved, notes)
+
+
+def payloads_to_solve(profile: Profile, request: SolveRequest) -> list[tuple[AxisName, Payload]]:
+    """Every (axis, payload) the request asks for; SolveError naming the field otherwise."""
+    ids = profile.payload_ids if request.payload_id is None else (request.payload_id,)
+    found: list[tuple[AxisName, Payload]] = []
+    for axis in request.axes(profile):
+        for payload_id in ids:
+            payload = profile.payload(payload_id, axis)
+            if payload is None:
+                known = ", ".join(str(i) for i in profile.payload_ids)
+                raise SolveError("payload_id", f"no payload {payload_id} (known: {known})")
+            crane_grid(payload.crane, request.grid)
+            found.append((axis, payload))
+    return found
+
+
+def _solve_payload(
+    profile: Profile,
+    request: SolveRequest,
+    axis: AxisName,
+    payload: Payload,
+    solved: dict[str, dict[str, Any] | None],
+    notes: list[str],
+    say: Progress,
+    on_table: Callable[[str], None],
+) -> None:
+    grid = crane_grid(payload.crane, request.grid)
+    plane = f" {axis}" if len(profile.axis_names) > 1 else ""
+    tag = f"payload {payload.id} ({payload.name}){plane}"
+    for relation in request.relations:
+        settings = TableSolveSettings(
+            relation=relation,
+            fitness=request.fitness,
+            seed=request.seed,
+            target_ratio=request.target_ratio,
+        )
+        location = f"{payload.location}{TABLE_KEY[relation]}"
+        try:
+            table = solve_checked_table(
                 payload.crane,
                 payload.id,
                 grid,
-                profile.shaping.robust,
+                settings,
                 say=lambda text, tag=tag: say(f"{tag} {text}"),
             )
-            solved[location] = robust.model_dump(mode="json", exclude_none=True)
-            on_table(location)
-    return SolvedTables(solved, notes)
+        except TableCheckFailed as error:
+            if relation == "exact":
+                raise
+            solved[location] = None
+            removed = ", the old one removed" if payload.table(TABLE_KEY[relation]) else ""
+            notes.append(f"{location}: not written{removed}: {error}")
+        else:
+            solved[location] = table.model_dump(mode="json", exclude_none=True)
+        on_table(location)
+    if request.wants_robust(profile, axis):
+        location = f"{payload.location}robust"
+        robust = solve_checked_robust(
+            payload.crane,
+            payload.id,
+            grid,
+            profile.axis(axis).shaping.robust,
+            say=lambda text, tag=tag: say(f"{tag} {text}"),
+        )
+        solved[location] = robust.model_dump(mode="json", exclude_none=True)
+        on_table(location)

@@ -20,16 +20,21 @@ from gateway.api.errors import invalid
 from gateway.api.models import ErlJobStatus, ErlSolveRequest, ErlTables, PayloadTables
 from gateway.api.responses import CHANGES, NOT_SAVED, problem
 from gateway.jobs.solve_jobs import KEEP_JOBS, ErlJob, JobBusy
-from gateway.planning.solve_tables import SolveError, crane_grid
+from gateway.planning.solve_tables import SolveError, payloads_to_solve
 from gateway.profiles import Profile, format_validation_error
 
 router = APIRouter(tags=["erl"])
 
 
 def tables_of(profile: Profile) -> ErlTables:
+    """Payload 0's trolley tables at the top (as every one-axis client reads them), then
+    every payload's on every axis."""
     payloads = [
-        PayloadTables(id=p.id, name=p.name, erl=p.table("erl"), erl_paper=p.table("erl_paper"))
-        for p in profile.all_payloads()
+        PayloadTables(
+            id=p.id, name=p.name, axis=axis, erl=p.table("erl"), erl_paper=p.table("erl_paper")
+        )
+        for axis in profile.axis_names
+        for p in profile.all_payloads(axis)
     ]
     return ErlTables(erl=profile.erl, erl_paper=profile.erl_paper, payloads=payloads)
 
@@ -73,15 +78,10 @@ async def solve(api: Api, who: Caller, body: ErlSolveRequest) -> ErlJobStatus:
 
 def _submit(api: Api, body: ErlSolveRequest) -> ErlJob:
     profile = _profile_to_solve(api.service.profile, body)
-    ids = profile.payload_ids if body.payload_id is None else (body.payload_id,)
-    for payload_id in ids:
-        payload = profile.payload(payload_id)
-        if payload is None:
-            raise invalid(("body", "payload_id"), f"no payload {payload_id}", payload_id)
-        try:
-            crane_grid(payload.crane, body.grid)
-        except SolveError as error:
-            raise invalid(("body", error.field), str(error), body.grid) from None
+    try:
+        payloads_to_solve(profile, body)
+    except SolveError as error:
+        raise invalid(("body", error.field), str(error), getattr(body, error.field)) from None
     try:
         return api.jobs.submit(profile, body)
     except JobBusy as error:

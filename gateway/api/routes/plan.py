@@ -16,6 +16,7 @@ from fastapi import APIRouter, Query
 from gateway.api.context import Api
 from gateway.api.errors import invalid
 from gateway.api.models import PlanResponse
+from gateway.axes import AxisName
 from gateway.planning.plan_press import PlanError, PlanRequest, plan_press
 from gateway.shaping.registry import ShaperName
 
@@ -32,8 +33,9 @@ def plan(
     method: Annotated[ShaperName | None, Query(description="default: the profile's")] = None,
     dt: Annotated[float, Query(ge=0.001, le=1.0, description="sample step, s")] = 0.01,
     payload: Annotated[int, Query(ge=0, le=15, description="payload id")] = 0,
+    axis: Annotated[AxisName, Query(description="the axis that moves")] = "trolley",
 ) -> PlanResponse:
-    request = PlanRequest(l1=l1, hold_s=hold, method=method, dt=dt, payload_id=payload)
+    request = PlanRequest(l1=l1, hold_s=hold, method=method, dt=dt, payload_id=payload, axis=axis)
     try:
         press = plan_press(api.service.profile, request, max_rows=MAX_ROWS)
     except PlanError as error:
@@ -41,6 +43,7 @@ def plan(
         raise invalid(("query", name), str(error), getattr(request, error.field)) from None
     return PlanResponse(
         method=press.method,
+        axis=axis,
         payload_id=payload,
         l1=l1,
         v_max=press.v_max,
