@@ -29,7 +29,7 @@ Rules (the gateway's supervisor relies on them; the README's simulator section r
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import NamedTuple, Protocol
+from typing import Literal, NamedTuple, Protocol
 
 from gateway.plc.signals import PlcOutputs
 from sim_plant.config import PlcLogicConfig
@@ -75,8 +75,14 @@ class DriveCommand(NamedTuple):
 class PlcLogic:
     """One PLC program instance; ``scan`` runs once per plant step."""
 
-    def __init__(self, config: PlcLogicConfig, step_s: float) -> None:
+    def __init__(
+        self,
+        config: PlcLogicConfig,
+        step_s: float,
+        direction: Literal["reverse_bit", "signed"] = "reverse_bit",
+    ) -> None:
         self.config = config
+        self.direction = direction  # how the gateway says reverse: the profile's [inverter]
         self._watchdog_steps = round(config.watchdog_s / step_s)
         self._heartbeat_steps = max(1, round(config.heartbeat_period_s / step_s))
         self._scans = 0
@@ -123,6 +129,15 @@ class PlcLogic:
         self.watchdog_tripped = False
         drive.reset_fault()
 
+    def signed_setpoint_hz(self, outputs: PlcOutputs) -> float:
+        """The setpoint with its direction, read the one way the profile says it is sent:
+        the reverse bit beside a magnitude, or the setpoint's sign (the bit ignored).
+        Reading both would reverse twice a gateway that sent both."""
+        if self.direction == "signed":
+            return outputs.frequency_setpoint_hz
+        magnitude = abs(outputs.frequency_setpoint_hz)
+        return -magnitude if outputs.reverse else magnitude
+
     def scan(self, outputs: PlcOutputs, panel: OperatorPanel, drive: DriveStatus) -> DriveCommand:
         """One PLC scan: supervision, resets and the drive command."""
         self._scans += 1
@@ -154,9 +169,8 @@ class PlcLogic:
         elif not outputs.run:
             self._run_released = True
         run = permitted and self._run_released and outputs.run
-        setpoint = outputs.frequency_setpoint_hz if run else 0.0
         return DriveCommand(
-            setpoint_hz=-setpoint if outputs.reverse else setpoint,
+            setpoint_hz=self.signed_setpoint_hz(outputs) if run else 0.0,
             run=run,
             quick_stop=self.estop_latched,
         )

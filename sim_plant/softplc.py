@@ -23,6 +23,7 @@ import asyncio
 import logging
 from collections import deque
 from collections.abc import Awaitable, Callable, Mapping, Sequence
+from typing import Literal
 
 from pydantic import BaseModel, ConfigDict
 
@@ -111,6 +112,7 @@ class SoftPlc:
         recorder: Recorder | None = None,
         *,
         other_payloads: Mapping[int, CraneParams] | None = None,
+        direction: Literal["reverse_bit", "signed"] = "reverse_bit",
     ) -> None:
         self.config = config or SimConfig()
         self.image = image or ProcessImage()
@@ -124,7 +126,7 @@ class SoftPlc:
         self.hoist = HoistDrive(
             self.config.hoist_speed_mps, self.config.hoist_accel_mps2, self.config.step_s
         )
-        self.plc = PlcLogic(self.config.plc, self.config.step_s)
+        self.plc = PlcLogic(self.config.plc, self.config.step_s, direction)
         self.limits = OutputLimits(self.config.drive.max_frequency_hz)
         self.limit_report = OutputLimitReport()
         self._log = RateLimitedLog(_logger)  # a gateway may write nonsense every cycle
@@ -158,7 +160,15 @@ class SoftPlc:
     ) -> SoftPlc:
         """The soft-PLC of a profile's crane, able to carry every payload the profile lists."""
         others = {p.id: p.crane for p in profile.all_payloads() if p.id != 0}
-        return cls(profile.crane, config, image, scenario, recorder, other_payloads=others)
+        return cls(
+            profile.crane,
+            config,
+            image,
+            scenario,
+            recorder,
+            other_payloads=others,
+            direction=profile.inverter.direction,
+        )
 
     @property
     def time_s(self) -> float:
@@ -295,10 +305,9 @@ class SoftPlc:
 
     def _row(self) -> RecordRow:
         plant, out, inputs = self.plant, self.image.outputs, self.image.inputs
-        setpoint = -out.frequency_setpoint_hz if out.reverse else out.frequency_setpoint_hz
         return RecordRow(
             t_s=self.time_s,
-            setpoint_hz=setpoint,
+            setpoint_hz=self.plc.signed_setpoint_hz(out),
             drive_output_hz=self.drive.output_hz,
             trolley_speed_mps=plant.speed_mps,
             trolley_position_m=plant.position_m,

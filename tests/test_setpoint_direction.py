@@ -1,88 +1,151 @@
-"""The trolley goes in reverse when told to, in both direction modes, through the soft-PLC.
+"""The setpoint's direction is applied exactly once, in both direction modes, over both links.
 
+``gateway.control.scaling.drive_command`` is the one place the gateway applies the direction:
 ``reverse_bit`` sends the magnitude and the reverse bit (the lab rig's map, an unsigned
-setpoint register); ``signed`` sends a negative setpoint and no bit, which needs a signed
-register (here the lab rig's map with the setpoint as int16). The soft-PLC runs in its own
-process, as on the rig, and its own trolley speed says which way the trolley went.
+setpoint register), ``signed`` sends a negative setpoint and no bit (a signed register: the
+lab rig's Modbus map with the setpoint as int16; OPC UA carries a Double either way). The
+soft-PLC reads the direction the one way its profile's ``[inverter]`` says
+(``PlcLogic.signed_setpoint_hz``). Its command is written over a real link to the soft-PLC's
+server and the simulated trolley, stepped in between writes as a 20 ms cycle would, must run
+at the commanded speed in the commanded direction.
 """
 
 from __future__ import annotations
 
-import time
-from collections.abc import Iterator
-from pathlib import Path
+import contextlib
+import gc
+from collections.abc import AsyncIterator
+from dataclasses import dataclass
 
 import pytest
+import pytest_asyncio
 import tomlkit
 
-from gateway.demo.runner import demo_profile
-from gateway.demo.simulator import SimulatorProcess, free_port
-from gateway.service import GatewayService
-from tests.hil_support import fault, idle, recover, wait_until
+from gateway.control.scaling import drive_command
+from gateway.plc.link import PlcLink
+from gateway.plc.modbus_link import ModbusLink
+from gateway.plc.opcua_link import OpcUaLink
+from gateway.plc.signals import PlcOutputs
+from gateway.profiles import ControlConfig, Profile, parse_profile
+from sim_plant.config import sim_config_from_profile
+from sim_plant.modbus_server import serve_modbus
+from sim_plant.opcua_server import serve_opcua
+from sim_plant.plc_logic import PlcLogic
+from sim_plant.process_image import ProcessImage
+from sim_plant.softplc import SoftPlc
+from tests.sim_support import CYCLE_S, LAB_RIG_MODBUS, LAB_RIG_OPCUA
+from tests.test_opcua_link import free_port, until
+
+# Timing is not what this file tests: generous for a loaded host running server and link.
+CONTROL = ControlConfig(
+    cycle_s=0.2,
+    request_timeout_s=0.15,
+    link_loss_s=1.0,
+    plc_heartbeat_timeout_s=1.5,
+    plc_watchdog_s=2.0,
+    reconnect_min_s=0.05,
+    reconnect_max_s=0.2,
+)
+SPEED_MPS = 0.15  # below the lab rig's v_max (0.176 m/s)
+SETTLE_S = 1.5  # the lab inverter's ramp and lag are done by then (DESIGN.md section 2)
 
 
-def profile_for(mode: str, workdir: Path, port: int) -> Path:
-    path = demo_profile("modbus", workdir, port)
-    document = tomlkit.parse(path.read_text(encoding="utf-8"))
+def profile_for(transport: str, mode: str) -> Profile:
+    source = LAB_RIG_MODBUS if transport == "modbus" else LAB_RIG_OPCUA
+    document = tomlkit.parse(source.read_text(encoding="utf-8"))
     document["inverter"]["direction"] = mode  # type: ignore[index]
-    if mode == "signed":
+    if transport == "modbus" and mode == "signed":
         for entry in document["plc"]["modbus"]["outputs"]["entries"]:  # type: ignore[index]
             if entry["signal"] == "frequency_setpoint_hz":
                 entry["type"] = "int16"
-    path.write_text(tomlkit.dumps(document), encoding="utf-8")
-    return path
+    return parse_profile(document.unwrap(), f"{transport}-{mode}")
 
 
-class Rig:
-    def __init__(self, mode: str, workdir: Path) -> None:
-        port = free_port()
-        self.profile = profile_for(mode, workdir, port)
-        self.sim = SimulatorProcess(
-            self.profile, workdir / "rec.csv", modbus_port=port, log=workdir / "sim.log"
+@dataclass
+class Served:
+    image: ProcessImage
+    link: PlcLink
+
+
+class Servers:
+    """Soft-PLC servers with a connected gateway link, started when first asked for and
+    kept for the module: one per register map (OPC UA's carries either mode)."""
+
+    def __init__(self, stack: contextlib.AsyncExitStack) -> None:
+        self._stack = stack
+        self._served: dict[tuple[str, str], Served] = {}
+
+    async def get(self, transport: str, mode: str) -> Served:
+        key = (transport, mode if transport == "modbus" else "either")
+        if key not in self._served:
+            self._served[key] = await self._start(profile_for(transport, mode))
+        return self._served[key]
+
+    async def _start(self, profile: Profile) -> Served:
+        image = ProcessImage()
+        assert profile.plc is not None
+        link: PlcLink
+        if profile.plc.modbus is not None:
+            server = await serve_modbus(image, profile.plc.modbus, port=0)
+            link = ModbusLink(profile.plc.modbus.model_copy(update={"port": server.port}), CONTROL)
+        else:
+            assert profile.plc.opcua is not None
+            endpoint = f"opc.tcp://127.0.0.1:{free_port()}/crane"
+            opcua_map = profile.plc.opcua.model_copy(update={"endpoint": endpoint})
+            server = await serve_opcua(image, opcua_map)
+            gc.freeze()  # see test_opcua_link
+            self._stack.callback(gc.unfreeze)
+            link = OpcUaLink(opcua_map, CONTROL)
+        self._stack.push_async_callback(server.stop)
+        await link.start()
+        self._stack.push_async_callback(link.close)
+        await until(lambda: link.connected)
+        return Served(image, link)
+
+
+@pytest_asyncio.fixture(scope="module", loop_scope="module")
+async def servers() -> AsyncIterator[Servers]:
+    async with contextlib.AsyncExitStack() as stack:
+        yield Servers(stack)
+
+
+@pytest.mark.asyncio(loop_scope="module")
+@pytest.mark.parametrize("transport", ["modbus", "opcua"])
+@pytest.mark.parametrize("mode", ["reverse_bit", "signed"])
+@pytest.mark.parametrize("direction", [1, -1], ids=["forward", "reverse"])
+async def test_the_trolley_runs_the_commanded_way_at_the_commanded_speed(
+    servers: Servers, transport: str, mode: str, direction: int
+) -> None:
+    served = await servers.get(transport, mode)
+    profile = profile_for(transport, mode)
+    sim = SoftPlc.from_profile(profile, sim_config_from_profile(profile), image=served.image)
+    command = drive_command(SPEED_MPS, direction, profile.inverter)
+    assert (command.frequency_hz < 0) is (mode == "signed" and direction < 0)
+    assert command.reverse is (mode == "reverse_bit" and direction < 0)  # never both
+
+    heartbeat = served.image.outputs.heartbeat
+    for cycle in range(round(SETTLE_S / CYCLE_S)):
+        heartbeat = (heartbeat + 1) & 0xFFFF
+        running = cycle >= 5  # run seen low first: the PLC's run interlock wants that
+        outputs = PlcOutputs(
+            frequency_setpoint_hz=command.frequency_hz if running else 0.0,
+            reverse=command.reverse,
+            run=running,
+            heartbeat=heartbeat,
         )
-        self.service = GatewayService(self.profile)
-
-    def speed(self) -> float:
-        return self.sim.state()["inputs"]["trolley_speed_mps"]
-
-
-@pytest.fixture(params=["reverse_bit", "signed"])
-def rig(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Rig]:
-    rig = Rig(request.param, tmp_path)
-    rig.sim.start()
-    rig.service.start()
-    try:
-        yield rig
-    finally:
-        rig.service.stop()
-        rig.sim.close()
+        await served.link.write_outputs(outputs)
+        # the link carried it exactly, to the register's 0.01 Hz
+        assert served.image.outputs.model_dump() == pytest.approx(outputs.model_dump(), abs=0.005)
+        sim.step(CYCLE_S)
+    assert sim.plant.speed_mps == pytest.approx(direction * SPEED_MPS, rel=0.01)
 
 
-STALL_MS = 50.0  # a stall this long, measured on either side, can latch a fault by itself
-
-
-def stalled_ms(rig: Rig, since_seq: int) -> float:
-    """The longest stall measured since ``since_seq``: gateway cycles late, simulator behind."""
-    gateway = [s.output_delay_ms for s in rig.service.telemetry.since(since_seq, limit=100_000)]
-    simulator = [lag for _, lag in rig.sim.state()["stalls"]]
-    return max(gateway + simulator + [0.0])
-
-
-def test_reverse_drives_the_trolley_in_reverse(rig: Rig) -> None:
-    signed = rig.service.profile.inverter.direction == "signed"
-    for _attempt in range(3):
-        wait_until(lambda: idle(rig), 30, "gateway idle")
-        time.sleep(0.1)  # buttons seen released
-        seq = rig.service.telemetry.next_seq()
-        rig.sim.operate("press_reverse")
-        try:
-            wait_until(lambda: rig.speed() < -0.05 or fault(rig), 10, "trolley moving")
-        finally:
-            rig.sim.operate("release_reverse")
-        if not fault(rig):
-            break
-        # A fault on a loaded host: only a stall measured on either side may explain it.
-        assert stalled_ms(rig, seq) > STALL_MS, rig.service.snapshot().supervisor.fault_text
-        recover(rig)
-    assert rig.speed() < -0.05 and not fault(rig)
-    assert rig.sim.state()["outputs"]["reverse"] is not signed  # the bit only without a sign
+def test_the_soft_plc_reads_the_direction_one_way_per_mode() -> None:
+    """A gateway that sent both a negative setpoint and the bit is reversed once, not twice."""
+    both = PlcOutputs(frequency_setpoint_hz=-25.0, reverse=True)
+    signed = PlcLogic(sim_config_from_profile(profile_for("opcua", "signed")).plc, 0.001, "signed")
+    by_bit = PlcLogic(signed.config, 0.001, "reverse_bit")
+    assert signed.signed_setpoint_hz(both) == -25.0
+    assert by_bit.signed_setpoint_hz(both) == -25.0
+    assert signed.signed_setpoint_hz(PlcOutputs(frequency_setpoint_hz=25.0, reverse=True)) == 25.0
+    assert by_bit.signed_setpoint_hz(PlcOutputs(frequency_setpoint_hz=25.0)) == 25.0
