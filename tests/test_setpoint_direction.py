@@ -12,9 +12,10 @@ at the commanded speed in the commanded direction.
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import gc
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass
 
 import pytest
@@ -22,6 +23,7 @@ import pytest_asyncio
 import tomlkit
 
 from gateway.control.scaling import drive_command
+from gateway.demo.simulator import free_port
 from gateway.plc.link import PlcLink
 from gateway.plc.modbus_link import ModbusLink
 from gateway.plc.opcua_link import OpcUaLink
@@ -34,7 +36,6 @@ from sim_plant.plc_logic import PlcLogic
 from sim_plant.process_image import ProcessImage
 from sim_plant.softplc import SoftPlc
 from tests.sim_support import CYCLE_S, LAB_RIG_MODBUS, LAB_RIG_OPCUA
-from tests.test_opcua_link import free_port, until
 
 # Timing is not what this file tests: generous for a loaded host running server and link.
 CONTROL = ControlConfig(
@@ -59,6 +60,12 @@ def profile_for(transport: str, mode: str) -> Profile:
             if entry["signal"] == "frequency_setpoint_hz":
                 entry["type"] = "int16"
     return parse_profile(document.unwrap(), f"{transport}-{mode}")
+
+
+async def until(condition: Callable[[], bool], within: float = 3.0) -> None:
+    async with asyncio.timeout(within):
+        while not condition():  # noqa: ASYNC110 - PlcLink is polled by design
+            await asyncio.sleep(0.005)
 
 
 @dataclass
