@@ -24,7 +24,7 @@ import tomlkit
 
 from gateway.control.scaling import drive_command
 from gateway.demo.simulator import free_port
-from gateway.plc.link import PlcLink
+from gateway.plc.link import LinkError, PlcLink
 from gateway.plc.modbus_link import ModbusLink
 from gateway.plc.opcua_link import OpcUaLink
 from gateway.plc.signals import PlcOutputs
@@ -66,6 +66,18 @@ async def until(condition: Callable[[], bool], within: float = 3.0) -> None:
     async with asyncio.timeout(within):
         while not condition():  # noqa: ASYNC110 - PlcLink is polled by design
             await asyncio.sleep(0.005)
+
+
+async def written(link: PlcLink, outputs: PlcOutputs) -> None:
+    """Write ``outputs``, again after a timeout as the next cycle would (a loaded host
+    running server and link in one loop is late now and then; the plant waits for it)."""
+    for _attempt in range(5):
+        try:
+            await link.write_outputs(outputs)
+            return
+        except LinkError:
+            await until(lambda: link.connected)
+    raise AssertionError(f"five writes in a row failed: {link.counters.last_error}")
 
 
 @dataclass
@@ -140,7 +152,7 @@ async def test_the_trolley_runs_the_commanded_way_at_the_commanded_speed(
             run=running,
             heartbeat=heartbeat,
         )
-        await served.link.write_outputs(outputs)
+        await written(served.link, outputs)
         # the link carried it exactly, to the register's 0.01 Hz
         assert served.image.outputs.model_dump() == pytest.approx(outputs.model_dump(), abs=0.005)
         sim.step(CYCLE_S)

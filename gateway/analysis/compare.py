@@ -13,7 +13,7 @@ from gateway.payloads import Payload
 from gateway.physics.erl_table import PAPER_RANGE, paper_table
 from gateway.profiles import Profile
 from gateway.shaping.methods import ErlShaper, Shaper
-from gateway.shaping.registry import TABLE_OF_METHOD, make_shaper
+from gateway.shaping.registry import METHODS, TABLE_OF_METHOD, make_shaper
 
 PAPER_CRUISE_S = 6.0
 
@@ -27,7 +27,7 @@ class Comparison:
     notes: list[str]
 
 
-CLOSED_FORM = ("zv-zv", "smoother", "trapezoid", "none")
+CLOSED_FORM = tuple(method.name for method in METHODS.values() if method.table is None)
 
 
 def comparison_shapers(payload: Payload, l1: float) -> tuple[list[tuple[str, Shaper]], list[str]]:

@@ -18,6 +18,7 @@ from fastapi import APIRouter, HTTPException, status
 from fastapi.responses import FileResponse
 
 from gateway.codes import FAULT_TEXT, FaultCode, GatewayState
+from gateway.shaping.registry import METHODS
 
 STATIC = Path(__file__).resolve().parent / "static"
 
@@ -71,9 +72,10 @@ PAYLOAD_REFUSALS = (FaultCode.PAYLOAD_UNKNOWN, FaultCode.PAYLOAD_NO_TABLE)
 
 
 @router.get("/dashboard/codes.json")
-async def codes() -> dict[str, dict[int, str] | list[int]]:
+async def codes() -> dict[str, dict[int, str] | dict[str, str] | list[int]]:
     """State names, fault texts and the refusals about the payload, from the enums the
-    gateway writes to the PLC (the page names the payload beside those refusals).
+    gateway writes to the PLC (the page names the payload beside those refusals), and the
+    shaping methods' labels by name (``gateway.shaping.registry``).
 
     Served, not copied into the JavaScript, so the page cannot drift from the gateway.
     """
@@ -81,6 +83,7 @@ async def codes() -> dict[str, dict[int, str] | list[int]]:
         "states": {int(s): s.name for s in GatewayState},
         "faults": {int(code): text for code, text in FAULT_TEXT.items()},
         "payload_refusals": [int(code) for code in PAYLOAD_REFUSALS],
+        "methods": {method.name: method.label for method in METHODS.values()},
     }
 
 

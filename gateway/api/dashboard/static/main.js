@@ -56,7 +56,13 @@ const fmt = (v, digits, unit = "") =>
   v == null || Number.isNaN(v) ? "—" : `${v.toFixed(digits)}${unit ? " " + unit : ""}`;
 
 const samples = new SampleWindow(FIELDS, WINDOW_S, MAX_POINTS);
-let codes = { states: {}, faults: {}, payload_refusals: [] };
+let codes = { states: {}, faults: {}, payload_refusals: [], methods: {} };
+
+/** A shaping method as the operator reads it: its label from codes.json, and its name. */
+function methodText(name) {
+  const label = codes.methods[name];
+  return label ? `${label} (${name})` : name;
+}
 let plots = null;
 let erlPlot = null;
 let config = null; // GET config: the running profile
@@ -152,7 +158,7 @@ function showState(snapshot) {
   show($("st-speedref"), speedReferenceLine(s, limits?.v_max));
   show($("st-target"), targetLine(s));
   show($("st-bypass"), bypassLine(s));
-  $("st-method").textContent = s.method;
+  $("st-method").textContent = methodText(s.method);
   $("st-setpoint").textContent = `${fmt(s.setpoint_mps, 3)} / ${fmt(s.target_mps, 3)} m/s`;
   const used = s.rope_length_used_m == null ? "" : ` (move planned at ${fmt(s.rope_length_used_m, 3)} m)`;
   $("st-rope").textContent = `${fmt(s.rope_length_m, 3, "m")}${used}`;
@@ -239,7 +245,7 @@ function showConfig(profile) {
   list.replaceChildren();
   const crane = profile.crane;
   fact(list, "Profile", profile.description ? `${profile.name}: ${profile.description}` : profile.name);
-  fact(list, "Anti-sway method", profile.shaping.method);
+  fact(list, "Anti-sway method", methodText(profile.shaping.method));
   fact(list, "Rope length range", `${fmt(crane.l1_min, 2)}–${fmt(crane.l1_max, 2)} m`);
   if (payload) {
     // The payload's own limits where its recipe gives them; the crane's while it has none.
