@@ -587,14 +587,19 @@ def update_profile_file(
     ("payloads.0.erl"); a table is changed key by key (``gateway.toml_merge``), so the
     comments in it and the comment block before the next table stay as they were.
 
-    The result is validated as a whole (and by ``check``, which raises ProfileError) before
-    anything is written; on any error the file is left exactly as it was. Commissioning
-    engineers annotate profiles, so rewriting the file from the model (and losing every
-    comment) is not acceptable.
+    The result is validated as a whole, once (and by ``check``, which raises ProfileError),
+    before anything is written; on any error the file is left exactly as it was. A field
+    the file already got wrong is refused by that one validation like a field of the
+    change, named by its path. Commissioning engineers annotate profiles, so rewriting the
+    file from the model (and losing every comment) is not acceptable.
     """
     file = Path(path)
-    load_profile(file)  # the file as it stands must be valid and readable
-    document = tomlkit.parse(file.read_text(encoding="utf-8"))
+    try:
+        document = tomlkit.parse(file.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ProfileError(f"{file}: no such profile file") from None
+    except tomlkit.exceptions.ParseError as error:
+        raise ProfileError(f"{file}: not valid TOML: {error}") from None
     for key, value in tables.items():
         set_location(document, key, value)
     profile = parse_profile(document.unwrap(), str(file))

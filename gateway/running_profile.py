@@ -65,8 +65,11 @@ def running_profile(started: Profile, saved: Profile) -> Profile:
     """``saved`` with the restart-only settings of ``started``, validated as a whole.
 
     Raises RestartFirst naming the field when the saved profile's live values do not go
-    with what still runs; the saved profile itself is valid (the caller checked that).
+    with what still runs; the saved profile itself is valid (the caller checked that), so
+    when no restart-only setting differs it is what runs, and is not validated again.
     """
+    if not restart_fields(started, saved):
+        return saved
     data = saved.model_dump()
     data["plc"] = started.plc.model_dump() if started.plc is not None else None
     for name in RESTART_ONLY:

@@ -272,14 +272,15 @@ class GatewayService:
             if self.moving():
                 raise MoveInProgress("the trolley is moving: change refused (try again at rest)")
             previous = self.profile_path.read_text(encoding="utf-8")
+            running: list[Profile] = []  # the saved profile as the cycle will run it
 
             def check(proposed: Profile) -> None:
-                check_controllable(proposed)
-                running_profile(started, proposed)
+                running.append(running_profile(started, proposed))
+                check_controllable(running[0])
 
             profile = update_profile_file(self.profile_path, tables, check=check)
             try:
-                answer = self._cycle.reconfigure(running_profile(started, profile))
+                answer = self._cycle.reconfigure(running[0])
             except CycleUnavailable:
                 atomic_write_text(self.profile_path, previous)
                 raise

@@ -1,9 +1,10 @@
 """Profile changes from the API: one at a time, off the event loop, errors as HTTP answers.
 
-``GatewayService.update_profile`` reads, validates, writes and fsyncs the profile file; it
-runs in a worker thread so the event loop (the telemetry streams, the other requests)
-never waits on the disk. Changes are serialised here because two concurrent
-read-modify-write cycles on one file would lose one of them.
+``GatewayService.update_profile`` reads, validates (once), writes and fsyncs the profile
+file and swaps the change in, all under the service's one lock: two concurrent
+read-modify-write cycles on one file would lose one of them, and the API is not the only
+caller (the demo changes the method directly). It runs in a worker thread so the event
+loop (the telemetry streams, the other requests) never waits on the disk or the lock.
 
 A change that is valid but cannot run with what runs now (a table stale for the crane,
 live values that contradict the link and timing kept until a restart) is a conflict
@@ -12,7 +13,6 @@ live values that contradict the link and timing kept until a restart) is a confl
 
 from __future__ import annotations
 
-import asyncio
 from typing import Any
 
 from fastapi import HTTPException, status
@@ -29,30 +29,28 @@ from gateway.service import GatewayService, MoveInProgress, ProfileChange
 class ProfileWriter:
     def __init__(self, service: GatewayService) -> None:
         self._service = service
-        self._lock = asyncio.Lock()
 
     async def update(self, tables: dict[str, Any]) -> ProfileChange:
         """Apply profile tables: 409 while moving, if a table would be left stale or if the
         change must wait for a restart first; 422 if invalid; 500 if not saved; 503 while
         no control cycle process runs."""
         service = self._service
-        async with self._lock:
-            try:
-                return await run_in_threadpool(service.update_profile, tables)
-            except MoveInProgress as error:
-                raise HTTPException(status.HTTP_409_CONFLICT, str(error)) from None
-            except CycleUnavailable as error:  # restarting: the file is as it was
-                raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, str(error)) from None
-            except (StaleTable, RestartFirst) as error:  # valid, but cannot run now
-                message = str(error).removeprefix(f"{service.profile_path}: ")
-                raise HTTPException(status.HTTP_409_CONFLICT, message) from None
-            except ValueError as error:  # ProfileError: one line naming the field
-                message = str(error).removeprefix(f"{service.profile_path}: ")
-                errors = error.errors if isinstance(error, ProfileError) else []
-                location = next(iter(tables)) if len(tables) == 1 else None
-                raise profile_invalid(errors, location, message) from None
-            except OSError as error:
-                raise HTTPException(
-                    status.HTTP_500_INTERNAL_SERVER_ERROR,
-                    f"profile not saved, the running configuration is unchanged: {error}",
-                ) from None
+        try:
+            return await run_in_threadpool(service.update_profile, tables)
+        except MoveInProgress as error:
+            raise HTTPException(status.HTTP_409_CONFLICT, str(error)) from None
+        except CycleUnavailable as error:  # restarting: the file is as it was
+            raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, str(error)) from None
+        except (StaleTable, RestartFirst) as error:  # valid, but cannot run now
+            message = str(error).removeprefix(f"{service.profile_path}: ")
+            raise HTTPException(status.HTTP_409_CONFLICT, message) from None
+        except ValueError as error:  # ProfileError: one line naming the field
+            message = str(error).removeprefix(f"{service.profile_path}: ")
+            errors = error.errors if isinstance(error, ProfileError) else []
+            location = next(iter(tables)) if len(tables) == 1 else None
+            raise profile_invalid(errors, location, message) from None
+        except OSError as error:
+            raise HTTPException(
+                status.HTTP_500_INTERNAL_SERVER_ERROR,
+                f"profile not saved, the running configuration is unchanged: {error}",
+            ) from None

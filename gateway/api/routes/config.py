@@ -48,7 +48,9 @@ async def _replace(api: Api, who: Identity, section: str, body: BaseModel) -> Co
     with api.actions.attempt(who, "config", action, new=asked):
         change = await api.writer.update({section: asked})
     api.actions.config_changed(who, action, change)
-    return ConfigUpdated(
+    # Constructed, not validated: the profile was validated once, when it was saved, and
+    # a Profile field runs the profile's cross-field validators again even on an instance.
+    return ConfigUpdated.model_construct(
         profile=change.profile,
         restart_required=bool(change.restart_fields),
         applies=change.applies,
