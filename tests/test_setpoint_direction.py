@@ -48,7 +48,7 @@ CONTROL = ControlConfig(
     reconnect_max_s=0.2,
 )
 SPEED_MPS = 0.15  # below the lab rig's v_max (0.176 m/s)
-SETTLE_S = 1.5  # the lab inverter's ramp and lag are done by then (DESIGN.md section 2)
+SETTLE_S = 1.5  # the lab inverter's ramp and lag are done by then (the profile's [simulator.drive])
 
 
 def profile_for(transport: str, mode: str) -> Profile:

@@ -1,9 +1,9 @@
 """The supervisor on a two-axis crane, rule by rule, without I/O.
 
-The two-axis lab profile with a slower bridge and a closed-form method on it: each axis follows its own buttons with its own limits, both move at
-once, a fault from either stops both and names its axis on that axis's fault code only,
-the hoist is inhibited while either is in transition, and a one-axis profile writes nothing
-to the bridge's signals.
+The two-axis lab profile with a slower bridge and a closed-form method on it: each axis
+follows its own buttons with its own limits, both move at once, a fault from either stops
+both and names its axis on that axis's fault code only, the hoist is inhibited while either
+is in transition, and a one-axis profile writes nothing to the bridge's signals.
 """
 
 from __future__ import annotations
