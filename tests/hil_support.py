@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gateway.axes import AxisName
 from gateway.codes import FaultCode, GatewayState
 from gateway.demo.runner import RECORDER_FLUSH_S, DemoRig, stalls_during
 from gateway.demo.swing_report import TransitionSwing, load_recording, transition_swings
@@ -95,18 +96,21 @@ def recover(rig: DemoRig) -> None:
     wait_until(lambda: idle(rig), 30, "gateway idle after reset")
 
 
-def calm_bound(rig: DemoRig, since_seq: int, rows: list[TransitionSwing]) -> tuple[float, str]:
+def calm_bound(
+    rig: DemoRig, since_seq: int, rows: list[TransitionSwing], axis: AxisName = "trolley"
+) -> tuple[float, str]:
     """CALM_DEG, plus what the stalls measured during the transitions can explain.
 
     This machine's host preempts its vCPUs: even a bare busy-wait loop wakes 5-20 ms late
     now and then (bench/cycle.py measures it next to the gateway), and either process can
     stall for tens of ms. Each stall measured during a transition, by the gateway (cycle
     lateness) or by the simulator (running behind the wall clock), adds the swing it can
-    leave (``Stalls.swing_allowance_deg``), for the payload on the hook (its acceleration
-    limit and equivalent rope length: a shorter l_v swings further for the same stall); a
-    clean run is held to CALM_DEG.
+    leave (``Stalls.swing_allowance_deg``), for the payload on the hook as ``axis`` swings
+    it (its acceleration limit and equivalent rope length: a shorter l_v swings further for
+    the same stall); a clean run is held to CALM_DEG.
     """
-    payload = rig.service.profile.payload(rig.service.snapshot().supervisor.payload_id)
+    payload_id = rig.service.snapshot().supervisor.payload_id
+    payload = rig.service.profile.payload(payload_id, axis)
     table = payload.table("erl") if payload is not None else None
     assert payload is not None and table is not None, "no erl table for the payload on the hook"
     l_v = table.lookup(rig.sim.state()["inputs"]["rope_length_m"]).l_v
@@ -116,7 +120,13 @@ def calm_bound(rig: DemoRig, since_seq: int, rows: list[TransitionSwing]) -> tup
     recording = load_recording(rig.record)
     t = recording["t_s"]
     before = (t >= rows[0].start_s - 3.0) & (t <= rows[0].start_s)
-    dmp = np.degrees(np.abs(recording["theta1_rad"] + recording["theta2_rad"]))
+    dmp = plane_swing_deg(recording, axis)
     already = float(dmp[before].max()) if before.any() else 0.0
     why = f"{stalls.describe()}: {extra:.4f} deg allowed on top, {already:.4f} deg swinging before"
     return CALM_DEG + extra + already, why
+
+
+def plane_swing_deg(recording: dict[str, np.ndarray], axis: AxisName) -> np.ndarray:
+    """|theta1 + theta2| of the payload in ``axis``'s plane, in degrees, per recorded row."""
+    plane = "" if axis == "trolley" else f"{axis}_"
+    return np.degrees(np.abs(recording[f"{plane}theta1_rad"] + recording[f"{plane}theta2_rad"]))

@@ -45,10 +45,11 @@ def bundled_profile(name: str) -> str:
     return resources.files("plc_profiles").joinpath(name).read_text(encoding="utf-8")
 
 
-def demo_profile(protocol: Protocol, workdir: Path, port: int) -> Path:
-    """A working copy of the lab-rig profile for ``protocol``, pointed at ``port``."""
-    target = workdir / f"lab-rig-{protocol}.toml"
-    document = tomlkit.parse(bundled_profile(f"lab-rig-{protocol}.toml"))
+def demo_profile(protocol: Protocol, workdir: Path, port: int, rig: str = "lab-rig") -> Path:
+    """A working copy of the bundled ``rig`` profile for ``protocol`` ("lab-rig",
+    "lab-rig-2axis"), pointed at ``port``."""
+    target = workdir / f"{rig}-{protocol}.toml"
+    document = tomlkit.parse(bundled_profile(f"{rig}-{protocol}.toml"))
     if protocol == "modbus":
         document["plc"]["modbus"]["port"] = port  # type: ignore[index]
     else:
@@ -292,13 +293,19 @@ class DemoRig:
     """Simulator process + gateway service for one protocol, in a working directory."""
 
     def __init__(
-        self, protocol: Protocol, workdir: Path, scenario: Path | None = None, port: int = 0
+        self,
+        protocol: Protocol,
+        workdir: Path,
+        scenario: Path | None = None,
+        port: int = 0,
+        rig: str = "lab-rig",
     ) -> None:
-        """``port``: the soft-PLC's Modbus or OPC UA port, 0 for one that is free."""
+        """``port``: the soft-PLC's Modbus or OPC UA port, 0 for one that is free; ``rig``:
+        the bundled profile's name without its protocol ("lab-rig-2axis": two axes)."""
         self.workdir = workdir
         self.protocol = protocol
         self.port = port or free_port()
-        self.profile = demo_profile(protocol, workdir, self.port)
+        self.profile = demo_profile(protocol, workdir, self.port, rig)
         self.record = workdir / "recording.csv"
         ports = {"modbus_port": self.port} if protocol == "modbus" else {"opcua_port": self.port}
         self.sim = SimulatorProcess(

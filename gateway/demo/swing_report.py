@@ -16,6 +16,8 @@ from pathlib import Path
 import numpy as np
 from pydantic import BaseModel
 
+from gateway.axes import AxisName
+
 SPEED_STEADY_MPS = 2e-6  # speed change per row below which the trolley counts as steady
 STEADY_S = 1.0  # ... for this long: longer than the coast between two pulses of a profile
 
@@ -68,12 +70,16 @@ def transition_swings(
     recording: dict[str, np.ndarray],
     labels: list[tuple[float, str]],
     window_s: float = 10.0,
+    axis: AxisName = "trolley",
 ) -> list[TransitionSwing]:
-    """Measure every transition; ``labels`` are (from time, label) of what was running."""
+    """Measure every transition of ``axis``, in its plane; ``labels`` are (from time,
+    label) of what was running."""
     t = recording["t_s"]
-    speed = recording["trolley_speed_mps"]
-    dmp = np.degrees(np.abs(recording["theta1_rad"] + recording["theta2_rad"]))
-    hook = np.degrees(np.abs(recording["theta1_rad"]))
+    plane = "" if axis == "trolley" else f"{axis}_"
+    speed = recording[f"{axis}_speed_mps"]
+    theta1, theta2 = recording[f"{plane}theta1_rad"], recording[f"{plane}theta2_rad"]
+    dmp = np.degrees(np.abs(theta1 + theta2))
+    hook = np.degrees(np.abs(theta1))
     spans = find_transitions(t, speed)
     results = []
     for n, (first, last) in enumerate(spans):
