@@ -42,7 +42,7 @@ from fastapi import FastAPI
 from gateway.api.context import ApiContext
 from gateway.logs import rate_limit
 
-GRACE_S = 5.0
+GRACE_S = 5  # int: uvicorn annotates it so
 MAX_HEAD_BYTES = 16 * 1024
 MAX_CONNECTIONS = 64
 KEEP_ALIVE_S = 5

@@ -18,6 +18,7 @@ import math
 import struct
 from collections import namedtuple
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 from gateway.codes import FaultCode, GatewayState
 from gateway.control.shared_ring import RingWriter
@@ -81,7 +82,11 @@ FIELDS: tuple[tuple[str, str], ...] = (
     ("texts", f"{sum(TEXT_SHARES.values())}s"),
 )
 RECORD = struct.Struct("<" + "".join(code for _name, code in FIELDS))
-Fields = namedtuple("Fields", [name for name, _code in FIELDS])  # type: ignore[misc]
+if TYPE_CHECKING:
+    # The names are FIELDS's, known only at run time: to mypy a record's fields are Any.
+    Fields = Any
+else:
+    Fields = namedtuple("Fields", [name for name, _code in FIELDS])
 
 
 @dataclass(frozen=True)

@@ -12,6 +12,8 @@ saved field still waiting for a restart.
 
 from __future__ import annotations
 
+from typing import Any
+
 from fastapi import APIRouter, Depends
 from pydantic import BaseModel
 
@@ -23,7 +25,7 @@ from gateway.physics.params import CraneParams
 from gateway.profiles import ControlConfig, InverterConfig, Profile, ShapingConfig
 
 router = APIRouter(tags=["config"])
-PUT_SECTION = {
+PUT_SECTION: dict[str, Any] = {  # keyword arguments of router.put, each of its own type
     "dependencies": [Depends(require_token)],
     "response_model": ConfigUpdated,
     "responses": {

@@ -18,7 +18,7 @@ from gateway.api.auth import Caller, require_token
 from gateway.api.context import Api
 from gateway.api.errors import invalid
 from gateway.api.models import ErlJobStatus, ErlSolveRequest, ErlTables, PayloadTables
-from gateway.api.responses import CHANGES, NOT_SAVED, problem
+from gateway.api.responses import CHANGES, NOT_SAVED, Responses, problem
 from gateway.jobs.solve_jobs import KEEP_JOBS, ErlJob, JobBusy
 from gateway.planning.solve_tables import SolveError, crane_grid
 from gateway.profiles import Profile, format_validation_error
@@ -95,7 +95,7 @@ def _job(api: Api, job_id: str) -> ErlJob:
     return job
 
 
-NO_JOB = {404: problem(f"no such job (the last {KEEP_JOBS} finished ones are kept)")}
+NO_JOB: Responses = {404: problem(f"no such job (the last {KEEP_JOBS} finished ones are kept)")}
 
 
 @router.get("/erl/jobs/{job_id}", response_model=ErlJobStatus, responses=NO_JOB)
