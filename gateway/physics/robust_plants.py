@@ -26,7 +26,7 @@ from numpy.typing import NDArray
 from gateway.physics.model import DmpModel, FloatArray
 from gateway.physics.modes import linear_matrices
 from gateway.physics.params import CraneParams
-from gateway.physics.robust_spec import FACTOR_FIELDS, RobustSpec
+from gateway.physics.robust_spec import FACTOR_FIELDS, Factors, RobustSpec
 
 ComplexArray = NDArray[np.complex128]
 IndexArray = NDArray[np.int64]
@@ -133,7 +133,7 @@ def kernel(omega: FloatArray, edges: FloatArray) -> ComplexArray:
 
 
 def step_edges(n: int, dt: float) -> FloatArray:
-    return dt * np.arange(n + 1)
+    return dt * np.arange(n + 1, dtype=np.float64)
 
 
 class Plants(Protocol):
@@ -145,7 +145,9 @@ class Plants(Protocol):
 
     bound: float
     worst_case: bool
-    size: int
+
+    @property
+    def size(self) -> int: ...
 
     def weights(self, n: int, index: IndexArray) -> ComplexArray:
         """Complex residual weights (len(index), 2, n) of n samples, in tolerances."""
@@ -363,7 +365,7 @@ class HoistPlants:
     def _readout(self, n: int) -> ComplexArray:
         """Modal residual rows (P, 2, 4) after n samples, applied to sum_k G_k a_k."""
         omega, rows, _ = modal_gains(*self._at(n * self.dt))
-        read = np.concatenate([rows, 1j * rows / omega[:, :, None]], axis=2)
+        read = np.concatenate([rows, 1j * rows / omega[:, :, None]], axis=2, dtype=np.complex128)
         return self.scale * read @ np.linalg.inv(self._y[n])
 
     def weights(self, n: int, index: IndexArray) -> ComplexArray:
@@ -413,7 +415,8 @@ def factor_sample(
     Jointly: one grid, every combination. One at a time: one line per dimension through
     the nominal crane.
     """
-    axes = [np.linspace(*getattr(spec, name), counts[name]) for name in FACTOR_FIELDS]
+    spans: dict[str, Factors] = {name: getattr(spec, name) for name in FACTOR_FIELDS}
+    axes = [np.linspace(*spans[name], counts[name]) for name in FACTOR_FIELDS]
     if spec.vary == "jointly":
         grid = np.array(list(itertools.product(*axes)))
         return grid, (tuple(counts[name] for name in FACTOR_FIELDS),)

@@ -123,14 +123,15 @@ class RobustTable(BaseModel):
         """Grid points i and i + 1 blended with weight w on i + 1, in normalised time."""
         if w in (0.0, 1.0):
             samples = self._unit(i + int(w))
-            return RobustTransition(self.step_s * np.arange(len(samples) + 1), samples)
+            return RobustTransition(
+                self.step_s * np.arange(len(samples) + 1, dtype=np.float64), samples
+            )
         a, b = self._unit(i), self._unit(i + 1)
         t_a, t_b = len(a) * self.step_s, len(b) * self.step_s
         duration = (1.0 - w) * t_a + w * t_b
         # cell edges of both in u = t / T; rounding merges the edges they share
-        u = np.unique(
-            np.round(np.r_[np.arange(len(a) + 1) / len(a), np.arange(len(b) + 1) / len(b)], 12)
-        )
+        both: FloatArray = np.r_[np.arange(len(a) + 1) / len(a), np.arange(len(b) + 1) / len(b)]
+        u = np.unique(np.round(both, 12))
         mid = 0.5 * (u[1:] + u[:-1])
         own_a, own_b = a[(mid * len(a)).astype(int)], b[(mid * len(b)).astype(int)]
         accel = ((1.0 - w) * t_a * own_a + w * t_b * own_b) / duration

@@ -71,7 +71,7 @@ def paper_pulses(l_v: ArrayLike, t_alpha: ArrayLike, g: float) -> PulsePair:
     )
 
 
-def _ramp_and_area(t: FloatArray, start: FloatArray, width: FloatArray):
+def _ramp_and_area(t: FloatArray, start: FloatArray | float, width: FloatArray):
     """clip(t - start, 0, width) and its time integral, broadcast (len(t), batch)."""
     rise = np.clip(t - start, 0.0, width)
     return rise, 0.5 * rise * rise + width * np.maximum(t - start - width, 0.0)

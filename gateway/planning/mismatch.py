@@ -223,7 +223,7 @@ def _step_residuals(
     n_plants = len(perturbations)
     ends = np.array([shape.duration for shape in shapes])
     n = int(np.ceil((ends.max(initial=0.0) + WINDOW_S) / CHECK_STEP_S)) + 1
-    t = np.arange(n) * CHECK_STEP_S
+    t = np.arange(n, dtype=np.float64) * CHECK_STEP_S
     velocity = crane.v_max * np.stack([shape.values(t) for shape in shapes], axis=1)
     position = crane.v_max * np.stack([shape.displacements(t) for shape in shapes], axis=1)
     plants = [p.plant(crane) for p in perturbations] * len(shapes)

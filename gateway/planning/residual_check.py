@@ -61,7 +61,7 @@ def _step_swing(crane: CraneParams, shaper: Shaper, lengths: FloatArray) -> Floa
             shapes.append(None)
     ends = np.array([0.0 if shape is None else shape.duration for shape in shapes])
     n = int(np.ceil((ends.max() + WINDOW_S) / CHECK_STEP_S)) + 1
-    t = np.arange(n) * CHECK_STEP_S
+    t = np.arange(n, dtype=np.float64) * CHECK_STEP_S
     velocity = np.zeros((n, len(lengths)))
     position = np.zeros((n, len(lengths)))
     for j, shape in enumerate(shapes):

@@ -141,6 +141,10 @@ def solve_tables(
             raise SolveError("payload_id", f"no payload {payload_id} (known: {known})")
         grid = crane_grid(payload.crane, request.grid)
         tag = f"payload {payload.id} ({payload.name})"
+
+        def tagged(text: str, tag: str = tag) -> None:
+            say(f"{tag} {text}")
+
         for relation in request.relations:
             settings = TableSolveSettings(
                 relation=relation,
@@ -155,7 +159,7 @@ def solve_tables(
                     payload.id,
                     grid,
                     settings,
-                    say=lambda text, tag=tag: say(f"{tag} {text}"),
+                    say=tagged,
                 )
             except TableCheckFailed as error:
                 if relation == "exact":
@@ -173,7 +177,7 @@ def solve_tables(
                 payload.id,
                 grid,
                 profile.shaping.robust,
-                say=lambda text, tag=tag: say(f"{tag} {text}"),
+                say=tagged,
             )
             solved[location] = robust.model_dump(mode="json", exclude_none=True)
             on_table(location)

@@ -49,7 +49,7 @@ def plan_commands(
     last = max((end for _, end in transitions), default=0.0)
     horizon = last if t_end is None else t_end
     n = int(np.ceil(horizon / dt - 1e-9)) + 1
-    t = np.arange(n) * dt
+    t = np.arange(n, dtype=np.float64) * dt
     v = np.zeros(n)
     x = np.zeros(n)
     for t0, dv, shape in steps:
