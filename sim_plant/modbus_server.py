@@ -52,7 +52,7 @@ import asyncio
 import logging
 import struct
 from dataclasses import dataclass
-from typing import TypeVar
+from typing import TypeVar, overload
 
 from pymodbus.constants import ExcCodes
 from pymodbus.framer import FramerSocket
@@ -233,7 +233,9 @@ class ModbusServerHandle(StopOnExit):
             )
             return ExceptionResponse(function_code, ExcCodes.ILLEGAL_FUNCTION)
         try:
-            return await request.datastore_update(self._registers.context, unit_id)
+            # pymodbus 3.16's own server passes its SimCore here too (server/base.py): the
+            # annotation predates the SimDevice datastore
+            return await request.datastore_update(self._registers.context, unit_id)  # type: ignore[arg-type]
         except Exception:
             log.exception("request %s failed in the datastore", request)
             return ExceptionResponse(function_code, ExcCodes.DEVICE_FAILURE)
@@ -261,14 +263,32 @@ def _peer(writer: asyncio.StreamWriter) -> str:
     return f"{address[0]}:{address[1]}" if address else "an unknown peer"
 
 
+@overload
+async def serve_modbus(
+    image: ProcessImage,
+    modbus_map: ModbusMap,
+    host: str = ...,
+    port: int | None = ...,
+    config: ModbusServerConfig | None = ...,
+) -> ModbusServerHandle: ...
+@overload
+async def serve_modbus(
+    image: ProcessImage,
+    modbus_map: ModbusMap,
+    host: str = ...,
+    port: int | None = ...,
+    config: ModbusServerConfig | None = ...,
+    *,
+    handle_type: type[_Handle],
+) -> _Handle: ...
 async def serve_modbus(
     image: ProcessImage,
     modbus_map: ModbusMap,
     host: str = "127.0.0.1",
     port: int | None = None,
     config: ModbusServerConfig | None = None,
-    handle_type: type[_Handle] = ModbusServerHandle,
-) -> _Handle:
+    handle_type: type[ModbusServerHandle] = ModbusServerHandle,
+) -> ModbusServerHandle:
     """Start serving ``image``; ``port`` defaults to the map's, 0 picks a free one.
     ``handle_type`` may be a subclass that answers differently (see ``_answer``)."""
     outputs = modbus_map.outputs

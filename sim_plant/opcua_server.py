@@ -29,7 +29,7 @@ from asyncua.crypto import uacrypto
 from pydantic import BaseModel, ValidationError
 
 from gateway.plc.maps import NodeEntry, OpcUaMap
-from gateway.plc.opcua_codec import SignalValue, from_variant, to_variant
+from gateway.plc.opcua_codec import SignalValue, from_variant, node_id, to_variant
 from gateway.plc.signals import PlcOutputs
 from sim_plant.opcua_security import SERVER_APPLICATION_URI, ServerSecurity, SoftPlcUserManager
 from sim_plant.process_image import ProcessImage
@@ -47,11 +47,11 @@ class SoftPlcOpcUaServer(StopOnExit):
         self.endpoint = server.endpoint.geturl()
         self._image = image
         self._published = [
-            (entry, ua.NodeId(entry.node, ns), source)
+            (entry, node_id(entry.node, ns), source)
             for entries, source in ((opcua_map.inputs, "inputs"), (opcua_map.sensors, "sensors"))
             for entry in entries
         ]
-        self._outputs = [(entry, ua.NodeId(entry.node, ns)) for entry in opcua_map.outputs]
+        self._outputs = [(entry, node_id(entry.node, ns)) for entry in opcua_map.outputs]
         self._output_ids = {nodeid for _, nodeid in self._outputs}
         self._last: dict[ua.NodeId, SignalValue] = {}
 
@@ -68,7 +68,8 @@ class SoftPlcOpcUaServer(StopOnExit):
             variant = to_variant(entry, getattr(model, entry.signal))
             if self._last.get(nodeid) == variant.Value:
                 continue
-            value = ua.DataValue(variant, SourceTimestamp=now, ServerTimestamp=now)
+            # a plain datetime, as asyncua passes itself (its ua.DateTime: a codec marker class)
+            value = ua.DataValue(variant, SourceTimestamp=now, ServerTimestamp=now)  # type: ignore[arg-type]
             await self.server.write_attribute_value(nodeid, value)
             self._last[nodeid] = variant.Value
 
@@ -82,7 +83,7 @@ class SoftPlcOpcUaServer(StopOnExit):
         ):
             return
         try:
-            outputs = PlcOutputs(**self._read_outputs())
+            outputs = PlcOutputs.model_validate(self._read_outputs())
         except (ValueError, ValidationError) as error:
             _logger.warning("output nodes do not form a valid output set: %s", error)
             return
@@ -105,7 +106,7 @@ async def _folder(parent: Node, path: str, ns: int, folders: dict[str, Node]) ->
         return folders[path]
     head, _, leaf = path.rpartition(".")
     above = await _folder(parent, head, ns, folders) if head else parent
-    folder = await above.add_folder(ua.NodeId(path, ns), ua.QualifiedName(leaf, ns))
+    folder = await above.add_folder(node_id(path, ns), ua.QualifiedName(leaf, ns))
     folders[path] = folder
     return folder
 
@@ -126,7 +127,7 @@ async def _add_nodes(server: Server, ns: int, opcua_map: OpcUaMap, image: Proces
                 raise ValueError(f"node '{head}' is both a variable and a folder")
             parent = await _folder(objects, head, ns, folders) if head else objects
             variable = await parent.add_variable(
-                ua.NodeId(entry.node, ns),
+                node_id(entry.node, ns),
                 ua.QualifiedName(leaf, ns),
                 to_variant(entry, getattr(model, entry.signal)),
             )
@@ -152,7 +153,9 @@ async def _configure_security(server: Server, security: ServerSecurity | None) -
     await server.load_certificate(str(security.certificate))
     await server.load_private_key(str(security.private_key))
     server.set_security_policy([ua.SecurityPolicyType.Basic256Sha256_SignAndEncrypt])
-    tokens = [ua.UserNameIdentityToken] if security.users else [ua.AnonymousIdentityToken]
+    tokens: list[type] = (
+        [ua.UserNameIdentityToken] if security.users else [ua.AnonymousIdentityToken]
+    )
     server.set_identity_tokens(tokens)
 
 

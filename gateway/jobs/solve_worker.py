@@ -34,7 +34,9 @@ def solve_job(conn: Connection, profile: dict[str, Any], request: dict[str, Any]
     """Process entry point: solve the requested tables for ``profile``, send the result."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     os.nice(NICE)
-    numba.set_num_threads(max(1, min(numba.config.NUMBA_NUM_THREADS, (os.cpu_count() or 1) - 1)))
+    # numba.config defines its settings through globals() when imported: mypy cannot see them
+    limit = numba.config.NUMBA_NUM_THREADS  # type: ignore[attr-defined]
+    numba.set_num_threads(max(1, min(limit, (os.cpu_count() or 1) - 1)))
     try:
         solved = solve_tables(
             Profile.model_validate(profile),

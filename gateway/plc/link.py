@@ -23,7 +23,7 @@ import abc
 import asyncio
 import logging
 import time
-from collections.abc import Awaitable, Callable
+from collections.abc import Awaitable, Callable, Mapping
 from dataclasses import dataclass
 from enum import StrEnum
 from typing import TypeVar
@@ -169,7 +169,7 @@ class PlcLink(abc.ABC):
         self._drop(generation, message)
         return error
 
-    def _validated(self, model: type[_Model], what: str, values: dict[str, object]) -> _Model:
+    def _validated(self, model: type[_Model], what: str, values: Mapping[str, object]) -> _Model:
         """Decoded values as ``model``; values that do not fit it are a wrong answer."""
         try:
             return model.model_validate(values)

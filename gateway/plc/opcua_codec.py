@@ -17,6 +17,14 @@ from gateway.plc.raw_values import scaled
 
 SignalValue = float | int | bool
 
+
+def node_id(identifier: str | int, namespace: int) -> ua.NodeId:
+    """``ua.NodeId(identifier, namespace)``, as asyncua itself builds them from plain values."""
+    # asyncua annotates the fields with its binary codec's marker classes (ua.String, ua.Int16
+    # ...) that no plain str or int is, though its own code passes plain ones throughout.
+    return ua.NodeId(identifier, namespace)  # type: ignore[arg-type]
+
+
 VARIANT_TYPES: dict[OpcUaType, ua.VariantType] = {
     "Boolean": ua.VariantType.Boolean,
     "Double": ua.VariantType.Double,
@@ -30,7 +38,7 @@ VARIANT_TYPES: dict[OpcUaType, ua.VariantType] = {
 
 def data_type_id(entry: NodeEntry) -> ua.NodeId:
     """The DataType NodeId a node must declare for this entry (built-in types share ids)."""
-    return ua.NodeId(VARIANT_TYPES[entry.type].value, 0)
+    return node_id(VARIANT_TYPES[entry.type].value, 0)
 
 
 def full_scale(entry: NodeEntry) -> float:

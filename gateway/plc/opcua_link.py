@@ -42,7 +42,7 @@ from cryptography import x509
 
 from gateway.plc.link import LinkError, PlcLink
 from gateway.plc.maps import NodeEntry, OpcUaMap
-from gateway.plc.opcua_codec import data_type_id, from_variant, to_variant
+from gateway.plc.opcua_codec import data_type_id, from_variant, node_id, to_variant
 from gateway.plc.opcua_trust import ServerTrust
 from gateway.plc.signals import PlantSensors, PlcInputs, PlcOutputs
 from gateway.profiles import ControlConfig
@@ -244,7 +244,7 @@ class OpcUaLink(PlcLink):
         """Resolve the namespace and check every mapped node's data type in one Read."""
         ns = await client.get_namespace_index(self._map.namespace)
         entries = (*self._map.inputs, *self._map.outputs, *self._map.sensors)
-        node_ids = [ua.NodeId(entry.node, ns) for entry in entries]
+        node_ids = [node_id(entry.node, ns) for entry in entries]
         results = await client.uaclient.read(_read_parameters(node_ids, ua.AttributeIds.DataType))
         for entry, result in zip(entries, results, strict=True):
             _check_status(entry, result)
@@ -284,7 +284,7 @@ def _check_status(entry: NodeEntry, result: ua.DataValue | ua.StatusCode) -> Non
 
 
 def _decode(
-    entries: Sequence[NodeEntry], results: list[ua.DataValue] | list[ua.StatusCode]
+    entries: Sequence[NodeEntry], results: Sequence[ua.DataValue | ua.StatusCode]
 ) -> dict[str, float | int | bool]:
     """Signal values of a Read (empty for a Write); every node must report Good."""
     if len(results) != len(entries):

@@ -126,7 +126,8 @@ class ServerTrust:
             )
         if code == codes.BadCertificateUseNotAllowed:
             return f"server certificate is not meant for an OPC UA server (key usage; {sha})"
-        return f"server certificate refused: {ua.StatusCode(code).name} ({sha})"
+        # a plain int, as asyncua passes itself (its ua.UInt32: a codec marker class)
+        return f"server certificate refused: {ua.StatusCode(code).name} ({sha})"  # type: ignore[arg-type]
 
 
 async def _load(path: str) -> x509.Certificate:
