@@ -44,7 +44,7 @@ class Bound:
 
     def field(self, what: str, default: Any = PydanticUndefined) -> Any:
         """A pydantic field within this range whose description states the range."""
-        lower = {"gt": self.low} if self.low_open else {"ge": self.low}
+        lower: dict[str, Any] = {"gt": self.low} if self.low_open else {"ge": self.low}
         bracket = "(" if self.low_open else "["
         span = f"{bracket}{self.low:g}, {self.high:g}] {self.unit}"
         return Field(default, le=self.high, description=f"{what}; {span}", **lower)

@@ -193,7 +193,7 @@ class JsonFormatter(logging.Formatter):
 FORMATTERS: dict[str, type[logging.Formatter]] = {"text": TextFormatter, "json": JsonFormatter}
 
 
-class _GatewayHandler(logging.StreamHandler):  # type: ignore[type-arg]
+class _GatewayHandler(logging.StreamHandler):
     """The handler ``configure`` installs (a second call replaces it). Without a stream of
     its own it writes to whatever ``sys.stderr`` is when a record comes, so a redirect
     made later (a test's capture) is followed rather than a closed stream kept."""
@@ -202,7 +202,7 @@ class _GatewayHandler(logging.StreamHandler):  # type: ignore[type-arg]
         self._own = stream
         super().__init__(stream)
 
-    @property  # type: ignore[override]
+    @property
     def stream(self) -> IO[str]:
         return self._own if self._own is not None else sys.stderr
 

@@ -10,7 +10,7 @@ it, the speed and acceleration limits) on the same hook, ropes and trolley.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Protocol, Self
+from typing import Any, Literal, Protocol, Self, overload
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -134,5 +134,9 @@ class Payload:
     tables: dict[str, Table | None]
     location: str  # where its tables live in the profile, for messages: "" or "payloads.N."
 
+    @overload
+    def table(self, key: Literal["erl", "erl_paper"]) -> ErlTable | None: ...
+    @overload
+    def table(self, key: str) -> Table | None: ...
     def table(self, key: str) -> Table | None:
         return self.tables.get(key)

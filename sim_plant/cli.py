@@ -40,6 +40,7 @@ import socket
 import sys
 from collections.abc import Iterator, Sequence
 from pathlib import Path
+from typing import Literal, overload
 from urllib.parse import urlsplit, urlunsplit
 
 import uvicorn
@@ -135,6 +136,10 @@ def _sim_config(args: argparse.Namespace, profile: Profile) -> SimConfig:
     return config.model_copy(update={"payload_id": args.payload})
 
 
+@overload
+def _map(kind: Literal["modbus"], profile: Profile, others: Sequence[Path]) -> ModbusMap: ...
+@overload
+def _map(kind: Literal["opcua"], profile: Profile, others: Sequence[Path]) -> OpcUaMap: ...
 def _map(kind: str, profile: Profile, others: Sequence[Path]) -> ModbusMap | OpcUaMap:
     """The profile's [plc.<kind>] map, else the first --maps-from profile's."""
     for candidate in (profile, *(load_profile(path) for path in others)):
@@ -182,7 +187,8 @@ async def _run(args: argparse.Namespace, profile: Profile, security: ServerSecur
     scenario = (
         load_scenario(args.scenario, profile.crane, profile.payload_ids) if args.scenario else None
     )
-    modbus, opcua = args.modbus, args.opcua
+    modbus: tuple[str, int] | None = args.modbus
+    opcua: str | None = args.opcua
     if modbus is None and opcua is None:
         transport = profile.plc.transport if profile.plc else "modbus"
         if transport == "modbus":
@@ -200,7 +206,7 @@ async def _run(args: argparse.Namespace, profile: Profile, security: ServerSecur
     async with contextlib.AsyncExitStack() as stack:
         if recorder is not None:
             stack.callback(recorder.close)
-        if isinstance(modbus_map, ModbusMap):
+        if modbus is not None and modbus_map is not None:
             handle = await serve_modbus(sim.image, modbus_map, *modbus, config.modbus)
             stack.push_async_callback(handle.stop)
             print(f"crane-sim: Modbus TCP on {handle.host}:{handle.port}", flush=True)

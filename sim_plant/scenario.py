@@ -106,8 +106,8 @@ def _describe(error: ValidationError, lines: _Lines) -> tuple[int, str]:
         if first["type"] in ("missing", "union_tag_not_found"):
             return lines.line_of(index, None), f"action {index + 1}: '{key}' is missing"
         return lines.line_of(index, key), f"action {index + 1}: {key}: {first['msg']}"
-    key = str(loc[0]) if loc else None
-    return lines.line_of(None, key), f"{key or '(scenario)'}: {first['msg']}"
+    name = str(loc[0]) if loc else None
+    return lines.line_of(None, name), f"{name or '(scenario)'}: {first['msg']}"
 
 
 def _check_sequence(

@@ -12,6 +12,7 @@ import math
 
 from gateway.plc import register_codec
 from gateway.plc.link import PlcLink
+from gateway.plc.maps import ModbusMap
 from gateway.profiles import Profile
 
 
@@ -57,5 +58,5 @@ def payload_from_plc(profile: Profile) -> bool:
     link_map = plc.modbus if plc.transport == "modbus" else plc.opcua
     if link_map is None:
         return False
-    entries = link_map.inputs.entries if plc.transport == "modbus" else link_map.inputs
+    entries = link_map.inputs.entries if isinstance(link_map, ModbusMap) else link_map.inputs
     return any(entry.signal == "payload_id" for entry in entries)

@@ -25,7 +25,9 @@ class _BuildInfo:
 
     def collect(self) -> Iterator[Metric]:
         family = GaugeMetricFamily(
-            "crane_gateway_build_info", "The running crane-gateway release", labels=self._labels
+            "crane_gateway_build_info",
+            "The running crane-gateway release",
+            labels=list(self._labels),
         )
         family.add_metric(list(self._labels.values()), 1.0)
         yield family

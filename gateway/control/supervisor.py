@@ -322,8 +322,9 @@ class Supervisor:
         """The rope length a new transition is planned for: now, or the last good one."""
         if rope_ok:
             return self._planned_length(inputs.rope_length_m)
-        assert self._rope.last_good is not None or self.rope_used is not None
-        return self._rope.last_good if self._rope.last_good is not None else self.rope_used
+        length = self._rope.last_good if self._rope.last_good is not None else self.rope_used
+        assert length is not None
+        return length
 
     def _planned_length(self, measured: float) -> float:
         """Where hoisting may go on during a transition, the length predicted for its
@@ -397,6 +398,7 @@ class Supervisor:
                 positioning.start = now  # its plan was made for that rope length
             else:
                 self.rope_used = self._planned_length(inputs.rope_length_m) if rope_ok else rope
+            assert self.rope_used is not None  # set with the start that the gate held
             self.online.command(now, speed, self.rope_used)
         return True
 

@@ -50,9 +50,9 @@ def demo_profile(protocol: Protocol, workdir: Path, port: int) -> Path:
     target = workdir / f"lab-rig-{protocol}.toml"
     document = tomlkit.parse(bundled_profile(f"lab-rig-{protocol}.toml"))
     if protocol == "modbus":
-        document["plc"]["modbus"]["port"] = port  # type: ignore[index]
+        document["plc"]["modbus"]["port"] = port
     else:
-        document["plc"]["opcua"]["endpoint"] = f"opc.tcp://{LOOPBACK}:{port}/crane"  # type: ignore[index]
+        document["plc"]["opcua"]["endpoint"] = f"opc.tcp://{LOOPBACK}:{port}/crane"
     target.write_text(tomlkit.dumps(document), encoding="utf-8")
     load_profile(target)
     return target
@@ -300,9 +300,14 @@ class DemoRig:
         self.port = port or free_port()
         self.profile = demo_profile(protocol, workdir, self.port)
         self.record = workdir / "recording.csv"
-        ports = {"modbus_port": self.port} if protocol == "modbus" else {"opcua_port": self.port}
+        modbus = protocol == "modbus"
         self.sim = SimulatorProcess(
-            self.profile, self.record, log=workdir / "crane-sim.log", scenario=scenario, **ports
+            self.profile,
+            self.record,
+            modbus_port=self.port if modbus else None,
+            opcua_port=None if modbus else self.port,
+            log=workdir / "crane-sim.log",
+            scenario=scenario,
         )
         self.service = GatewayService(self.profile)
 

@@ -74,6 +74,7 @@ class CraneParams(BaseModel):
         # Without squaring either length: l_2**2 overflows (OverflowError, not a ValueError
         # that pydantic would report) for lengths a client may send, such as 1e154.
         if self.l_2 is None:
+            assert self.l_h is not None  # the check above: one of the two is given
             l_2 = math.hypot(self.l_h, half)
             # A saved table records both lengths, and that record has to load again.
             if l_2 > SLING_LENGTH.high:

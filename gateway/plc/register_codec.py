@@ -78,6 +78,7 @@ def encode_block(block: RegisterBlock, values: SignalValues, high_first: bool = 
     for entry in block.entries:
         offset = entry.address - block.start
         value = entry.constant if entry.signal is None else values[entry.signal]
+        assert value is not None  # RegisterEntry's check: a constant where there is no signal
         if entry.type == "bit":
             if bool(value) != entry.invert:
                 words[offset] |= 1 << (entry.bit or 0)

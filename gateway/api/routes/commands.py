@@ -9,6 +9,8 @@ acknowledge a restart before it happened).
 
 from __future__ import annotations
 
+from typing import Literal
+
 from fastapi import APIRouter, Depends, HTTPException, status
 
 from gateway.api.auth import Caller, require_token
@@ -30,7 +32,7 @@ def _unavailable(error: CycleUnavailable) -> HTTPException:
     return HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, str(error))
 
 
-def _accepted(api: Api, command: str) -> CommandAccepted:
+def _accepted(api: Api, command: Literal["stop", "reset", "payload"]) -> CommandAccepted:
     state = api.service.snapshot().supervisor.state
     return CommandAccepted(command=command, state=state.name)
 
