@@ -182,6 +182,10 @@ def _solve_payload(
     grid = crane_grid(payload.crane, request.grid)
     plane = f" {axis}" if len(profile.axis_names) > 1 else ""
     tag = f"payload {payload.id} ({payload.name}){plane}"
+
+    def tagged(text: str) -> None:
+        say(f"{tag} {text}")
+
     for relation in request.relations:
         settings = TableSolveSettings(
             relation=relation,
@@ -196,7 +200,7 @@ def _solve_payload(
                 payload.id,
                 grid,
                 settings,
-                say=lambda text, tag=tag: say(f"{tag} {text}"),
+                say=tagged,
             )
         except TableCheckFailed as error:
             if relation == "exact":
@@ -214,7 +218,7 @@ def _solve_payload(
             payload.id,
             grid,
             profile.axis(axis).shaping.robust,
-            say=lambda text, tag=tag: say(f"{tag} {text}"),
+            say=tagged,
         )
         solved[location] = robust.model_dump(mode="json", exclude_none=True)
         on_table(location)
