@@ -258,9 +258,11 @@ class AxisController:
             speed, rope = start
             if positioning is not None:
                 positioning.start = now  # its plan was made for that rope length
+                length = rope
             else:
-                self.rope_used = self._planned_length(shared) if rope_ok else rope
-            self.online.command(now, speed, self.rope_used)
+                length = self._planned_length(shared) if rope_ok else rope
+            self.rope_used = length
+            self.online.command(now, speed, length)
         return True
 
     def _operate(
