@@ -1,7 +1,7 @@
 """Who may write the soft-PLC's outputs over Modbus: the connection that wrote them first.
 
 A real PLC does not let every client on the network set its drive's setpoint: its access
-rules allow writes to the gateway's output block from the gateway only. The soft-PLC's
+rules allow writes to the gateway's output blocks from the gateway only. The soft-PLC's
 rule needs no configuration: the first connection that writes to the output registers owns
 them until it disconnects (or is closed for being idle); a write to them from any other
 connection is refused with Modbus exception 1, illegal function, which the Modbus
@@ -13,6 +13,8 @@ operator API; the owner's peer is shown there too.
 """
 
 from __future__ import annotations
+
+from collections.abc import Sequence
 
 from pymodbus.pdu import ModbusPDU
 from pymodbus.pdu.register_message import (
@@ -37,9 +39,13 @@ def written_registers(request: ModbusPDU) -> range | None:
 
 
 class OutputOwnership:
-    """The output block's owner (any object standing for a connection) and the refusals."""
+    """The output blocks' owner (any object standing for a connection) and the refusals.
 
-    def __init__(self, outputs: range, access: OutputAccess) -> None:
+    A two-axis map has an outputs block per axis; one gateway writes them all, so one
+    owner holds them all: a second client may no more set the bridge's setpoint than the
+    trolley's."""
+
+    def __init__(self, outputs: Sequence[range], access: OutputAccess) -> None:
         self._outputs = outputs
         self._access = access
         self._owner: object | None = None
@@ -50,7 +56,7 @@ class OutputOwnership:
     def admits(self, connection: object, peer: str, request: ModbusPDU) -> bool:
         """Whether ``connection`` may carry out ``request``; the first output write claims."""
         written = written_registers(request)
-        if written is None or not _overlap(written, self._outputs):
+        if written is None or not any(_overlap(written, block) for block in self._outputs):
             return True
         if self._owner is None:
             self._owner = connection

@@ -11,14 +11,18 @@ Modbus semantics a real PLC has for free:
 - addresses between or outside the blocks are invalid: exception 2 (illegal data address);
 - the inputs and sensors blocks are ``readonly``: a write is exception 2 as well (pymodbus's
   read-only rule; to the client the address is simply not writable);
-- the outputs block keeps what was last written, so reading it back shows exactly that.
+- an outputs block keeps what was last written, so reading it back shows exactly that.
+
+A two-axis map has a second set of blocks (``ModbusMap.bridge``); each is served the same
+way, and a write to one outputs block changes only that block's signals in the image.
 
 The device's ``action`` hook, which pymodbus awaits after its address checks and before it
 touches the registers, ties them to the :class:`ProcessImage`: a read refreshes the inputs
 and sensors blocks from the image at that moment (the plant updates it every millisecond, a
 cached copy would be stale), and a write decodes the whole outputs block as it will be after
-the write and hands it, with the words as written, to ``image.accept_outputs``; values the
-image refuses are exception 3 (illegal data value) and leave the registers unchanged. A
+the write and hands it, with the words as written (every outputs block's), to
+``image.accept_outputs``; values the image refuses are exception 3 (illegal data value)
+and leave the registers unchanged. A
 plant value the map cannot encode (out of its register range) is exception 4 (server
 device failure), never a crash.
 A drive's whole status words (``image.input_words``, a SINAMICS ZSW1) are served over what
@@ -27,7 +31,6 @@ the map encodes at their address.
 
 from __future__ import annotations
 
-import itertools
 import logging
 
 from pydantic import BaseModel
@@ -54,6 +57,8 @@ class ImageRegisters:
     ``context`` is what a request's ``datastore_update`` works on; ``device`` is the same
     register space in the form pymodbus's own servers accept. ``log`` carries its warnings
     about refused writes, rate-limited: a client can send a bad write on every request.
+    Every block of the map is served (``ModbusMap.all_blocks``: a two-axis map's bridge
+    blocks too); the map's own validation has refused overlapping blocks.
     """
 
     def __init__(self, image: ProcessImage, modbus_map: ModbusMap) -> None:
@@ -61,38 +66,31 @@ class ImageRegisters:
         self._image = image
         self._map = modbus_map
         self._high_first = modbus_map.word_order == "high_first"
-        blocks = sorted(
-            (b for b in (modbus_map.inputs, modbus_map.outputs, modbus_map.sensors) if b),
-            key=lambda b: b.start,
-        )
-        for lower, upper in itertools.pairwise(blocks):
-            if lower.start + lower.count > upper.start:
-                raise ValueError(
-                    f"register blocks at {lower.start} and {upper.start} overlap; "
-                    "a Modbus server cannot serve both"
-                )
+        self._outputs = [block for _, block in modbus_map.output_blocks()]
+        self._live: list[tuple[RegisterBlock, str]] = [
+            *((block, "inputs") for _, block in modbus_map.input_blocks()),
+            *((block, "sensors") for _, block in modbus_map.sensor_blocks()),
+        ]
+        blocks = sorted((block for _, block in modbus_map.all_blocks()), key=lambda b: b.start)
         simdata = [
             SimData(
                 address=block.start,
                 values=self._initial_words(block),
                 datatype=DataType.REGISTERS,
-                readonly=block is not modbus_map.outputs,
+                readonly=not self._is_output(block),
             )
             for block in blocks
         ]
         self.device = SimDevice(id=modbus_map.unit_id, simdata=simdata, action=self._action)
         self.context = SimCore(self.device)
 
+    def _is_output(self, block: RegisterBlock) -> bool:
+        return any(block is output for output in self._outputs)
+
     def _initial_words(self, block: RegisterBlock) -> list[int]:
-        if block is self._map.outputs:
+        if self._is_output(block):
             return encode_block(block, self._image.outputs.model_dump(), self._high_first)
         return [0] * block.count  # refreshed on every read
-
-    def _live_blocks(self) -> list[tuple[RegisterBlock, BaseModel]]:
-        live: list[tuple[RegisterBlock, BaseModel]] = [(self._map.inputs, self._image.inputs)]
-        if self._map.sensors is not None:
-            live.append((self._map.sensors, self._image.sensors))
-        return live
 
     async def _action(
         self,
@@ -112,9 +110,10 @@ class ImageRegisters:
     def _refresh(
         self, address: int, count: int, registers: list[int], origin: int
     ) -> ExcCodes | None:
-        for block, values in self._live_blocks():
+        for block, source in self._live:
             if not _overlaps(block, address, count):
                 continue
+            values: BaseModel = getattr(self._image, source)
             try:
                 words = encode_block(block, values.model_dump(), self._high_first)
             except (ValueError, OverflowError) as error:
@@ -130,15 +129,22 @@ class ImageRegisters:
     def _accept(
         self, address: int, values: list[int], registers: list[int], origin: int
     ) -> ExcCodes | None:
-        block = self._map.outputs  # the only writable block: pymodbus refused the others
+        """A write to an outputs block (pymodbus refused the others): the image's outputs
+        with the written block's signals decoded anew, the other blocks' kept as they are."""
+        block = next(b for b in self._outputs if _overlaps(b, address, len(values)))
         offset = block.start - origin
         words = registers[offset : offset + block.count]
         first = address - block.start
         words[first : first + len(values)] = values
         try:
-            outputs = PlcOutputs.model_validate(decode_block(block, words, self._high_first))
+            written = decode_block(block, words, self._high_first)
+            if len(self._outputs) > 1:
+                written = self._image.outputs.model_dump() | written
+            outputs = PlcOutputs.model_validate(written)
         except ValueError as error:
-            self.log.warning("refused a write to the outputs block: %s", error)
+            self.log.warning("refused a write to the outputs block at %d: %s", block.start, error)
             return ExcCodes.ILLEGAL_VALUE
-        self._image.accept_outputs(outputs, dict(enumerate(words, start=block.start)))
+        all_words = dict(self._image.output_words) if len(self._outputs) > 1 else {}
+        all_words.update(enumerate(words, start=block.start))
+        self._image.accept_outputs(outputs, all_words)
         return None

@@ -39,8 +39,9 @@ Bounds a PLC has too (``ModbusServerConfig``, ``[simulator.modbus]``):
   least recently used one, so idle connections cannot lock a client out; the connection
   that owns the outputs is never the one closed, and with nothing else to close the new
   connection is closed at once;
-- **output owner**: the first connection to write the output registers owns them until it
-  goes; writes to them from others are exception 1 (``sim_plant.modbus_access``).
+- **output owner**: the first connection to write the output registers (any outputs block,
+  the bridge's too) owns them all until it goes; writes to them from others are exception 1
+  (``sim_plant.modbus_access``).
 
 Every warning about a client (closed, refused) goes through a ``RateLimitedLog``: one line,
 then a count, however fast a client misbehaves.
@@ -271,11 +272,11 @@ async def serve_modbus(
 ) -> _Handle:
     """Start serving ``image``; ``port`` defaults to the map's, 0 picks a free one.
     ``handle_type`` may be a subclass that answers differently (see ``_answer``)."""
-    outputs = modbus_map.outputs
+    outputs = [range(b.start, b.start + b.count) for _, b in modbus_map.output_blocks()]
     handle = handle_type(
         ImageRegisters(image, modbus_map),
         modbus_map.unit_id,
-        OutputOwnership(range(outputs.start, outputs.start + outputs.count), image.access),
+        OutputOwnership(outputs, image.access),
         config or ModbusServerConfig(),
     )
     await handle._listen(host, modbus_map.port if port is None else port)

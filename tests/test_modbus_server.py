@@ -268,14 +268,15 @@ async def test_stop_drops_clients_and_frees_the_port(
         await other.close()
 
 
-async def test_overlapping_blocks_are_refused(image: ProcessImage, lab_map: ModbusMap) -> None:
+def test_overlapping_blocks_are_refused_with_the_map(lab_map: ModbusMap) -> None:
+    """A server cannot serve two blocks on one register: the map itself refuses them."""
     data = lab_map.model_dump()
     assert data["sensors"] is not None
     data["sensors"]["start"] = 14
     for entry in data["sensors"]["entries"]:
         entry["address"] -= 6
-    with pytest.raises(ValueError, match="overlap"):
-        await serve_modbus(image, ModbusMap.model_validate(data), port=0)
+    with pytest.raises(ValueError, match="sensors: block starts at 14, inside outputs"):
+        ModbusMap.model_validate(data)
 
 
 # Pipelining: several requests in one TCP segment.

@@ -112,11 +112,12 @@ class PlcLink(abc.ABC):
         await self._disconnect()
 
     async def read_inputs(self) -> PlcInputs:
-        """All inputs in one request; LinkError if not connected or the request fails."""
+        """All inputs, one request per block of the map; LinkError if not connected or a
+        request fails."""
         return await self._tracked("read", "read inputs", self._read_inputs)
 
     async def write_outputs(self, outputs: PlcOutputs) -> None:
-        """All outputs in one request; LinkError if not connected or the request fails,
+        """All outputs, one request per block; LinkError if not connected or a request fails,
         ValueError (nothing sent) if a value does not fit its register or node."""
         await self._tracked("write", "write outputs", lambda: self._write_outputs(outputs))
 

@@ -1,8 +1,14 @@
 """The PLC link over Modbus TCP (pymodbus ``AsyncModbusTcpClient``).
 
 Each cycle costs one block read (``read_inputs``) and one block write (``write_outputs``), as
-DESIGN.md section 3 has it; ``read_sensors`` reads the soft-PLC's evaluation block when the map
-has one. Every request is bounded by ``request_timeout_s`` through ``asyncio.timeout``.
+DESIGN.md section 3 has it, per block of the map: a two-axis map keeps the bridge's words in
+blocks of their own (``ModbusMap.bridge``), so its cycle reads two input blocks and writes two
+output blocks, in map order, and merges them into one process image. ``read_sensors`` reads
+the soft-PLC's evaluation blocks when the map has them. Every request is bounded by
+``request_timeout_s`` through ``asyncio.timeout``. All output blocks are encoded before the
+first is sent, so a value that does not fit its register sends nothing at all; the blocks are
+not written atomically (no Modbus request spans two blocks), and the PLC may scan between
+them, as it may between any two requests.
 pymodbus gets twice that as its own timeout, so ours always fires first: pymodbus counts its
 own timeouts and closes the connection after four in a row, a policy by count that must not
 act beside the one by time in ``LinkHealth``. pymodbus uses the same timeout for connecting:
@@ -47,8 +53,9 @@ from pymodbus.exceptions import ModbusException, ModbusIOException
 from pymodbus.framer import FramerSocket
 from pymodbus.pdu import DecodePDU, ModbusPDU
 
+from gateway.bounds import Loc
 from gateway.plc.link import LinkError, PlcLink
-from gateway.plc.maps import ModbusMap, RegisterBlock
+from gateway.plc.maps import Blocks, ModbusMap, RegisterBlock
 from gateway.plc.register_codec import decode_block, encode_block
 from gateway.plc.signals import PlantSensors, PlcInputs, PlcOutputs
 from gateway.profiles import ControlConfig
@@ -64,6 +71,11 @@ def _exception_name(code: int) -> str:
         return ExcCodes(code).name.lower().replace("_", " ")
     except ValueError:
         return "unknown"
+
+
+def _what(verb: str, loc: Loc) -> str:
+    """A block's request as errors name it: "read inputs", "write bridge outputs"."""
+    return " ".join((verb, *(str(part) for part in loc)))
 
 
 class ModbusLink(PlcLink):
@@ -98,22 +110,30 @@ class ModbusLink(PlcLink):
             self._client.close()
 
     async def _read_inputs(self) -> PlcInputs:
-        values = await self._read_block("inputs", self._map.inputs)
+        values = await self._read_blocks("inputs", self._map.input_blocks())
         return self._validated(PlcInputs, "read inputs", values)
 
     async def read_sensors(self) -> PlantSensors | None:
-        if self._map.sensors is None:
+        blocks = self._map.sensor_blocks()
+        if not blocks:
             return None
         if not self.connected:
             raise self._not_connected("read sensors")
-        values = await self._read_block("sensors", self._map.sensors)
+        values = await self._read_blocks("sensors", blocks)
         return self._validated(PlantSensors, "read sensors", values)
 
     async def _write_outputs(self, outputs: PlcOutputs) -> None:
-        block = self._map.outputs
-        words = encode_block(block, outputs.model_dump(), self._high_first)
+        values = outputs.model_dump()
+        writes = [
+            (_what("write", loc), block, encode_block(block, values, self._high_first))
+            for loc, block in self._map.output_blocks()
+        ]
+        for what, block, words in writes:
+            await self._write_block(what, block, words)
+
+    async def _write_block(self, what: str, block: RegisterBlock, words: list[int]) -> None:
         response = await self._exchange(
-            "write outputs",
+            what,
             lambda client: client.write_registers(block.start, words, device_id=self._map.unit_id),
         )
         if (response.function_code, response.address, response.count) != (
@@ -122,21 +142,29 @@ class ModbusLink(PlcLink):
             len(words),
         ):
             raise self._refused(
-                f"write outputs: answered {response.count} registers at {response.address} "
+                f"{what}: answered {response.count} registers at {response.address} "
                 f"(function {response.function_code}), "
                 f"asked for {len(words)} at {block.start}"
             )
 
+    async def _read_blocks(self, kind: str, blocks: Blocks) -> dict[str, float | int | bool]:
+        """Every block of one kind, one request each, merged (their signals are disjoint)."""
+        values: dict[str, float | int | bool] = {}
+        for loc, block in blocks:
+            values.update(await self._read_block(_what("read", loc), block))
+        return values
+
     async def _read_block(self, what: str, block: RegisterBlock) -> dict[str, float | int | bool]:
+        """One block in one request; ``what`` names it in errors ("read bridge inputs")."""
         response = await self._exchange(
-            f"read {what}",
+            what,
             lambda client: client.read_holding_registers(
                 block.start, count=block.count, device_id=self._map.unit_id
             ),
         )
         if response.function_code != 3 or len(response.registers) != block.count:
             raise self._refused(
-                f"read {what}: {len(response.registers)} registers in the answer "
+                f"{what}: {len(response.registers)} registers in the answer "
                 f"(function {response.function_code}), expected {block.count}"
             )
         return decode_block(block, list(response.registers), self._high_first)
