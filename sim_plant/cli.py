@@ -18,6 +18,9 @@ DIR (generated there if absent: ``plc.der``/``plc.pem`` for the server and
 only, with the password from the environment variable CRANE_SIM_OPCUA_PASSWORD (never on
 the command line, where other users could read it).
 
+A two-axis profile (``[bridge]``) simulates the bridge too (``[simulator.bridge]``), served
+over the map's bridge registers or nodes.
+
 ``--payload ID`` hangs that payload of the profile on the hook at the start instead of
 ``[simulator] payload_id``; scenarios and the operator API change it later.
 
@@ -180,7 +183,9 @@ class _EmbeddedApiServer(uvicorn.Server):
 async def _run(args: argparse.Namespace, profile: Profile, security: ServerSecurity | None) -> None:
     config = _sim_config(args, profile)
     scenario = (
-        load_scenario(args.scenario, profile.crane, profile.payload_ids) if args.scenario else None
+        load_scenario(args.scenario, profile.crane, profile.payload_ids, profile.axis_names)
+        if args.scenario
+        else None
     )
     modbus, opcua = args.modbus, args.opcua
     if modbus is None and opcua is None:
@@ -194,7 +199,8 @@ async def _run(args: argparse.Namespace, profile: Profile, security: ServerSecur
     problem = register_problem(config, modbus_map if isinstance(modbus_map, ModbusMap) else None)
     if problem is not None:
         raise UsageError(f"{args.profile}: {problem}")
-    recorder = Recorder(args.record) if args.record else None
+    bridge = profile.bridge is not None
+    recorder = Recorder(args.record, bridge=bridge) if args.record else None
     sim = SoftPlc.from_profile(profile, config, scenario=scenario, recorder=recorder)
     publishers: list[Publisher] = []
     async with contextlib.AsyncExitStack() as stack:

@@ -4,6 +4,11 @@ A command is what a person at the crane does (press a button, hit the e-stop, tu
 remote selector, hoist, have another payload hooked on) or what a test injects (a drive
 fault). Scenario entries are the same commands with a time attached, so a scenario step
 and a REST call cannot mean different things.
+
+A two-axis crane's bridge has the trolley's buttons and pendant values under the same
+names with ``bridge`` in them (``press_bridge_forward``, ``bridge_speed_reference``,
+``bridge_target``, ``bridge_drive_fault`` ...), validated alike; a crane without a bridge
+refuses them (``BRIDGE_COMMANDS``), the soft-PLC and scenario files with a clear error.
 """
 
 from __future__ import annotations
@@ -32,6 +37,14 @@ SimpleCommandName = Literal[
     "bypass_off",
     "press_go_to_target",
     "release_go_to_target",
+    "press_bridge_forward",
+    "release_bridge_forward",
+    "press_bridge_reverse",
+    "release_bridge_reverse",
+    "press_bridge_go_to_target",
+    "release_bridge_go_to_target",
+    "bridge_drive_fault",
+    "bridge_drive_fault_clear",
     "end",
 ]
 
@@ -71,6 +84,13 @@ class PayloadCommand(PayloadSelection):
     do: Literal["change_payload"]
 
 
+Fraction = Annotated[
+    float,
+    Field(ge=0, le=65.535, description="of v_max; 0 = full (the register holds up to 65.535)"),
+]
+Position = Annotated[float, Field(ge=-2147483.648, le=2147483.647, description="position, m")]
+
+
 class SpeedReferenceCommand(BaseModel):
     """Set the pendant's speed reference (a two-step switch, a joystick). The PLC passes it
     on as it is, so a test can also send what the gateway must refuse (above 1)."""
@@ -78,21 +98,61 @@ class SpeedReferenceCommand(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     do: Literal["speed_reference"]
-    fraction: float = Field(
-        ge=0, le=65.535, description="of v_max; 0 = full (the register holds up to 65.535)"
-    )
+    fraction: Fraction
 
 
 class TargetCommand(BaseModel):
-    """Set the target position go_to_target drives to."""
+    """Set the target position go_to_target drives the trolley to."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     do: Literal["target"]
-    position_m: float = Field(ge=-2147483.648, le=2147483.647, description="trolley position, m")
+    position_m: Position
 
 
-Command = SimpleCommand | HoistCommand | PayloadCommand | SpeedReferenceCommand | TargetCommand
+class BridgeSpeedReferenceCommand(BaseModel):
+    """The bridge's speed reference, as ``speed_reference`` is the trolley's."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    do: Literal["bridge_speed_reference"]
+    fraction: Fraction
+
+
+class BridgeTargetCommand(BaseModel):
+    """The target bridge_go_to_target drives the bridge to."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    do: Literal["bridge_target"]
+    position_m: Position
+
+
+Command = (
+    SimpleCommand
+    | HoistCommand
+    | PayloadCommand
+    | SpeedReferenceCommand
+    | TargetCommand
+    | BridgeSpeedReferenceCommand
+    | BridgeTargetCommand
+)
+BRIDGE_COMMANDS = frozenset(
+    {
+        *(name for name in SimpleCommandName.__args__ if "bridge" in name),
+        "bridge_speed_reference",
+        "bridge_target",
+    }
+)
+
+
+def axis_problem(command: Command, has_bridge: bool) -> str | None:
+    """Why ``command`` cannot be carried out on this crane (None: it can)."""
+    if command.do in BRIDGE_COMMANDS and not has_bridge:
+        return f"'{command.do}': this crane has no bridge axis (the profile has no [bridge])"
+    return None
+
+
 OperatorCommand = Annotated[Command, Field(discriminator="do")]
 
 
@@ -120,11 +180,21 @@ class TimedTargetCommand(TargetCommand, _Timed):
     pass
 
 
+class TimedBridgeSpeedReferenceCommand(BridgeSpeedReferenceCommand, _Timed):
+    pass
+
+
+class TimedBridgeTargetCommand(BridgeTargetCommand, _Timed):
+    pass
+
+
 TimedCommand = Annotated[
     TimedSimpleCommand
     | TimedHoistCommand
     | TimedPayloadCommand
     | TimedSpeedReferenceCommand
-    | TimedTargetCommand,
+    | TimedTargetCommand
+    | TimedBridgeSpeedReferenceCommand
+    | TimedBridgeTargetCommand,
     Field(discriminator="do"),
 ]

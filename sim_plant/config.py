@@ -5,7 +5,8 @@ what the simulated drive, encoder and PLC *are*. Keeping them apart lets a test 
 gateway a wrong belief (a mis-scaled drive, a slower ramp) and watch what happens.
 
 Every default is the lab rig's (DESIGN.md sections 2-3), so a profile without a
-`[simulator]` table simulates the lab rig. Numbers are finite, strictly typed and bounded
+`[simulator]` table simulates the lab rig. A two-axis profile's bridge has a table of its own
+(``[simulator.bridge]``, `BridgeSimConfig`). Numbers are finite, strictly typed and bounded
 like the gateway's own settings (``gateway.bounds``); the simulated drive shares the
 gateway's frequency ranges, and its ramps reach up to an ideal drive's (any setpoint
 within one 1 ms step).
@@ -28,7 +29,7 @@ from gateway.bounds import (
     Real,
 )
 from gateway.payloads import MAX_PAYLOAD_ID
-from gateway.profiles import Profile, format_validation_error
+from gateway.profiles import TRAVEL, Profile, format_validation_error
 from sim_plant.delta_vfd import DeltaConfig
 from sim_plant.rigging import no_such_payload
 from sim_plant.sinamics import SinamicsConfig
@@ -118,6 +119,26 @@ class ModbusServerConfig(BaseModel):
     )
 
 
+class BridgeSimConfig(BaseModel):
+    """The simulated bridge of a two-axis profile (``[simulator.bridge]``).
+
+    Read only when the profile has a ``[bridge]`` axis (a ``[simulator.bridge]`` table without
+    one is refused). Its drive is a second drive of the same models as the trolley's, with
+    the trolley's ``[simulator.drive]`` unless it has its own; a vendor model takes its
+    register addresses from its own ``sinamics`` / ``delta`` tables here, which must lie in
+    the map's bridge blocks.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    drive: DriveConfig | None = Field(
+        default=None, description="the bridge inverter; without it, [simulator.drive]"
+    )
+    initial_position_m: Real = TRAVEL.field("bridge position at start", 0.0)
+    sinamics: SinamicsConfig = SinamicsConfig()
+    delta: DeltaConfig = DeltaConfig()
+
+
 class SimConfig(BaseModel):
     """Everything `crane-sim` simulates besides the crane and its payloads (`[crane]` and
     the profile's payload recipes), including which of those payloads hangs on the hook."""
@@ -151,14 +172,20 @@ class SimConfig(BaseModel):
     modbus: ModbusServerConfig = ModbusServerConfig()
     sinamics: SinamicsConfig = SinamicsConfig()
     delta: DeltaConfig = DeltaConfig()
+    bridge: BridgeSimConfig | None = Field(
+        default=None, description="the bridge of a two-axis profile ([simulator.bridge])"
+    )
 
     @model_validator(mode="after")
     def _periods_are_whole_steps(self) -> Self:
-        for name, value in (
+        periods = [
             ("record_period_s", self.record_period_s),
             ("plc.heartbeat_period_s", self.plc.heartbeat_period_s),
             ("drive.dead_time_s", self.drive.dead_time_s),
-        ):
+        ]
+        if self.bridge is not None and self.bridge.drive is not None:
+            periods.append(("bridge.drive.dead_time_s", self.bridge.drive.dead_time_s))
+        for name, value in periods:
             steps = value / self.step_s
             if abs(steps - round(steps)) > 1e-6:
                 raise ValueError(f"{name} = {value} s is not a whole number of steps")
@@ -167,6 +194,12 @@ class SimConfig(BaseModel):
     def steps(self, seconds: float) -> int:
         """Whole number of plant steps in ``seconds``."""
         return round(seconds / self.step_s)
+
+    @property
+    def bridge_drive(self) -> DriveConfig:
+        """The bridge's inverter: its own ``[simulator.bridge.drive]``, else the trolley's."""
+        own = self.bridge.drive if self.bridge is not None else None
+        return own or self.drive
 
 
 class SimConfigError(ValueError):
@@ -188,4 +221,12 @@ def sim_config_from_profile(profile: Profile, origin: str = "profile") -> SimCon
     problem = no_such_payload(config.payload_id, profile.payload_ids)
     if problem is not None:
         raise SimConfigError(f"{origin}: simulator.payload_id: {problem}")
+    if profile.bridge is None:
+        if config.bridge is not None:
+            raise SimConfigError(
+                f"{origin}: simulator.bridge: the profile has no [bridge] axis to simulate"
+            )
+        return config
+    if config.bridge is None:  # the bridge's defaults: the trolley's drive, at 0 m
+        config = config.model_copy(update={"bridge": BridgeSimConfig()})
     return config

@@ -1,5 +1,5 @@
-"""The trolley drive as the soft-PLC's program sees it: one of three models, chosen by
-``[simulator.drive] model``.
+"""A travel drive as the soft-PLC's program sees it: one of three models, chosen by
+``[simulator.drive] model`` (the bridge's by ``[simulator.bridge.drive]``, else the same).
 
 Each joins the PLC's decision for the scan (`DriveCommand`: run permitted, quick stop) to the
 ramp and motor physics of `sim_plant.inverter`:
@@ -21,9 +21,10 @@ ramp and motor physics of `sim_plant.inverter`:
 
 from __future__ import annotations
 
+from gateway.axes import AxisName
 from gateway.plc.maps import ModbusMap, RegisterBlock
-from sim_plant.config import SimConfig
-from sim_plant.delta_vfd import RESET, RUN_BITS, STOP, DeltaVfd
+from sim_plant.config import BridgeSimConfig, DriveConfig, SimConfig
+from sim_plant.delta_vfd import RESET, RUN_BITS, STOP, DeltaConfig, DeltaVfd
 from sim_plant.inverter import Inverter
 from sim_plant.plc_logic import DriveCommand
 from sim_plant.process_image import ProcessImage
@@ -32,6 +33,7 @@ from sim_plant.sinamics import (
     NO_OFF3,
     ON,
     RampDemand,
+    SinamicsConfig,
     State,
     Telegram1Drive,
 )
@@ -88,9 +90,11 @@ class LabDrive:
         del now_s, image
         self.inverter.step(*command)
 
-    def publish(self, image: ProcessImage) -> dict[str, bool]:
-        """PlcInputs fields the drive itself reports (none: the PLC program does)."""
-        del image
+    def publish(self, words: dict[int, int]) -> dict[str, bool]:
+        """The axis's inputs the drive itself reports under their generic names
+        (``gateway.axes.AxisInputs``: none here, the PLC program does), and its whole status
+        words into ``words`` (address -> word; none here)."""
+        del words
         return {}
 
 
@@ -108,10 +112,10 @@ class SinamicsDrive:
 
     model = "sinamics_telegram1"
 
-    def __init__(self, inverter: Inverter, config: SimConfig) -> None:
+    def __init__(self, inverter: Inverter, config: SinamicsConfig) -> None:
         self.inverter = inverter
-        self.config = config.sinamics
-        self.machine = Telegram1Drive(config.sinamics)
+        self.config = config
+        self.machine = Telegram1Drive(config)
         self._writes_seen = 0
         self._acknowledge_pulse = False
 
@@ -159,13 +163,11 @@ class SinamicsDrive:
             self.inverter, self.machine.update(now_s, stw1, hsw, self.inverter.output_hz, telegram)
         )
 
-    def publish(self, image: ProcessImage) -> dict[str, bool]:
+    def publish(self, words: dict[int, int]) -> dict[str, bool]:
         output_hz = self.inverter.output_hz
         zsw1 = self.machine.zsw1(output_hz)
-        image.input_words = {
-            self.config.zsw1_register: zsw1,
-            self.config.hiw_register: self.machine.hiw(output_hz),
-        }
+        words[self.config.zsw1_register] = zsw1
+        words[self.config.hiw_register] = self.machine.hiw(output_hz)
         return {
             "drive_ready": bool(zsw1 & 0b1),
             "drive_enabled": bool(zsw1 & 0b100),
@@ -178,10 +180,10 @@ class DeltaDrive:
 
     model = "delta_vfd"
 
-    def __init__(self, inverter: Inverter, config: SimConfig) -> None:
+    def __init__(self, inverter: Inverter, config: DeltaConfig) -> None:
         self.inverter = inverter
-        self.config = config.delta
-        self.vfd = DeltaVfd(config.delta)
+        self.config = config
+        self.vfd = DeltaVfd(config)
         self._reset_pulse = False
 
     @property
@@ -226,27 +228,36 @@ class DeltaDrive:
         demand = self.vfd.update(word, words.get(config.frequency_register, 0), control)
         _ramp(self.inverter, RampDemand(0.0, "quick") if command.quick_stop else demand)
 
-    def publish(self, image: ProcessImage) -> dict[str, bool]:
-        mirrored: dict[int, int] = {}
+    def publish(self, words: dict[int, int]) -> dict[str, bool]:
         if self.config.error_register is not None:
-            mirrored[self.config.error_register] = self.vfd.error_word()
+            words[self.config.error_register] = self.vfd.error_word()
         if self.config.status_register is not None:
-            mirrored[self.config.status_register] = self.vfd.status_word(self.inverter.output_hz)
-        image.input_words = mirrored
+            words[self.config.status_register] = self.vfd.status_word(self.inverter.output_hz)
         return {}
 
 
 DriveModel = LabDrive | SinamicsDrive | DeltaDrive
 
 
-def make_drive(config: SimConfig) -> DriveModel:
-    """The drive ``[simulator.drive] model`` names, around a fresh inverter."""
-    inverter = Inverter(config.drive, config.step_s)
-    if config.drive.model == "sinamics_telegram1":
-        return SinamicsDrive(inverter, config)
-    if config.drive.model == "delta_vfd":
-        return DeltaDrive(inverter, config)
+def make_drive(config: SimConfig, axis: AxisName = "trolley") -> DriveModel:
+    """``axis``'s drive: the model its ``drive`` table names (``[simulator.drive]``, the
+    bridge's ``[simulator.bridge]``), around a fresh inverter."""
+    drive, sinamics, delta = _drive_tables(config, axis)
+    inverter = Inverter(drive, config.step_s)
+    if drive.model == "sinamics_telegram1":
+        return SinamicsDrive(inverter, sinamics)
+    if drive.model == "delta_vfd":
+        return DeltaDrive(inverter, delta)
     return LabDrive(inverter)
+
+
+def _drive_tables(
+    config: SimConfig, axis: AxisName
+) -> tuple[DriveConfig, SinamicsConfig, DeltaConfig]:
+    if axis == "bridge":
+        bridge = config.bridge or BridgeSimConfig()
+        return config.bridge_drive, bridge.sinamics, bridge.delta
+    return config.drive, config.sinamics, config.delta
 
 
 def _inside(block: RegisterBlock, address: int) -> bool:
@@ -254,39 +265,67 @@ def _inside(block: RegisterBlock, address: int) -> bool:
 
 
 def register_problem(config: SimConfig, modbus_map: ModbusMap | None) -> str | None:
-    """Why the drive model cannot be served with ``modbus_map`` (None: it can): a vendor
-    drive reads its command words from the outputs block and answers in the inputs block."""
-    model = config.drive.model
-    if model == "lab_inverter":
-        return None
-    if modbus_map is None:
-        return f"simulator.drive.model = '{model}' acts on Modbus registers: serve --modbus"
-    if model == "sinamics_telegram1":
-        table, s = "simulator.sinamics", config.sinamics
-        wanted = [
-            ("stw1_register", s.stw1_register, modbus_map.outputs),
-            ("hsw_register", s.hsw_register, modbus_map.outputs),
-            ("zsw1_register", s.zsw1_register, modbus_map.inputs),
-            ("hiw_register", s.hiw_register, modbus_map.inputs),
-        ]
-    else:
-        table, d = "simulator.delta", config.delta
-        wanted = [
-            ("command_register", d.command_register, modbus_map.outputs),
-            ("frequency_register", d.frequency_register, modbus_map.outputs),
-            ("control_register", d.control_register, modbus_map.outputs),
-        ]
-        wanted += [
-            (name, address, modbus_map.inputs)
-            for name, address in (
-                ("error_register", d.error_register),
-                ("status_register", d.status_register),
+    """Why a drive model cannot be served with ``modbus_map`` (None: it can): a vendor
+    drive reads its command words from its axis's outputs block and answers in its inputs
+    block (the bridge's: ``[plc.modbus.bridge]``)."""
+    axes: list[tuple[AxisName, str, RegisterBlock | None, RegisterBlock | None]] = [
+        ("trolley", "simulator", *_axis_blocks(modbus_map, "trolley"))
+    ]
+    if config.bridge is not None:
+        axes.append(("bridge", "simulator.bridge", *_axis_blocks(modbus_map, "bridge")))
+    for axis, table, outputs, inputs in axes:
+        drive, sinamics, delta = _drive_tables(config, axis)
+        model = drive.model
+        if model == "lab_inverter":
+            continue
+        if modbus_map is None:
+            return f"{table}.drive.model = '{model}' acts on Modbus registers: serve --modbus"
+        if outputs is None or inputs is None:
+            return f"{table}.drive.model = '{model}': the map has no [plc.modbus.bridge] blocks"
+        if model == "sinamics_telegram1":
+            where, wanted = (
+                f"{table}.sinamics",
+                [
+                    ("stw1_register", sinamics.stw1_register, outputs),
+                    ("hsw_register", sinamics.hsw_register, outputs),
+                    ("zsw1_register", sinamics.zsw1_register, inputs),
+                    ("hiw_register", sinamics.hiw_register, inputs),
+                ],
             )
-            if address is not None
-        ]
-    for name, address, block in wanted:
-        if not _inside(block, address):
-            kind = "outputs" if block is modbus_map.outputs else "inputs"
-            end = block.start + block.count - 1
-            return f"{table}.{name} = {address} is outside the {kind} block {block.start}..{end}"
+        else:
+            where, wanted = (
+                f"{table}.delta",
+                [
+                    ("command_register", delta.command_register, outputs),
+                    ("frequency_register", delta.frequency_register, outputs),
+                    ("control_register", delta.control_register, outputs),
+                ],
+            )
+            wanted += [
+                (name, address, inputs)
+                for name, address in (
+                    ("error_register", delta.error_register),
+                    ("status_register", delta.status_register),
+                )
+                if address is not None
+            ]
+        for name, address, block in wanted:
+            if not _inside(block, address):
+                kind = "outputs" if block is outputs else "inputs"
+                end = block.start + block.count - 1
+                return (
+                    f"{where}.{name} = {address} is outside the {kind} block {block.start}..{end}"
+                )
     return None
+
+
+def _axis_blocks(
+    modbus_map: ModbusMap | None, axis: AxisName
+) -> tuple[RegisterBlock | None, RegisterBlock | None]:
+    """``axis``'s outputs and inputs blocks in ``modbus_map`` (None where it has none)."""
+    if modbus_map is None:
+        return None, None
+    if axis == "trolley":
+        return modbus_map.outputs, modbus_map.inputs
+    blocks = modbus_map.bridge
+    return (blocks.outputs, blocks.inputs) if blocks is not None else (None, None)

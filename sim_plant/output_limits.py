@@ -12,6 +12,9 @@ PLC program limits what it passes on, the way its own range checks and the drive
 - **state**: a code the PLC does not know (``GatewayState``) reads as FAULT, the safe
   reading of a gateway that sends nonsense.
 
+On a two-axis crane the bridge's setpoint and state (``bridge_frequency_setpoint_hz``,
+``bridge_state``) are limited alike, at the bridge drive's maximum.
+
 Every write that needed limiting is counted, with its limited values, for the operator API.
 """
 
@@ -22,6 +25,7 @@ from dataclasses import dataclass
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from gateway.axes import AXIS_OUTPUT_SIGNALS, AxisName
 from gateway.codes import GatewayState
 from gateway.plc.signals import PlcOutputs
 
@@ -49,20 +53,28 @@ class OutputLimitReport(BaseModel):
 
 @dataclass(frozen=True)
 class OutputLimits:
-    """The PLC's range checks on the gateway's outputs."""
+    """The PLC's range checks on the gateway's outputs (``bridge_max_frequency_hz``: the
+    bridge drive's maximum on a two-axis crane, None on a one-axis crane)."""
 
     max_frequency_hz: float
+    bridge_max_frequency_hz: float | None = None
 
     def apply(self, outputs: PlcOutputs) -> tuple[PlcOutputs, list[LimitedValue]]:
         """``outputs`` as the PLC acts on them, and what had to be limited (empty: nothing)."""
         limited: dict[str, float | int] = {}
-        setpoint = outputs.frequency_setpoint_hz
-        if not abs(setpoint) <= self.max_frequency_hz:  # False for NaN as well
-            limited["frequency_setpoint_hz"] = (
-                0.0 if math.isnan(setpoint) else math.copysign(self.max_frequency_hz, setpoint)
-            )
-        if outputs.state not in _KNOWN_STATES:
-            limited["state"] = int(GatewayState.FAULT)
+        axes: list[tuple[AxisName, float]] = [("trolley", self.max_frequency_hz)]
+        if self.bridge_max_frequency_hz is not None:
+            axes.append(("bridge", self.bridge_max_frequency_hz))
+        for axis, largest in axes:
+            names = AXIS_OUTPUT_SIGNALS[axis]
+            setpoint_name, state_name = names["frequency_setpoint_hz"], names["state"]
+            setpoint = getattr(outputs, setpoint_name)
+            if not abs(setpoint) <= largest:  # False for NaN as well
+                limited[setpoint_name] = (
+                    0.0 if math.isnan(setpoint) else math.copysign(largest, setpoint)
+                )
+            if getattr(outputs, state_name) not in _KNOWN_STATES:
+                limited[state_name] = int(GatewayState.FAULT)
         if not limited:
             return outputs, []
         report = [

@@ -25,6 +25,9 @@ Geometry (from the model's own energy function; angles positive when the load la
 hangs behind a trolley accelerating in +x): hook x = x - l1 sin(theta1), DMP centre
 x = hook x - l_h sin(theta1 + theta2).
 
+A two-axis crane has two of these plants, one per vertical plane (`sim_plant.softplc`): the
+"trolley" of the bridge's plant is the bridge, its crane the payload seen in that plane.
+
 The payload can be changed (``carry``): the same hook, ropes and trolley with another
 payload's geometry and mass, hanging still. When that is allowed is the rigging's business
 (`sim_plant.rigging`); the plant only says how much its load swings.
@@ -103,10 +106,10 @@ def swing_derivative(
 class Plant:
     """Trolley position and speed, rope length and speed, and the swing [theta1, theta2, w1, w2]."""
 
-    def __init__(self, params: CraneParams, rope_length_m: float) -> None:
+    def __init__(self, params: CraneParams, rope_length_m: float, position_m: float = 0.0) -> None:
         params.check_rope_length(rope_length_m)
         self.params = params
-        self.position_m = 0.0
+        self.position_m = position_m
         self.speed_mps = 0.0
         self.rope_length_m = rope_length_m
         self.rope_speed_mps = 0.0

@@ -24,6 +24,21 @@ Rules (the gateway's supervisor relies on them; the README's simulator section r
 - **Hoist.** A hoist move runs while the e-stop is healthy and the gateway's hoist-inhibit
   bit is off; while inhibited it brakes on the hoist's ramp and waits.
 - **PLC heartbeat** increments (mod 2^16) every ``heartbeat_period_s``.
+
+A two-axis crane (a ``[bridge]`` profile) has a second drive, the bridge's. The e-stop, the
+remote selector, the watchdog, the operator's reset and the hoist are the crane's and stay
+shared: an e-stop or a watchdog trip stops both drives. Each drive has its own run
+interlock and fault, and takes its own run, setpoint and reverse from its axis's outputs
+(``gateway.axes``: ``bridge_run`` ...); a drive fault stops and reports its own axis only
+(its collective fault is its drive's fault or the shared watchdog trip). Either axis's
+fault-reset edge acknowledges the watchdog and that axis's drive; the operator's reset
+acknowledges both. ``scan`` runs the shared part and the trolley, ``scan_bridge`` (after
+it, in the same tick) the bridge.
+
+**Direction** is applied in one place for every axis (``signed_setpoint``): the PLC negates
+the setpoint while the axis's reverse bit is set, so a gateway whose inverter table says
+``direction = "reverse_bit"`` (positive setpoint, reverse bit) and one that says
+``"signed"`` (negative setpoint, reverse bit low) drive the same way.
 """
 
 from __future__ import annotations
@@ -31,6 +46,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import NamedTuple, Protocol
 
+from gateway.axes import AxisOutputs
 from gateway.plc.signals import PlcOutputs
 from sim_plant.config import PlcLogicConfig
 
@@ -50,6 +66,12 @@ class OperatorPanel:
     go_to_target: bool = False
     speed_reference: float = 0.0  # fraction of v_max, 0 = full
     target_position_m: float = 0.0
+    # the bridge's buttons on a two-axis crane (the trolley's above, prefixed)
+    bridge_forward: bool = False
+    bridge_reverse: bool = False
+    bridge_go_to_target: bool = False
+    bridge_speed_reference: float = 0.0
+    bridge_target_position_m: float = 0.0
 
 
 class DriveStatus(Protocol):
@@ -72,8 +94,38 @@ class DriveCommand(NamedTuple):
     quick_stop: bool
 
 
+def signed_setpoint(setpoint_hz: float, reverse: bool) -> float:
+    """The setpoint the PLC passes its drive: negated while the axis's reverse bit is set."""
+    return -setpoint_hz if reverse else setpoint_hz
+
+
+class AxisInterlock:
+    """One drive's part of the program: its fault-reset edge and its run interlock."""
+
+    def __init__(self) -> None:
+        self._run_released = False
+        self._previous_reset = False
+
+    def reset_edge(self, fault_reset: bool) -> bool:
+        edge = fault_reset and not self._previous_reset
+        self._previous_reset = fault_reset
+        return edge
+
+    def command(
+        self, permitted: bool, run: bool, setpoint_hz: float, reverse: bool, quick_stop: bool
+    ) -> DriveCommand:
+        """The drive's command: run only if permitted and run was low since permission came."""
+        if not permitted:
+            self._run_released = False
+        elif not run:
+            self._run_released = True
+        run = permitted and self._run_released and run
+        setpoint = setpoint_hz if run else 0.0
+        return DriveCommand(signed_setpoint(setpoint, reverse), run, quick_stop)
+
+
 class PlcLogic:
-    """One PLC program instance; ``scan`` runs once per plant step."""
+    """One PLC program instance; ``scan`` (and ``scan_bridge``) run once per plant step."""
 
     def __init__(self, config: PlcLogicConfig, step_s: float) -> None:
         self.config = config
@@ -87,9 +139,11 @@ class PlcLogic:
         self._last_gateway_heartbeat: int | None = None
         self._stale_steps = 0
         self._armed = False
-        self._run_released = False
-        self._previous_gateway_reset = False
+        self._trolley = AxisInterlock()
+        self._bridge = AxisInterlock()
         self._previous_operator_reset = False
+        self._operator_reset = False  # this scan's rising edge of the operator's reset
+        self._remote_enable = False  # the selector as this scan read it
 
     @property
     def estop_ok(self) -> bool:
@@ -134,31 +188,43 @@ class PlcLogic:
             self.estop_latched = True
             self.hoist_target_m = None
         operator_reset = panel.reset_pressed and not self._previous_operator_reset
-        gateway_reset = outputs.fault_reset and not self._previous_gateway_reset
+        self._operator_reset = operator_reset
         self._previous_operator_reset = panel.reset_pressed
-        self._previous_gateway_reset = outputs.fault_reset
+        gateway_reset = self._trolley.reset_edge(outputs.fault_reset)
         if operator_reset and not panel.estop_pressed:
             self.estop_latched = False
         if operator_reset or gateway_reset:
             self._acknowledge(drive)
+        self._remote_enable = panel.remote_enable
+        return self._trolley.command(
+            self._permitted(drive),
+            outputs.run,
+            outputs.frequency_setpoint_hz,
+            outputs.reverse,
+            self.estop_latched,
+        )
 
-        permitted = (
+    def scan_bridge(self, outputs: AxisOutputs, drive: DriveStatus) -> DriveCommand:
+        """The bridge drive's command in the same scan, after ``scan`` (which ran the shared
+        supervision): its reset edge, its interlock, its run, setpoint and reverse."""
+        if self._bridge.reset_edge(outputs.fault_reset) or self._operator_reset:
+            self._acknowledge(drive)
+        return self._bridge.command(
+            self._permitted(drive),
+            outputs.run,
+            outputs.frequency_setpoint_hz,
+            outputs.reverse,
+            self.estop_latched,
+        )
+
+    def _permitted(self, drive: DriveStatus) -> bool:
+        """Whether the gateway may run ``drive`` this scan."""
+        return (
             self.estop_ok
             and not self.watchdog_tripped
             and not drive.fault
-            and panel.remote_enable
+            and self._remote_enable
             and self.gateway_live
-        )
-        if not permitted:
-            self._run_released = False
-        elif not outputs.run:
-            self._run_released = True
-        run = permitted and self._run_released and outputs.run
-        setpoint = outputs.frequency_setpoint_hz if run else 0.0
-        return DriveCommand(
-            setpoint_hz=-setpoint if outputs.reverse else setpoint,
-            run=run,
-            quick_stop=self.estop_latched,
         )
 
     def hoist_permitted(self, outputs: PlcOutputs) -> bool:

@@ -13,6 +13,12 @@ Columns are the fields of `RecordRow`, in that order, with a header line:
   ``forward``, ``reverse`` (operator buttons), ``estop_ok``, ``remote_enable``,
   ``drive_ready``, ``drive_fault``, ``watchdog_tripped``, ``hoist_moving``
 
+A recording of a two-axis crane (``Recorder(path, bridge=True)``) adds the bridge plane's
+columns after those, the fields of `BridgeRecordRow`: the bridge's signed setpoint, drive
+output, speed and position, its plane's angles and positions (``bridge_theta1_rad`` ...;
+the rope length is the one column above, shared by both planes), the gateway's run and
+state for the bridge, its buttons and its drive's status.
+
 Rows are buffered in memory and written once a couple of seconds' worth are pending, and
 on ``close``: the run loop hands them to a worker thread (``flush_async``) so that disk
 writes never block the event loop; stepping mode writes them synchronously.
@@ -49,7 +55,26 @@ class RecordRow(NamedTuple):
     hoist_moving: bool
 
 
+class BridgeRecordRow(NamedTuple):
+    bridge_setpoint_hz: float
+    bridge_drive_output_hz: float
+    bridge_speed_mps: float
+    bridge_position_m: float
+    bridge_theta1_rad: float
+    bridge_theta2_rad: float
+    bridge_hook_x_m: float
+    bridge_dmp_x_m: float
+    bridge_gateway_run: bool
+    bridge_gateway_state: int
+    bridge_forward: bool
+    bridge_reverse: bool
+    bridge_drive_ready: bool
+    bridge_drive_fault: bool
+
+
 COLUMNS: tuple[str, ...] = RecordRow._fields
+BRIDGE_COLUMNS: tuple[str, ...] = BridgeRecordRow._fields
+Row = tuple[float | int | bool, ...]  # a RecordRow, or a RecordRow + BridgeRecordRow
 
 
 def _cell(value: float | int | bool) -> str:
@@ -61,27 +86,28 @@ def _cell(value: float | int | bool) -> str:
 
 
 class Recorder:
-    """Writes `RecordRow`s to a CSV file."""
+    """Writes `RecordRow`s to a CSV file, with the bridge plane's columns if ``bridge``."""
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, *, bridge: bool = False) -> None:
         self.path = Path(path)
+        self.bridge = bridge
         self._file = self.path.open("w", encoding="utf-8", newline="")
         self._writer = csv.writer(self._file)
-        self._writer.writerow(COLUMNS)
-        self._rows: list[RecordRow] = []
+        self._writer.writerow(COLUMNS + BRIDGE_COLUMNS if bridge else COLUMNS)
+        self._rows: list[Row] = []
 
-    def add(self, row: RecordRow) -> None:
+    def add(self, row: Row) -> None:
         self._rows.append(row)
 
     @property
     def pending(self) -> int:
         return len(self._rows)
 
-    def _take(self) -> list[RecordRow]:
+    def _take(self) -> list[Row]:
         rows, self._rows = self._rows, []
         return rows
 
-    def _write(self, rows: list[RecordRow]) -> None:
+    def _write(self, rows: list[Row]) -> None:
         self._writer.writerows([_cell(value) for value in row] for row in rows)
         self._file.flush()
 

@@ -16,6 +16,10 @@ a real crane whose operator cannot steady it; raise the limit for such runs.
 The new payload hangs still when it is hooked (the plant starts its swing at zero), and
 the PLC reports its id from then on, never the one still waiting: the gateway must plan
 with the tables of the load that actually hangs on the hook.
+
+On a two-axis crane the payload swings in two planes, each with its own crane
+(``Profile.payload(pid, "bridge")``): a change waits until both travel drives are at rest
+and the load is calm in both planes, and then hangs the new payload in both.
 """
 
 from __future__ import annotations
@@ -42,12 +46,19 @@ class Rigging:
     """The carried payload, a change waiting for the crane to come to rest, and the rule."""
 
     def __init__(
-        self, cranes: Mapping[int, CraneParams], carried: int, max_swing_deg: float
+        self,
+        cranes: Mapping[int, CraneParams],
+        carried: int,
+        max_swing_deg: float,
+        bridge_cranes: Mapping[int, CraneParams] | None = None,
     ) -> None:
         problem = no_such_payload(carried, cranes)
         if problem is not None:
             raise ValueError(problem)
+        if bridge_cranes is not None and set(bridge_cranes) != set(cranes):
+            raise ValueError("the bridge plane must have a crane for every payload")
         self._cranes = dict(cranes)
+        self._bridge_cranes = dict(bridge_cranes) if bridge_cranes is not None else None
         self._max_swing_rad = math.radians(max_swing_deg)
         self.carried = carried
         self.pending: int | None = None
@@ -59,6 +70,11 @@ class Rigging:
         """The crane with the carried payload on its hook."""
         return self._cranes[self.carried]
 
+    @property
+    def bridge_crane(self) -> CraneParams | None:
+        """The bridge plane's crane with the carried payload (None: one travel axis)."""
+        return self._bridge_cranes[self.carried] if self._bridge_cranes is not None else None
+
     def request(self, payload_id: int) -> None:
         """Ask for ``payload_id``; ValueError if the crane has no such payload."""
         problem = no_such_payload(payload_id, self._cranes)
@@ -67,26 +83,37 @@ class Rigging:
         self.pending = None if payload_id == self.carried else payload_id
         self.waiting_for = None
 
-    def change_if_at_rest(self, plant: Plant, hoist_moving: bool) -> bool:
-        """Hook the pending payload if the crane is at rest now; True if it was hooked."""
+    def change_if_at_rest(
+        self, plant: Plant, hoist_moving: bool, bridge: Plant | None = None
+    ) -> bool:
+        """Hook the pending payload if the crane is at rest now; True if it was hooked.
+        ``bridge``: the bridge plane of a two-axis crane, which must be at rest too."""
         if self.pending is None:
             return False
-        self.waiting_for = self._obstacle(plant, hoist_moving)
+        self.waiting_for = self._obstacle(plant, hoist_moving, bridge)
         if self.waiting_for is not None:
             return False
         self.carried, self.pending = self.pending, None
         plant.carry(self.crane)
+        bridge_crane = self.bridge_crane
+        if bridge is not None and bridge_crane is not None:
+            bridge.carry(bridge_crane)
         return True
 
-    def _obstacle(self, plant: Plant, hoist_moving: bool) -> str | None:
-        if plant.speed_mps != 0.0:
-            return f"trolley moving at {plant.speed_mps:.3f} m/s"
+    def _obstacle(self, plant: Plant, hoist_moving: bool, bridge: Plant | None) -> str | None:
+        planes = [("trolley", "", plant)]
+        if bridge is not None:
+            planes.append(("bridge", " in the bridge plane", bridge))
+        for name, _, plane in planes:
+            if plane.speed_mps != 0.0:
+                return f"{name} moving at {plane.speed_mps:.3f} m/s"
         if hoist_moving:
             return "hoist moving"
-        swing = plant.swing_amplitude_rad()
-        if swing > self._max_swing_rad:
-            return (
-                f"load swinging {math.degrees(swing):.2f} deg "
-                f"(limit {math.degrees(self._max_swing_rad):.2f} deg)"
-            )
+        for _, where, plane in planes:
+            swing = plane.swing_amplitude_rad()
+            if swing > self._max_swing_rad:
+                return (
+                    f"load swinging {math.degrees(swing):.2f} deg{where} "
+                    f"(limit {math.degrees(self._max_swing_rad):.2f} deg)"
+                )
         return None

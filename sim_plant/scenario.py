@@ -44,7 +44,7 @@ from pathlib import Path
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from gateway.physics.params import CraneParams
-from sim_plant.commands import TimedCommand, TimedHoistCommand, TimedPayloadCommand
+from sim_plant.commands import TimedCommand, TimedHoistCommand, TimedPayloadCommand, axis_problem
 from sim_plant.rigging import no_such_payload
 
 _HEADER = re.compile(r"^\s*\[\[\s*action\s*\]\]\s*(#.*)?$")
@@ -111,7 +111,10 @@ def _describe(error: ValidationError, lines: _Lines) -> tuple[int, str]:
 
 
 def _check_sequence(
-    scenario: Scenario, crane: CraneParams | None, payload_ids: Collection[int] | None
+    scenario: Scenario,
+    crane: CraneParams | None,
+    payload_ids: Collection[int] | None,
+    axes: Collection[str] | None,
 ) -> tuple[int, str, str] | None:
     """First rule broken, as (action index, key, message), or None."""
     previous = 0.0
@@ -121,6 +124,9 @@ def _check_sequence(
         if action.t < previous:
             return index, "t", f"t = {action.t} s is before the previous action's t = {previous} s"
         previous = action.t
+        problem = axis_problem(action, "bridge" in axes) if axes is not None else None
+        if problem is not None:
+            return index, "do", problem
         if crane is not None and isinstance(action, TimedHoistCommand):
             try:
                 crane.check_rope_length(action.length_m)
@@ -138,9 +144,12 @@ def parse_scenario(
     origin: str,
     crane: CraneParams | None = None,
     payload_ids: Collection[int] | None = None,
+    axes: Collection[str] | None = None,
 ) -> Scenario:
     """Validate scenario text; ``crane`` (if given) bounds hoist targets to its rope range,
-    ``payload_ids`` (if given, a profile's ``payload_ids``) the payloads it may change to."""
+    ``payload_ids`` (if given, a profile's ``payload_ids``) the payloads it may change to,
+    ``axes`` (if given, a profile's ``axis_names``) refuses the bridge's commands on a
+    crane without one."""
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as error:
@@ -154,7 +163,7 @@ def parse_scenario(
     except ValidationError as error:
         line, message = _describe(error, lines)
         raise ScenarioError(f"{origin}:{line}: {message}") from None
-    broken = _check_sequence(scenario, crane, payload_ids)
+    broken = _check_sequence(scenario, crane, payload_ids, axes)
     if broken is not None:
         index, key, message = broken
         line = lines.line_of(index, key)
@@ -166,10 +175,11 @@ def load_scenario(
     path: str | Path,
     crane: CraneParams | None = None,
     payload_ids: Collection[int] | None = None,
+    axes: Collection[str] | None = None,
 ) -> Scenario:
     file = Path(path)
     try:
         text = file.read_text(encoding="utf-8")
     except OSError as error:
         raise ScenarioError(f"{file}: cannot read: {error.strerror}") from None
-    return parse_scenario(text, str(file), crane, payload_ids)
+    return parse_scenario(text, str(file), crane, payload_ids, axes)

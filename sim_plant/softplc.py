@@ -15,6 +15,19 @@ Two ways to run it:
 - ``await run(clock)`` paces the ticks with a `sim_plant.clock` clock (real time for
   `crane-sim`, virtual for async tests) and yields to the event loop between batches so
   the protocol servers stay responsive.
+
+A two-axis profile (``[bridge]``) adds the bridge (``SoftPlc.bridge``): a second drive,
+stepped after the trolley's from the bridge's outputs (``PlcLogic.scan_bridge``), and a
+second plant for the other vertical plane, stepped with the bridge drive's speed and the
+same rope speed as the trolley's plant. The two planes are simulated as decoupled: for
+small angles the coupling terms between them are of second order in the angles (products
+such as theta_trolley * theta_bridge and the angular speeds squared), so each plane obeys
+its own double pendulum (eqs. (3)-(4)) exactly as the trolley's does. The bridge plane's
+crane is the payload seen across the trolley (``gateway.payloads.plane_crane``: the same
+hook, l_h, m1 and m2, the payload's extent there as l_p). The rope is one rope: both
+plants start at the same length and get the same rope speed every step, so their l1 and
+l1' are the same numbers (the plants compute them identically). A one-axis profile has no
+bridge and runs exactly the ticks it always ran.
 """
 
 from __future__ import annotations
@@ -26,26 +39,30 @@ from collections.abc import Awaitable, Callable, Mapping, Sequence
 
 from pydantic import BaseModel, ConfigDict
 
+from gateway.axes import AXIS_INPUT_SIGNALS, AxisOutputs, axis_outputs
 from gateway.physics.params import CraneParams
 from gateway.plc.signals import PlantSensors, PlcInputs, PlcOutputs
 from gateway.profiles import Profile
 from sim_plant.clock import Clock
 from sim_plant.commands import (
+    BridgeSpeedReferenceCommand,
+    BridgeTargetCommand,
     Command,
     HoistCommand,
     PayloadCommand,
     SpeedReferenceCommand,
     TargetCommand,
+    axis_problem,
 )
-from sim_plant.config import SimConfig
-from sim_plant.drive_models import make_drive
+from sim_plant.config import BridgeSimConfig, SimConfig
+from sim_plant.drive_models import DriveModel, make_drive
 from sim_plant.hoist import HoistDrive
 from sim_plant.log_limit import RateLimitedLog
 from sim_plant.output_limits import OutputLimitReport, OutputLimits
 from sim_plant.plant import Plant, RopeEncoder
-from sim_plant.plc_logic import OperatorPanel, PlcLogic
+from sim_plant.plc_logic import DriveCommand, OperatorPanel, PlcLogic, signed_setpoint
 from sim_plant.process_image import OutputAccess, ProcessImage
-from sim_plant.recorder import Recorder, RecordRow
+from sim_plant.recorder import BridgeRecordRow, Recorder, RecordRow, Row
 from sim_plant.rigging import Rigging
 from sim_plant.scenario import Scenario
 
@@ -60,6 +77,38 @@ _FLUSH_ROWS = 200
 _PAYLOAD_CHECK_S = 0.010
 
 _logger = logging.getLogger(__name__)
+
+
+class BridgeDrive(BaseModel):
+    """The bridge drive of a two-axis crane, as ``SimState`` shows the trolley's."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    drive_fault: bool
+    drive_fault_cause: bool
+    drive_model: str
+    drive_state: str
+    drive_fault_code: int
+
+
+class BridgeAxis:
+    """The bridge of a two-axis crane: its plane's plant and its drive."""
+
+    def __init__(self, plant: Plant, unit: DriveModel) -> None:
+        self.plant = plant
+        self.unit = unit
+        self.outputs = AxisOutputs()  # the gateway's bridge outputs as the PLC acts on them
+        self.command = DriveCommand(0.0, False, False)
+
+    def state(self) -> BridgeDrive:
+        unit = self.unit
+        return BridgeDrive(
+            drive_fault=unit.fault,
+            drive_fault_cause=unit.fault_cause,
+            drive_model=unit.model,
+            drive_state=unit.state_text,
+            drive_fault_code=unit.fault_code,
+        )
 
 
 class SimState(BaseModel):
@@ -89,6 +138,7 @@ class SimState(BaseModel):
     output_access: OutputAccess  # who owns the outputs, writes refused from others
     output_limits: OutputLimitReport  # writes the PLC had to limit, the latest one's values
     sensors: PlantSensors
+    bridge: BridgeDrive | None  # the bridge's drive on a two-axis crane
 
 
 Publisher = Callable[[], Awaitable[None]]
@@ -100,6 +150,8 @@ class SoftPlc:
     ``crane`` is the crane with payload 0 on its hook; ``other_payloads`` the same crane
     with each other payload it can carry, by id (``from_profile`` takes them from a
     profile's recipes). ``config.payload_id`` is the one hanging at the start.
+    ``bridge_payloads`` (every payload id, 0 included, to its crane in the bridge plane)
+    makes it a two-axis crane, its bridge configured by ``config.bridge``.
     """
 
     def __init__(
@@ -111,21 +163,41 @@ class SoftPlc:
         recorder: Recorder | None = None,
         *,
         other_payloads: Mapping[int, CraneParams] | None = None,
+        bridge_payloads: Mapping[int, CraneParams] | None = None,
     ) -> None:
         self.config = config or SimConfig()
         self.image = image or ProcessImage()
         cranes = {0: crane, **(other_payloads or {})}
         self.rigging = Rigging(
-            cranes, self.config.payload_id, self.config.payload_change_max_swing_deg
+            cranes,
+            self.config.payload_id,
+            self.config.payload_change_max_swing_deg,
+            bridge_payloads,
         )
         self.plant = Plant(self.rigging.crane, self.config.initial_rope_length_m)
         self.unit = make_drive(self.config)  # the drive model the PLC talks to
         self.drive = self.unit.inverter  # its ramp and motor
+        self.bridge: BridgeAxis | None = None
+        bridge_crane = self.rigging.bridge_crane
+        if bridge_crane is not None:
+            position = (self.config.bridge or BridgeSimConfig()).initial_position_m
+            self.bridge = BridgeAxis(
+                Plant(bridge_crane, self.config.initial_rope_length_m, position),
+                make_drive(self.config, "bridge"),
+            )
+        if recorder is not None and recorder.bridge != (self.bridge is not None):
+            raise ValueError(
+                "recorder: a two-axis crane is recorded with the bridge's columns "
+                "(Recorder(path, bridge=True)), a one-axis crane without"
+            )
         self.hoist = HoistDrive(
             self.config.hoist_speed_mps, self.config.hoist_accel_mps2, self.config.step_s
         )
         self.plc = PlcLogic(self.config.plc, self.config.step_s)
-        self.limits = OutputLimits(self.config.drive.max_frequency_hz)
+        self.limits = OutputLimits(
+            self.config.drive.max_frequency_hz,
+            self.config.bridge_drive.max_frequency_hz if self.bridge is not None else None,
+        )
         self.limit_report = OutputLimitReport()
         self._log = RateLimitedLog(_logger)  # a gateway may write nonsense every cycle
         self._written: PlcOutputs | None = None  # the written outputs last limited
@@ -156,9 +228,23 @@ class SoftPlc:
         scenario: Scenario | None = None,
         recorder: Recorder | None = None,
     ) -> SoftPlc:
-        """The soft-PLC of a profile's crane, able to carry every payload the profile lists."""
+        """The soft-PLC of a profile's crane, able to carry every payload the profile lists,
+        with the bridge's plane and drive if the profile has a ``[bridge]`` axis."""
         others = {p.id: p.crane for p in profile.all_payloads() if p.id != 0}
-        return cls(profile.crane, config, image, scenario, recorder, other_payloads=others)
+        bridge = (
+            {p.id: p.crane for p in profile.all_payloads("bridge")}
+            if profile.bridge is not None
+            else None
+        )
+        return cls(
+            profile.crane,
+            config,
+            image,
+            scenario,
+            recorder,
+            other_payloads=others,
+            bridge_payloads=bridge,
+        )
 
     @property
     def time_s(self) -> float:
@@ -173,16 +259,20 @@ class SoftPlc:
         """Carry out one operator command now (scenario, operator API or test).
 
         ValueError if it cannot be carried out at all (a rope length outside the crane's
-        range, a payload the crane does not have); a payload change while the crane is not
-        at rest is taken and waits (``rigging.pending``).
+        range, a payload the crane does not have, a bridge command on a crane without a
+        bridge); a payload change while the crane is not at rest is taken and waits
+        (``rigging.pending``).
         """
+        problem = axis_problem(command, self.bridge is not None)
+        if problem is not None:
+            raise ValueError(problem)
         if isinstance(command, HoistCommand):
             self.crane.check_rope_length(command.length_m)
             self.plc.hoist_target_m = command.length_m
             return
         if isinstance(command, PayloadCommand):
             self.rigging.request(command.id)
-            self.rigging.change_if_at_rest(self.plant, self.hoist_moving)
+            self.rigging.change_if_at_rest(self.plant, self.hoist_moving, self._bridge_plant())
             return
         panel = self.panel
         if isinstance(command, SpeedReferenceCommand):
@@ -190,6 +280,12 @@ class SoftPlc:
             return
         if isinstance(command, TargetCommand):
             panel.target_position_m = command.position_m
+            return
+        if isinstance(command, BridgeSpeedReferenceCommand):
+            panel.bridge_speed_reference = command.fraction
+            return
+        if isinstance(command, BridgeTargetCommand):
+            panel.bridge_target_position_m = command.position_m
             return
         match command.do:
             case "press_forward" | "release_forward":
@@ -210,6 +306,15 @@ class SoftPlc:
                 panel.anti_sway_bypass = command.do == "bypass_on"
             case "press_go_to_target" | "release_go_to_target":
                 panel.go_to_target = command.do == "press_go_to_target"
+            case "press_bridge_forward" | "release_bridge_forward":
+                panel.bridge_forward = command.do == "press_bridge_forward"
+            case "press_bridge_reverse" | "release_bridge_reverse":
+                panel.bridge_reverse = command.do == "press_bridge_reverse"
+            case "press_bridge_go_to_target" | "release_bridge_go_to_target":
+                panel.bridge_go_to_target = command.do == "press_bridge_go_to_target"
+            case "bridge_drive_fault" | "bridge_drive_fault_clear":
+                assert self.bridge is not None  # axis_problem refused it otherwise
+                self.bridge.unit.inject_fault(command.do == "bridge_drive_fault")
             case "end":
                 self.finished = True
 
@@ -226,20 +331,27 @@ class SoftPlc:
         h = self.config.step_s
         outputs = self._limited_outputs()
         command = self.plc.scan(outputs, self.panel, self.unit)
+        bridge = self.bridge
+        if bridge is not None:
+            bridge.command = self.plc.scan_bridge(bridge.outputs, bridge.unit)
         self.panel.reset_pressed = False
         self.unit.step(command, self.time_s, self.image)
+        if bridge is not None:
+            bridge.unit.step(bridge.command, self.time_s, self.image)
         plant = self.plant
         # Without permission the hoist brakes on its ramp and waits (the target is kept).
         target = self.plc.hoist_target_m if self.plc.hoist_permitted(outputs) else None
         rope_speed = self.hoist.next_speed(plant.rope_length_m, plant.rope_speed_mps, target)
         plant.step(self.drive.speed_mps, h, rope_speed)
+        if bridge is not None:
+            bridge.plant.step(bridge.unit.inverter.speed_mps, h, rope_speed)
         self.hoist_moving = plant.rope_speed_mps != 0.0
         if target is not None and self.hoist.arrived(
             plant.rope_length_m, plant.rope_speed_mps, target
         ):
             self.plc.hoist_target_m = None
         if self.rigging.pending is not None and self.ticks % self._payload_check_steps == 0:
-            self.rigging.change_if_at_rest(self.plant, self.hoist_moving)
+            self.rigging.change_if_at_rest(self.plant, self.hoist_moving, self._bridge_plant())
         self.ticks += 1
         self._publish()
         if self.recorder is not None and self.ticks % self._record_steps == 0:
@@ -251,6 +363,8 @@ class SoftPlc:
         if written is not self._written:
             self._written = written
             self._applied, limited = self.limits.apply(written)
+            if self.bridge is not None:
+                self.bridge.outputs = axis_outputs(self._applied, "bridge")
             if limited:
                 self.limit_report.limited_writes += 1
                 self.limit_report.last = limited
@@ -260,12 +374,19 @@ class SoftPlc:
                 )
         return self._applied
 
+    def _bridge_plant(self) -> Plant | None:
+        return self.bridge.plant if self.bridge is not None else None
+
     def _publish(self) -> None:
         plant, unit, plc, panel = self.plant, self.unit, self.plc, self.panel
+        words: dict[int, int] = {}  # drives' whole status words, served over the map's
         drive_status = {
             "drive_ready": plc.drive_ready(unit),
             "drive_fault": plc.collective_fault(unit),
-        } | unit.publish(self.image)  # a drive with a status word of its own reports it
+        } | unit.publish(words)  # a drive with a status word of its own reports it
+        bridge = self.bridge
+        bridge_inputs = self._bridge_inputs(bridge, words) if bridge is not None else {}
+        self.image.input_words = words
         self.image.inputs = PlcInputs(
             forward=panel.forward,
             reverse=panel.reverse,
@@ -284,6 +405,7 @@ class SoftPlc:
             go_to_target=panel.go_to_target,
             speed_reference=panel.speed_reference,
             target_position_m=panel.target_position_m,
+            **bridge_inputs,
         )
         self.image.sensors = PlantSensors(
             theta1_rad=plant.theta1,
@@ -291,14 +413,43 @@ class SoftPlc:
             hook_x_m=plant.hook_x_m,
             dmp_x_m=plant.dmp_x_m,
             sim_time_s=self.time_s,
+            **(self._bridge_sensors(bridge.plant) if bridge is not None else {}),
         )
 
-    def _row(self) -> RecordRow:
+    def _bridge_inputs(self, bridge: BridgeAxis, words: dict[int, int]) -> dict[str, object]:
+        """The bridge's ``PlcInputs`` fields: its buttons, its drive's status, its motion."""
+        plc, panel, unit, plant = self.plc, self.panel, bridge.unit, bridge.plant
+        status = {
+            "drive_ready": plc.drive_ready(unit),
+            "drive_fault": plc.collective_fault(unit),
+        } | unit.publish(words)
+        generic = status | {
+            "forward": panel.bridge_forward,
+            "reverse": panel.bridge_reverse,
+            "speed_mps": plant.speed_mps,
+            "position_m": plant.position_m,
+            "drive_frequency_hz": unit.inverter.output_hz,
+            "go_to_target": panel.bridge_go_to_target,
+            "speed_reference": panel.bridge_speed_reference,
+            "target_position_m": panel.bridge_target_position_m,
+        }
+        names = AXIS_INPUT_SIGNALS["bridge"]
+        return {names[name]: value for name, value in generic.items()}
+
+    @staticmethod
+    def _bridge_sensors(plant: Plant) -> dict[str, float]:
+        return {
+            "bridge_theta1_rad": plant.theta1,
+            "bridge_theta2_rad": plant.theta2,
+            "bridge_hook_x_m": plant.hook_x_m,
+            "bridge_dmp_x_m": plant.dmp_x_m,
+        }
+
+    def _row(self) -> Row:
         plant, out, inputs = self.plant, self.image.outputs, self.image.inputs
-        setpoint = -out.frequency_setpoint_hz if out.reverse else out.frequency_setpoint_hz
-        return RecordRow(
+        row = RecordRow(
             t_s=self.time_s,
-            setpoint_hz=setpoint,
+            setpoint_hz=signed_setpoint(out.frequency_setpoint_hz, out.reverse),
             drive_output_hz=self.drive.output_hz,
             trolley_speed_mps=plant.speed_mps,
             trolley_position_m=plant.position_m,
@@ -317,6 +468,28 @@ class SoftPlc:
             drive_fault=inputs.drive_fault,
             watchdog_tripped=self.plc.watchdog_tripped,
             hoist_moving=inputs.hoist_moving,
+        )
+        bridge = self.bridge
+        if bridge is None:
+            return row
+        plane = bridge.plant
+        return row + BridgeRecordRow(
+            bridge_setpoint_hz=signed_setpoint(
+                out.bridge_frequency_setpoint_hz, out.bridge_reverse
+            ),
+            bridge_drive_output_hz=bridge.unit.inverter.output_hz,
+            bridge_speed_mps=plane.speed_mps,
+            bridge_position_m=plane.position_m,
+            bridge_theta1_rad=plane.theta1,
+            bridge_theta2_rad=plane.theta2,
+            bridge_hook_x_m=plane.hook_x_m,
+            bridge_dmp_x_m=plane.dmp_x_m,
+            bridge_gateway_run=out.bridge_run,
+            bridge_gateway_state=out.bridge_state,
+            bridge_forward=inputs.bridge_forward,
+            bridge_reverse=inputs.bridge_reverse,
+            bridge_drive_ready=inputs.bridge_drive_ready,
+            bridge_drive_fault=inputs.bridge_drive_fault,
         )
 
     def step(self, dt: float) -> None:
@@ -417,4 +590,5 @@ class SoftPlc:
             output_access=self.image.access.model_copy(),
             output_limits=self.limit_report.model_copy(deep=True),
             sensors=self.image.sensors,
+            bridge=self.bridge.state() if self.bridge is not None else None,
         )
