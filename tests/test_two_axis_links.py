@@ -1,0 +1,203 @@
+"""The two-axis profiles served by the soft-PLC and driven through the gateway's links, over
+real loopback sockets: Modbus TCP (the bridge's own blocks, 40 registers up) and OPC UA (the
+bridge's signals are simply more nodes).
+
+The test plays the gateway's cycle by hand: a write of the outputs, 20 ms of soft-PLC
+ticks in stepping mode, a read, so that what the bridge does is exact, not timed. The
+setpoint and reverse bit come from ``gateway.control.scaling.drive_command`` per the
+bridge's own ``[bridge.inverter] direction``, as the gateway's cycle writes them.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import gc
+import socket
+from collections.abc import AsyncIterator, Callable
+from pathlib import Path
+
+import pytest
+
+from gateway.control.scaling import drive_command
+from gateway.plc.link import PlcAnswerError, PlcLink
+from gateway.plc.modbus_link import ModbusLink
+from gateway.plc.opcua_link import OpcUaLink
+from gateway.plc.signals import PlcOutputs
+from gateway.profiles import ControlConfig, Profile, load_profile
+from sim_plant.commands import BridgeTargetCommand, SimpleCommand
+from sim_plant.config import sim_config_from_profile
+from sim_plant.modbus_server import serve_modbus
+from sim_plant.opcua_server import SoftPlcOpcUaServer, serve_opcua
+from sim_plant.softplc import SoftPlc
+from tests.sim_support import CYCLE_S, LAB_RIG_MODBUS, REPO
+
+PROFILES = REPO / "plc_profiles"
+# Generous timings: the cycle here is played by hand, and what is tested is what arrives,
+# not how fast (a loaded test machine stalled one OPC UA write past 100 ms): the longest
+# request timeout the profile's bounds allow.
+CONTROL = ControlConfig(
+    cycle_s=0.2,
+    request_timeout_s=0.19,
+    plc_heartbeat_timeout_s=2.0,
+    link_loss_s=1.0,
+    plc_watchdog_s=2.0,
+    reconnect_min_s=0.05,
+    reconnect_max_s=0.2,
+)
+
+
+def free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+def two_axis_profile(tmp_path: Path, transport: str, direction: str) -> Profile:
+    """The shipped two-axis profile, its bridge's inverter set to ``direction``; a signed
+    bridge has its Modbus setpoint register signed too (the profile demands it)."""
+    text = (PROFILES / f"lab-rig-2axis-{transport}.toml").read_text(encoding="utf-8")
+    if direction == "signed":
+        table = "[bridge.inverter]\nhz_per_mps = 166.66666666666666   # 50 Hz = 0.30 m/s\n"
+        table += 'max_frequency_hz = 50.0\ndirection = "reverse_bit"'
+        assert text.count(table) == 1
+        text = text.replace(table, table.replace("reverse_bit", "signed"))
+        setpoint = '"bridge_frequency_setpoint_hz", address = 50, type = "uint16"'
+        if transport == "modbus":
+            assert text.count(setpoint) == 1
+            text = text.replace(setpoint, setpoint.replace("uint16", "int16"))
+    path = tmp_path / f"{transport}-{direction}.toml"
+    path.write_text(text, encoding="utf-8")
+    profile = load_profile(path)
+    assert profile.axis("bridge").inverter.direction == direction
+    assert profile.axis("trolley").inverter.direction == "reverse_bit"
+    return profile
+
+
+async def until(condition: Callable[[], bool], within: float = 5.0) -> None:
+    async with asyncio.timeout(within):
+        while not condition():  # noqa: ASYNC110 - the link offers no event to await
+            await asyncio.sleep(0.005)
+
+
+@contextlib.asynccontextmanager
+async def connected(link: PlcLink) -> AsyncIterator[PlcLink]:
+    await link.start()
+    try:
+        await until(lambda: link.connected)
+        yield link
+    finally:
+        await link.close()
+
+
+@contextlib.asynccontextmanager
+async def served(
+    profile: Profile, sim: SoftPlc, transport: str
+) -> AsyncIterator[tuple[PlcLink, SoftPlcOpcUaServer | None]]:
+    """The soft-PLC's server for ``transport`` on a free port and a gateway link to it."""
+    assert profile.plc is not None
+    if transport == "modbus":
+        assert profile.plc.modbus is not None
+        async with await serve_modbus(sim.image, profile.plc.modbus, port=0) as handle:
+            modbus_map = profile.plc.modbus.model_copy(update={"port": handle.port})
+            async with connected(ModbusLink(modbus_map, CONTROL)) as link:
+                yield link, None
+        return
+    assert profile.plc.opcua is not None
+    endpoint = f"opc.tcp://127.0.0.1:{free_port()}/crane"
+    opcua_map = profile.plc.opcua.model_copy(update={"endpoint": endpoint})
+    server = await serve_opcua(sim.image, opcua_map)
+    gc.freeze()  # as crane-sim does: asyncua's objects out of the collector's way
+    try:
+        async with connected(OpcUaLink(opcua_map, CONTROL)) as link:
+            yield link, server
+    finally:
+        await server.stop()
+        gc.unfreeze()
+
+
+@pytest.mark.parametrize("transport", ["modbus", "opcua"])
+@pytest.mark.parametrize("direction", ["reverse_bit", "signed"])
+async def test_the_gateway_link_drives_the_soft_plcs_bridge(
+    tmp_path: Path, transport: str, direction: str
+) -> None:
+    profile = two_axis_profile(tmp_path, transport, direction)
+    sim = SoftPlc.from_profile(profile, sim_config_from_profile(profile))
+    assert sim.bridge is not None
+    bridge = profile.axis("bridge").inverter
+    async with served(profile, sim, transport) as (link, opcua):
+
+        async def cycle(k: int, run: bool, direction_sign: int) -> None:
+            command = drive_command(0.176, direction_sign, bridge)
+            outputs = PlcOutputs(
+                heartbeat=k,
+                bridge_run=run,
+                bridge_frequency_setpoint_hz=command.frequency_hz,
+                bridge_reverse=command.reverse,
+            )
+            await link.write_outputs(outputs)
+            sim.step(CYCLE_S)
+            if opcua is not None:
+                await opcua.publish()
+
+        for k in range(5):
+            await cycle(k, False, -1)
+        for k in range(5, 100):  # 1.9 s of reverse: the drive is at cruise
+            await cycle(k, True, -1)
+        written = sim.image.outputs
+        assert written.bridge_run and not written.run
+        assert written.bridge_reverse == (direction == "reverse_bit")
+        assert (written.bridge_frequency_setpoint_hz < 0) == (direction == "signed")
+        inputs = await link.read_inputs()
+        plane = sim.bridge.plant
+        assert inputs.bridge_speed_mps == pytest.approx(-0.176, abs=1e-3)
+        assert inputs.bridge_position_m == pytest.approx(plane.position_m, abs=1e-3)
+        assert inputs.bridge_position_m < -0.2
+        assert inputs.bridge_drive_frequency_hz == pytest.approx(-0.176 * 50 / 0.3, abs=0.01)
+        assert inputs.bridge_drive_ready and not inputs.bridge_drive_fault
+        assert inputs.trolley_speed_mps == 0.0 and inputs.trolley_position_m == 0.0
+        sensors = await link.read_sensors()
+        assert sensors is not None
+        assert sensors.bridge_theta1_rad == pytest.approx(plane.theta1, rel=1e-6)
+        assert sensors.bridge_dmp_x_m == pytest.approx(plane.dmp_x_m, rel=1e-6)
+        assert abs(sensors.bridge_theta1_rad) > 1e-4  # it swings
+        assert sensors.theta1_rad == 0.0 and sensors.theta2_rad == 0.0
+
+        # The operator's bridge buttons reach the gateway, and a bridge fault its own bit.
+        sim.apply(SimpleCommand(do="press_bridge_forward"))
+        sim.apply(BridgeTargetCommand(do="bridge_target", position_m=2.5))
+        sim.apply(SimpleCommand(do="bridge_drive_fault"))
+        await cycle(100, True, -1)
+        inputs = await link.read_inputs()
+        assert inputs.bridge_forward and not inputs.forward
+        assert inputs.bridge_target_position_m == pytest.approx(2.5)
+        assert inputs.bridge_drive_fault and not inputs.drive_fault
+
+
+async def test_the_modbus_link_costs_one_request_per_block(tmp_path: Path) -> None:
+    """A two-axis map's cycle is two reads and two writes; a one-axis map's stays one each."""
+    for path, blocks in ((PROFILES / "lab-rig-2axis-modbus.toml", 2), (LAB_RIG_MODBUS, 1)):
+        profile = load_profile(path)
+        sim = SoftPlc.from_profile(profile, sim_config_from_profile(profile))
+        async with served(profile, sim, "modbus") as (link, _):
+            before = link.counters.requests
+            await link.read_inputs()
+            assert link.counters.requests - before == blocks
+            await link.write_outputs(PlcOutputs(heartbeat=1))
+            assert link.counters.requests - before == 2 * blocks
+            await link.read_sensors()
+            assert link.counters.requests - before == 3 * blocks
+            assert link.counters.errors == 0
+
+
+async def test_only_the_owner_of_the_outputs_writes_the_bridges(tmp_path: Path) -> None:
+    profile = load_profile(PROFILES / "lab-rig-2axis-modbus.toml")
+    sim = SoftPlc.from_profile(profile, sim_config_from_profile(profile))
+    assert profile.plc is not None and profile.plc.modbus is not None
+    async with served(profile, sim, "modbus") as (owner, _):
+        await owner.write_outputs(PlcOutputs(heartbeat=1, bridge_run=True))
+        modbus_map = profile.plc.modbus.model_copy(update={"port": owner.peer.split(":")[1]})
+        async with connected(ModbusLink(modbus_map, CONTROL)) as other:
+            with pytest.raises(PlcAnswerError, match="write outputs: Modbus exception code 1"):
+                await other.write_outputs(PlcOutputs(heartbeat=2))
+        assert sim.image.outputs.bridge_run and sim.image.outputs.heartbeat == 1
