@@ -56,6 +56,7 @@ from dataclasses import dataclass
 from typing import TypeVar
 
 from pymodbus.constants import ExcCodes
+from pymodbus.exceptions import ModbusIOException
 from pymodbus.framer import FramerSocket
 from pymodbus.pdu import DecodePDU, ExceptionResponse, ModbusPDU
 
@@ -224,7 +225,10 @@ class ModbusServerHandle(StopOnExit):
             return ExceptionResponse(function_code, ExcCodes.GATEWAY_NO_RESPONSE)
         if function_code not in HOLDING_REGISTER_FUNCTIONS:
             return ExceptionResponse(function_code, ExcCodes.ILLEGAL_FUNCTION)
-        request = self._decoder.decode(pdu)
+        try:
+            request = self._decoder.decode(pdu)
+        except ModbusIOException:  # pymodbus 3.16.3 raises where 3.16.1 returned None
+            request = None
         if request is None:
             return ExceptionResponse(function_code, ExcCodes.ILLEGAL_VALUE)
         if not self._ownership.admits(client, client.peer, request):

@@ -44,8 +44,9 @@ class ProcessImage:
     input_words: Mapping[int, int] = field(default_factory=dict)
 
     def accept_outputs(self, outputs: PlcOutputs, words: Mapping[int, int] | None = None) -> None:
-        """Called by a protocol server when the gateway wrote its output block (``words``:
-        the block's registers as written, where the transport has registers)."""
+        """Called by a protocol server when the gateway wrote its outputs (an output block,
+        one of a two-axis map's two, or the output nodes; ``words``: every output block's
+        registers as last written, where the transport has registers)."""
         self.outputs = outputs
         if words is not None:
             self.output_words = words

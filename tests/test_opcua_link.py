@@ -110,8 +110,14 @@ async def link(plant: Plant) -> AsyncIterator[OpcUaLink]:
 
 # --- every signal of the lab-rig map over the wire -----------------------------------
 
-BOOLEAN_INPUTS = [name for name, f in PlcInputs.model_fields.items() if f.annotation is bool]
-BOOLEAN_OUTPUTS = [name for name, f in PlcOutputs.model_fields.items() if f.annotation is bool]
+# The one-axis map's signals: the bridge's (``gateway.axes``) keep their defaults here.
+MAPPED = lab_map(0).signals()
+BOOLEAN_INPUTS = [
+    name for name, f in PlcInputs.model_fields.items() if f.annotation is bool and name in MAPPED
+]
+BOOLEAN_OUTPUTS = [
+    name for name, f in PlcOutputs.model_fields.items() if f.annotation is bool and name in MAPPED
+]
 
 
 @pytest.mark.parametrize(
