@@ -5,7 +5,7 @@
 setpoint register), ``signed`` sends a negative setpoint and no bit (a signed register: the
 lab rig's Modbus map with the setpoint as int16; OPC UA carries a Double either way). The
 soft-PLC reads the direction the one way its profile's ``[inverter]`` says
-(``PlcLogic.signed_setpoint_hz``). Its command is written over a real link to the soft-PLC's
+(``sim_plant.plc_logic.signed_setpoint``). Its command is written over a real link to the soft-PLC's
 server and the simulated trolley, stepped in between writes as a 20 ms cycle would, must run
 at the commanded speed in the commanded direction.
 """
@@ -32,7 +32,7 @@ from gateway.profiles import ControlConfig, Profile, parse_profile
 from sim_plant.config import sim_config_from_profile
 from sim_plant.modbus_server import serve_modbus
 from sim_plant.opcua_server import serve_opcua
-from sim_plant.plc_logic import PlcLogic
+from sim_plant.plc_logic import signed_setpoint
 from sim_plant.process_image import ProcessImage
 from sim_plant.softplc import SoftPlc
 from tests.sim_support import CYCLE_S, LAB_RIG_MODBUS, LAB_RIG_OPCUA
@@ -161,10 +161,7 @@ async def test_the_trolley_runs_the_commanded_way_at_the_commanded_speed(
 
 def test_the_soft_plc_reads_the_direction_one_way_per_mode() -> None:
     """A gateway that sent both a negative setpoint and the bit is reversed once, not twice."""
-    both = PlcOutputs(frequency_setpoint_hz=-25.0, reverse=True)
-    signed = PlcLogic(sim_config_from_profile(profile_for("opcua", "signed")).plc, 0.001, "signed")
-    by_bit = PlcLogic(signed.config, 0.001, "reverse_bit")
-    assert signed.signed_setpoint_hz(both) == -25.0
-    assert by_bit.signed_setpoint_hz(both) == -25.0
-    assert signed.signed_setpoint_hz(PlcOutputs(frequency_setpoint_hz=25.0, reverse=True)) == 25.0
-    assert by_bit.signed_setpoint_hz(PlcOutputs(frequency_setpoint_hz=25.0)) == 25.0
+    assert signed_setpoint(-25.0, True, "signed") == -25.0
+    assert signed_setpoint(-25.0, True, "reverse_bit") == -25.0
+    assert signed_setpoint(25.0, True, "signed") == 25.0
+    assert signed_setpoint(25.0, False, "reverse_bit") == 25.0
