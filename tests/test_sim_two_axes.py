@@ -235,7 +235,15 @@ def test_a_drive_fault_on_one_axis_shows_and_stops_on_that_axis_only() -> None:
 
 @pytest.mark.parametrize("signed", [False, True], ids=["reverse_bit", "signed"])
 def test_the_bridge_reverses_by_its_reverse_bit_or_a_negative_setpoint(signed: bool) -> None:
-    sim = two_axis_sim()
+    """Each mode as the bridge's inverter table says; the trolley's stays reverse_bit."""
+    profile = load_profile(TWO_AXIS)
+    assert profile.bridge is not None and profile.inverter.direction == "reverse_bit"
+    inverter = profile.bridge.inverter.model_copy(
+        update={"direction": "signed" if signed else "reverse_bit"}
+    )
+    bridge = profile.bridge.model_copy(update={"inverter": inverter})
+    profile = profile.model_copy(update={"bridge": bridge})
+    sim = SoftPlc.from_profile(profile, sim_config_from_profile(profile))
     gateway = TwoAxisGateway(sim)
     gateway.advance(0.1)
     gateway.bridge.run = True
