@@ -8,8 +8,9 @@ pymodbus 3.16.1's ``ModbusTcpServer`` answers only the first of several requests
 in one TCP segment: its request handler decodes one frame per ``data_received``, leaves the
 rest in ``recv_buffer``, and ``ModbusProtocol.send()`` empties ``recv_buffer`` when the first
 response goes out, so the second request is dropped without a trace and its client times
-out. libmodbus servers answer both, and pipelining clients exist. ``tests/test_modbus_server.py``
-shows the stock server dropping the request and this one answering every request in order.
+out. libmodbus servers answer both, and pipelining clients exist. pymodbus 3.16.3 (the
+lowest release pyproject.toml now allows) fixed it, which ``tests/test_modbus_server.py``
+pins; this framing stays until a change of its own replaces it by the stock server.
 
 What a client sees:
 

@@ -319,14 +319,15 @@ async def test_a_burst_and_a_split_frame_are_answered_in_order(
     assert image.output_writes == 25
 
 
-async def test_stock_pymodbus_server_drops_the_second_request_of_a_segment(
+async def test_stock_pymodbus_server_answers_every_request_of_a_segment(
     image: ProcessImage, lab_map: ModbusMap
 ) -> None:
-    """Pins the pymodbus 3.16.1 bug that sim_plant.modbus_server works around.
+    """Pins the upstream fix of the bug sim_plant.modbus_server was written around.
 
-    Same register space, pymodbus's own ModbusTcpServer: only the first request of the segment
-    is answered. If this fails after a pymodbus upgrade, the upstream server may have been
-    fixed and our own framing could be reconsidered.
+    pymodbus 3.16.1's own ModbusTcpServer answered only the first request of a TCP segment;
+    3.16.3 (the lowest release pyproject.toml allows) answers both. Our framing stays until
+    a change of its own replaces it by the stock server (the tests above hold either to the
+    same answers); if this fails, the pin admits a release that regressed.
     """
     stock = ModbusTcpServer(ImageRegisters(image, lab_map).device, address=("127.0.0.1", 0))
     await stock.serve_forever(background=True)
@@ -334,10 +335,8 @@ async def test_stock_pymodbus_server_drops_the_second_request_of_a_segment(
         port = stock.transport.sockets[0].getsockname()[1]  # type: ignore[attr-defined]
         raw = await RawClient.connect(port)
         await raw.send(frame(1, read_pdu(0, INPUTS)), frame(2, read_pdu(10, 6)))
-        assert (await raw.answer())[0] == 1
-        with pytest.raises(TimeoutError):
-            async with asyncio.timeout(0.3):
-                await raw.reader.read(1)
+        async with asyncio.timeout(2.0):
+            assert [(await raw.answer())[0] for _ in range(2)] == [1, 2]
         await raw.close()
     finally:
         await stock.shutdown()
