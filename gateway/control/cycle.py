@@ -203,6 +203,7 @@ class ControlLoop:
         m.setpoint.set(outputs.planned_speed_mps)
         sensors = self._sensors
         status = supervisor.status
+        bridge = _bridge(outputs, inputs, sensors) if "bridge" in status.axes else {}
         self.telemetry.append(
             Sample(
                 seq=self.telemetry.next_seq(),
@@ -222,6 +223,25 @@ class ControlLoop:
                 speed_reference=status.speed_reference,
                 positioning=status.positioning,
                 target_position_m=status.target_position_m,
+                **bridge,
             )
         )
         self._report(outputs.fault_code, outputs.state == GatewayState.FAULT)
+
+
+def _bridge(
+    outputs: PlcOutputs, inputs: PlcInputs | None, sensors: PlantSensors | None
+) -> dict[str, float | int | None]:
+    """The bridge's part of a sample (a two-axis crane): its outputs, speed and swing."""
+    return {
+        "bridge_state": outputs.bridge_state,
+        "bridge_fault_code": outputs.bridge_fault_code,
+        "bridge_setpoint_mps": outputs.bridge_planned_speed_mps,
+        "bridge_frequency_setpoint_hz": outputs.bridge_frequency_setpoint_hz,
+        "bridge_speed_mps": inputs.bridge_speed_mps if inputs else None,
+        "bridge_theta1_deg": math.degrees(sensors.bridge_theta1_rad) if sensors else None,
+        "bridge_theta2_deg": math.degrees(sensors.bridge_theta2_rad) if sensors else None,
+        "bridge_dmp_deg": (
+            math.degrees(sensors.bridge_theta1_rad + sensors.bridge_theta2_rad) if sensors else None
+        ),
+    }

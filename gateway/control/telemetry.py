@@ -38,6 +38,16 @@ class Sample(BaseModel):
     speed_reference: float = 1.0  # fraction of v_max in effect
     positioning: bool = False
     target_position_m: float | None = None  # the positioning target, null when not positioning
+    # The bridge axis of a two-axis crane (``gateway.axes``), its plane's swing; all null on
+    # a one-axis crane. Its speed and angles are null when the PLC was not read, as above.
+    bridge_state: int | None = None
+    bridge_fault_code: int | None = None
+    bridge_setpoint_mps: float | None = None
+    bridge_speed_mps: float | None = None
+    bridge_frequency_setpoint_hz: float | None = None
+    bridge_theta1_deg: float | None = None
+    bridge_theta2_deg: float | None = None
+    bridge_dmp_deg: float | None = None
 
 
 class TelemetryBuffer:
