@@ -10,7 +10,9 @@ caller adds, such as a fault code) attached to the record so the JSON log format
 
 ``who`` says who did it: a token's name for what came over REST, "plc" for what the PLC
 did (a reset from the pendant), "gateway" for what the gateway decided itself (a state
-change, a fault). Sequence numbers start at 1 and never repeat while the process runs,
+change, a fault). On a two-axis crane ``axis`` names the axis an event concerns (a state
+change or refusal of one axis, the axis a fault came from); null where it concerns both.
+Sequence numbers start at 1 and never repeat while the process runs,
 so a client polls with ``after`` = the last ``seq`` it saw (0 at first); ``next_seq`` is
 the number the next event will get. A client that polls less often than the ring turns
 over sees a gap in the numbers.
@@ -31,6 +33,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, Field
 
+from gateway.axes import AxisName
+
 CAPACITY = 1000  # a shift of busy operation: ~10 events per move
 Kind = Literal["state", "fault", "refusal", "reset", "link", "config", "command", "payload"]
 Severity = Literal["info", "warning", "alarm"]
@@ -50,6 +54,11 @@ class Event(BaseModel):
     text: str = Field(description="what happened, in the operator's words")
     who: str | None = Field(
         description="a token's name (REST), 'plc' (the PLC did it) or 'gateway' (automatic)"
+    )
+    axis: AxisName | None = Field(
+        default=None,
+        description="the travel axis it concerns, on a two-axis crane; null: both, or a "
+        "one-axis crane",
     )
 
 
@@ -73,9 +82,12 @@ class EventLog:
         severity: Severity,
         text: str,
         who: str | None,
+        axis: AxisName | None = None,
         **fields: Any,
     ) -> Event:
-        """Keep the event and log it; ``fields`` (JSON-able) go into the log record only."""
+        """Keep the event and log it; ``fields`` (JSON-able) go into the log record only,
+        ``axis`` into both (and only where it is not None, so one-axis records stay as
+        they were)."""
         with self._lock:
             event = Event(
                 seq=self._next_seq,
@@ -84,10 +96,13 @@ class EventLog:
                 severity=severity,
                 text=text,
                 who=who,
+                axis=axis,
             )
             self._next_seq += 1
             self._events.append(event)
         structured = {"kind": kind, "severity": severity, "who": who, "seq": event.seq, **fields}
+        if axis is not None:
+            structured["axis"] = axis
         log.log(LEVEL[severity], "%s: %s", kind, text, extra={"fields": structured})
         return event
 

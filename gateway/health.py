@@ -9,7 +9,9 @@ watchdog pings and the container health check follow it.
 link connected and no fault latched. A latched fault (e-stop, drive fault, a lost link)
 waits for an operator's reset on purpose; restarting the gateway would clear it without
 one, so readiness must never drive a restart: it is for a load balancer, a supervisory
-system or a commissioning script, each of which gets the reasons in words.
+system or a commissioning script, each of which gets the reasons in words. On a two-axis
+crane the reason for a latched fault names the axis it came from (the supervisor's fault
+text carries it, "drive fault (bridge)"), and /ready's ``fault_axis`` says it for machines.
 
 Both read the snapshot the API already serves (shared memory, no cycle waits for it).
 """

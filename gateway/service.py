@@ -9,7 +9,7 @@ commands over a pipe and reads what it writes every cycle from shared memory: th
 telemetry, the status and the metrics, which this process serves.
 
 Configuration changes are validated in full, refused with ``MoveInProgress`` while the
-trolley moves, persisted atomically to the profile file, and only then handed to the cycle
+crane moves, persisted atomically to the profile file, and only then handed to the cycle
 process, which swaps them in at a cycle boundary or refuses them if a move has started
 meanwhile (the file is then restored).
 """
@@ -24,6 +24,7 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from gateway.axes import AxisName
 from gateway.codes import FAULT_TEXT, FaultCode, GatewayState
 from gateway.control.channel import Reset, Stop
 from gateway.control.cycle_host import CycleHost, CycleProcessStatus, CycleUnavailable
@@ -32,7 +33,7 @@ from gateway.control.metrics import CycleMetrics
 from gateway.control.metrics_export import register_service_metrics
 from gateway.control.payload_plans import check_controllable
 from gateway.control.realtime import RealtimeConfig
-from gateway.control.supervisor import SupervisorStatus
+from gateway.control.supervisor import AxisStatus, SupervisorStatus
 from gateway.control.telemetry import TelemetryBuffer
 from gateway.profiles import Profile, atomic_write_text, load_profile, update_profile_file
 from gateway.running_profile import (
@@ -86,6 +87,7 @@ class ServiceSnapshot(BaseModel):
     model_config = ConfigDict(frozen=True)
 
     profile: str
+    axes: list[AxisName] = Field(description="the crane's travel axes, the trolley first")
     supervisor: SupervisorStatus
     link: LinkStatus
     cycle: CycleStats
@@ -95,6 +97,7 @@ class ServiceSnapshot(BaseModel):
 def _not_started(profile: Profile) -> SupervisorStatus:
     """Before the first cycle: nothing decided, nothing written."""
     payload = profile.payload(0)
+    axes = {name: _axis_not_started(profile, name) for name in profile.axis_names}
     return SupervisorStatus(
         state=GatewayState.DISABLED,
         fault=FaultCode.NONE,
@@ -111,6 +114,27 @@ def _not_started(profile: Profile) -> SupervisorStatus:
         payload_id=0,
         payload_name=payload.name if payload is not None else "",
         payload_requested=0,
+        axes=axes,
+    )
+
+
+def _axis_not_started(profile: Profile, name: AxisName) -> AxisStatus:
+    payload = profile.payload(0, name)
+    return AxisStatus(
+        state=GatewayState.DISABLED,
+        fault=FaultCode.NONE,
+        refusal=FaultCode.NONE,
+        refusal_text=FAULT_TEXT[FaultCode.NONE],
+        direction=0,
+        setpoint_mps=0.0,
+        target_mps=0.0,
+        rope_length_used_m=None,
+        method=profile.axis(name).shaping.method,
+        bypass=False,
+        speed_reference=1.0,
+        positioning=False,
+        target_position_m=None,
+        v_max_mps=payload.crane.v_max if payload is not None else 0.0,
     )
 
 
@@ -120,12 +144,11 @@ def _without_cycle(last: SupervisorStatus, why: str | None) -> SupervisorStatus:
     if why is None:  # stopped in order
         changes["state"] = GatewayState.DISABLED
     else:
-        changes |= {
-            "state": GatewayState.FAULT,
-            "fault": FaultCode.CYCLE_RESTARTED,
-            "fault_text": f"control cycle process not running: {why}",
-        }
-    return last.model_copy(update=changes)
+        changes |= {"state": GatewayState.FAULT, "fault": FaultCode.CYCLE_RESTARTED}
+    axes = {name: axis.model_copy(update=changes) for name, axis in last.axes.items()}
+    if why is not None:  # a shared cause: no axis of its own
+        changes |= {"fault_text": f"control cycle process not running: {why}", "fault_axis": None}
+    return last.model_copy(update=changes | {"axes": axes})
 
 
 class GatewayService:
@@ -227,6 +250,7 @@ class GatewayService:
             )
         return ServiceSnapshot(
             profile=self.profile.name,
+            axes=list(self.profile.axis_names),
             supervisor=supervisor,
             link=link,
             cycle=cycle,
@@ -253,9 +277,12 @@ class GatewayService:
         self._cycle.select_payload(payload_id)
 
     def moving(self) -> bool:
-        """Whether the running cycle is moving the trolley (its newest decision)."""
+        """Whether the running cycle is moving an axis (its newest decision)."""
         record = self._cycle.newest()
-        return self._cycle.running and record is not None and record.status.direction != 0
+        if not self._cycle.running or record is None:
+            return False
+        status = record.status
+        return status.direction != 0 or any(axis.direction for axis in status.axes.values())
 
     def update_profile(self, tables: dict[str, Any]) -> ProfileChange:
         """Apply top-level profile tables: validate, refuse during a move, persist, swap in.

@@ -14,6 +14,11 @@ event (``gateway.events``) for each difference from the one before:
 - payload: the payload the gateway plans for changes, by the token that selected it
   over REST, else "plc" where the PLC's map selects it, else "gateway".
 
+On a two-axis crane, state changes and refusals are each axis's, every event naming its
+axis (``axis`` and the text, "bridge: IDLE -> ACCELERATING"); a fault and its reset name
+the axis the fault came from (none for a shared cause). A one-axis crane's events are
+those of its only axis, worded as ever, without an axis.
+
 A condition shorter than ``POLL_S`` (2.5 cycles of the lab rig) can be missed; a latched
 fault cannot (it stays until reset) and a refusal lasts as long as its cause.
 """
@@ -26,8 +31,9 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from gateway.axes import AxisName
 from gateway.codes import FaultCode, GatewayState
-from gateway.events import EventLog
+from gateway.events import EventLog, Severity
 from gateway.logs import rate_limit
 from gateway.service import ServiceSnapshot
 
@@ -38,45 +44,74 @@ RESET_WINDOW_S = 5.0  # a REST reset clears a fault within a cycle or two; 5 s o
 
 
 @dataclass(frozen=True)
+class AxisObserved:
+    """One axis's part: its state and refusal."""
+
+    state: GatewayState | None
+    refusal: FaultCode
+    refusal_text: str
+
+
+NO_AXIS = AxisObserved(state=None, refusal=FaultCode.NONE, refusal_text="")
+
+
+@dataclass(frozen=True)
 class Observed:
-    """What events are derived from, out of one snapshot."""
+    """What events are derived from, out of one snapshot. ``axes``: every axis's state and
+    refusal on a two-axis crane (keyed by axis); a one-axis crane's are the top level's."""
 
     state: GatewayState | None
     fault: FaultCode
     fault_text: str
+    fault_axis: AxisName | None
     refusal: FaultCode
     refusal_text: str
     link_up: bool
     last_error: str
     payload_id: int | None
     payload_name: str
+    axes: dict[AxisName, AxisObserved]
 
     @classmethod
     def of(cls, snapshot: ServiceSnapshot) -> Observed:
         status = snapshot.supervisor
+        axes = status.axes if len(status.axes) > 1 else {}
         return cls(
             state=status.state,
             fault=status.fault,
             fault_text=status.fault_text,
+            fault_axis=status.fault_axis if axes else None,
             refusal=status.refusal,
             refusal_text=status.refusal_text,
             link_up=snapshot.link.state == "connected",
             last_error=snapshot.link.last_error,
             payload_id=status.payload_id,
             payload_name=status.payload_name,
+            axes={
+                name: AxisObserved(axis.state, axis.refusal, axis.refusal_text)
+                for name, axis in axes.items()
+            },
         )
+
+    def axis(self, name: AxisName | None) -> AxisObserved:
+        """An axis's part; ``None``: the one axis of a one-axis crane (the top level)."""
+        if name is None:
+            return AxisObserved(self.state, self.refusal, self.refusal_text)
+        return self.axes.get(name, NO_AXIS)
 
 
 NOTHING_YET = Observed(
     state=None,
     fault=FaultCode.NONE,
     fault_text="",
+    fault_axis=None,
     refusal=FaultCode.NONE,
     refusal_text="",
     link_up=False,
     last_error="",
     payload_id=None,
     payload_name="",
+    axes={},
 )
 
 
@@ -105,13 +140,9 @@ class StateEvents:
             self._link(now)
         if now.fault != last.fault:
             self._fault(last, now)
-        if now.refusal != last.refusal:
-            self._refusal(last, now)
-        if now.state != last.state and now.state is not None:
-            before = last.state.name if last.state is not None else "start"
-            self._events.record(
-                "state", "info", f"{before} -> {now.state.name}", "gateway", state=now.state.name
-            )
+        names: tuple[AxisName | None, ...] = tuple(now.axes) or (None,)
+        for name in names:
+            self._axis(name, last.axis(name), now.axis(name))
         if now.payload_id != last.payload_id and last.payload_id is not None:
             self._payload(last, now)
 
@@ -123,23 +154,35 @@ class StateEvents:
             self._events.record("link", "alarm", f"PLC link down{why}", "gateway")
 
     def _fault(self, last: Observed, now: Observed) -> None:
+        """The fault text already names its axis on a two-axis crane (" (bridge)")."""
         if now.fault is not FaultCode.NONE:
             text = f"fault {now.fault.value}: {now.fault_text}"
-            self._events.record("fault", "alarm", text, "gateway", code=now.fault.value)
+            self._events.record(
+                "fault", "alarm", text, "gateway", now.fault_axis, code=now.fault.value
+            )
             return
         asked, self._reset_asked = self._reset_asked, None
         fresh = asked is not None and time.monotonic() - asked[1] <= RESET_WINDOW_S
         who = asked[0] if asked is not None and fresh else "plc"
         text = f"fault {last.fault.value} reset ({last.fault_text})"
-        self._events.record("reset", "info", text, who, code=last.fault.value)
+        self._events.record("reset", "info", text, who, last.fault_axis, code=last.fault.value)
 
-    def _refusal(self, last: Observed, now: Observed) -> None:
-        if now.refusal is not FaultCode.NONE:
-            text = f"refusal {now.refusal.value}: {now.refusal_text}"
-            self._events.record("refusal", "warning", text, "gateway", code=now.refusal.value)
-        else:
-            text = f"refusal {last.refusal.value} over ({last.refusal_text})"
-            self._events.record("refusal", "info", text, "gateway", code=last.refusal.value)
+    def _axis(self, name: AxisName | None, last: AxisObserved, now: AxisObserved) -> None:
+        """One axis's refusal and state changes (``name`` None: a one-axis crane's)."""
+        where = f"{name}: " if name is not None else ""
+        if now.refusal != last.refusal:
+            severity: Severity
+            if now.refusal is not FaultCode.NONE:
+                text = f"{where}refusal {now.refusal.value}: {now.refusal_text}"
+                code, severity = now.refusal.value, "warning"
+            else:
+                text = f"{where}refusal {last.refusal.value} over ({last.refusal_text})"
+                code, severity = last.refusal.value, "info"
+            self._events.record("refusal", severity, text, "gateway", name, code=code)
+        if now.state != last.state and now.state is not None:
+            before = last.state.name if last.state is not None else "start"
+            text = f"{where}{before} -> {now.state.name}"
+            self._events.record("state", "info", text, "gateway", name, state=now.state.name)
 
     def _payload(self, last: Observed, now: Observed) -> None:
         assert now.payload_id is not None

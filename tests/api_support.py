@@ -30,7 +30,9 @@ from gateway.demo.runner import at_rest, clear_start_up_fault
 from gateway.demo.simulator import SimulatorProcess, free_port
 from gateway.jobs.solve_jobs import ErlJob, ErlJobRunner
 from gateway.service import GatewayService
-from tests.sim_support import LAB_RIG_MODBUS
+from tests.sim_support import LAB_RIG_MODBUS, REPO
+
+LAB_RIG_2AXIS = REPO / "plc_profiles" / "lab-rig-2axis-modbus.toml"
 
 TOKEN = "test-token-0123456789abcdef"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
@@ -71,6 +73,18 @@ def profile_copy(folder: Path, port: int) -> Path:
     shutil.copy(LAB_RIG_MODBUS, target)
     document = tomlkit.parse(target.read_text(encoding="utf-8"))
     document["plc"]["modbus"]["port"] = port  # type: ignore[index]
+    target.write_text(tomlkit.dumps(document), encoding="utf-8")
+    return target
+
+
+def two_axis_profile_copy(folder: Path, port: int, bridge_method: str = "zv-zv") -> Path:
+    """The two-axis lab profile pointed at ``port``, the bridge on a closed-form method (its
+    table is not solved yet). Against the one-axis soft-PLC, the bridge's inputs stay at
+    their defaults: the bridge is seen at rest, never moving."""
+    target = folder / "lab-rig-2axis-modbus.toml"
+    document = tomlkit.parse(LAB_RIG_2AXIS.read_text(encoding="utf-8"))
+    document["plc"]["modbus"]["port"] = port  # type: ignore[index]
+    document["bridge"]["shaping"]["method"] = bridge_method  # type: ignore[index]
     target.write_text(tomlkit.dumps(document), encoding="utf-8")
     return target
 
@@ -162,12 +176,16 @@ async def started_service(profile: Path) -> AsyncIterator[GatewayService]:
 
 
 @asynccontextmanager
-async def rig(folder: Path, token: str | None = TOKEN) -> AsyncIterator[Rig]:
-    """Soft-PLC + gateway service + app, all real, all stopped at the end."""
+async def rig(
+    folder: Path, token: str | None = TOKEN, two_axis: bool = False
+) -> AsyncIterator[Rig]:
+    """Soft-PLC + gateway service + app, all real, all stopped at the end; ``two_axis``: the
+    gateway on the two-axis lab profile (``two_axis_profile_copy``)."""
     plc = SoftPlcProcess()
     await asyncio.to_thread(plc.start)
     try:
-        profile = profile_copy(folder, plc.port)
+        copy = two_axis_profile_copy if two_axis else profile_copy
+        profile = copy(folder, plc.port)
         async with (
             started_service(profile) as service,
             running_app(service, token, folder) as (app, client),

@@ -11,6 +11,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from gateway.axes import AxisName
 from gateway.control.telemetry import Sample
 from gateway.physics.erl_table import ErlTable
 from gateway.physics.params import CraneParams
@@ -60,6 +61,10 @@ class Ready(BaseModel):
     link: str = Field(description="PLC link state")
     state: str | None = Field(description="gateway state of the last cycle")
     fault: int = Field(description="fault or refusal code of the last cycle (0 none)")
+    fault_axis: AxisName | None = Field(
+        default=None,
+        description="the travel axis a latched fault came from; null: shared, or none",
+    )
 
 
 class TelemetryPage(BaseModel):

@@ -201,9 +201,17 @@ class ControlLoop:
         m.state.set(outputs.state)
         m.fault.set(outputs.fault_code)
         m.setpoint.set(outputs.planned_speed_mps)
+        m.axis_state.set("trolley", outputs.state)
+        m.axis_fault.set("trolley", outputs.fault_code)
+        m.axis_setpoint.set("trolley", outputs.planned_speed_mps)
         sensors = self._sensors
         status = supervisor.status
-        bridge = _bridge(outputs, inputs, sensors) if "bridge" in status.axes else {}
+        bridge: dict[str, float | int | None] = {}
+        if "bridge" in status.axes:
+            bridge = _bridge(outputs, inputs, sensors)
+            m.axis_state.set("bridge", outputs.bridge_state)
+            m.axis_fault.set("bridge", outputs.bridge_fault_code)
+            m.axis_setpoint.set("bridge", outputs.bridge_planned_speed_mps)
         self.telemetry.append(
             Sample(
                 seq=self.telemetry.next_seq(),

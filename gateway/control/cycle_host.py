@@ -108,7 +108,9 @@ class CycleHost:
     ) -> None:
         self._context = multiprocessing.get_context("spawn")
         self._block = shared_block.allocate(self._context)
-        self.metrics = CycleMetrics(shared_block.metrics_view(self._block), crane=profile.name)
+        self.metrics = CycleMetrics(
+            shared_block.metrics_view(self._block), crane=profile.name, axes=profile.axis_names
+        )
         self._feed = RecordFeed(shared_block.ring_reader(self._block), telemetry)
         self._realtime = realtime
         self._policy = policy or RestartPolicy()

@@ -15,6 +15,14 @@ the profile's name on every series, so that one Prometheus can scrape several ga
 a dashboard can tell them apart. ``gateway.control.metrics_export`` adds build and process
 metrics to the same registry.
 
+Per travel axis (``gateway.axes``), ``crane_axis_state``, ``crane_axis_fault_code`` and
+``crane_axis_setpoint_meters_per_second`` carry an ``axis`` label ("trolley", "bridge"),
+one series per axis the crane has (a one-axis crane: the trolley's alone). They are new
+families beside ``crane_state``, ``crane_fault_code`` and
+``crane_setpoint_meters_per_second``, which stay the trolley's without an ``axis`` label:
+a label added to an existing series makes it another series, and every scrape, recording
+rule and alert written for a one-axis crane would lose its history or match twice.
+
 ``CycleMetrics()`` without a buffer keeps its values in memory of its own (one process, as
 in the schedule tests). Each service owns its own registry (tests run several gateways in
 one process).
@@ -36,9 +44,11 @@ from prometheus_client.core import (
 )
 from prometheus_client.utils import floatToGoString
 
+from gateway.axes import AXIS_NAMES, AxisName
+
 # 50 µs to 50 ms: the cycle is 20 ms, its target p99 lateness 1 ms (README, "Benchmarks").
 JITTER_BUCKETS_S = (5e-5, 1e-4, 2e-4, 5e-4, 1e-3, 2e-3, 3e-3, 5e-3, 1e-2, 2e-2, 5e-2)
-METRIC_SLOTS = 64  # float64 values the buffer holds; CycleMetrics uses 36
+METRIC_SLOTS = 64  # float64 values the buffer holds; CycleMetrics uses 42
 METRICS_BYTES = METRIC_SLOTS * 8
 
 
@@ -91,6 +101,28 @@ class Gauge:
         return family
 
 
+class AxisGauge:
+    """A gauge per travel axis (a slot for each of AXIS_NAMES), served with an ``axis``
+    label for the axes the crane has."""
+
+    def __init__(
+        self, slots: _Slots, name: str, documentation: str, axes: tuple[AxisName, ...]
+    ) -> None:
+        self._values, self._at = slots.values, slots.take(len(AXIS_NAMES))
+        self.name, self.documentation = name, documentation
+        self._axes = axes
+
+    def set(self, axis: AxisName, value: float) -> None:
+        self._values[self._at + AXIS_NAMES.index(axis)] = value
+
+    def family(self, created: float, labels: dict[str, str]) -> Metric:
+        family = GaugeMetricFamily(self.name, self.documentation, labels=[*labels, "axis"])
+        for axis in self._axes:
+            value = self._values[self._at + AXIS_NAMES.index(axis)]
+            family.add_metric([*labels.values(), axis], value)
+        return family
+
+
 class Histogram:
     """Counts per bucket (the last one above every bound: +Inf), then the sum."""
 
@@ -129,9 +161,15 @@ class _Collector:
 
 
 class CycleMetrics:
-    """The cycle's metrics; ``crane`` (the profile's name) labels every series served."""
+    """The cycle's metrics; ``crane`` (the profile's name) labels every series served,
+    and the per-axis gauges have a series for each of ``axes`` (the crane's)."""
 
-    def __init__(self, buffer: memoryview | None = None, crane: str = "") -> None:
+    def __init__(
+        self,
+        buffer: memoryview | None = None,
+        crane: str = "",
+        axes: tuple[AxisName, ...] = ("trolley",),
+    ) -> None:
         slots = _Slots(buffer if buffer is not None else memoryview(bytearray(METRICS_BYTES)))
         self.jitter = Histogram(
             slots,
@@ -157,6 +195,21 @@ class CycleMetrics:
         self.setpoint = Gauge(
             slots, "crane_setpoint_meters_per_second", "Planned trolley speed setpoint"
         )
+        self.axis_state = AxisGauge(
+            slots, "crane_axis_state", "Gateway state code of each travel axis", axes
+        )
+        self.axis_fault = AxisGauge(
+            slots,
+            "crane_axis_fault_code",
+            "Fault or refusal code each travel axis reports to the PLC (0 none)",
+            axes,
+        )
+        self.axis_setpoint = AxisGauge(
+            slots,
+            "crane_axis_setpoint_meters_per_second",
+            "Planned speed setpoint of each travel axis",
+            axes,
+        )
         self.registry = CollectorRegistry()
         self.registry.register(
             _Collector(
@@ -171,6 +224,9 @@ class CycleMetrics:
                     self.state,
                     self.fault,
                     self.setpoint,
+                    self.axis_state,
+                    self.axis_fault,
+                    self.axis_setpoint,
                 ],
                 {"crane": crane},
             )

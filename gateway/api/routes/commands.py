@@ -37,7 +37,7 @@ def _accepted(api: Api, command: str) -> CommandAccepted:
 
 @router.post("/stop", status_code=status.HTTP_202_ACCEPTED, response_model=CommandAccepted)
 async def stop(api: Api, who: Caller) -> CommandAccepted:
-    """Software stop: the trolley decelerates to rest with the anti-sway profile."""
+    """Software stop: every axis decelerates to rest with its anti-sway profile."""
     before = api.service.snapshot().supervisor.state.name
     with api.actions.attempt(who, "command", "stop"):
         try:

@@ -60,6 +60,7 @@ async def ready(api: Api, response: Response) -> Ready:
         link=snapshot.link.state,
         state=_state(snapshot),
         fault=int(snapshot.supervisor.fault),
+        fault_axis=snapshot.supervisor.fault_axis,
     )
 
 
