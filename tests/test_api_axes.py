@@ -1,0 +1,130 @@
+"""REST per axis, through the ASGI app against a real soft-PLC and a real gateway.
+
+The two-axis case is the two-axis lab profile (bridge on zv-zv) against the one-axis
+soft-PLC: the Modbus link reads the trolley's blocks only, so the bridge is seen at rest
+(its inputs at their defaults) while the trolley moves. The one-axis case is the lab rig,
+unchanged for its clients: every field it had, and the bridge's fields null or absent.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import AsyncIterator
+from pathlib import Path
+
+import pytest
+from prometheus_client.parser import text_string_to_metric_families
+
+from gateway.codes import GatewayState
+from gateway.profiles import load_profile
+from tests.api_support import AUTH, Rig, gateway_state, rig, wait_until
+
+BRIDGE_FIELDS = {
+    "bridge_state",
+    "bridge_fault_code",
+    "bridge_setpoint_mps",
+    "bridge_speed_mps",
+    "bridge_frequency_setpoint_hz",
+    "bridge_theta1_deg",
+    "bridge_theta2_deg",
+    "bridge_dmp_deg",
+}
+
+
+@pytest.fixture
+async def two(tmp_path: Path) -> AsyncIterator[Rig]:
+    async with rig(tmp_path, two_axis=True) as running:
+        yield running
+
+
+@pytest.fixture
+async def one(tmp_path: Path) -> AsyncIterator[Rig]:
+    async with rig(tmp_path) as running:
+        yield running
+
+
+async def metric_values(gw: Rig) -> dict[tuple[str, frozenset[tuple[str, str]]], float]:
+    text = (await gw.client.get("/metrics")).text
+    return {
+        (sample.name, frozenset(sample.labels.items())): sample.value
+        for family in text_string_to_metric_families(text)
+        for sample in family.samples
+    }
+
+
+async def test_state_telemetry_and_metrics_show_both_axes(two: Rig) -> None:
+    profile = load_profile(two.profile)
+    state = (await two.client.get("/api/v1/state")).json()
+    assert state["axes"] == ["trolley", "bridge"]
+    axes = state["supervisor"]["axes"]
+    assert set(axes) == {"trolley", "bridge"}
+    bridge, trolley = axes["bridge"], axes["trolley"]
+    assert (bridge["method"], trolley["method"]) == ("zv-zv", "erl")
+    assert bridge["state"] == trolley["state"] == int(GatewayState.IDLE)
+    assert bridge["v_max_mps"] == pytest.approx(profile.payload(0, "bridge").crane.v_max)
+    assert trolley["v_max_mps"] == pytest.approx(profile.payload(0).crane.v_max)
+    assert {bridge["fault"], bridge["refusal"], bridge["setpoint_mps"]} == {0}
+    assert bridge["refusal_text"] == trolley["refusal_text"] == "no fault"
+    assert state["supervisor"]["fault_axis"] is None
+
+    await wait_until(lambda: two.service.telemetry.next_seq() > 10, 5, "10 cycles")
+    samples = (await two.client.get("/api/v1/telemetry", params={"limit": 10})).json()["samples"]
+    for sample in samples:
+        assert sample["bridge_state"] == int(GatewayState.IDLE)
+        assert sample["bridge_setpoint_mps"] == sample["bridge_frequency_setpoint_hz"] == 0.0
+        assert sample["bridge_speed_mps"] == 0.0  # the bridge's input at its default
+
+    metrics = await metric_values(two)
+    crane = profile.name
+    for axis in ("trolley", "bridge"):
+        labels = frozenset({"crane": crane, "axis": axis}.items())
+        assert metrics[("crane_axis_state", labels)] == float(GatewayState.IDLE)
+        assert metrics[("crane_axis_setpoint_meters_per_second", labels)] == 0.0
+
+
+async def test_a_trolley_move_and_the_stop_are_seen_per_axis(two: Rig) -> None:
+    two.plc.operate("press_forward")
+    moving = (GatewayState.ACCELERATING, GatewayState.CRUISING)
+    await wait_until(lambda: gateway_state(two.service) in moving, 5, "the trolley to move")
+    await wait_until(lambda: two.service.snapshot().supervisor.setpoint_mps > 0.01, 5, "a setpoint")
+    state = (await two.client.get("/api/v1/state")).json()["supervisor"]
+    assert state["axes"]["trolley"]["state"] in moving and state["axes"]["trolley"]["direction"]
+    assert state["axes"]["bridge"]["state"] == int(GatewayState.IDLE)
+    assert state["axes"]["trolley"]["setpoint_mps"] == state["setpoint_mps"]
+    stream = (await two.client.get("/api/v1/telemetry", params={"limit": 5})).json()
+    assert {s["bridge_setpoint_mps"] for s in stream["samples"]} == {0.0}
+    assert stream["samples"][-1]["setpoint_mps"] > 0.0
+    assert (await two.client.post("/api/v1/stop", headers=AUTH)).status_code == 202
+    await wait_until(lambda: not two.service.moving(), 10, "every axis to stop")
+    await asyncio.sleep(0.1)  # the events are derived every 50 ms
+    events = (await two.client.get("/api/v1/events")).json()["events"]
+    trolley = [e["text"] for e in events if e["kind"] == "state" and e["axis"] == "trolley"]
+    assert "trolley: IDLE -> ACCELERATING" in trolley
+    stop = next(e["seq"] for e in events if e["kind"] == "command")
+    after_stop = [e for e in events if e["seq"] > stop and e["axis"] == "trolley"]
+    assert after_stop[0]["text"].endswith("-> STOPPING"), after_stop
+    # The bridge never moved (a link lost on a loaded machine may fault both: shared).
+    bridge = [e["text"] for e in events if e["axis"] == "bridge"]
+    assert bridge[0] == "bridge: start -> IDLE"
+    assert not {"ACCELERATING", "CRUISING", "STOPPING"} & {t.split()[-1] for t in bridge}
+    # TODO(two-axis soft-PLC): once the soft-PLC serves the bridge's registers, press the
+    # bridge's button here too, see axes.bridge and the bridge_* samples move, and check
+    # that the one stop brings both axes to rest (tests/test_supervisor_axes.py checks it
+    # on the supervisor alone meanwhile).
+
+
+async def test_a_one_axis_crane_shows_its_one_axis_and_no_bridge(one: Rig) -> None:
+    state = (await one.client.get("/api/v1/state")).json()
+    assert state["axes"] == ["trolley"]
+    assert set(state["supervisor"]["axes"]) == {"trolley"}
+    assert state["supervisor"]["axes"]["trolley"]["state"] == state["supervisor"]["state"]
+    await wait_until(lambda: one.service.telemetry.next_seq() > 5, 5, "5 cycles")
+    sample = (await one.client.get("/api/v1/telemetry", params={"limit": 1})).json()["samples"][0]
+    assert {name: sample[name] for name in BRIDGE_FIELDS} == dict.fromkeys(BRIDGE_FIELDS)
+    assert sample["trolley_speed_mps"] is not None
+    per_axis = {labels for name, labels in await metric_values(one) if name == "crane_axis_state"}
+    crane = load_profile(one.profile).name
+    assert per_axis == {frozenset({"crane": crane, "axis": "trolley"}.items())}
+    events = (await one.client.get("/api/v1/events")).json()["events"]
+    assert {e["axis"] for e in events} == {None}
+    assert any(e["text"].endswith("-> IDLE") and ":" not in e["text"] for e in events)
