@@ -326,6 +326,10 @@ def test_dashboard_shows_a_move_and_its_buttons_stop_and_reset(
     until(page, log, f"{text_of('#st-fault')} === 'none'")
     until(page, log, f"{text_of('#st-link-detail')}.startsWith('modbus connected')")
 
+    # A one-axis crane: no axis titles, no bridge block or plots (tests/test_dashboard_axes_
+    # browser.py shows them on a two-axis crane).
+    for two_axis_only in ("#trolley-title", "#bridge-status", "#bridge-plots"):
+        assert page.is_hidden(two_axis_only), two_axis_only
     # The main view speaks plainly and hides the engineer's quantities.
     assert page.inner_text("#st-state") == "Ready, at rest"
     assert page.inner_text("#st-link") == "connected"

@@ -49,6 +49,13 @@ const FIELDS = [
   "theta1_deg",
   "theta2_deg",
   "dmp_deg",
+  // the bridge (a two-axis crane; null on a one-axis one)
+  "bridge_state",
+  "bridge_setpoint_mps",
+  "bridge_speed_mps",
+  "bridge_theta1_deg",
+  "bridge_theta2_deg",
+  "bridge_dmp_deg",
 ];
 
 const $ = (id) => document.getElementById(id);
@@ -103,6 +110,11 @@ function redraw() {
     $("now-hook").textContent = fmt(samples.last("theta1_deg"), 3);
     $("now-theta2").textContent = fmt(samples.last("theta2_deg"), 3);
     $("now-dmp").textContent = fmt(samples.last("dmp_deg"), 3);
+    $("now-bridge-setpoint").textContent = fmt(samples.last("bridge_setpoint_mps"), 3);
+    $("now-bridge-speed").textContent = fmt(samples.last("bridge_speed_mps"), 3);
+    $("now-bridge-hook").textContent = fmt(samples.last("bridge_theta1_deg"), 3);
+    $("now-bridge-theta2").textContent = fmt(samples.last("bridge_theta2_deg"), 3);
+    $("now-bridge-dmp").textContent = fmt(samples.last("bridge_dmp_deg"), 3);
     const last = samples.last("lateness_ms");
     const worst = samples.maxOver("lateness_ms", LATENESS_WINDOW_S);
     $("st-lateness").textContent =
@@ -164,6 +176,7 @@ function showState(snapshot) {
   $("st-heartbeat").textContent = fmt(s.plc_heartbeat_age_s * 1000, 0, "ms") +
     (limit ? ` (limit ${fmt(limit * 1000, 0, "ms")})` : "");
   $("st-heartbeat").dataset.level = limit && s.plc_heartbeat_age_s > limit ? "bad" : "ok";
+  showAxes(snapshot);
   const c = snapshot.cycle;
   $("st-cycles").textContent =
     `${c.cycles} at ${fmt(c.cycle_s * 1000, 0, "ms")} · ${c.late_cycles} late · ${c.missed_slots} slots missed`;
@@ -176,6 +189,42 @@ function showState(snapshot) {
   if (otherPayload || (config && snapshot.profile !== config.name)) {
     loadConfig();
   }
+}
+
+/**
+ * A two-axis crane: the state, fault and refusal above are the trolley's (so titled), and
+ * the bridge's are shown in a block of their own. A one-axis crane shows neither title nor
+ * block, as before; an older gateway without `axes` counts as one-axis.
+ */
+function showAxes(snapshot) {
+  const bridge = snapshot.supervisor.axes?.bridge;
+  const twoAxis = bridge != null;
+  $("trolley-title").hidden = !twoAxis;
+  $("bridge-status").hidden = !twoAxis;
+  for (const word of document.querySelectorAll(".axis-word")) {
+    word.hidden = !twoAxis;
+  }
+  if (!twoAxis) {
+    return;
+  }
+  const name = codes.states[bridge.state] ?? String(bridge.state);
+  const stateEl = $("st-bridge-state");
+  // A fault stops both axes: its text (naming the axis it came from) is the crane's.
+  show(stateEl, headline({ ...bridge, fault_text: snapshot.supervisor.fault_text }, name));
+  stateEl.dataset.state = name;
+  $("st-bridge-state-code").textContent = `${name} (${bridge.state})`;
+  const faultText = codes.faults[bridge.fault] ?? "";
+  show(
+    $("st-bridge-fault"),
+    bridge.fault === 0 ? { text: "none", level: "ok" } : { text: `${bridge.fault}: ${faultText}`, level: "bad" },
+  );
+  show(
+    $("st-bridge-refusal"),
+    bridge.refusal === 0 ? { text: "—", level: "" } : { text: `${bridge.refusal}: ${bridge.refusal_text}`, level: "warn" },
+  );
+  $("st-bridge-setpoint").textContent =
+    `${fmt(bridge.setpoint_mps, 3)} / ${fmt(bridge.target_mps, 3)} m/s`;
+  $("st-bridge-method").textContent = bridge.method;
 }
 
 async function pollState() {
@@ -343,6 +392,9 @@ async function start() {
       state: $("plot-state"),
       swing: $("plot-swing"),
       swingSection: $("swing"),
+      bridgeVelocity: $("plot-bridge-velocity"),
+      bridgeSwing: $("plot-bridge-swing"),
+      bridgeSection: $("bridge-plots"),
     },
     codes.states,
     WINDOW_S,

@@ -68,6 +68,7 @@ function line(label, stroke, digits, unit) {
 export class LivePlots {
   /**
    * @param {Record<string, HTMLElement>} elements velocity, rope, state, swing containers
+   *   (and the swing's section), the bridge's velocity and swing containers and section
    * @param {Record<number, string>} stateNames gateway state code -> name
    * @param {number} windowS seconds shown
    */
@@ -120,6 +121,7 @@ export class LivePlots {
       elements.state,
     );
     this.swing = null; // made on the first sample that carries swing angles
+    this.bridge = null; // the bridge's speed and swing, made on the first sample carrying it
     this.windowS = windowS;
     // Resized in the next frame, not inside the observer's callback: resizing there can
     // re-trigger the observer ("ResizeObserver loop" errors).
@@ -140,6 +142,43 @@ export class LivePlots {
     if (this.swing) {
       yield [this.swing, this.elements.swing];
     }
+    if (this.bridge) {
+      yield [this.bridge.velocity, this.elements.bridgeVelocity];
+      yield [this.bridge.swing, this.elements.bridgeSwing];
+    }
+  }
+
+  /** The bridge's plots (a two-axis crane): its speed, and the swing in its plane. */
+  ensureBridge() {
+    if (this.bridge) {
+      return;
+    }
+    const e = this.elements;
+    e.bridgeSection.hidden = false;
+    this.bridge = {
+      velocity: new uPlot(
+        liveOptions(e.bridgeVelocity, this.windowS, [
+          line("bridge setpoint", COLORS.setpoint, 3, "m/s"),
+          line("bridge measured", COLORS.measured, 3, "m/s"),
+        ], { axes: [{ label: "m/s" }], scales: { y: { range: atLeast(MIN_SPEED_MPS) } } }),
+        [[], [], []],
+        e.bridgeVelocity,
+      ),
+      swing: new uPlot(
+        liveOptions(
+          e.bridgeSwing,
+          this.windowS,
+          [
+            line("bridge hook θ1", COLORS.hook, 3, "°"),
+            line("bridge θ2", COLORS.rope2, 3, "°"),
+            line("bridge DMP θ1+θ2", COLORS.dmp, 3, "°"),
+          ],
+          { axes: [{ label: "deg" }], scales: { y: { range: atLeast(MIN_SWING_DEG) } } },
+        ),
+        [[], [], [], []],
+        e.bridgeSwing,
+      ),
+    };
   }
 
   ensureSwing() {
@@ -177,6 +216,19 @@ export class LivePlots {
     }
     if (this.swing) {
       this.swing.setData([window.t, c.theta1_deg, c.theta2_deg, c.dmp_deg]);
+    }
+    if (window.last("bridge_state") != null) {
+      this.ensureBridge();
+    }
+    if (this.bridge) {
+      this.bridge.velocity.setData([window.t, c.bridge_setpoint_mps, c.bridge_speed_mps]);
+      this.bridge.swing.setData([
+        window.t,
+        c.bridge_theta1_deg,
+        c.bridge_theta2_deg,
+        c.bridge_dmp_deg,
+      ]);
+      this.elements.bridgeVelocity.dataset.samples = String(window.length);
     }
     // For people and tests alike: what the velocity plot holds right now.
     const data = this.elements.velocity.dataset;
