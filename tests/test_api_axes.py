@@ -61,8 +61,10 @@ async def test_state_telemetry_and_metrics_show_both_axes(two: Rig) -> None:
     bridge, trolley = axes["bridge"], axes["trolley"]
     assert (bridge["method"], trolley["method"]) == ("zv-zv", "erl")
     assert bridge["state"] == trolley["state"] == int(GatewayState.IDLE)
-    assert bridge["v_max_mps"] == pytest.approx(profile.payload(0, "bridge").crane.v_max)
-    assert trolley["v_max_mps"] == pytest.approx(profile.payload(0).crane.v_max)
+    payloads = {axis: profile.payload(0, axis) for axis in ("trolley", "bridge")}
+    assert payloads["bridge"] is not None and payloads["trolley"] is not None
+    assert bridge["v_max_mps"] == pytest.approx(payloads["bridge"].crane.v_max)
+    assert trolley["v_max_mps"] == pytest.approx(payloads["trolley"].crane.v_max)
     assert {bridge["fault"], bridge["refusal"], bridge["setpoint_mps"]} == {0}
     assert bridge["refusal_text"] == trolley["refusal_text"] == "no fault"
     assert state["supervisor"]["fault_axis"] is None

@@ -27,6 +27,7 @@ import logging
 import math
 import threading
 import time
+from typing import Any
 
 from gateway.codes import FAULT_TEXT, FaultCode, GatewayState
 from gateway.control.metrics import CycleMetrics
@@ -206,7 +207,7 @@ class ControlLoop:
         m.axis_setpoint.set("trolley", outputs.planned_speed_mps)
         sensors = self._sensors
         status = supervisor.status
-        bridge: dict[str, float | int | None] = {}
+        bridge: dict[str, Any] = {}
         if "bridge" in status.axes:
             bridge = _bridge(outputs, inputs, sensors)
             m.axis_state.set("bridge", outputs.bridge_state)
@@ -239,7 +240,7 @@ class ControlLoop:
 
 def _bridge(
     outputs: PlcOutputs, inputs: PlcInputs | None, sensors: PlantSensors | None
-) -> dict[str, float | int | None]:
+) -> dict[str, Any]:
     """The bridge's part of a sample (a two-axis crane): its outputs, speed and swing."""
     return {
         "bridge_state": outputs.bridge_state,

@@ -143,7 +143,7 @@ RECORD = struct.Struct("<" + "".join(code for _name, code in FIELDS))
 Fields = namedtuple("Fields", [name for name, _code in FIELDS])  # type: ignore[misc]
 # The writer packs a dict in FIELDS order: a namedtuple's keywords cost what their count
 # squared does, a third of a write at this many fields.
-_IN_ORDER = operator.itemgetter(*Fields._fields)
+_IN_ORDER = operator.itemgetter(*(name for name, _code in FIELDS))
 _NO_BRIDGE = {f"bridge_axis_{name}": math.nan if code == "d" else 0 for name, code in BRIDGE_AXIS}
 
 
