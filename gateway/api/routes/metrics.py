@@ -16,5 +16,6 @@ router = APIRouter(tags=["status"])
     responses={200: {"content": {CONTENT_TYPE_LATEST: {}}, "description": "Prometheus text"}},
 )
 async def metrics(api: Api) -> Response:
-    """Cycle lateness and work histograms, late cycles, link errors, state, setpoint."""
+    """Cycle lateness and work histograms, late cycles, link errors, state, setpoint (the
+    trolley's, and per axis with an ``axis`` label)."""
     return Response(generate_latest(api.service.metrics.registry), media_type=CONTENT_TYPE_LATEST)
