@@ -12,12 +12,14 @@ import asyncio
 from collections.abc import AsyncIterator
 from pathlib import Path
 
+import httpx
 import pytest
 from prometheus_client.parser import text_string_to_metric_families
 
 from gateway.codes import GatewayState
 from gateway.profiles import load_profile
-from tests.api_support import AUTH, Rig, gateway_state, rig, wait_until
+from tests.api_support import AUTH, Rig, gateway_state, rig, serving, wait_until
+from tests.test_api_telemetry import sse_samples
 
 BRIDGE_FIELDS = {
     "bridge_state",
@@ -82,6 +84,18 @@ async def test_state_telemetry_and_metrics_show_both_axes(two: Rig) -> None:
         labels = frozenset({"crane": crane, "axis": axis}.items())
         assert metrics[("crane_axis_state", labels)] == float(GatewayState.IDLE)
         assert metrics[("crane_axis_setpoint_meters_per_second", labels)] == 0.0
+
+
+async def test_the_live_stream_carries_the_bridge_over_a_real_server(two: Rig) -> None:
+    async with (
+        serving(two.app) as server,
+        httpx.AsyncClient(base_url=server.url, timeout=5) as client,
+        client.stream("GET", "/api/v1/telemetry/stream") as response,
+    ):
+        samples = await sse_samples(response, 10)
+    assert {s["bridge_state"] for s in samples} == {int(GatewayState.IDLE)}
+    assert {s["bridge_setpoint_mps"] for s in samples} == {0.0}
+    assert set(samples[0]) >= BRIDGE_FIELDS
 
 
 async def test_a_trolley_move_and_the_stop_are_seen_per_axis(two: Rig) -> None:
