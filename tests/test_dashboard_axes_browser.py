@@ -13,6 +13,7 @@ from __future__ import annotations
 import asyncio
 import threading
 from collections.abc import Iterator
+from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
@@ -37,6 +38,15 @@ def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[SimpleNam
     workdir = tmp_path_factory.mktemp("dashboard-2axis")
     plc = SoftPlcProcess()
     plc.start()
+    try:
+        yield from _gateway(workdir, plc)
+    finally:
+        plc.stop()
+
+
+def _gateway(workdir: Path, plc: SoftPlcProcess) -> Iterator[tuple[SimpleNamespace, str]]:
+    """The two-axis gateway on ``plc`` and its app; the soft-PLC is stopped by the caller
+    even when this fails (a profile that does not load, a cycle that does not start)."""
     profile = two_axis_profile_copy(workdir, plc.port)
     document = tomlkit.parse(profile.read_text(encoding="utf-8"))
     # As in the one-axis module: heartbeat (and here link) supervision is tested elsewhere,
@@ -63,7 +73,6 @@ def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[SimpleNam
             thread.join(10)
     finally:
         service.stop()
-        plc.stop()
 
 
 def idle(service: GatewayService) -> bool:
