@@ -61,6 +61,10 @@ class Ready(BaseModel):
     link: str = Field(description="PLC link state")
     state: str | None = Field(description="gateway state of the last cycle")
     fault: int = Field(description="fault or refusal code of the last cycle (0 none)")
+    fault_axis: AxisName | None = Field(
+        default=None,
+        description="the travel axis a latched fault came from; null: shared, or none",
+    )
 
 
 class TelemetryPage(BaseModel):

@@ -27,6 +27,7 @@ import logging
 import math
 import threading
 import time
+from typing import Any
 
 from gateway.codes import FAULT_TEXT, FaultCode, GatewayState
 from gateway.control.metrics import CycleMetrics
@@ -201,8 +202,17 @@ class ControlLoop:
         m.state.set(outputs.state)
         m.fault.set(outputs.fault_code)
         m.setpoint.set(outputs.planned_speed_mps)
+        m.axis_state.set("trolley", outputs.state)
+        m.axis_fault.set("trolley", outputs.fault_code)
+        m.axis_setpoint.set("trolley", outputs.planned_speed_mps)
         sensors = self._sensors
         status = supervisor.status
+        bridge: dict[str, Any] = {}
+        if "bridge" in status.axes:
+            bridge = _bridge(outputs, inputs, sensors)
+            m.axis_state.set("bridge", outputs.bridge_state)
+            m.axis_fault.set("bridge", outputs.bridge_fault_code)
+            m.axis_setpoint.set("bridge", outputs.bridge_planned_speed_mps)
         self.telemetry.append(
             Sample(
                 seq=self.telemetry.next_seq(),
@@ -222,6 +232,25 @@ class ControlLoop:
                 speed_reference=status.speed_reference,
                 positioning=status.positioning,
                 target_position_m=status.target_position_m,
+                **bridge,
             )
         )
         self._report(outputs.fault_code, outputs.state == GatewayState.FAULT)
+
+
+def _bridge(
+    outputs: PlcOutputs, inputs: PlcInputs | None, sensors: PlantSensors | None
+) -> dict[str, Any]:
+    """The bridge's part of a sample (a two-axis crane): its outputs, speed and swing."""
+    return {
+        "bridge_state": outputs.bridge_state,
+        "bridge_fault_code": outputs.bridge_fault_code,
+        "bridge_setpoint_mps": outputs.bridge_planned_speed_mps,
+        "bridge_frequency_setpoint_hz": outputs.bridge_frequency_setpoint_hz,
+        "bridge_speed_mps": inputs.bridge_speed_mps if inputs else None,
+        "bridge_theta1_deg": math.degrees(sensors.bridge_theta1_rad) if sensors else None,
+        "bridge_theta2_deg": math.degrees(sensors.bridge_theta2_rad) if sensors else None,
+        "bridge_dmp_deg": (
+            math.degrees(sensors.bridge_theta1_rad + sensors.bridge_theta2_rad) if sensors else None
+        ),
+    }
