@@ -40,16 +40,17 @@ def recorded_until(record: Path) -> float:
 
 
 def measure_recorded(
-    rig: DemoRig, labels: list[tuple[float, str]], settle_s: float
+    rig: DemoRig, labels: list[tuple[float, str]], settle_s: float, axis: AxisName = "trolley"
 ) -> list[TransitionSwing]:
     """``gateway.demo.runner.measure``, without its fixed RECORDER_FLUSH_S sleep: it waits
     only until the recording holds the rows up to the simulator's time now (crane-sim
-    writes them in 2 s batches), then measures the same rows (or more) as after the sleep."""
+    writes them in 2 s batches), then measures the same rows (or more) as after the sleep,
+    in ``axis``'s plane."""
     now = float(rig.sim.state()["time_s"])
     wait_until(
         lambda: recorded_until(rig.record) >= now, RECORDER_FLUSH_S + 5.0, "the rows recorded"
     )
-    return transition_swings(load_recording(rig.record), labels, window_s=settle_s)
+    return transition_swings(load_recording(rig.record), labels, window_s=settle_s, axis=axis)
 
 
 def state(rig: DemoRig) -> GatewayState:

@@ -20,11 +20,9 @@ from gateway.codes import FaultCode, GatewayState
 from gateway.demo.runner import DemoRig
 from gateway.demo.swing_report import TransitionSwing, load_recording
 from tests.hil_support import (
-    CALM_DEG,
     calm_bound,
     describe,
     fault,
-    idle,
     measure_recorded,
     plane_swing_deg,
     recover,
@@ -60,10 +58,15 @@ def axis_state(rig: DemoRig, axis: AxisName) -> GatewayState:
     return rig.service.snapshot().supervisor.axes[axis].state
 
 
+def all_idle(rig: DemoRig) -> bool:
+    axes = rig.service.snapshot().supervisor.axes
+    return bool(axes) and all(a.state is GatewayState.IDLE for a in axes.values())
+
+
 def move(rig: DemoRig, axes: tuple[AxisName, ...]) -> dict[AxisName, list[TransitionSwing]]:
     """Press the axes' forward buttons together, cruise, release, settle; the transitions
     each plane recorded."""
-    wait_until(lambda: idle(rig), 30, "gateway idle")
+    wait_until(lambda: all_idle(rig), 30, "gateway idle")
     time.sleep(0.1)  # buttons released for a few cycles first, as an operator's would be
     started = float(rig.sim.state()["time_s"])
     for axis in axes:
@@ -76,7 +79,7 @@ def move(rig: DemoRig, axes: tuple[AxisName, ...]) -> dict[AxisName, list[Transi
     time.sleep(CRUISE_S)
     for axis in axes:
         rig.sim.operate(f"release_{BUTTON[axis]}")
-    wait_until(lambda: idle(rig), 15, "at rest")
+    wait_until(lambda: all_idle(rig), 15, "at rest")
     time.sleep(SETTLE_S)
     recording_labels = [(started, "erl")]
     swings: dict[AxisName, list[TransitionSwing]] = {}
@@ -94,12 +97,14 @@ def assert_calm(rig: DemoRig, seq: int, swings: dict[AxisName, list[TransitionSw
             assert row.residual_dmp_deg <= bound, (axis, why, row)
 
 
-def still_plane(rig: DemoRig, axis: AxisName, since_s: float) -> float:
-    """The largest swing ``axis``'s plane recorded since ``since_s`` (an axis that did not
-    move: its plane must stay at rest, the planes being decoupled)."""
+def untouched(rig: DemoRig, axis: AxisName, since_s: float) -> tuple[float, float]:
+    """The largest swing ``axis``'s plane recorded in the 3 s before ``since_s`` and after
+    it. An axis that did not move leaves its plane as it was: the planes are decoupled and
+    the model has no damping, so what an earlier move left there keeps swinging, unchanged."""
     recording = load_recording(rig.record)
-    after = recording["t_s"] >= since_s
-    return float(plane_swing_deg(recording, axis)[after].max())
+    t, swing = recording["t_s"], plane_swing_deg(recording, axis)
+    before = (t >= since_s - 3.0) & (t < since_s)
+    return float(swing[before].max()), float(swing[t >= since_s].max())
 
 
 @rerun_after_host_stalls
@@ -108,7 +113,8 @@ def test_bridge_alone_is_calm_and_leaves_the_trolley_plane_at_rest(rig: DemoRig)
     since = float(rig.sim.state()["time_s"])
     swings = move(rig, ("bridge",))
     assert_calm(rig, seq, swings)
-    assert still_plane(rig, "trolley", since) <= CALM_DEG / 10
+    before, after = untouched(rig, "trolley", since)
+    assert after <= before + 1e-4, (before, after)
 
 
 @rerun_after_host_stalls
@@ -117,7 +123,8 @@ def test_trolley_alone_is_calm_and_leaves_the_bridge_plane_at_rest(rig: DemoRig)
     since = float(rig.sim.state()["time_s"])
     swings = move(rig, ("trolley",))
     assert_calm(rig, seq, swings)
-    assert still_plane(rig, "bridge", since) <= CALM_DEG / 10
+    before, after = untouched(rig, "bridge", since)
+    assert after <= before + 1e-4, (before, after)
 
 
 @rerun_after_host_stalls
@@ -128,7 +135,7 @@ def test_a_diagonal_move_is_calm_in_both_planes(rig: DemoRig) -> None:
 
 
 def test_a_fault_on_the_bridge_stops_both_axes(rig: DemoRig) -> None:
-    wait_until(lambda: idle(rig), 30, "gateway idle")
+    wait_until(lambda: all_idle(rig), 30, "gateway idle")
     time.sleep(0.1)
     rig.sim.operate("press_forward")
     rig.sim.operate("press_bridge_forward")
