@@ -39,13 +39,15 @@ AUTH = {"Authorization": f"Bearer {TOKEN}"}
 
 
 class SoftPlcProcess:
-    """The lab-rig soft-PLC serving Modbus TCP on 127.0.0.1; its files in a folder of its own."""
+    """The lab-rig soft-PLC serving Modbus TCP on 127.0.0.1; its files in a folder of its own.
+    ``two_axis``: the two-axis lab rig, serving the bridge's registers too."""
 
-    def __init__(self) -> None:
+    def __init__(self, two_axis: bool = False) -> None:
         self.port = free_port()
         self._folder = Path(tempfile.mkdtemp(prefix="soft-plc-"))
+        copy = two_axis_profile_copy if two_axis else profile_copy
         self._sim = SimulatorProcess(
-            profile_copy(self._folder, self.port),
+            copy(self._folder, self.port),
             self._folder / "recording.csv",
             modbus_port=self.port,
             log=self._folder / "crane-sim.log",
@@ -78,9 +80,7 @@ def profile_copy(folder: Path, port: int) -> Path:
 
 
 def two_axis_profile_copy(folder: Path, port: int, bridge_method: str = "zv-zv") -> Path:
-    """The two-axis lab profile pointed at ``port``, the bridge on a closed-form method (its
-    table is not solved yet). Against the one-axis soft-PLC, the bridge's inputs stay at
-    their defaults: the bridge is seen at rest, never moving."""
+    """The two-axis lab profile pointed at ``port``, the bridge on ``bridge_method``."""
     target = folder / "lab-rig-2axis-modbus.toml"
     document = tomlkit.parse(LAB_RIG_2AXIS.read_text(encoding="utf-8"))
     document["plc"]["modbus"]["port"] = port  # type: ignore[index]
@@ -181,7 +181,7 @@ async def rig(
 ) -> AsyncIterator[Rig]:
     """Soft-PLC + gateway service + app, all real, all stopped at the end; ``two_axis``: the
     gateway on the two-axis lab profile (``two_axis_profile_copy``)."""
-    plc = SoftPlcProcess()
+    plc = SoftPlcProcess(two_axis)
     await asyncio.to_thread(plc.start)
     try:
         copy = two_axis_profile_copy if two_axis else profile_copy

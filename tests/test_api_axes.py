@@ -1,8 +1,8 @@
 """REST per axis, through the ASGI app against a real soft-PLC and a real gateway.
 
-The two-axis case is the two-axis lab profile (bridge on zv-zv) against the one-axis
-soft-PLC: the Modbus link reads the trolley's blocks only, so the bridge is seen at rest
-(its inputs at their defaults) while the trolley moves. The one-axis case is the lab rig,
+The two-axis case is the two-axis lab profile (bridge on zv-zv) against the two-axis
+soft-PLC: the trolley moves first, then the bridge joins, and one stop brings both to rest.
+The one-axis case is the lab rig,
 unchanged for its clients: every field it had, and the bridge's fields null or absent.
 """
 
@@ -110,23 +110,28 @@ async def test_a_trolley_move_and_the_stop_are_seen_per_axis(two: Rig) -> None:
     stream = (await two.client.get("/api/v1/telemetry", params={"limit": 5})).json()
     assert {s["bridge_setpoint_mps"] for s in stream["samples"]} == {0.0}
     assert stream["samples"][-1]["setpoint_mps"] > 0.0
+    two.plc.operate("press_bridge_forward")  # the bridge joins: a diagonal move
+
+    def bridge_setpoint() -> float:
+        return two.service.snapshot().supervisor.axes["bridge"].setpoint_mps
+
+    await wait_until(lambda: bridge_setpoint() > 0.01, 5, "the bridge to move")
+    state = (await two.client.get("/api/v1/state")).json()["supervisor"]
+    assert state["axes"]["bridge"]["state"] in moving and state["axes"]["bridge"]["direction"] == 1
+    stream = (await two.client.get("/api/v1/telemetry", params={"limit": 5})).json()
+    assert stream["samples"][-1]["bridge_setpoint_mps"] > 0.0
     assert (await two.client.post("/api/v1/stop", headers=AUTH)).status_code == 202
     await wait_until(lambda: not two.service.moving(), 10, "every axis to stop")
     await asyncio.sleep(0.1)  # the events are derived every 50 ms
     events = (await two.client.get("/api/v1/events")).json()["events"]
-    trolley = [e["text"] for e in events if e["kind"] == "state" and e["axis"] == "trolley"]
-    assert "trolley: IDLE -> ACCELERATING" in trolley
     stop = next(e["seq"] for e in events if e["kind"] == "command")
-    after_stop = [e for e in events if e["seq"] > stop and e["axis"] == "trolley"]
-    assert after_stop[0]["text"].endswith("-> STOPPING"), after_stop
-    # The bridge never moved (a link lost on a loaded machine may fault both: shared).
-    bridge = [e["text"] for e in events if e["axis"] == "bridge"]
-    assert bridge[0] == "bridge: start -> IDLE"
-    assert not {"ACCELERATING", "CRUISING", "STOPPING"} & {t.split()[-1] for t in bridge}
-    # TODO(two-axis soft-PLC): once the soft-PLC serves the bridge's registers, press the
-    # bridge's button here too, see axes.bridge and the bridge_* samples move, and check
-    # that the one stop brings both axes to rest (tests/test_supervisor_axes.py checks it
-    # on the supervisor alone meanwhile).
+    for axis in ("trolley", "bridge"):
+        texts = [e["text"] for e in events if e["kind"] == "state" and e["axis"] == axis]
+        assert f"{axis}: IDLE -> ACCELERATING" in texts, texts
+        after_stop = [e for e in events if e["seq"] > stop and e["axis"] == axis]
+        assert after_stop[0]["text"].endswith("-> STOPPING"), after_stop
+    for do in ("release_forward", "release_bridge_forward"):
+        two.plc.operate(do)
 
 
 async def test_a_one_axis_crane_shows_its_one_axis_and_no_bridge(one: Rig) -> None:

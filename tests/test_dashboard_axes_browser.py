@@ -1,8 +1,8 @@
 """The dashboard of a two-axis crane, in headless Chromium against a real gateway.
 
-The gateway runs the two-axis lab profile (bridge on zv-zv) against the one-axis soft-PLC
-(`crane-sim` in its own process) and its app is served by uvicorn on a loopback port. The
-Modbus link reads the trolley's blocks only, so the bridge is seen at rest: the page must
+The gateway runs the two-axis lab profile (bridge on zv-zv) against the two-axis soft-PLC
+(`crane-sim` in its own process) and its app is served by uvicorn on a loopback port. With
+the bridge at rest, the page must
 title the trolley's displays "Trolley", show the bridge's state, fault, refusal and setpoint
 in a block of its own, and plot the bridge's speed and swing. The one-axis page (no
 titles, no bridge block or plots) is checked in tests/test_dashboard_browser.py.
@@ -36,7 +36,7 @@ LINK_LOSS_S = 1.0
 def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[SimpleNamespace, str]]:
     """Soft-PLC process + a two-axis gateway + its app under uvicorn on 127.0.0.1:0."""
     workdir = tmp_path_factory.mktemp("dashboard-2axis")
-    plc = SoftPlcProcess()
+    plc = SoftPlcProcess(two_axis=True)
     plc.start()
     try:
         yield from _gateway(workdir, plc)
@@ -105,7 +105,7 @@ def test_a_two_axis_crane_shows_the_bridge_beside_the_trolley(
     page.wait_for_selector("#plot-bridge-velocity canvas", state="attached")
     assert page.is_visible("#bridge-plots")
     until(page, log, f"{text_of('#now-bridge-setpoint')} === '0.000'")
-    assert page.inner_text("#now-bridge-speed") == "0.000"  # its input at the default
+    assert page.inner_text("#now-bridge-speed") == "0.000"  # at rest
     # The engineer view adds the bridge's method, state code and the swing in its plane.
     assert not page.is_visible("#plot-bridge-swing")
     page.click("#btn-view")
@@ -114,7 +114,4 @@ def test_a_two_axis_crane_shows_the_bridge_beside_the_trolley(
     assert page.inner_text("#st-bridge-state-code") == f"IDLE ({int(GatewayState.IDLE)})"
     page.wait_for_selector("#plot-swing canvas", state="visible")  # the trolley's plane
     assert page.inner_text("#swing h3").startswith("Trolley Swing")
-    # TODO(two-axis soft-PLC): once it serves the bridge's registers, press the bridge's
-    # button and check that "Moving forward" and a rising bridge setpoint are shown in
-    # the bridge's block and plot while the trolley's stay at rest.
     log.check()
