@@ -107,23 +107,16 @@ def untouched(rig: DemoRig, axis: AxisName, since_s: float) -> tuple[float, floa
     return float(swing[before].max()), float(swing[t >= since_s].max())
 
 
+@pytest.mark.parametrize(("axis", "other"), [("bridge", "trolley"), ("trolley", "bridge")])
 @rerun_after_host_stalls
-def test_bridge_alone_is_calm_and_leaves_the_trolley_plane_at_rest(rig: DemoRig) -> None:
+def test_one_axis_alone_is_calm_and_leaves_the_other_plane_as_it_was(
+    rig: DemoRig, axis: AxisName, other: AxisName
+) -> None:
     seq = rig.service.telemetry.next_seq()
     since = float(rig.sim.state()["time_s"])
-    swings = move(rig, ("bridge",))
+    swings = move(rig, (axis,))
     assert_calm(rig, seq, swings)
-    before, after = untouched(rig, "trolley", since)
-    assert after <= before + 1e-4, (before, after)
-
-
-@rerun_after_host_stalls
-def test_trolley_alone_is_calm_and_leaves_the_bridge_plane_at_rest(rig: DemoRig) -> None:
-    seq = rig.service.telemetry.next_seq()
-    since = float(rig.sim.state()["time_s"])
-    swings = move(rig, ("trolley",))
-    assert_calm(rig, seq, swings)
-    before, after = untouched(rig, "bridge", since)
+    before, after = untouched(rig, other, since)
     assert after <= before + 1e-4, (before, after)
 
 
