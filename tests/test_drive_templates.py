@@ -142,7 +142,7 @@ async def test_old_ready_bit_refuses_every_start_against_a_sinamics(tmp_path: Pa
         await rig.cycles(0.5)
         rig.operate("press_forward")
         await rig.cycles(1.0)
-        assert rig.supervisor.refusal is FaultCode.DRIVE_NOT_READY_AT_START
+        assert rig.supervisor.trolley.refusal is FaultCode.DRIVE_NOT_READY_AT_START
         assert rig.sim.plant.speed_mps == 0.0 and not rig.trace[-1][1].run
 
 
