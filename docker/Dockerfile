@@ -26,7 +26,7 @@ RUN /opt/venv/bin/pip install --only-binary=:all: -r docker/constraints.txt
 # The project itself, from the repository's own files (a regular, non-editable install),
 # built by the pinned setuptools installed above; the build tools then leave the venv.
 # plc_profiles/ is a package of its own: the bundled profiles `crane-gateway demo` reads.
-COPY pyproject.toml README.md ./
+COPY pyproject.toml README.md LICENSE NOTICE ./
 COPY gateway/ gateway/
 COPY sim_plant/ sim_plant/
 COPY plc_profiles/ plc_profiles/
