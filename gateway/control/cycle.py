@@ -15,8 +15,8 @@ Each change of the code written to the PLC is logged once; problems that recur e
 Deadlines are computed from the start time (start + k * cycle), never by sleeping a fixed
 period, so the cycle does not drift. asyncio wakes a sleeper on a 1 ms grid (epoll's
 resolution), so the loop sleeps until just before the deadline and spins the last stretch
-on the monotonic clock; it runs in its own thread and event loop (see service.py), so the
-spin costs nobody else a cycle. Lateness against the schedule and overruns are measured
+on the monotonic clock; it runs in its own process and event loop (cycle_process.py), so
+the spin costs nobody else a cycle. Lateness against the schedule and overruns are measured
 every cycle, never assumed.
 """
 
