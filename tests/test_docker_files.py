@@ -484,6 +484,24 @@ def test_the_build_stage_copies_every_package_the_wheel_holds() -> None:
     assert not missing, f"the build stage does not COPY {missing} before pip install ."
 
 
+def test_the_build_stage_copies_the_files_the_metadata_names() -> None:
+    """``pip install .`` reads ``readme`` and every ``license-files`` entry: a file that
+    pyproject names and the build stage does not copy fails the image's build."""
+    _args, stages = parse_dockerfile(DOCKERFILE.read_text(encoding="utf-8"))
+    copied = {
+        source.rstrip("/")
+        for stage in stages[:-1]
+        for copy in stage
+        if copy.keyword == "COPY" and not copy.args.startswith("--from")
+        for source in shlex.split(copy.args)[:-1]
+    }
+    project = tomllib.loads((REPO / "pyproject.toml").read_text(encoding="utf-8"))["project"]
+    named = [project["readme"], *project.get("license-files", [])]
+    assert "LICENSE" in named, named
+    missing = [name for name in named if name not in copied or not (REPO / name).is_file()]
+    assert not missing, f"the build stage does not COPY {missing} before pip install ."
+
+
 def test_pip_install_dot_ships_the_packages_data_files() -> None:
     """The image installs with ``pip install .`` (not editable): a file inside a package
     (gateway/, sim_plant/, plc_profiles/) that is not Python (the dashboard's static files,
