@@ -15,12 +15,17 @@ trolley follow the same rules by construction:
   until the drive reports it (``drive_enable``);
 - the anti-sway bypass and a new payload are taken only at rest.
 
+Each cycle the axis's mode and what it read make one event (the ``_*_event`` classifiers),
+and ``gateway.control.state_table.AXIS_TABLE`` gives the next mode and the action (the
+methods in ``_ACTIONS``).
+
 No I/O and no clock: every call takes the cycle's time, so a replay gives the same answer.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from gateway.axes import AxisInputs, AxisName, AxisOutputs
@@ -28,6 +33,7 @@ from gateway.codes import FaultCode, GatewayState
 from gateway.control.drive_enable import DriveEnableGate
 from gateway.control.payload_plans import PayloadPlan
 from gateway.control.scaling import drive_command
+from gateway.control.state_table import AxisAction, AxisEvent, AxisMode, axis_row
 from gateway.profiles import AxisSettings, ControlConfig
 from gateway.shaping.hoist_prediction import mid_transition_length
 from gateway.shaping.methods import Shaper, TrapezoidShaper
@@ -62,6 +68,42 @@ class Shared:
     stop_requested: bool
 
 
+@dataclass
+class Cycle:
+    """One cycle's reading as this axis's classifiers and actions see it."""
+
+    now: float
+    inputs: AxisInputs
+    shared: Shared
+    rope_ok: bool  # this axis may plan for the rope length now
+    rope_refusal: FaultCode  # why not
+    go_edge: bool  # go_to_target's rising edge between the last reading and this one
+    reference_ok: bool = True  # the speed reference read this cycle is valid
+    reason: FaultCode = FaultCode.NONE  # the refusal a REFUSED event carries
+
+    @property
+    def wanted(self) -> int:
+        """The direction the buttons ask for (0: none, or both)."""
+        return (1 if self.inputs.forward else 0) - (1 if self.inputs.reverse else 0)
+
+    @property
+    def pressed(self) -> bool:
+        return self.inputs.forward or self.inputs.reverse
+
+    @property
+    def both(self) -> bool:
+        return self.inputs.forward and self.inputs.reverse
+
+
+@dataclass(frozen=True)
+class Transition:
+    """A row the axis took (its last cycle's are in ``AxisController.transitions``)."""
+
+    mode: AxisMode
+    event: AxisEvent
+    next: AxisMode
+
+
 class AxisController:
     """One axis's state machine below the supervisor's shared supervision."""
 
@@ -80,10 +122,11 @@ class AxisController:
         self.plans = plans
         self.drive_gate = drive_gate
         self.bypass = bypass
+        self.mode = AxisMode.REST
+        self.transitions: list[Transition] = []  # the rows taken in the last cycle
         self.speed_reference = 1.0
         self.positioning: Positioning | None = None
         self.direction = 0
-        self.stopping = False
         self.armed = False  # a start needs both buttons seen released first
         self.rope_used: float | None = None
         self.last_good: float | None = None  # the last rope length this axis could plan for
@@ -120,35 +163,28 @@ class AxisController:
 
     @property
     def moving(self) -> bool:
-        return self.direction != 0
+        return self.mode is not AxisMode.REST
 
     def in_transition(self, now: float) -> bool:
         return self.moving and self.online.in_transition(now)
 
-    # -- faults ----------------------------------------------------------------------------
+    # -- faults (their order: ``gateway.control.fault_priority``) ---------------------------
 
-    def fault_cause(self, now: float, inputs: AxisInputs) -> FaultCode:
-        """This axis's drive faults, in the order the supervisor has always checked them."""
-        if inputs.drive_fault:
-            return FaultCode.DRIVE_FAULT
-        return FaultCode.NONE
-
-    def motion_fault(self, now: float, inputs: AxisInputs) -> FaultCode:
-        """Faults that only a moving (or starting) axis can have."""
+    def fault_causes(self, now: float, inputs: AxisInputs) -> list[FaultCode]:
+        """Every latching cause this axis's drive shows now."""
+        causes = [FaultCode.DRIVE_FAULT] if inputs.drive_fault else []
         if self.moving and not inputs.drive_ready:
-            return FaultCode.DRIVE_NOT_READY
-        return self.drive_gate.fault(now, self.moving, inputs.drive_enabled)
+            causes.append(FaultCode.DRIVE_NOT_READY)
+        gate = self.drive_gate.fault(now, self.moving, inputs.drive_enabled)
+        return causes if gate is FaultCode.NONE else [*causes, gate]
 
     def halt(self) -> None:
-        """A latched fault: everything this axis was doing is dropped at once."""
-        self.online.reset()
-        self.drive_gate.cancel()
-        self.direction = 0
-        self.stopping = False
-        self.armed = False
-        self.rope_used = None
-        self.positioning = None
-        self.speed_mps = 0.0
+        """The crane latched a fault: the table's FAULT row, from whatever mode (no
+        reading needed: its action only drops what the axis was doing)."""
+        row = axis_row(self.mode, AxisEvent.FAULT)
+        self.transitions = [Transition(self.mode, AxisEvent.FAULT, row.next)]
+        _WITHOUT_READING[row.action](self)
+        self.mode = row.next
 
     # -- the rope, as this axis plans for it ------------------------------------------------
 
@@ -171,10 +207,10 @@ class AxisController:
         duration = self.shaper.transition(measured).duration
         return mid_transition_length(measured, shared.hoist_speed_mps, duration, *self.rope_range)
 
-    def _transition_length(self, shared: Shared, rope_ok: bool) -> float:
+    def _transition_length(self, cycle: Cycle) -> float:
         """The rope length a new transition is planned for: now, or the last good one."""
-        if rope_ok:
-            return self._planned_length(shared)
+        if cycle.rope_ok:
+            return self._planned_length(cycle.shared)
         known = self.last_good if self.last_good is not None else self.rope_used
         assert known is not None  # a moving axis started from a good length
         return known
@@ -189,7 +225,10 @@ class AxisController:
         self.refusal = FaultCode.NONE
         if self.moving and rope_refusal in IMPLAUSIBLE:
             self.refusal = FaultCode.ROPE_IMPLAUSIBLE_MOVING
-        self._operate(now, inputs, rope_ok, rope_refusal, go_edge, shared)
+        cycle = Cycle(now, inputs, shared, rope_ok, rope_refusal, go_edge)
+        self.transitions = []
+        while self._take(self._event(cycle), cycle):
+            pass
         self.speed_mps = self.online.setpoint(now)
 
     def idle_step(self, inputs: AxisInputs | None) -> None:
@@ -198,6 +237,111 @@ class AxisController:
         if inputs is not None and not (inputs.forward or inputs.reverse):
             self.armed = True
         self.speed_mps = 0.0
+
+    def _take(self, event: AxisEvent, cycle: Cycle) -> bool:
+        """Take ``event``'s row: its action, then its mode. True: the cycle goes on."""
+        row = axis_row(self.mode, event)
+        self.transitions.append(Transition(self.mode, event, row.next))
+        _ACTIONS[row.action](self, cycle)
+        self.mode = row.next
+        return row.then
+
+    # -- events: what this cycle's reading means in the current mode -----------------------
+
+    def _event(self, cycle: Cycle) -> AxisEvent:
+        return _CLASSIFIERS[self.mode](self, cycle)
+
+    def _note_controls(self, cycle: Cycle) -> None:
+        """The speed reference and both buttons, read once per cycle in every mode but a
+        held start's (which keeps what it started with)."""
+        cycle.reference_ok = self._take_reference(cycle.inputs.speed_reference)
+        if cycle.both:
+            self.refusal = FaultCode.BOTH_BUTTONS
+
+    def _stop(self, cycle: Cycle) -> bool:
+        released = self.positioning is not None and not cycle.inputs.go_to_target
+        return (
+            cycle.shared.stop_requested or cycle.both or not cycle.shared.remote_enable or released
+        )
+
+    def _refused(self, cycle: Cycle, reason: FaultCode) -> AxisEvent:
+        cycle.reason = reason
+        return AxisEvent.REFUSED
+
+    def _rest_event(self, cycle: Cycle) -> AxisEvent:
+        self._note_controls(cycle)
+        stop = self._stop(cycle)
+        if cycle.inputs.go_to_target and not cycle.pressed:
+            return self._target_event(cycle, stop)
+        if stop or cycle.wanted == 0:
+            if not cycle.shared.remote_enable and cycle.pressed:
+                return self._refused(cycle, FaultCode.NOT_ENABLED)
+            return AxisEvent.NOTHING
+        if not self.armed:
+            return AxisEvent.NOTHING
+        refusal = self._start_refusal(cycle)
+        if refusal is not FaultCode.NONE:
+            return self._refused(cycle, refusal)
+        if self.drive_gate.must_wait(cycle.inputs.drive_enabled):
+            return AxisEvent.PRESS_AWAIT_DRIVE
+        return AxisEvent.PRESS
+
+    def _target_event(self, cycle: Cycle, stop: bool) -> AxisEvent:
+        """At rest with go_to_target held (no button): why a move could not run, or its
+        start on the rising edge (like a press, it needs the buttons seen released since a
+        fault)."""
+        reason = self._target_refusal(cycle.inputs)
+        if reason is FaultCode.NONE:
+            reason = self._start_refusal(cycle)
+        if reason is not FaultCode.NONE:
+            return self._refused(cycle, reason)
+        if not (cycle.go_edge and not stop and self.armed):
+            return AxisEvent.NOTHING
+        limits = self.settings.positioning
+        assert limits is not None  # _target_refusal refused a profile without limits
+        if abs(cycle.inputs.target_position_m - cycle.inputs.position_m) <= limits.tolerance_m:
+            return AxisEvent.NOTHING  # already there
+        if self.drive_gate.must_wait(cycle.inputs.drive_enabled):
+            return AxisEvent.GO_AWAIT_DRIVE
+        return AxisEvent.GO
+
+    def _enabling_event(self, cycle: Cycle) -> AxisEvent:
+        """A held start: given up if released or stopped (both buttons release a press;
+        go_to_target held keeps its start), begun once the drive is enabled."""
+        if cycle.shared.stop_requested or not cycle.shared.remote_enable:
+            return AxisEvent.STOP
+        if self.mode is AxisMode.ENABLING_TO_TARGET:
+            held = cycle.inputs.go_to_target
+        else:
+            held = cycle.wanted == self.direction
+        if not held:
+            return AxisEvent.RELEASED
+        return AxisEvent.DRIVE_ENABLED if cycle.inputs.drive_enabled else AxisEvent.HELD
+
+    def _arrived(self, cycle: Cycle) -> bool:
+        return self.online.target == 0.0 and not self.online.in_transition(cycle.now)
+
+    def _moving_event(self, cycle: Cycle) -> AxisEvent:
+        if self._arrived(cycle):
+            return AxisEvent.ARRIVED
+        self._note_controls(cycle)
+        if self._stop(cycle):
+            return AxisEvent.STOP
+        return AxisEvent.HELD if cycle.wanted == self.direction else AxisEvent.RELEASED
+
+    def _positioning_event(self, cycle: Cycle) -> AxisEvent:
+        if self._arrived(cycle):
+            return AxisEvent.ARRIVED
+        self._note_controls(cycle)
+        return AxisEvent.STOP if self._stop(cycle) else AxisEvent.HELD
+
+    def _stopping_event(self, cycle: Cycle) -> AxisEvent:
+        if self._arrived(cycle):
+            return AxisEvent.ARRIVED
+        self._note_controls(cycle)
+        return AxisEvent.STOP if self._stop(cycle) else AxisEvent.NOTHING
+
+    # -- guards: why a start may not begin ----------------------------------------------------
 
     def _payload_refusal(self) -> FaultCode:
         plan = self.active_plan
@@ -213,18 +357,16 @@ class AxisController:
         self.speed_reference = raw if raw > 0.0 else 1.0
         return True
 
-    def _start_refusal(
-        self, inputs: AxisInputs, rope_ok: bool, refusal: FaultCode, reference_ok: bool
-    ) -> FaultCode:
+    def _start_refusal(self, cycle: Cycle) -> FaultCode:
         """Why a start (button or go-to-target) may not begin now; NONE if it may."""
         payload_refusal = self._payload_refusal()
         if payload_refusal is not FaultCode.NONE:
             return payload_refusal
-        if not rope_ok:
-            return refusal
-        if not inputs.drive_ready:
+        if not cycle.rope_ok:
+            return cycle.rope_refusal
+        if not cycle.inputs.drive_ready:
             return FaultCode.DRIVE_NOT_READY_AT_START
-        if not reference_ok:
+        if not cycle.reference_ok:
             return FaultCode.SPEED_REFERENCE_INVALID
         return FaultCode.NONE
 
@@ -239,168 +381,136 @@ class AxisController:
             return FaultCode.POSITION_IMPLAUSIBLE
         return FaultCode.NONE
 
-    def _await_drive(self, now: float, inputs: AxisInputs, rope_ok: bool, shared: Shared) -> bool:
-        """A start held until the drive reports "operation enabled" (`drive_enable`): True
-        while it is handled here, the profile starting at the first enabled cycle. Released
-        (button or go-to-target) or stopped meanwhile, it is given up before anything moved
-        (False: the rules at rest take over; after a stop a start needs a fresh press)."""
-        wanted = (1 if inputs.forward else 0) - (1 if inputs.reverse else 0)
-        positioning = self.positioning
-        held = inputs.go_to_target if positioning is not None else wanted == self.direction
-        stop = shared.stop_requested or not shared.remote_enable
-        if not held or stop:
-            self.drive_gate.cancel()
-            self.direction, self.rope_used, self.positioning = 0, None, None
-            self.armed = self.armed and not stop
-            return False
-        start = self.drive_gate.release(now, inputs.drive_enabled)
-        if start is not None:
-            speed, rope = start
-            if positioning is not None:
-                positioning.start = now  # its plan was made for that rope length
-                length = rope
-            else:
-                length = self._planned_length(shared) if rope_ok else rope
-            self.rope_used = length
-            self.online.command(now, speed, length)
-        return True
+    # -- actions: the table's ``AxisAction`` ---------------------------------------------------
 
-    def _operate(
-        self,
-        now: float,
-        inputs: AxisInputs,
-        rope_ok: bool,
-        refusal: FaultCode,
-        go_edge: bool,
-        shared: Shared,
-    ) -> None:
-        if self.drive_gate.waiting and self._await_drive(now, inputs, rope_ok, shared):
-            return
+    def _halt(self) -> None:
+        self.online.reset()
+        self.drive_gate.cancel()
+        self.direction = 0
+        self.armed = False
+        self.rope_used = None
+        self.positioning = None
+        self.speed_mps = 0.0
+
+    def _end_move(self, _: Cycle) -> None:
+        self.direction, self.rope_used, self.positioning = 0, None, None
+
+    def _stop_move(self, cycle: Cycle) -> None:
+        self._decelerate(cycle)
+        self.armed = False
+        self.positioning = None
+
+    def _decelerate(self, cycle: Cycle) -> None:
+        if self.online.target != 0.0:
+            self.online.command(cycle.now, 0.0, self._transition_length(cycle))
+
+    def _cruise(self) -> float:
         plan = self.active_plan
-        v_max = plan.v_max if plan is not None else 0.0
-        at_rest = self.online.target == 0.0 and not self.online.in_transition(now)
-        if at_rest and self.moving:
-            self.direction, self.stopping, self.rope_used = 0, False, None
-            self.positioning = None
-        reference_ok = self._take_reference(inputs.speed_reference)
-        wanted = (1 if inputs.forward else 0) - (1 if inputs.reverse else 0)
-        both = inputs.forward and inputs.reverse
-        released = self.positioning is not None and not inputs.go_to_target
-        stop = shared.stop_requested or both or not shared.remote_enable or released
-        if both:
-            self.refusal = FaultCode.BOTH_BUTTONS
-        if stop and self.moving:
-            if self.online.target != 0.0:
-                self.online.command(now, 0.0, self._transition_length(shared, rope_ok))
-            self.stopping = True
-            self.armed = False
-            self.positioning = None
-            return
-        if not self.moving:
-            if inputs.go_to_target and not (inputs.forward or inputs.reverse):
-                edge = go_edge and not stop
-                self._go_to_target(now, inputs, rope_ok, refusal, reference_ok, edge, shared)
-                return
-            if stop or wanted == 0:
-                if not shared.remote_enable and (inputs.forward or inputs.reverse):
-                    self.refusal = FaultCode.NOT_ENABLED
-                return
-            if not self.armed:
-                return
-            start_refusal = self._start_refusal(inputs, rope_ok, refusal, reference_ok)
-            if start_refusal is not FaultCode.NONE:
-                self.refusal = start_refusal
-                return
-            self.direction = wanted
-            self.rope_used = self._planned_length(shared)
-            cruise = v_max * self.speed_reference
-            if not self.drive_gate.hold(now, inputs.drive_enabled, cruise, self.rope_used):
-                self.online.command(now, cruise, self.rope_used)
-            return
-        if self.stopping:
-            return  # a stop runs to rest; a new start needs a fresh press afterwards
-        if self.positioning is not None:
-            self._decelerate_in_time(now, rope_ok, shared)
-            return
-        if wanted != self.direction:
-            if self.online.target != 0.0:  # released: at once
-                self.online.command(now, 0.0, self._transition_length(shared, rope_ok))
-            return
-        cruise = v_max * self.speed_reference
+        return (plan.v_max if plan is not None else 0.0) * self.speed_reference
+
+    def _follow_reference(self, cycle: Cycle) -> None:
+        cruise = self._cruise()
         if self.online.target == cruise:
             return
-        if self.online.target != 0.0 and self.online.in_transition(now):
+        if self.online.target != 0.0 and self.online.in_transition(cycle.now):
             return  # a reference change waits for the running steps: accelerations never add
-        self.online.command(now, cruise, self._transition_length(shared, rope_ok))
+        self.online.command(cycle.now, cruise, self._transition_length(cycle))
 
-    def _go_to_target(
-        self,
-        now: float,
-        inputs: AxisInputs,
-        rope_ok: bool,
-        refusal: FaultCode,
-        reference_ok: bool,
-        edge: bool,
-        shared: Shared,
-    ) -> None:
-        """At rest with go_to_target held: report why a move could not run, and start one
-        on the rising edge (like a press, it needs the buttons seen released since a fault)."""
-        reason = self._target_refusal(inputs)
-        if reason is FaultCode.NONE:
-            reason = self._start_refusal(inputs, rope_ok, refusal, reference_ok)
-        if reason is not FaultCode.NONE:
-            self.refusal = reason
-            return
-        if not (edge and self.armed):
-            return
-        limits = self.settings.positioning
-        assert limits is not None  # _target_refusal refused a profile without limits
-        distance = inputs.target_position_m - inputs.position_m
-        if abs(distance) <= limits.tolerance_m:
-            return  # already there
-        plan = self.active_plan
-        assert plan is not None  # _start_refusal refused an unknown payload
-        l1 = self._planned_length(shared)
-        move = plan_point_to_point(
-            self.shaper, l1, abs(distance), plan.v_max * self.speed_reference
-        )
-        self.direction = 1 if distance > 0 else -1
-        self.rope_used = l1
-        if not self.drive_gate.hold(now, inputs.drive_enabled, move.peak_mps, l1):
-            self.online.command(now, move.peak_mps, l1)
-        self.positioning = Positioning(
-            inputs.target_position_m,
-            now,
-            abs(distance),
-            move.peak_mps,
-            move.hold_s,
-            move.accel_lag_s,
-        )
-
-    def _decelerate_in_time(self, now: float, rope_ok: bool, shared: Shared) -> None:
+    def _decelerate_in_time(self, cycle: Cycle) -> None:
         """Schedule the decelerating step once it falls within the next two cycles, at the
         moment that ends the move on the target for the rope length of now (the two steps'
         lags differ when the hoist moved in between)."""
-        move = self.positioning
+        move, now = self.positioning, cycle.now
         assert move is not None
         if move.decelerating or now + 2 * self.control.cycle_s < move.start + move.hold_s:
             return
-        l1 = self._transition_length(shared, rope_ok)
+        l1 = self._transition_length(cycle)
         decel_lag = lag(self.shaper.transition_for(l1, move.peak_mps))
         at = move.start + move.hold_s + move.accel_lag_s - decel_lag
         self.online.command(max(at, now), 0.0, l1)
         move.decelerating = True
 
+    def _start(self, cycle: Cycle) -> None:
+        self.direction = cycle.wanted
+        self.rope_used = self._planned_length(cycle.shared)
+        self.drive_gate.start_at_once()
+        self.online.command(cycle.now, self._cruise(), self.rope_used)
+
+    def _hold_start(self, cycle: Cycle) -> None:
+        self.direction = cycle.wanted
+        self.rope_used = self._planned_length(cycle.shared)
+        self.drive_gate.hold(cycle.now, self._cruise(), self.rope_used)
+
+    def _plan_go(self, cycle: Cycle) -> float:
+        """The point-to-point move to the target for the rope length of now: sets it up
+        (direction, rope, ``positioning``) and returns its peak speed."""
+        plan = self.active_plan
+        assert plan is not None  # _start_refusal refused an unknown payload
+        distance = cycle.inputs.target_position_m - cycle.inputs.position_m
+        l1 = self._planned_length(cycle.shared)
+        move = plan_point_to_point(
+            self.shaper, l1, abs(distance), plan.v_max * self.speed_reference
+        )
+        self.direction = 1 if distance > 0 else -1
+        self.rope_used = l1
+        self.positioning = Positioning(
+            cycle.inputs.target_position_m,
+            cycle.now,
+            abs(distance),
+            move.peak_mps,
+            move.hold_s,
+            move.accel_lag_s,
+        )
+        return move.peak_mps
+
+    def _go(self, cycle: Cycle) -> None:
+        peak = self._plan_go(cycle)
+        self.drive_gate.start_at_once()
+        assert self.rope_used is not None
+        self.online.command(cycle.now, peak, self.rope_used)
+
+    def _hold_go(self, cycle: Cycle) -> None:
+        peak = self._plan_go(cycle)
+        assert self.rope_used is not None
+        self.drive_gate.hold(cycle.now, peak, self.rope_used)
+
+    def _begin(self, cycle: Cycle) -> None:
+        speed, rope = self.drive_gate.release(cycle.now)
+        self.rope_used = self._planned_length(cycle.shared) if cycle.rope_ok else rope
+        self.online.command(cycle.now, speed, self.rope_used)
+
+    def _begin_go(self, cycle: Cycle) -> None:
+        speed, rope = self.drive_gate.release(cycle.now)
+        assert self.positioning is not None
+        self.positioning.start = cycle.now  # its plan was made for that rope length
+        self.rope_used = rope
+        self.online.command(cycle.now, speed, rope)
+
+    def _give_up(self, _: Cycle) -> None:
+        self.drive_gate.cancel()
+        self.direction, self.rope_used, self.positioning = 0, None, None
+
+    def _give_up_stopped(self, cycle: Cycle) -> None:
+        self._give_up(cycle)
+        self.armed = False
+
+    def _report(self, cycle: Cycle) -> None:
+        self.refusal = cycle.reason
+
+    def _nothing(self, _: Cycle) -> None:
+        pass
+
     # -- outputs ---------------------------------------------------------------------------
 
     def state(self, now: float, faulted: bool, enabled: bool) -> GatewayState:
+        mode = self.mode
         if faulted:
             return GatewayState.FAULT
-        if not self.moving:
+        if mode is AxisMode.REST:
             return GatewayState.IDLE if enabled else GatewayState.DISABLED
-        if self.stopping:
+        if mode is AxisMode.STOPPING:
             return GatewayState.STOPPING
-        if self.drive_gate.waiting:
+        if mode in (AxisMode.ENABLING, AxisMode.ENABLING_TO_TARGET):
             return GatewayState.ACCELERATING  # run on, setpoint 0: the drive is switching on
         if self.online.in_transition(now):
             return (
@@ -424,3 +534,36 @@ class AxisController:
             planned_speed_mps=self.speed_mps * (self.direction or 1),
             fault_code=int(code),
         )
+
+
+_CLASSIFIERS: dict[AxisMode, Callable[[AxisController, Cycle], AxisEvent]] = {
+    AxisMode.REST: AxisController._rest_event,
+    AxisMode.ENABLING: AxisController._enabling_event,
+    AxisMode.ENABLING_TO_TARGET: AxisController._enabling_event,
+    AxisMode.MOVING: AxisController._moving_event,
+    AxisMode.POSITIONING: AxisController._positioning_event,
+    AxisMode.STOPPING: AxisController._stopping_event,
+}
+
+# HALT needs no reading: a fault may be latched outside the cycle (``halt``).
+_WITHOUT_READING: dict[AxisAction, Callable[[AxisController], None]] = {
+    AxisAction.HALT: AxisController._halt,
+}
+
+_ACTIONS: dict[AxisAction, Callable[[AxisController, Cycle], None]] = {
+    AxisAction.END_MOVE: AxisController._end_move,
+    AxisAction.STOP: AxisController._stop_move,
+    AxisAction.DECELERATE: AxisController._decelerate,
+    AxisAction.FOLLOW_REFERENCE: AxisController._follow_reference,
+    AxisAction.DECELERATE_IN_TIME: AxisController._decelerate_in_time,
+    AxisAction.START: AxisController._start,
+    AxisAction.HOLD_START: AxisController._hold_start,
+    AxisAction.GO: AxisController._go,
+    AxisAction.HOLD_GO: AxisController._hold_go,
+    AxisAction.BEGIN: AxisController._begin,
+    AxisAction.BEGIN_GO: AxisController._begin_go,
+    AxisAction.GIVE_UP: AxisController._give_up,
+    AxisAction.GIVE_UP_STOPPED: AxisController._give_up_stopped,
+    AxisAction.REPORT: AxisController._report,
+    AxisAction.NONE: AxisController._nothing,
+}

@@ -41,19 +41,25 @@ class DriveEnableGate:
     def waiting(self) -> bool:
         return self._since is not None
 
-    def hold(self, now: float, enabled: bool, speed: float, rope_m: float) -> bool:
-        """A start is due: True if it must wait for the drive (run on, setpoint 0)."""
-        self.waited_s = 0.0
-        if not self.carried or enabled:
-            return False
-        self._since, self._start = now, (speed, rope_m)
-        return True
+    def must_wait(self, enabled: bool) -> bool:
+        """Whether a start due now must wait for the drive (run on, setpoint 0)."""
+        return self.carried and not enabled
 
-    def release(self, now: float, enabled: bool) -> tuple[float, float] | None:
-        """The held start's (speed, rope length) once the drive is enabled, else None."""
-        if self._since is None or self._start is None or not enabled:
-            return None
-        start, self.waited_s = self._start, now - self._since
+    def start_at_once(self) -> None:
+        """A start that need not wait: it waited 0 s."""
+        self.waited_s = 0.0
+
+    def hold(self, now: float, speed: float, rope_m: float) -> None:
+        """Hold a start (its target speed and rope length) until the drive is enabled."""
+        self.waited_s = 0.0
+        self._since, self._start = now, (speed, rope_m)
+
+    def release(self, now: float) -> tuple[float, float]:
+        """The held start's (speed, rope length): the drive reports enabled now."""
+        since, start = self._since, self._start
+        if since is None or start is None:
+            raise RuntimeError("no start is held")
+        self.waited_s = now - since
         self.cancel()
         return start
 

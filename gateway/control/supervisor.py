@@ -53,7 +53,9 @@ from gateway.axes import AxisInputs, AxisName, AxisOutputs, axis_inputs, output_
 from gateway.codes import FAULT_TEXT, FaultCode, GatewayState
 from gateway.control.axis_control import AxisController, Shared
 from gateway.control.drive_enable import DriveEnableGate
+from gateway.control.fault_priority import winning_cause
 from gateway.control.payload_plans import PayloadPlan, plan_payloads
+from gateway.control.state_table import CraneAction, CraneEvent, CraneState, crane_row
 from gateway.plc.signals import PlcInputs, PlcOutputs
 from gateway.profiles import Profile
 from gateway.shaping.hoist_prediction import HoistSpeedEstimator
@@ -143,6 +145,8 @@ class Supervisor:
         self.payload_id = 0
         self.payload_requested = 0
         self._previous: PlcInputs | None = None  # last reading, for rising edges
+        self._previous_views: dict[AxisName, AxisInputs] | None = None  # its axes' parts
+        self.crane_transitions: list[tuple[CraneState, CraneEvent, CraneState]] = []
         self.axes: dict[AxisName, AxisController] = {}
         self._configure(profile, rope_full_scale_m)
         self.fault = FaultCode.NONE
@@ -219,31 +223,59 @@ class Supervisor:
 
     # -- the cycle ------------------------------------------------------------------------------
 
+    @property
+    def crane_state(self) -> CraneState:
+        return CraneState.LATCHED if self.fault is not FaultCode.NONE else CraneState.NORMAL
+
     def step(self, now: float, inputs: PlcInputs | None) -> PlcOutputs:
         """Decide this cycle's outputs from the PLC's inputs (None: the read failed)."""
         self.heartbeat = (self.heartbeat + 1) & 0xFFFF
+        self.crane_transitions = []
         previous, self._previous = self._previous, inputs
-        if (
-            inputs is not None
-            and previous is not None
-            and inputs.fault_reset_request
-            and not previous.fault_reset_request
-        ):
-            self._reset_requested = True  # the pendant's reset: the REST reset's path
+        self._note_reset(now, previous, inputs)
+        if inputs is None:
+            return self._no_reading(now)
+        self._ever_connected = True
+        self._take_at_rest(inputs)
+        views = self._views(inputs)
+        previous_views, self._previous_views = self._previous_views, views
+        event, cause, where = self._crane_event(now, inputs, views)
+        shared = self._shared(now, inputs)
+        self._take(event, cause, where)
+        if self.crane_state is CraneState.LATCHED:
+            for name, axis in self.axes.items():
+                axis.idle_step(views[name])
+            return self._outputs(now, inputs)
+        self._operate(now, views, previous_views, shared)
+        return self._outputs(now, inputs)
+
+    def _note_reset(self, now: float, previous: PlcInputs | None, inputs: PlcInputs | None) -> None:
+        """A reset asked for (REST, or the pendant's rising edge) starts the reset pulse;
+        the fault clears within it once every cause has."""
+        if inputs is not None and previous is not None:
+            edge = inputs.fault_reset_request and not previous.fault_reset_request
+            self._reset_requested = self._reset_requested or edge
         if self._reset_requested:
             self._reset_requested = False
             self._reset_until = now + RESET_PULSE_S
-        if inputs is None:
-            if self._ever_connected:
-                self._latch(FaultCode.LINK_LOST)
-            for axis in self.axes.values():
-                axis.idle_step(None)
-                if not self._ever_connected:
-                    axis.refusal = FaultCode.LINK_LOST  # not up yet: nothing to latch
-            self._plc_heartbeat = None
-            self._rope.last_value = None
-            return self._outputs(now, None)
-        self._ever_connected = True
+
+    def _views(self, inputs: PlcInputs) -> dict[AxisName, AxisInputs]:
+        """Each axis's part of the reading: the one place the supervisor splits it."""
+        return {name: axis_inputs(inputs, name) for name in self.axes}
+
+    def _no_reading(self, now: float) -> PlcOutputs:
+        """No reading: a lost link is a fault once the link has been up, a report before."""
+        event = CraneEvent.CAUSE if self._ever_connected else CraneEvent.NO_LINK_YET
+        self._take(event, FaultCode.LINK_LOST, None)
+        for axis in self.axes.values():
+            axis.idle_step(None)
+        self._plc_heartbeat = None
+        self._rope.last_value = None
+        self._previous_views = None
+        return self._outputs(now, None)
+
+    def _take_at_rest(self, inputs: PlcInputs) -> None:
+        """The payload and each axis's anti-sway bypass: switched only at rest."""
         if self.payload_from_plc:
             self.payload_requested = inputs.payload_id
         if not self.moving and self.payload_requested != self.payload_id:
@@ -253,82 +285,88 @@ class Supervisor:
         for axis in self.axes.values():
             if not axis.moving:
                 axis.take_bypass(inputs.anti_sway_bypass)
-        views = {name: axis_inputs(inputs, name) for name in self.axes}
-        cause, where = self._fault_cause(now, inputs, views)
-        if cause is not FaultCode.NONE:
-            self._latch(cause, where)
-        elif self.fault is not FaultCode.NONE and now < self._reset_until:
-            self.fault = FaultCode.NONE  # reset asked and every cause has cleared
-            self.fault_axis, self.fault_detail = None, ""
-            for axis in self.axes.values():
-                axis.armed = False
-        shared = self._shared(now, inputs)
-        if self.fault is not FaultCode.NONE:
-            for name, axis in self.axes.items():
-                axis.idle_step(views[name])
-            return self._outputs(now, inputs)
+
+    def _operate(
+        self,
+        now: float,
+        views: dict[AxisName, AxisInputs],
+        previous: dict[AxisName, AxisInputs] | None,
+        shared: Shared,
+    ) -> None:
+        """Nothing latched: each axis runs its own table on its own reading."""
         try:
             for name, axis in self.axes.items():
-                edge = previous is not None and views[name].go_to_target
-                if edge and previous is not None:
-                    edge = not axis_inputs(previous, name).go_to_target
+                went = previous is not None and previous[name].go_to_target
+                edge = previous is not None and views[name].go_to_target and not went
                 axis.step(now, views[name], edge, shared)
         except ValueError as error:  # e.g. a table that cannot serve this rope length
             self.fail_internal(str(error))
         self._stop_requested = False
-        return self._outputs(now, inputs)
 
     def latch(self, cause: FaultCode, detail: str = "") -> None:
         """Latch a fault found outside the cycle's inputs (a restarted cycle process): run
-        off, setpoint 0, and motion needs a reset and a fresh press, like any fault."""
-        self._latch(cause)
-        if self.fault is cause:
-            self.fault_detail = detail
+        off, setpoint 0, and motion needs a reset and a fresh press, like any fault. The
+        detail is kept only if this cause is the one latched (the first one stays)."""
+        self._take(CraneEvent.CAUSE, cause, None, detail)
 
     def fail_internal(self, detail: str) -> None:
         """Latch INTERNAL: the gateway could not compute a safe setpoint."""
-        self._latch(FaultCode.INTERNAL)
-        self.fault_detail = detail
+        self.latch(FaultCode.INTERNAL, detail)
 
     def safe_outputs(self) -> PlcOutputs:
         """Run off, setpoint 0, state FAULT on every axis: what to write when the cycle
         itself must stop."""
         fault = self.fault or FaultCode.INTERNAL
-        fields: dict[str, Any] = {"heartbeat": self.heartbeat}
-        for name in self.axes:
-            words = AxisOutputs(
+        words = {
+            name: AxisOutputs(
                 state=int(GatewayState.FAULT),
                 fault_code=int(self._axis_code(name, fault, FaultCode.NONE)),
             )
-            fields.update(output_fields(words, name))
-        return PlcOutputs(**fields)
+            for name in self.axes
+        }
+        return self._plc_outputs(words, hoist_inhibit=False)
 
-    def _fault_cause(
+    def _crane_event(
         self, now: float, inputs: PlcInputs, views: dict[AxisName, AxisInputs]
-    ) -> tuple[FaultCode, AxisName | None]:
+    ) -> tuple[CraneEvent, FaultCode, AxisName | None]:
+        """This reading's crane event: a cause (the one ``FAULT_PRIORITY`` ranks first), a
+        reset that may act, or nothing."""
         if self._plc_heartbeat != inputs.plc_heartbeat:
             self._plc_heartbeat = inputs.plc_heartbeat
             self._plc_heartbeat_changed = now
+        causes: list[tuple[FaultCode, AxisName | None]] = []
         if not inputs.estop_ok:
-            return FaultCode.ESTOP, None
-        for name, axis in self.axes.items():
-            cause = axis.fault_cause(now, views[name])
-            if cause is not FaultCode.NONE:
-                return cause, name
+            causes.append((FaultCode.ESTOP, None))
         if now - self._plc_heartbeat_changed > self.profile.control.plc_heartbeat_timeout_s:
-            return FaultCode.PLC_HEARTBEAT, None
+            causes.append((FaultCode.PLC_HEARTBEAT, None))
         for name, axis in self.axes.items():
-            cause = axis.motion_fault(now, views[name])
-            if cause is not FaultCode.NONE:
-                return cause, name
-        return FaultCode.NONE, None
+            causes += [(cause, name) for cause in axis.fault_causes(now, views[name])]
+        winner = winning_cause(causes)
+        if winner is not None:
+            return CraneEvent.CAUSE, *winner
+        if self.crane_state is CraneState.LATCHED and now < self._reset_until:
+            return CraneEvent.RESET, FaultCode.NONE, None
+        return CraneEvent.HEALTHY, FaultCode.NONE, None
 
-    def _latch(self, cause: FaultCode, where: AxisName | None = None) -> None:
-        if self.fault is FaultCode.NONE:
-            self.fault, self.fault_axis = cause, where
-            self.fault_detail = ""
-        for axis in self.axes.values():
-            axis.halt()
+    def _take(
+        self, event: CraneEvent, cause: FaultCode, where: AxisName | None, detail: str = ""
+    ) -> None:
+        """Take ``event``'s row of ``CRANE_TABLE``."""
+        row = crane_row(self.crane_state, event)
+        self.crane_transitions.append((self.crane_state, event, row.next))
+        action = row.action
+        if action is CraneAction.LATCH:
+            self.fault, self.fault_axis, self.fault_detail = cause, where, detail
+        if action in (CraneAction.LATCH, CraneAction.HALT):
+            for axis in self.axes.values():
+                axis.halt()
+        elif action is CraneAction.CLEAR:
+            self.fault, self.fault_axis, self.fault_detail = FaultCode.NONE, None, ""
+            for axis in self.axes.values():
+                axis.armed = False
+        elif action is CraneAction.REPORT_NO_LINK:
+            for axis in self.axes.values():
+                axis.refusal = FaultCode.LINK_LOST  # not up yet: nothing to latch
 
     def _shared(self, now: float, inputs: PlcInputs) -> Shared:
         """The rope length's plausibility (shared by the axes: one hoist, one encoder) and
@@ -369,20 +407,27 @@ class Supervisor:
         return fault if self.fault_axis in (None, name) else FaultCode.NONE
 
     def _outputs(self, now: float, inputs: PlcInputs | None) -> PlcOutputs:
-        profile = self.profile
         faulted = self.fault is not FaultCode.NONE
         enabled = inputs is not None and inputs.remote_enable and inputs.estop_ok
         reset = now < self._reset_until
-        fields: dict[str, Any] = {}
+        words: dict[AxisName, AxisOutputs] = {}
         states: dict[AxisName, GatewayState] = {}
         for name, axis in self.axes.items():
             states[name] = axis.state(now, faulted, enabled)
             code = self._axis_code(name, self.fault, axis.refusal)
-            fields.update(output_fields(axis.outputs(states[name], code, faulted, reset), name))
+            words[name] = axis.outputs(states[name], code, faulted, reset)
         transition = any(axis.in_transition(now) for axis in self.axes.values())
         self.status = self._status(now, inputs, states)
-        fields["hoist_inhibit"] = transition and profile.control.hoist_inhibit_during_transition
-        return PlcOutputs(heartbeat=self.heartbeat, **fields)
+        inhibit = transition and self.profile.control.hoist_inhibit_during_transition
+        return self._plc_outputs(words, inhibit)
+
+    def _plc_outputs(self, words: dict[AxisName, AxisOutputs], hoist_inhibit: bool) -> PlcOutputs:
+        """The process image's outputs from each axis's words: the one place they are
+        joined."""
+        fields: dict[str, Any] = {}
+        for name, axis_words in words.items():
+            fields.update(output_fields(axis_words, name))
+        return PlcOutputs(heartbeat=self.heartbeat, hoist_inhibit=hoist_inhibit, **fields)
 
     def _axis_status(self, name: AxisName, axis: AxisController, state: GatewayState) -> AxisStatus:
         sign = axis.direction or 1

@@ -1,0 +1,48 @@
+"""Which fault is latched when several causes are present in the same cycle: one list.
+
+The supervisor collects every cause a reading shows (the shared ones and each axis's) and
+latches the one highest in ``FAULT_PRIORITY``; two axes with the same cause go in the
+profile's axis order. The order reads from the widest cause to the narrowest: without a
+reading nothing else is known; an open e-stop chain stops the crane whatever else is
+wrong; a drive that reports a fault outranks a PLC that stopped counting (whose readings
+may be stale); the causes that only a moving or starting drive can have come last.
+
+Causes found outside a reading (CYCLE_RESTARTED from a restarted cycle process, INTERNAL
+from a computation that failed) are latched when they happen. Whatever latched first
+stays latched until a reset: a later cause never replaces it (``CRANE_TABLE``'s
+``LATCHED x CAUSE`` row).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from typing import TypeVar
+
+from gateway.codes import FaultCode
+
+Where = TypeVar("Where")
+
+FAULT_PRIORITY: tuple[FaultCode, ...] = (
+    FaultCode.LINK_LOST,
+    FaultCode.ESTOP,
+    FaultCode.DRIVE_FAULT,
+    FaultCode.PLC_HEARTBEAT,
+    FaultCode.DRIVE_NOT_READY,
+    FaultCode.DRIVE_ENABLE_TIMEOUT,
+    FaultCode.DRIVE_DISABLED,
+)
+
+_RANK = {cause: rank for rank, cause in enumerate(FAULT_PRIORITY)}
+
+
+def winning_cause(causes: Iterable[tuple[FaultCode, Where]]) -> tuple[FaultCode, Where] | None:
+    """The cause highest in ``FAULT_PRIORITY`` (the first given among equals), or None.
+
+    ``causes`` pairs each cause with where it came from; a cause not in the list (NONE, a
+    refusal) is a programming error, not a lower rank.
+    """
+    best: tuple[FaultCode, Where] | None = None
+    for cause in causes:
+        if best is None or _RANK[cause[0]] < _RANK[best[0]]:
+            best = cause
+    return best
