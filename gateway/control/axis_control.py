@@ -33,7 +33,13 @@ from gateway.codes import FaultCode, GatewayState
 from gateway.control.drive_enable import DriveEnableGate
 from gateway.control.payload_plans import PayloadPlan
 from gateway.control.scaling import drive_command
-from gateway.control.state_table import AxisAction, AxisEvent, AxisMode, axis_row
+from gateway.control.state_table import (
+    AxisAction,
+    AxisEvent,
+    AxisMode,
+    AxisTransition,
+    axis_row,
+)
 from gateway.profiles import AxisSettings, ControlConfig
 from gateway.shaping.hoist_prediction import mid_transition_length
 from gateway.shaping.methods import Shaper, TrapezoidShaper
@@ -95,15 +101,6 @@ class Cycle:
         return self.inputs.forward and self.inputs.reverse
 
 
-@dataclass(frozen=True)
-class Transition:
-    """A row the axis took (its last cycle's are in ``AxisController.transitions``)."""
-
-    mode: AxisMode
-    event: AxisEvent
-    next: AxisMode
-
-
 class AxisController:
     """One axis's state machine below the supervisor's shared supervision."""
 
@@ -123,7 +120,9 @@ class AxisController:
         self.drive_gate = drive_gate
         self.bypass = bypass
         self.mode = AxisMode.REST
-        self.transitions: list[Transition] = []  # the rows taken in the last cycle
+        # the rows taken since the supervisor's cycle began (it clears them): why the axis
+        # did what it did, for whoever asks (the table's tests)
+        self.transitions: list[AxisTransition] = []
         self.speed_reference = 1.0
         self.positioning: Positioning | None = None
         self.direction = 0
@@ -182,7 +181,7 @@ class AxisController:
         """The crane latched a fault: the table's FAULT row, from whatever mode (no
         reading needed: its action only drops what the axis was doing)."""
         row = axis_row(self.mode, AxisEvent.FAULT)
-        self.transitions = [Transition(self.mode, AxisEvent.FAULT, row.next)]
+        self.transitions.append(AxisTransition(self.mode, AxisEvent.FAULT, row.next))
         _WITHOUT_READING[row.action](self)
         self.mode = row.next
 
@@ -226,7 +225,6 @@ class AxisController:
         if self.moving and rope_refusal in IMPLAUSIBLE:
             self.refusal = FaultCode.ROPE_IMPLAUSIBLE_MOVING
         cycle = Cycle(now, inputs, shared, rope_ok, rope_refusal, go_edge)
-        self.transitions = []
         while self._take(self._event(cycle), cycle):
             pass
         self.speed_mps = self.online.setpoint(now)
@@ -241,7 +239,7 @@ class AxisController:
     def _take(self, event: AxisEvent, cycle: Cycle) -> bool:
         """Take ``event``'s row: its action, then its mode. True: the cycle goes on."""
         row = axis_row(self.mode, event)
-        self.transitions.append(Transition(self.mode, event, row.next))
+        self.transitions.append(AxisTransition(self.mode, event, row.next))
         _ACTIONS[row.action](self, cycle)
         self.mode = row.next
         return row.then

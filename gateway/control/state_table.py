@@ -97,6 +97,24 @@ class AxisRow:
     then: bool = False  # the cycle goes on under the next mode's rules
 
 
+@dataclass(frozen=True)
+class CraneTransition:
+    """A crane row taken: from ``state`` on ``event`` to ``next``."""
+
+    state: CraneState
+    event: CraneEvent
+    next: CraneState
+
+
+@dataclass(frozen=True)
+class AxisTransition:
+    """An axis row taken: from ``mode`` on ``event`` to ``next``."""
+
+    mode: AxisMode
+    event: AxisEvent
+    next: AxisMode
+
+
 class RefusedTransition(RuntimeError):
     """A classifier produced an event its state refuses: a bug, never an input."""
 

@@ -55,7 +55,13 @@ from gateway.control.axis_control import AxisController, Shared
 from gateway.control.drive_enable import DriveEnableGate
 from gateway.control.fault_priority import winning_cause
 from gateway.control.payload_plans import PayloadPlan, plan_payloads
-from gateway.control.state_table import CraneAction, CraneEvent, CraneState, crane_row
+from gateway.control.state_table import (
+    CraneAction,
+    CraneEvent,
+    CraneState,
+    CraneTransition,
+    crane_row,
+)
 from gateway.plc.signals import PlcInputs, PlcOutputs
 from gateway.profiles import Profile
 from gateway.shaping.hoist_prediction import HoistSpeedEstimator
@@ -146,7 +152,8 @@ class Supervisor:
         self.payload_requested = 0
         self._previous: PlcInputs | None = None  # last reading, for rising edges
         self._previous_views: dict[AxisName, AxisInputs] | None = None  # its axes' parts
-        self.crane_transitions: list[tuple[CraneState, CraneEvent, CraneState]] = []
+        # the crane rows taken since this cycle began (a latch outside it adds its own)
+        self.crane_transitions: list[CraneTransition] = []
         self.axes: dict[AxisName, AxisController] = {}
         self._configure(profile, rope_full_scale_m)
         self.fault = FaultCode.NONE
@@ -231,6 +238,8 @@ class Supervisor:
         """Decide this cycle's outputs from the PLC's inputs (None: the read failed)."""
         self.heartbeat = (self.heartbeat + 1) & 0xFFFF
         self.crane_transitions = []
+        for axis in self.axes.values():
+            axis.transitions = []
         previous, self._previous = self._previous, inputs
         self._note_reset(now, previous, inputs)
         if inputs is None:
@@ -353,7 +362,7 @@ class Supervisor:
     ) -> None:
         """Take ``event``'s row of ``CRANE_TABLE``."""
         row = crane_row(self.crane_state, event)
-        self.crane_transitions.append((self.crane_state, event, row.next))
+        self.crane_transitions.append(CraneTransition(self.crane_state, event, row.next))
         action = row.action
         if action is CraneAction.LATCH:
             self.fault, self.fault_axis, self.fault_detail = cause, where, detail
