@@ -134,6 +134,30 @@ def test_a_start_that_waited_too_long_against_causes_on_either_axis(
     assert not wrong, wrong
 
 
+ORDER = [
+    ((FaultCode.ESTOP, None), (FaultCode.DRIVE_FAULT, "trolley")),
+    ((FaultCode.DRIVE_FAULT, "bridge"), (FaultCode.PLC_HEARTBEAT, None)),
+    ((FaultCode.PLC_HEARTBEAT, None), (FaultCode.DRIVE_NOT_READY, "trolley")),
+    ((FaultCode.DRIVE_NOT_READY, "bridge"), (FaultCode.DRIVE_DISABLED, "trolley")),
+    ((FaultCode.DRIVE_FAULT, "trolley"), (FaultCode.DRIVE_FAULT, "bridge")),
+]
+
+
+@pytest.mark.parametrize(
+    ("wider", "narrower"),
+    ORDER,
+    ids=[f"{w[0].name}@{w[1]}>{n[0].name}@{n[1]}" for w, n in ORDER],
+)
+def test_the_order_as_specified(cruising: Crane, wider: Cause, narrower: Cause) -> None:
+    """The list's order itself, pair by pair, as the supervisor latches it."""
+    heartbeat = (FaultCode.PLC_HEARTBEAT, None)
+    crane = cruising
+    if heartbeat in (wider, narrower):
+        crane = brink(copy.deepcopy(crane), FaultCode.PLC_HEARTBEAT, stale_heartbeat=True)
+    crane = present(crane, [c for c in (wider, narrower) if c != heartbeat], crane is not cruising)
+    assert (crane.sup.fault, crane.sup.fault_axis) == wider
+
+
 def test_a_narrower_cause_on_the_first_axis_does_not_outrank_a_wider_one_on_the_second(
     trolley_waiting: Crane,
 ) -> None:
