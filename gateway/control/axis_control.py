@@ -226,7 +226,7 @@ class AxisController:
             self.refusal = FaultCode.ROPE_IMPLAUSIBLE_MOVING
         cycle = Cycle(now, inputs, shared, rope_ok, rope_refusal, go_edge)
         while self._take(self._event(cycle), cycle):
-            pass
+            pass  # a completion: the next mode's rules read the same cycle
         self.speed_mps = self.online.setpoint(now)
 
     def idle_step(self, inputs: AxisInputs | None) -> None:

@@ -38,6 +38,11 @@ write back. The rules are the ones a crane engineer expects:
   payload are shared; a latched fault stops every axis and names the axis it came from
   (none for a shared cause); the hoist is inhibited while any axis is in transition.
 
+The rules are two tables (``gateway.control.state_table``): the crane's fault latch, taken
+here once per cycle, and each axis's motion, taken by its controller while nothing is
+latched. Several causes in one reading latch the one first in
+``gateway.control.fault_priority.FAULT_PRIORITY``; a latched fault stays until a reset.
+
 Time is the cycle's scheduled time (seconds, monotonic), so a replay gives the same answer.
 """
 
@@ -360,7 +365,8 @@ class Supervisor:
     def _take(
         self, event: CraneEvent, cause: FaultCode, where: AxisName | None, detail: str = ""
     ) -> None:
-        """Take ``event``'s row of ``CRANE_TABLE``."""
+        """Take ``event``'s row of ``CRANE_TABLE``. Its next state is the fault the action
+        leaves: LATCHED while one is (``crane_state``)."""
         row = crane_row(self.crane_state, event)
         self.crane_transitions.append(CraneTransition(self.crane_state, event, row.next))
         action = row.action
