@@ -1,0 +1,199 @@
+"""One way through for a profile: a PUT and a start, counted in both processes.
+
+A real gateway with its real cycle process, whose PLC link points at a loopback port
+nobody listens on (the cycle runs with its link down, enough to take a change at rest).
+The cycle process is the product's ``cycle_process.main`` started from
+``tests.call_counting``, which counts in that process too (see there); the file's writes
+are counted with the interpreter's audit hooks.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import signal
+import socket
+import threading
+import time
+from collections import Counter
+from collections.abc import AsyncIterator, Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+
+from gateway import cli
+from gateway.control import cycle_process
+from gateway.demo.simulator import free_port
+from gateway.exit_codes import SIGTERM_STATUS
+from gateway.service import GatewayService
+from tests.api_support import AUTH, TOKEN, profile_copy, running_app
+from tests.call_counting import (
+    CHANGED,
+    COUNTS_ENV,
+    PLAN,
+    SHAPER,
+    TAKEN,
+    VALIDATE,
+    calls_in_every_thread,
+    counted_cycle_main,
+    counts_env,
+    only_counts,
+    read_cycle_counts,
+    writes_of,
+)
+
+PAYLOADS = 2  # the lab rig's: every planning builds one shaper for each
+ONE_OF_EACH = {VALIDATE: 1, PLAN: 1, SHAPER: PAYLOADS}
+NONE = {VALIDATE: 0, PLAN: 0, SHAPER: 0}
+
+
+@pytest.fixture
+def cycle_counts(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """Where the cycle processes started meanwhile write their counts."""
+    counts = tmp_path / "cycle-counts.json"
+    monkeypatch.setenv(COUNTS_ENV, counts_env(counts))
+    monkeypatch.setattr(cycle_process, "main", counted_cycle_main)
+    return counts
+
+
+@pytest.fixture
+def counted() -> Iterator[Counter[str]]:
+    """Counts in this process for the whole test, so in every thread its gateway starts."""
+    with calls_in_every_thread() as counted:
+        yield counted
+
+
+@pytest.fixture
+async def gateway(
+    tmp_path: Path, cycle_counts: Path, counted: Counter[str]
+) -> AsyncIterator[httpx.AsyncClient]:
+    service = GatewayService(profile_copy(tmp_path, free_port()))
+    await asyncio.to_thread(service.start)
+    try:
+        async with running_app(service, TOKEN, tmp_path) as (_app, client):
+            yield client
+    finally:
+        await asyncio.to_thread(service.stop)
+
+
+async def put(
+    client: httpx.AsyncClient, section: str, body: dict[str, Any], counted: Counter[str],
+    cycle_counts: Path,
+) -> tuple[httpx.Response, Counter[str], Counter[str]]:
+    """The answer to one PUT and what it cost in this process and in the cycle process."""
+    here, there = counted.copy(), read_cycle_counts(cycle_counts)
+    response = await client.put(f"/api/v1/config/{section}", json=body, headers=AUTH)
+    in_gateway, in_cycle = counted - here, read_cycle_counts(cycle_counts) - there
+    assert (in_gateway[CHANGED], in_cycle[TAKEN]) == (1, 1)  # both threads were watched
+    return response, in_gateway, in_cycle
+
+
+async def test_one_put_validates_and_plans_once_across_both_processes(
+    tmp_path: Path, cycle_counts: Path, counted: Counter[str], gateway: httpx.AsyncClient
+) -> None:
+    profile = tmp_path / "lab-rig-modbus.toml"
+    with writes_of(profile) as writes:
+        response, in_gateway, in_cycle = await put(
+            gateway, "shaping", {"method": "zv-zv"}, counted, cycle_counts
+        )
+    assert response.status_code == 200, response.text
+    print("MEASURED PUT", only_counts(in_gateway), only_counts(in_cycle), writes.events)
+    assert (only_counts(in_gateway), only_counts(in_cycle)) == (ONE_OF_EACH, NONE)
+    assert writes.events == ["renamed onto"]
+    state = (await gateway.get("/api/v1/state")).json()
+    assert state["supervisor"]["method"] == "zv-zv"  # what the cycle runs now
+
+
+async def test_a_restart_only_change_validates_the_saved_and_the_running_profile_once_each(
+    tmp_path: Path, cycle_counts: Path, counted: Counter[str], gateway: httpx.AsyncClient
+) -> None:
+    """A new cycle time is saved, and runs after a restart: until then the cycle runs the
+    saved profile with the cycle time it started with, a profile of its own that is
+    validated too. Both have the same crane, payloads and shaping: one planning."""
+    profile = tmp_path / "lab-rig-modbus.toml"
+    control = (await gateway.get("/api/v1/config")).json()["control"]
+    with writes_of(profile) as writes:
+        response, in_gateway, in_cycle = await put(
+            gateway, "control", {**control, "cycle_s": 0.025}, counted, cycle_counts
+        )
+    assert response.status_code == 200, response.text
+    assert response.json()["applies"] == {"control.cycle_s": "after restart"}
+    print("MEASURED RESTART-ONLY", only_counts(in_gateway), only_counts(in_cycle), writes.events)
+    assert (only_counts(in_gateway), only_counts(in_cycle)) == (
+        {**ONE_OF_EACH, VALIDATE: 2},
+        NONE,
+    )
+    assert writes.events == ["renamed onto"]
+
+
+async def test_a_change_the_cycle_cannot_take_is_never_written(tmp_path: Path) -> None:
+    """No cycle process to ask (here: stopped; in the field: restarting): 503, and the file
+    was never opened for writing nor replaced, not written and then restored."""
+    profile = profile_copy(tmp_path, free_port())
+    service = GatewayService(profile)
+    await asyncio.to_thread(service.start)
+    await asyncio.to_thread(service.stop)
+    before, inode = profile.read_bytes(), profile.stat().st_ino
+    async with running_app(service, TOKEN, tmp_path) as (_app, client):
+        with writes_of(profile) as writes:
+            response = await client.put(
+                "/api/v1/config/shaping", json={"method": "zv-zv"}, headers=AUTH
+            )
+    print("MEASURED REFUSED", writes.events)
+    assert response.status_code == 503, response.text
+    assert writes.events == []
+    assert profile.read_bytes() == before and profile.stat().st_ino == inode
+    assert service.profile.shaping.method == "erl"
+    assert sorted(p.name for p in tmp_path.iterdir()) == [profile.name]  # no temporary left
+
+
+def test_a_start_validates_and_plans_once_across_both_processes(
+    tmp_path: Path, cycle_counts: Path
+) -> None:
+    """`crane-gateway run` in this process until systemd's READY=1, then SIGTERM."""
+    profile = profile_copy(tmp_path, free_port())
+    notify = tmp_path / "notify"
+    ready = _ReadyThenTerminate(notify)
+    os.environ["NOTIFY_SOCKET"] = str(notify)
+    try:
+        with calls_in_every_thread() as counted:
+            code = cli.main(["run", "--profile", str(profile), "--api", "127.0.0.1:0"])
+    finally:
+        del os.environ["NOTIFY_SOCKET"]
+        ready.close()
+    assert ready.seen and code == SIGTERM_STATUS
+    in_cycle = read_cycle_counts(cycle_counts)
+    print("MEASURED START", only_counts(counted), only_counts(in_cycle))
+    assert (only_counts(counted), only_counts(in_cycle)) == (ONE_OF_EACH, NONE)
+
+
+class _ReadyThenTerminate:
+    """The systemd end: on READY=1 this process is sent SIGTERM, as systemd stops a unit."""
+
+    def __init__(self, path: Path) -> None:
+        self._socket = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self._socket.bind(str(path))
+        self._socket.settimeout(0.1)
+        self.seen = False
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._receive, daemon=True)
+        self._thread.start()
+
+    def _receive(self) -> None:
+        deadline = time.monotonic() + 120
+        while not self._stop.is_set() and time.monotonic() < deadline:
+            try:
+                data = self._socket.recv(4096)
+            except TimeoutError:
+                continue
+            if "READY=1" in data.decode().splitlines():
+                self.seen = True
+                os.kill(os.getpid(), signal.SIGTERM)
+                return
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2)
+        self._socket.close()
