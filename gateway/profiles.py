@@ -11,12 +11,8 @@ leaves a half-written profile behind, and keeps the file's mode, owner and comme
 
 from __future__ import annotations
 
-import contextlib
 import os
-import stat
-import tempfile
 import tomllib
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, Self
@@ -25,6 +21,7 @@ import tomlkit
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 from pydantic_core import ErrorDetails
 
+from gateway.atomic_file import atomic_write_text
 from gateway.axes import AXIS_INPUT_SIGNALS, AXIS_OUTPUT_SIGNALS, AxisName
 from gateway.bounds import (
     DRIVE_FREQUENCY,
@@ -533,65 +530,30 @@ def profile_to_toml(profile: Profile) -> str:
     return tomlkit.dumps(profile.model_dump(mode="json", exclude_none=True))
 
 
-def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
-    """Replace ``path`` with ``text`` so that readers see the old or the new file, never half.
-
-    The new file takes the mode and, where this process may set it, the owner and group of
-    the file it replaces: mkstemp creates 0600, and a profile that other accounts read (an
-    editor, a container's user) must not turn private on its first save. A new file keeps
-    mkstemp's 0600.
-    """
-    target = Path(path)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", dir=target.parent)
-    try:
-        _take_mode_and_owner(fd, target)
-        with os.fdopen(fd, "w", encoding="utf-8") as tmp:
-            tmp.write(text)
-            tmp.flush()
-            os.fsync(tmp.fileno())
-        os.replace(tmp_name, target)
-    except BaseException:
-        Path(tmp_name).unlink(missing_ok=True)
-        raise
-    dir_fd = os.open(target.parent, os.O_RDONLY)
-    try:
-        os.fsync(dir_fd)
-    finally:
-        os.close(dir_fd)
-
-
-def _take_mode_and_owner(fd: int, target: Path) -> None:
-    try:
-        old = target.stat()
-    except FileNotFoundError:
-        return
-    # Another user's file becomes ours, as any editor would leave it. Before chmod: chown
-    # may clear set-id bits.
-    with contextlib.suppress(PermissionError):
-        os.fchown(fd, old.st_uid, old.st_gid)
-    os.fchmod(fd, stat.S_IMODE(old.st_mode))
-
-
 def save_profile(path: str | os.PathLike[str], profile: Profile) -> None:
     atomic_write_text(path, profile_to_toml(profile))
 
 
-def update_profile_file(
-    path: str | os.PathLike[str],
-    tables: dict[str, Any],
-    check: Callable[[Profile], None] | None = None,
-) -> Profile:
-    """Replace tables of a profile file, keeping its comments and layout.
+@dataclass(frozen=True)
+class ProfileEdit:
+    """A profile file with tables replaced, validated, not written: the profile and the
+    file's new text."""
+
+    profile: Profile
+    text: str
+
+
+def edit_profile_file(path: str | os.PathLike[str], tables: dict[str, Any]) -> ProfileEdit:
+    """Replace tables of a profile file, keeping its comments and layout, without writing.
 
     Keys are top-level table names or dotted locations into arrays of tables
     ("payloads.0.erl"); a table is changed key by key (``gateway.toml_merge``), so the
     comments in it and the comment block before the next table stay as they were.
 
-    The result is validated as a whole, once (and by ``check``, which raises ProfileError),
-    before anything is written; on any error the file is left exactly as it was. A field
-    the file already got wrong is refused by that one validation like a field of the
-    change, named by its path. Commissioning engineers annotate profiles, so rewriting the
-    file from the model (and losing every comment) is not acceptable.
+    The result is validated as a whole, once. A field the file already got wrong is
+    refused by that one validation like a field of the change, named by its path.
+    Commissioning engineers annotate profiles, so rewriting the file from the model (and
+    losing every comment) is not acceptable.
     """
     file = Path(path)
     try:
@@ -602,8 +564,12 @@ def update_profile_file(
         raise ProfileError(f"{file}: not valid TOML: {error}") from None
     for key, value in tables.items():
         set_location(document, key, value)
-    profile = parse_profile(document.unwrap(), str(file))
-    if check is not None:
-        check(profile)
-    atomic_write_text(file, tomlkit.dumps(document))
-    return profile
+    return ProfileEdit(parse_profile(document.unwrap(), str(file)), tomlkit.dumps(document))
+
+
+def update_profile_file(path: str | os.PathLike[str], tables: dict[str, Any]) -> Profile:
+    """``edit_profile_file``, then written atomically; on any error the file is left
+    exactly as it was."""
+    edit = edit_profile_file(path, tables)
+    atomic_write_text(path, edit.text)
+    return edit.profile

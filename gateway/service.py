@@ -8,10 +8,15 @@ no interpreter with it: a request that holds this process's GIL (a 10 MB JSON bo
 commands over a pipe and reads what it writes every cycle from shared memory: the
 telemetry, the status and the metrics, which this process serves.
 
-Configuration changes are validated in full, refused with ``MoveInProgress`` while the
-crane moves, persisted atomically to the profile file, and only then handed to the cycle
-process, which swaps them in at a cycle boundary or refuses them if a move has started
-meanwhile (the file is then restored).
+A profile is validated once and planned once, here, whether it is loaded to start or
+changed over REST; the cycle process receives the result (``PlannedProfile``) and builds
+from it without checking it again. A profile that cannot serve its crane (a stale table
+above all) is refused when the service is built, before any process starts. A change goes
+one way through (``update_profile``): validated, refused with ``MoveInProgress`` while the
+crane moves, planned, staged beside the profile file (written and synced, not in its
+place), taken by the cycle process at a cycle boundary at rest or refused by it if a move
+has started meanwhile, and only once taken renamed over the file. A refused change is
+never written; a taken change whose rename fails is taken back (``CycleHost.restore``).
 """
 
 from __future__ import annotations
@@ -24,18 +29,19 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from gateway.atomic_file import stage_text
 from gateway.axes import AxisName
 from gateway.codes import FAULT_TEXT, FaultCode, GatewayState
 from gateway.control.channel import Reset, Stop
-from gateway.control.cycle_host import CycleHost, CycleProcessStatus, CycleUnavailable
+from gateway.control.cycle_host import CycleHost, CycleProcessStatus
 from gateway.control.from_profile import payload_from_plc
 from gateway.control.metrics import CycleMetrics
 from gateway.control.metrics_export import register_service_metrics
-from gateway.control.payload_plans import check_controllable
+from gateway.control.payload_plans import PlannedProfile, plan_profile
 from gateway.control.realtime import RealtimeConfig
 from gateway.control.supervisor import AxisStatus, SupervisorStatus
 from gateway.control.telemetry import TelemetryBuffer
-from gateway.profiles import Profile, atomic_write_text, load_profile, update_profile_file
+from gateway.profiles import Profile, edit_profile_file, load_profile
 from gateway.running_profile import (
     Applies,
     applies,
@@ -160,10 +166,13 @@ class GatewayService:
         profile: Profile | None = None,
         realtime: RealtimeConfig | None = None,
     ) -> None:
+        """Load (unless given) and plan ``profile``: ProfileError (StaleTable for a table
+        solved for another crane) before any process starts."""
         self.profile_path = Path(profile_path)
         self.profile = profile or load_profile(self.profile_path)
+        planned = plan_profile(self.profile)
         self.telemetry = TelemetryBuffer()
-        self._cycle = CycleHost(self.profile, self.telemetry, realtime or RealtimeConfig())
+        self._cycle = CycleHost(planned, self.telemetry, realtime or RealtimeConfig())
         self.metrics: CycleMetrics = self._cycle.metrics
         register_service_metrics(
             self.metrics.registry, self.profile.name, lambda: self._cycle.status().pid
@@ -179,7 +188,7 @@ class GatewayService:
     def running(self) -> Profile:
         """What the cycle process runs: the saved profile with the PLC link and the cycle
         timing it started with (those apply after a restart)."""
-        return running_profile(self._cycle.started_profile, self.profile)
+        return self._cycle.config.profile
 
     @property
     def restart_fields(self) -> list[str]:
@@ -285,37 +294,51 @@ class GatewayService:
         return status.direction != 0 or any(axis.direction for axis in status.axes.values())
 
     def update_profile(self, tables: dict[str, Any]) -> ProfileChange:
-        """Apply top-level profile tables: validate, refuse during a move, persist, swap in.
+        """Apply top-level profile tables: validate, refuse during a move, plan, stage, have
+        the cycle take it, save.
 
         The cycle process runs the saved profile with the PLC link and cycle timing it
         started with (``gateway.running_profile``); the answer says which changed fields
         apply live and which after a restart. Raises ProfileError (invalid, names the
-        field), RestartFirst (valid, but its live values contradict the link or timing that
-        runs until a restart), MoveInProgress or CycleUnavailable (no cycle process to take
-        it); in each case the running configuration and the file are left as they were.
+        field; StaleTable: a table no longer fits), RestartFirst (valid, but its live values
+        contradict the link or timing that runs until a restart), MoveInProgress or
+        CycleUnavailable (no cycle process to take it), OSError (not saved); in each case
+        the running configuration and the file are left as they were, and the file was
+        never written.
+
+        The order makes the rename the commit point: everything that can refuse the change
+        (validation, planning, writing the new text, the cycle) comes before it, so a
+        refusal leaves nothing to undo. The rename itself failing after the cycle took the
+        change (an I/O error, the folder made read-only in that moment) is the one case
+        left: the cycle is taken back to what runs now, which the file still says.
         """
         started = self._cycle.started_profile
         with self._update_lock:
             if self.moving():
                 raise MoveInProgress("the trolley is moving: change refused (try again at rest)")
-            previous = self.profile_path.read_text(encoding="utf-8")
-            running: list[Profile] = []  # the saved profile as the cycle will run it
-
-            def check(proposed: Profile) -> None:
-                running.append(running_profile(started, proposed))
-                check_controllable(running[0])
-
-            profile = update_profile_file(self.profile_path, tables, check=check)
+            edit = edit_profile_file(self.profile_path, tables)
+            planned = plan_profile(running_profile(started, edit.profile))
+            staged = stage_text(self.profile_path, edit.text)
             try:
-                answer = self._cycle.reconfigure(running[0])
-            except CycleUnavailable:
-                atomic_write_text(self.profile_path, previous)
+                previous = self._take(planned)
+            except BaseException:
+                staged.discard()
                 raise
-            if answer.outcome != "accepted":
-                atomic_write_text(self.profile_path, previous)
-                if answer.outcome == "moving":
-                    raise MoveInProgress("a move started while the change was being saved")
-                raise RuntimeError(f"the control cycle could not take the change: {answer.detail}")
-            old, self.profile = self.profile, profile
-            changed = {field: applies(field) for field in changed_fields(old, profile)}
-            return ProfileChange(profile, changed, self.restart_fields, old)
+            try:
+                staged.commit()
+            except OSError:
+                self._cycle.restore(previous)
+                raise
+            old, self.profile = self.profile, edit.profile
+            changed = {field: applies(field) for field in changed_fields(old, edit.profile)}
+            return ProfileChange(edit.profile, changed, self.restart_fields, old)
+
+    def _take(self, planned: PlannedProfile) -> PlannedProfile:
+        """Have the cycle take ``planned``; what it ran before. Raises unless it did."""
+        previous = self._cycle.config
+        answer = self._cycle.reconfigure(planned)
+        if answer.outcome == "moving":
+            raise MoveInProgress("a move started while the change was being made")
+        if answer.outcome != "accepted":
+            raise RuntimeError(f"the control cycle could not take the change: {answer.detail}")
+        return previous

@@ -79,7 +79,10 @@ async def gateway(
 
 
 async def put(
-    client: httpx.AsyncClient, section: str, body: dict[str, Any], counted: Counter[str],
+    client: httpx.AsyncClient,
+    section: str,
+    body: dict[str, Any],
+    counted: Counter[str],
     cycle_counts: Path,
 ) -> tuple[httpx.Response, Counter[str], Counter[str]]:
     """The answer to one PUT and what it cost in this process and in the cycle process."""
@@ -146,7 +149,7 @@ async def test_a_change_the_cycle_cannot_take_is_never_written(tmp_path: Path) -
     assert writes.events == []
     assert profile.read_bytes() == before and profile.stat().st_ino == inode
     assert service.profile.shaping.method == "erl"
-    assert sorted(p.name for p in tmp_path.iterdir()) == [profile.name]  # no temporary left
+    assert [name for name in os.listdir(tmp_path) if name.startswith(".")] == []  # no temporary
 
 
 def test_a_start_validates_and_plans_once_across_both_processes(

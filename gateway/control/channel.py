@@ -1,9 +1,12 @@
 """The narrow channel between the gateway (API process) and its cycle process.
 
-Everything that crosses the command pipe is one of these small frozen dataclasses, pickled
-by ``multiprocessing.Connection``. Telemetry and status do not cross here: the cycle
-writes them into shared memory every cycle (see ``cycle_record``), so the pipe carries only
-what an operator or a configuration change asks for, and the answers to it.
+Everything that crosses the command pipe is one of these frozen dataclasses, pickled by
+``multiprocessing.Connection``. Telemetry and status do not cross here: the cycle writes
+them into shared memory every cycle (see ``cycle_record``), so the pipe carries only what
+an operator or a configuration change asks for, and the answers to it. A configuration
+crosses as the gateway checked it, a ``PlannedProfile`` (the validated profile and every
+payload's plan, 13-18 kB pickled for the bundled profiles): the cycle process takes it as
+it arrives, without validating or planning it again.
 
 Gateway -> cycle: ``Stop``, ``Reset``, ``SelectPayload``, ``Reconfigure``, ``Shutdown``.
 Cycle -> gateway: ``Started`` once it cycles, ``StartFailed`` if it cannot, and one
@@ -15,6 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
+from gateway.control.payload_plans import PlannedProfile
 from gateway.control.realtime import RealtimeConfig, RealtimeReport
 
 
@@ -37,10 +41,12 @@ class SelectPayload:
 
 @dataclass(frozen=True)
 class Reconfigure:
-    """Take this profile (validated and saved by the gateway) at a cycle boundary, at rest."""
+    """Take this configuration (validated and planned by the gateway, not yet saved: it is
+    saved once taken) at a cycle boundary, at rest; or refuse it, and the gateway saves
+    nothing."""
 
     request_id: int
-    profile_json: str
+    config: PlannedProfile
 
 
 @dataclass(frozen=True)
@@ -76,7 +82,7 @@ Report = Started | StartFailed | ReconfigureAnswer
 class CycleArgs:
     """What a cycle process starts from."""
 
-    profile_json: str
+    config: PlannedProfile
     epoch: float  # time.monotonic() the gateway started at: sample times count from it
     realtime: RealtimeConfig
     payload_requested: int | None  # the payload REST selected (None: the PLC selects)

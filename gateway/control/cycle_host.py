@@ -8,15 +8,17 @@ once the gateway's heartbeat stops changing (200 ms on the lab rig), and the hos
 a new process: at once the first time, then after 0.5, 1, 2, 4 s, at most
 ``RestartPolicy.max_restarts`` times within ``window_s``. After that it gives up and
 the gateway reports the cycle down (health 503): a crash loop needs a person. A new
-process starts from the latest accepted profile and REST payload selection, at rest,
-and latches CYCLE_RESTARTED until reset (see ``cycle_process``).
+process starts from the latest accepted configuration (the ``PlannedProfile`` as it was
+sent: a restart validates and plans nothing) and REST payload selection, at rest, and
+latches CYCLE_RESTARTED until reset (see ``cycle_process``).
 
 Commands go out under one lock, as small messages; while no process runs they raise
 ``CycleUnavailable`` instead of being queued for a process that does not exist yet (a
 reset, above all, must not acknowledge a restart before it has happened). A reconfigure
 is answered; one that gets no answer within ``RECONFIGURE_TIMEOUT_S`` kills the process,
-whose successor starts from the previous profile, so the gateway and its cycle never
-disagree about which profile runs.
+whose successor starts from the previous configuration, so the gateway and its cycle
+never disagree about which profile runs. ``restore`` is the way back from a change the
+cycle took but the gateway could not save.
 """
 
 from __future__ import annotations
@@ -50,10 +52,10 @@ from gateway.control.channel import (
 )
 from gateway.control.cycle_record import CycleRecord
 from gateway.control.metrics import CycleMetrics
+from gateway.control.payload_plans import PlannedProfile
 from gateway.control.realtime import RealtimeConfig, RealtimeReport
 from gateway.control.record_feed import RecordFeed
 from gateway.control.telemetry import TelemetryBuffer
-from gateway.profiles import Profile
 
 PUMP_S = 0.02  # one cycle: how stale the telemetry buffer may get between reads
 START_TIMEOUT_S = 30.0  # a fresh interpreter imports numba, pydantic, the PLC stack
@@ -101,11 +103,12 @@ class CycleHost:
 
     def __init__(
         self,
-        profile: Profile,
+        config: PlannedProfile,
         telemetry: TelemetryBuffer,
         realtime: RealtimeConfig,
         policy: RestartPolicy | None = None,
     ) -> None:
+        profile = config.profile
         self._context = multiprocessing.get_context("spawn")
         self._block = shared_block.allocate(self._context)
         self.metrics = CycleMetrics(
@@ -114,7 +117,7 @@ class CycleHost:
         self._feed = RecordFeed(shared_block.ring_reader(self._block), telemetry)
         self._realtime = realtime
         self._policy = policy or RestartPolicy()
-        self._profile = profile  # what a (re)started process starts from
+        self._config = config  # what a (re)started process starts from
         self.started_profile = profile
         """The profile the running process was started with (its link and timing)."""
         self._payload_requested: int | None = None
@@ -126,7 +129,7 @@ class CycleHost:
         self._running = False
         self._stopping = threading.Event()
         self._watcher: threading.Thread | None = None
-        self._pending: dict[int, tuple[Profile, Future[ReconfigureAnswer]]] = {}
+        self._pending: dict[int, tuple[PlannedProfile, Future[ReconfigureAnswer]]] = {}
         self._request_ids = itertools.count(1)
         self._restart_times: deque[float] = deque()
         self._kill_reason = ""
@@ -202,20 +205,25 @@ class CycleHost:
         self.send(SelectPayload(payload_id))
         self._payload_requested = payload_id  # a restarted process plans for it too
 
-    def reconfigure(self, profile: Profile) -> ReconfigureAnswer:
-        """Ask the process to take ``profile`` at rest; its answer (accepted or why not).
+    @property
+    def config(self) -> PlannedProfile:
+        """The configuration the cycle runs (the latest it accepted)."""
+        return self._config
 
-        Before the first start there is no process to ask and nothing moving: the profile
-        is taken as the one the process will start from.
+    def reconfigure(self, config: PlannedProfile) -> ReconfigureAnswer:
+        """Ask the process to take ``config`` at rest; its answer (accepted or why not).
+
+        Before the first start there is no process to ask and nothing moving: the
+        configuration is taken as the one the process will start from.
         """
         request_id = next(self._request_ids)
         if self._watcher is None and not self._stopping.is_set():
-            self._profile = profile
+            self._config = config
             return ReconfigureAnswer(request_id, "accepted", "not started yet")
         answer: Future[ReconfigureAnswer] = Future()
-        self._pending[request_id] = (profile, answer)
+        self._pending[request_id] = (config, answer)
         try:
-            self.send(Reconfigure(request_id, profile.model_dump_json()))
+            self.send(Reconfigure(request_id, config))
             return answer.result(timeout=RECONFIGURE_TIMEOUT_S)
         except FutureTimeout:
             self._kill(f"no answer to a reconfigure within {RECONFIGURE_TIMEOUT_S:g} s")
@@ -225,6 +233,23 @@ class CycleHost:
             ) from None
         finally:
             self._pending.pop(request_id, None)
+
+    def restore(self, config: PlannedProfile) -> None:
+        """Go back to ``config`` after the cycle took a change that could not be saved.
+
+        Asked like any change, at rest. If the cycle cannot take it (a move started in the
+        moment since it took the change, or no process answers), the process is killed and
+        its successor starts from ``config``, at rest with CYCLE_RESTARTED latched, as after
+        an unanswered change: the cycle never runs, for longer than that, what the file
+        does not say.
+        """
+        self._config = config  # from now on, whatever happens, a new process starts from it
+        try:
+            answer = self.reconfigure(config)
+        except CycleUnavailable as error:  # no process, or it has just been killed
+            answer = ReconfigureAnswer(0, "failed", str(error))
+        if answer.outcome != "accepted":
+            self._kill(f"could not go back from a change that was not saved ({answer.detail})")
 
     # -- the process ------------------------------------------------------------------------------
 
@@ -236,9 +261,9 @@ class CycleHost:
         return "the control cycle has not started"
 
     def _spawn(self, restarted_after: str | None) -> None:
-        profile = self._profile
+        config = self._config
         args = CycleArgs(
-            profile_json=profile.model_dump_json(),
+            config=config,
             epoch=self.epoch,
             realtime=self._realtime,
             payload_requested=self._payload_requested,
@@ -267,7 +292,7 @@ class CycleHost:
         with self._send_lock:
             self._process, self._conn, self._running = process, conn, True
             self._pid, self._granted = started.pid, started.realtime
-        self.started_profile = profile
+        self.started_profile = config.profile
 
     def _await_start(self, process: BaseProcess, conn: Connection, written: int) -> Started:
         """Wait for ``Started`` and the first record after ``written``; RuntimeError if not."""
@@ -336,9 +361,9 @@ class CycleHost:
             if isinstance(message, ReconfigureAnswer):
                 pending = self._pending.get(message.request_id)
                 if pending is not None:
-                    profile, answer = pending
+                    config, answer = pending
                     if message.outcome == "accepted":
-                        self._profile = profile  # before anyone hears of it: a restart uses it
+                        self._config = config  # before anyone hears of it: a restart uses it
                     answer.set_result(message)
 
     def _replace(self, process: BaseProcess, conn: Connection) -> bool:
@@ -350,7 +375,7 @@ class CycleHost:
         conn.close()
         self._feed.pump()  # what it wrote before it died
         self._last_exit = reason
-        for _profile, answer in list(self._pending.values()):
+        for _config, answer in list(self._pending.values()):
             if not answer.done():
                 answer.set_exception(CycleUnavailable(f"the control cycle process died ({reason})"))
         log.error(

@@ -6,9 +6,11 @@ telemetry stream, a solve job or a client does can take the interpreter from the
 (a 10 MB JSON body parsed by the API held it 434 ms while both were threads of one
 process, and the PLC's watchdog tripped). It imports no web framework. What crosses:
 
-- in, over the command pipe: the small messages of ``channel``, read by a thread of their
-  own (a message that arrives in pieces blocks that thread, never a cycle), each applied
-  under the lock the cycle holds for one decision, so at a cycle boundary;
+- in, at the start and over the command pipe: the messages of ``channel``, read by a thread
+  of their own (a message that arrives in pieces blocks that thread, never a cycle), each
+  applied under the lock the cycle holds for one decision, so at a cycle boundary. A
+  configuration arrives validated and planned by the gateway (``PlannedProfile``): it is
+  unpickled in that thread and swapped in under the lock, never validated or planned here;
 - out, every cycle: one fixed-size record in the shared block's ring and the metrics in
   the same block (``RecordSink``); no write that can block, so an API process that stalls
   loses at most the oldest records and the cycle never notices.
@@ -59,7 +61,6 @@ from gateway.control.shared_block import Block, metrics_view, ring_writer
 from gateway.control.supervisor import Supervisor
 from gateway.control.telemetry import Sample
 from gateway.plc.link import PlcLink
-from gateway.profiles import Profile
 
 log = logging.getLogger(__name__)
 
@@ -104,7 +105,6 @@ class RecordSink:
 
 @dataclass
 class _Cycle:
-    profile: Profile
     supervisor: Supervisor
     link: PlcLink
     loop: ControlLoop
@@ -112,8 +112,8 @@ class _Cycle:
 
 
 def _build(args: CycleArgs, block: Block) -> _Cycle:
-    profile = Profile.model_validate_json(args.profile_json)
-    supervisor = Supervisor(profile, rope_full_scale(profile), payload_from_plc(profile))
+    profile, plans = args.config.profile, args.config.plans
+    supervisor = Supervisor(profile, rope_full_scale(profile), payload_from_plc(profile), plans)
     if args.restarted_after is not None:
         supervisor.latch(FaultCode.CYCLE_RESTARTED, args.restarted_after)
     if args.payload_requested is not None:
@@ -130,7 +130,7 @@ def _build(args: CycleArgs, block: Block) -> _Cycle:
         CycleMetrics(metrics_view(block)),
     )
     sink.follow(loop, args.epoch)
-    return _Cycle(profile, supervisor, link, loop, lock)
+    return _Cycle(supervisor, link, loop, lock)
 
 
 class _Replies:
@@ -147,13 +147,14 @@ class _Replies:
 
 
 def _reconfigure(cycle: _Cycle, command: Reconfigure) -> ReconfigureAnswer:
+    profile, plans = command.config.profile, command.config.plans
     try:
-        profile = Profile.model_validate_json(command.profile_json)
+        full_scale = rope_full_scale(profile)
         with cycle.lock:
             if cycle.supervisor.moving:
                 return ReconfigureAnswer(command.request_id, "moving", "a move started")
-            cycle.supervisor.reconfigure(profile, rope_full_scale(profile))
-    except Exception as error:  # validated by the gateway already: a bug, reported as such
+            cycle.supervisor.reconfigure(profile, full_scale, plans)
+    except Exception as error:  # checked by the gateway already: a bug, reported as such
         log.exception("reconfigure failed")
         return ReconfigureAnswer(command.request_id, "failed", f"{type(error).__name__}: {error}")
     return ReconfigureAnswer(command.request_id, "accepted")

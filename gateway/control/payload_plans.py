@@ -1,10 +1,15 @@
 """What the supervisor can do with each payload of a profile: its shaper, or why not.
 
-Built once per configuration (a profile change is checked in full before it is saved), so
-switching the payload at rest is a dictionary lookup in the cycle, never a table solve or a
-validation. A payload whose method lacks a table is kept with the reason: the PLC may
-still select it, and starts are then refused with PAYLOAD_NO_TABLE instead of the profile
-being refused as a whole.
+Built once per configuration, by the gateway, before the control cycle is asked to take
+it (``plan_profile``): the cycle process receives the validated profile with its plans
+(``PlannedProfile``, pickled over its pipe: unpickling a pydantic model restores it without
+validating it again), so it neither validates nor plans, and switching the payload at rest
+is a dictionary lookup in the cycle, never a table solve or a validation. Planning a
+bundled profile takes tens of milliseconds (``bench/config_change.py``), more than a 20 ms
+cycle: done in the cycle process, under the lock the cycle decides with, it would delay a
+cycle by that much. A payload whose method lacks a table is kept with the reason: the PLC
+may still select it, and starts are then refused with PAYLOAD_NO_TABLE instead of the
+profile being refused as a whole.
 """
 
 from __future__ import annotations
@@ -59,11 +64,10 @@ def plan_payload(payload: Payload, method: str) -> PayloadPlan:
 
 
 def plan_payloads(profile: Profile, axis: AxisName = "trolley") -> dict[int, PayloadPlan]:
-    """Every payload's plan on ``axis``. Raises ProfileError when the profile cannot serve
-    its crane: a stale table, a table that cannot plan, or payload 0 without the table its
-    method needs.
+    """Every payload's plan on ``axis``. Raises ProfileError when the payloads cannot serve
+    the axis: a table that cannot plan, or payload 0 without the table its method needs.
+    Whether the tables still fit their crane is ``plan_profile``'s check.
     """
-    check_tables_current(profile)
     settings = profile.axis(axis)
     method = settings.shaping.method
     plans = {p.id: plan_payload(p, method) for p in profile.all_payloads(axis)}
@@ -73,7 +77,22 @@ def plan_payloads(profile: Profile, axis: AxisName = "trolley") -> dict[int, Pay
     return plans
 
 
-def check_controllable(profile: Profile) -> None:
-    """Raise ProfileError unless the profile can serve its crane on every axis."""
-    for axis in profile.axis_names:
-        plan_payloads(profile, axis)
+CranePlans = dict[AxisName, dict[int, PayloadPlan]]
+
+
+@dataclass(frozen=True)
+class PlannedProfile:
+    """A profile validated and planned once: what the control cycle is built from."""
+
+    profile: Profile
+    plans: CranePlans  # every axis's payload plans
+
+
+def plan_profile(profile: Profile) -> PlannedProfile:
+    """The profile with its plans on every axis. Raises ProfileError when it cannot serve
+    its crane: StaleTable for a table solved for another crane or payload, or one of
+    ``plan_payloads``'s reasons."""
+    check_tables_current(profile)
+    return PlannedProfile(
+        profile, {axis: plan_payloads(profile, axis) for axis in profile.axis_names}
+    )

@@ -53,7 +53,7 @@ from gateway.axes import AxisInputs, AxisName, AxisOutputs, axis_inputs, output_
 from gateway.codes import FAULT_TEXT, FaultCode, GatewayState
 from gateway.control.axis_control import AxisController, Shared
 from gateway.control.drive_enable import DriveEnableGate
-from gateway.control.payload_plans import PayloadPlan, plan_payloads
+from gateway.control.payload_plans import CranePlans, PayloadPlan, plan_profile
 from gateway.plc.signals import PlcInputs, PlcOutputs
 from gateway.profiles import Profile
 from gateway.shaping.hoist_prediction import HoistSpeedEstimator
@@ -138,13 +138,15 @@ class Supervisor:
         profile: Profile,
         rope_full_scale_m: float = math.inf,
         payload_from_plc: bool = False,
+        plans: CranePlans | None = None,
     ) -> None:
+        """``plans``: the profile's, as ``plan_profile`` built them (None: planned here)."""
         self.payload_from_plc = payload_from_plc
         self.payload_id = 0
         self.payload_requested = 0
         self._previous: PlcInputs | None = None  # last reading, for rising edges
         self.axes: dict[AxisName, AxisController] = {}
-        self._configure(profile, rope_full_scale_m)
+        self._configure(profile, rope_full_scale_m, plans)
         self.fault = FaultCode.NONE
         self.fault_axis: AxisName | None = None
         self.fault_detail = ""
@@ -159,8 +161,11 @@ class Supervisor:
         self._ever_connected = False
         self.status = self._status(0.0, None)
 
-    def _configure(self, profile: Profile, rope_full_scale_m: float) -> None:
-        plans = {axis: plan_payloads(profile, axis) for axis in profile.axis_names}  # may raise
+    def _configure(
+        self, profile: Profile, rope_full_scale_m: float, plans: CranePlans | None
+    ) -> None:
+        if plans is None:
+            plans = plan_profile(profile).plans  # may raise
         previous = self.axes
         self.profile = profile
         self.rope_full_scale_m = rope_full_scale_m
@@ -195,11 +200,17 @@ class Supervisor:
     def active_plan(self) -> PayloadPlan | None:
         return self.trolley.active_plan
 
-    def reconfigure(self, profile: Profile, rope_full_scale_m: float = math.inf) -> None:
-        """Take a new profile at rest; latched faults and button arming carry over."""
+    def reconfigure(
+        self,
+        profile: Profile,
+        rope_full_scale_m: float = math.inf,
+        plans: CranePlans | None = None,
+    ) -> None:
+        """Take a new profile (and its ``plans``, None: planned here) at rest; latched
+        faults and button arming carry over."""
         if self.moving:
             raise RuntimeError("reconfigure only at rest")
-        self._configure(profile, rope_full_scale_m)
+        self._configure(profile, rope_full_scale_m, plans)
 
     # -- requests from outside the cycle (REST); consumed at the next cycle ------------------
 
