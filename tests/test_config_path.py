@@ -152,6 +152,35 @@ async def test_a_change_the_cycle_cannot_take_is_never_written(tmp_path: Path) -
     assert [name for name in os.listdir(tmp_path) if name.startswith(".")] == []  # no temporary
 
 
+async def test_a_change_whose_rename_fails_after_the_cycle_took_it_is_taken_back(
+    tmp_path: Path, cycle_counts: Path, gateway: httpx.AsyncClient
+) -> None:
+    """The OS refuses the one step after the cycle's yes (the rename, refused here by the
+    test's audit hook): 500, the file as it was, and the cycle back on what the file says."""
+    profile = tmp_path / "lab-rig-modbus.toml"
+    before, taken = profile.read_bytes(), read_cycle_counts(cycle_counts)[TAKEN]
+    with writes_of(profile) as writes:
+        writes.fail_renames = True
+        response = await gateway.put(
+            "/api/v1/config/shaping", json={"method": "zv-zv"}, headers=AUTH
+        )
+    assert response.status_code == 500, response.text
+    assert "not saved" in response.json()["detail"]
+    assert writes.events == ["renamed onto"]  # attempted, refused
+    assert profile.read_bytes() == before
+    assert (await gateway.get("/api/v1/config")).json()["shaping"]["method"] == "erl"
+    await _until_method(gateway, "erl")
+    assert read_cycle_counts(cycle_counts)[TAKEN] - taken == 2  # zv-zv, then back to erl
+    assert [name for name in os.listdir(tmp_path) if name.startswith(".")] == []
+
+
+async def _until_method(client: httpx.AsyncClient, method: str) -> None:
+    deadline = time.monotonic() + 5
+    while (await client.get("/api/v1/state")).json()["supervisor"]["method"] != method:
+        assert time.monotonic() < deadline, f"the cycle runs {method}"
+        await asyncio.sleep(0.02)
+
+
 def test_a_start_validates_and_plans_once_across_both_processes(
     tmp_path: Path, cycle_counts: Path
 ) -> None:

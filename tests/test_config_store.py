@@ -121,8 +121,8 @@ def test_a_change_validates_the_profile_once_and_builds_each_shaper_once(
 ) -> None:
     """The profile's last cross-field validator runs once per validation of a Profile, and
     every payload's shaper is built by ``make_shaper``: one change, one of each (here two
-    payloads, so two shapers). The cycle process, when one runs, takes the profile
-    over its pipe and builds its own (another process: nothing can be shared)."""
+    payloads, so two shapers). With a cycle process running, the counts in both processes
+    are tests/test_config_path.py's."""
     service = offline_service(tmp_path)
     validator = Profile.__pydantic_decorators__.model_validators["_setpoints_fit_registers"]
     with calls_of(validator.func, payload_plans.plan_payloads, registry.make_shaper) as counted:

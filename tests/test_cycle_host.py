@@ -23,6 +23,7 @@ from gateway.codes import FaultCode, GatewayState
 from gateway.control import cycle_host
 from gateway.control.channel import Stop
 from gateway.control.cycle_host import CycleHost, CycleUnavailable, RestartPolicy
+from gateway.control.payload_plans import plan_profile
 from gateway.control.realtime import RealtimeConfig
 from gateway.control.telemetry import TelemetryBuffer
 from gateway.demo.simulator import free_port
@@ -103,7 +104,7 @@ def test_a_killed_cycle_process_is_replaced_at_rest_with_the_fault_latched(
 
 def test_restarts_are_bounded_then_the_cycle_is_reported_down(profile: Path) -> None:
     host = CycleHost(
-        load_profile(profile),
+        plan_profile(load_profile(profile)),
         TelemetryBuffer(),
         RealtimeConfig(),
         RestartPolicy(max_restarts=1, window_s=600, backoff_s=(0.0,)),

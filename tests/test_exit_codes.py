@@ -14,7 +14,9 @@ import os
 import socket
 import sys
 from collections.abc import Iterator
+from multiprocessing.process import BaseProcess
 from pathlib import Path
+from types import FrameType
 
 import pytest
 import tomlkit
@@ -125,3 +127,32 @@ def test_an_unknown_setting_and_a_held_operator_api_port_in_process(
     argv = ["--profile", str(LAB_RIG_MODBUS), "--modbus", "127.0.0.1:0"]
     assert sim_main([*argv, "--api", f"127.0.0.1:{held_port}"]) == ExitCode.ADDRESS_IN_USE
     assert "in use" in capsys.readouterr().err
+
+
+def test_a_stale_table_at_run_is_a_configuration_error_before_any_process_starts(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Refused at load with exit 2, as `plan` refuses it, naming the table and the change;
+    no process is started (counted with the profiling hook, which replaces nothing)."""
+    stale = tmp_path / "rig.toml"
+    stale.write_text(
+        LAB_RIG_MODBUS.read_text(encoding="utf-8").replace("m1 = 0.4", "m1 = 0.5", 1),
+        encoding="utf-8",
+    )
+    starts = 0
+
+    def hook(frame: FrameType, event: str, _arg: object) -> None:
+        nonlocal starts
+        if event == "call" and frame.f_code is BaseProcess.start.__code__:
+            starts += 1
+
+    sys.setprofile(hook)
+    try:
+        code = gateway_main(["run", "--profile", str(stale), "--api", "127.0.0.1:0"])
+    finally:
+        sys.setprofile(None)
+    err = capsys.readouterr().err
+    assert (code, starts) == (ExitCode.CONFIG, 0), err
+    [line] = err.splitlines()
+    assert "erl: crane or payload changed: m1 was 0.4" in line
+    assert "solve again: crane-gateway erl solve" in line

@@ -246,14 +246,14 @@ def test_a_table_solved_for_another_crane_is_refused_and_the_old_one_kept() -> N
 
 
 def test_an_uncontrollable_profile_is_refused_before_it_is_saved() -> None:
-    from gateway.control.payload_plans import check_controllable
+    from gateway.control.payload_plans import plan_profile
     from gateway.profiles import ProfileError
 
     slow_drive = PROFILE.model_copy(
         update={"crane": PROFILE.crane.model_copy(update={"a_max": 0.05})}
     )
     with pytest.raises(ProfileError, match=r"erl: .*a_max"):
-        check_controllable(slow_drive)
+        plan_profile(slow_drive)
     no_table = PROFILE.model_copy(
         update={
             "erl_paper": None,
@@ -261,8 +261,8 @@ def test_an_uncontrollable_profile_is_refused_before_it_is_saved() -> None:
         }
     )
     with pytest.raises(ProfileError, match="erl solve"):
-        check_controllable(no_table)
-    check_controllable(PROFILE)
+        plan_profile(no_table)
+    assert set(plan_profile(PROFILE).plans) == set(PROFILE.axis_names)
 
 
 def cruise(bench: Bench) -> float:
