@@ -7,6 +7,8 @@ on differently gets its own (README, "Operations"):
 - ``INTERNAL`` 1: a bug (Python's own status for an uncaught exception, with its traceback).
 - ``CONFIG`` 2: the command line, a profile, a scenario or an environment variable is
   wrong (argparse uses 2 for usage errors too); fix the configuration, a restart repeats it.
+  A profile whose table was solved for another crane or payload is one: `run` refuses it
+  when it loads the profile, before any process starts, as `plan` does.
 - ``ADDRESS_IN_USE`` 3: a port to listen on (the REST API, the soft-PLC's Modbus, OPC UA or
   operator API) is held by another process: the old instance still runs, or two share a
   port; it may go away by itself, so a restart can help.

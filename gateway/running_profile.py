@@ -10,7 +10,10 @@ So the gateway runs a profile of its own: the saved one, with the restart-only s
 started with. That combination is validated like any profile before a change is saved, so
 the cycle never runs values that contradict each other (a new heartbeat timeout shorter
 than the old cycle that still runs), and the answer to a change names, field by field,
-which of the two applies.
+which of the two applies. It is the combination that is planned and sent to the cycle. A
+change of live fields only costs one validation (the combination is then the saved profile
+itself); a change of a restart-only field costs two, one for each of two different
+profiles: the one saved for the next start, and the one that runs until then.
 """
 
 from __future__ import annotations

@@ -187,7 +187,7 @@ class GatewayService:
     @property
     def running(self) -> Profile:
         """What the cycle process runs: the saved profile with the PLC link and the cycle
-        timing it started with (those apply after a restart)."""
+        timing it started with (those apply after a restart), as the cycle took it."""
         return self._cycle.config.profile
 
     @property

@@ -102,7 +102,6 @@ async def test_one_put_validates_and_plans_once_across_both_processes(
             gateway, "shaping", {"method": "zv-zv"}, counted, cycle_counts
         )
     assert response.status_code == 200, response.text
-    print("MEASURED PUT", only_counts(in_gateway), only_counts(in_cycle), writes.events)
     assert (only_counts(in_gateway), only_counts(in_cycle)) == (ONE_OF_EACH, NONE)
     assert writes.events == ["renamed onto"]
     state = (await gateway.get("/api/v1/state")).json()
@@ -123,7 +122,6 @@ async def test_a_restart_only_change_validates_the_saved_and_the_running_profile
         )
     assert response.status_code == 200, response.text
     assert response.json()["applies"] == {"control.cycle_s": "after restart"}
-    print("MEASURED RESTART-ONLY", only_counts(in_gateway), only_counts(in_cycle), writes.events)
     assert (only_counts(in_gateway), only_counts(in_cycle)) == (
         {**ONE_OF_EACH, VALIDATE: 2},
         NONE,
@@ -144,7 +142,6 @@ async def test_a_change_the_cycle_cannot_take_is_never_written(tmp_path: Path) -
             response = await client.put(
                 "/api/v1/config/shaping", json={"method": "zv-zv"}, headers=AUTH
             )
-    print("MEASURED REFUSED", writes.events)
     assert response.status_code == 503, response.text
     assert writes.events == []
     assert profile.read_bytes() == before and profile.stat().st_ino == inode
@@ -197,7 +194,6 @@ def test_a_start_validates_and_plans_once_across_both_processes(
         ready.close()
     assert ready.seen and code == SIGTERM_STATUS
     in_cycle = read_cycle_counts(cycle_counts)
-    print("MEASURED START", only_counts(counted), only_counts(in_cycle))
     assert (only_counts(counted), only_counts(in_cycle)) == (ONE_OF_EACH, NONE)
 
 

@@ -1,10 +1,11 @@
 """Profile changes from the API: one at a time, off the event loop, errors as HTTP answers.
 
-``GatewayService.update_profile`` reads, validates (once), writes and fsyncs the profile
-file and swaps the change in, all under the service's one lock: two concurrent
-read-modify-write cycles on one file would lose one of them, and the API is not the only
-caller (the demo changes the method directly). It runs in a worker thread so the event
-loop (the telemetry streams, the other requests) never waits on the disk or the lock.
+``GatewayService.update_profile`` reads the profile file, validates and plans the change
+(once each), has the control cycle take it and only then replaces the file, all under the
+service's one lock: two concurrent read-modify-write cycles on one file would lose one of
+them, and the API is not the only caller (the demo changes the method directly). It runs
+in a worker thread so the event loop (the telemetry streams, the other requests) never
+waits on the disk, the lock or the cycle's answer.
 
 A change that is valid but cannot run with what runs now (a table stale for the crane,
 live values that contradict the link and timing kept until a restart) is a conflict

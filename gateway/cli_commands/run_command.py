@@ -210,6 +210,8 @@ def run_gateway(args: argparse.Namespace) -> int:
     from gateway.service import GatewayService
     from gateway.state_dir import working_profile
 
+    # Validated and planned here, once: a stale table is a configuration error (exit 2)
+    # before any process starts, and the cycle process takes the result as it is.
     service = GatewayService(working_profile(settings.profile, settings.state_dir))
     plc = service.profile.plc
     if plc is None:

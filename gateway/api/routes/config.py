@@ -2,9 +2,10 @@
 
 A PUT replaces that section of the profile with its body (fields left out take their
 defaults), like editing the table in the file: the body is checked against the section's
-model first, then the whole profile is validated, refused during a move (409), written
-atomically with the file's comments kept, and swapped in at a cycle boundary, all by
-``GatewayService.update_profile``. Changes to the PLC link or cycle timing apply only
+model first, then the whole profile is validated and planned, refused during a move
+(409), taken by the control cycle at a cycle boundary and only then written atomically
+with the file's comments kept, all by ``GatewayService.update_profile``: a change that is
+refused is never written. Changes to the PLC link or cycle timing apply only
 after a restart (until then the cycle runs as it started); the answer names each changed
 field with "live" or "after restart" in ``applies``, and ``restart_fields`` lists every
 saved field still waiting for a restart.
