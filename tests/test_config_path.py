@@ -25,8 +25,13 @@ import pytest
 
 from gateway import cli
 from gateway.control import cycle_process
+from gateway.control.cycle_host import CycleHost
+from gateway.control.payload_plans import plan_profile
+from gateway.control.realtime import RealtimeConfig
+from gateway.control.telemetry import TelemetryBuffer
 from gateway.demo.simulator import free_port
 from gateway.exit_codes import SIGTERM_STATUS
+from gateway.profiles import load_profile
 from gateway.service import GatewayService
 from tests.api_support import AUTH, TOKEN, profile_copy, running_app
 from tests.call_counting import (
@@ -43,6 +48,8 @@ from tests.call_counting import (
     read_cycle_counts,
     writes_of,
 )
+
+pytestmark = [pytest.mark.slow]  # real cycle processes, each start several seconds here
 
 PAYLOADS = 2  # the lab rig's: every planning builds one shaper for each
 ONE_OF_EACH = {VALIDATE: 1, PLAN: 1, SHAPER: PAYLOADS}
@@ -176,6 +183,35 @@ async def _until_method(client: httpx.AsyncClient, method: str) -> None:
     while (await client.get("/api/v1/state")).json()["supervisor"]["method"] != method:
         assert time.monotonic() < deadline, f"the cycle runs {method}"
         await asyncio.sleep(0.02)
+
+
+def test_going_back_when_the_process_that_took_the_change_died_restarts_on_the_saved_one(
+    tmp_path: Path,
+) -> None:
+    """The one way back from a taken, unsaved change that has no process to ask: the next
+    process starts from the saved configuration, and is not killed for it."""
+    profile = load_profile(profile_copy(tmp_path, free_port()))
+    saved = plan_profile(profile)
+    shaping = profile.shaping.model_copy(update={"method": "zv-zv"})
+    unsaved = plan_profile(profile.model_copy(update={"shaping": shaping}))
+    host = CycleHost(saved, TelemetryBuffer(), RealtimeConfig())
+    host.start()
+    try:
+        assert host.reconfigure(unsaved).outcome == "accepted"
+        taker = host.status().pid
+        assert taker is not None
+        os.kill(taker, signal.SIGKILL)
+        host.restore(saved)
+        deadline = time.monotonic() + 30
+        while not (host.running and host.status().pid != taker):
+            assert time.monotonic() < deadline, "a new cycle process"
+            time.sleep(0.02)
+        time.sleep(1.0)  # long enough to see it killed, were it
+        newest = host.newest()
+        assert newest is not None and newest.status.method == "erl"
+        assert host.config is saved and host.status().restarts == 1 and host.running
+    finally:
+        host.stop()
 
 
 def test_a_start_validates_and_plans_once_across_both_processes(

@@ -238,18 +238,21 @@ class CycleHost:
         """Go back to ``config`` after the cycle took a change that could not be saved.
 
         Asked like any change, at rest. If the cycle cannot take it (a move started in the
-        moment since it took the change, or no process answers), the process is killed and
-        its successor starts from ``config``, at rest with CYCLE_RESTARTED latched, as after
-        an unanswered change: the cycle never runs, for longer than that, what the file
-        does not say.
+        moment since it took the change, or no process answers), the process that took the
+        change is killed and its successor starts from ``config``, at rest with
+        CYCLE_RESTARTED latched, as after an unanswered change: the cycle never runs, for
+        longer than that, what the file does not say. A process that has already replaced
+        it (the one that took the change died meanwhile) started from ``config``: it runs on.
         """
+        taker = self._process
         self._config = config  # from now on, whatever happens, a new process starts from it
         try:
             answer = self.reconfigure(config)
         except CycleUnavailable as error:  # no process, or it has just been killed
             answer = ReconfigureAnswer(0, "failed", str(error))
         if answer.outcome != "accepted":
-            self._kill(f"could not go back from a change that was not saved ({answer.detail})")
+            reason = f"could not go back from a change that was not saved ({answer.detail})"
+            self._kill(reason, taker)
 
     # -- the process ------------------------------------------------------------------------------
 
@@ -319,8 +322,9 @@ class CycleHost:
                 raise RuntimeError(f"control cycle process ended while starting ({exit_text})")
         return started
 
-    def _kill(self, reason: str) -> None:
-        process = self._process
+    def _kill(self, reason: str, process: BaseProcess | None = None) -> None:
+        """Kill ``process`` (default: the current one) if it still runs."""
+        process = process or self._process
         if process is not None and process.is_alive():
             log.error("control cycle process %s: %s: killed", process.pid, reason)
             self._kill_reason = reason
