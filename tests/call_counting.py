@@ -72,7 +72,7 @@ def calls_in_every_thread() -> Iterator[Counter[str]]:
     try:
         yield counted
     finally:
-        threading.setprofile(None)  # type: ignore[arg-type]
+        threading.setprofile(None)
         sys.setprofile(previous)
 
 
