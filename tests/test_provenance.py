@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from gateway import cli
-from gateway.control.supervisor import Supervisor
+from gateway.control.payload_plans import plan_profile
 from gateway.planning.freshness import StaleTable, check_tables_current
 from gateway.profiles import load_profile
 
@@ -52,7 +52,7 @@ def test_each_changed_crane_field_is_refused_with_its_name(
     assert f"erl: crane or payload changed: {field} was " in line
     assert "solve again: crane-gateway erl solve" in line
     with pytest.raises(StaleTable, match=f"{field} was "):
-        Supervisor(load_profile(profile))  # what `run` builds: the cycle never gets it
+        plan_profile(load_profile(profile))  # what `run` plans at load: no process starts
 
 
 def test_a_changed_payload_recipe_names_its_own_table(
