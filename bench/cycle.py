@@ -51,7 +51,7 @@ from gateway.api.app import create_app
 from gateway.api.context import ApiContext
 from gateway.api.server import ApiServer
 from gateway.api.stream import MAX_CLIENTS, TelemetryStreams
-from gateway.control.cycle import SPIN_S
+from gateway.clock import SPIN_S
 from gateway.control.realtime import RealtimeConfig, pin, prioritise
 from gateway.demo.runner import DemoRig, at_rest, clear_start_up_fault, wait_for
 from gateway.demo.swing_report import load_recording

@@ -13,22 +13,21 @@ Each change of the code written to the PLC is logged once; problems that recur e
 (outputs that do not encode, a bug in a link) are logged through ``RateLimitedLog``.
 
 Deadlines are computed from the start time (start + k * cycle), never by sleeping a fixed
-period, so the cycle does not drift. asyncio wakes a sleeper on a 1 ms grid (epoll's
-resolution), so the loop sleeps until just before the deadline and spins the last stretch
-on the monotonic clock; it runs in its own thread and event loop (see service.py), so the
-spin costs nobody else a cycle. Lateness against the schedule and overruns are measured
-every cycle, never assumed.
+period, so the cycle does not drift; ``gateway.clock`` says how a deadline is waited for
+(a sleep and a spin on the monotonic clock). Lateness against the schedule and overruns are
+measured every cycle, never assumed. Time is read from the ``clock`` given (the real one
+unless a test passes a virtual one), so the same loop runs against a simulated plant in
+virtual time.
 """
 
 from __future__ import annotations
 
-import asyncio
 import logging
 import math
 import threading
-import time
 from typing import Any
 
+from gateway.clock import MONOTONIC, Clock
 from gateway.codes import FAULT_TEXT, FaultCode, GatewayState
 from gateway.control.metrics import CycleMetrics
 from gateway.control.rate_log import RateLimitedLog
@@ -37,7 +36,6 @@ from gateway.control.telemetry import Sample, TelemetryBuffer
 from gateway.plc.link import LinkError, PlcLink
 from gateway.plc.signals import PlantSensors, PlcInputs, PlcOutputs
 
-SPIN_S = 0.0015  # the last stretch before a deadline is spun, not slept
 SENSOR_PERIOD_CYCLES = 5  # evaluation sensors are read every 5th cycle, after the write
 
 
@@ -55,8 +53,10 @@ class ControlLoop:
         cycle_s: float,
         telemetry: TelemetryBuffer,
         metrics: CycleMetrics,
+        clock: Clock = MONOTONIC,
     ) -> None:
         self.link = link
+        self.clock = clock
         self._supervisor = supervisor
         self._lock = lock
         self.cycle_s = cycle_s
@@ -72,13 +72,6 @@ class ControlLoop:
         self._reconnects = 0  # the link's count at the last cycle (metrics count on from it)
         self._warnings = RateLimitedLog(log)
 
-    async def _wait_until(self, deadline: float) -> None:
-        remaining = deadline - time.monotonic()
-        if remaining > SPIN_S:
-            await asyncio.sleep(remaining - SPIN_S)
-        while time.monotonic() < deadline:
-            pass
-
     async def run(self, stop: threading.Event) -> None:
         """Cycle until ``stop``; then write safe outputs once (run off, setpoint 0)."""
         try:
@@ -92,15 +85,16 @@ class ControlLoop:
                 log.info("final safe write not delivered")
 
     async def _run(self, stop: threading.Event) -> None:
-        start = time.monotonic()
+        clock = self.clock
+        start = clock.now()
         self.started_at = start
         slot = 0
         while not stop.is_set():
             deadline = start + slot * self.cycle_s
-            await self._wait_until(deadline)
-            woke = time.monotonic()
+            await clock.sleep_until(deadline)
+            woke = clock.now()
             await self._cycle(start, deadline, (woke - deadline) * 1e3, slot)
-            finished = time.monotonic()
+            finished = clock.now()
             self.metrics.work.observe(finished - woke)
             slot += 1
             if finished > start + slot * self.cycle_s:
@@ -172,7 +166,7 @@ class ControlLoop:
         inputs = await self._read()
         # The supervisor plans for the moment the drive will get the setpoint (now), not for
         # the slot: a cycle the OS started late then still samples the profile correctly.
-        now = time.monotonic() - start
+        now = self.clock.now() - start
         with self._lock:
             supervisor = self._supervisor
             try:
@@ -182,7 +176,7 @@ class ControlLoop:
                 supervisor.fail_internal(f"{type(error).__name__}: {error}")
                 outputs = supervisor.safe_outputs()
         outputs = await self._write(outputs)
-        written = time.monotonic()
+        written = self.clock.now()
         if inputs is not None:
             if slot % SENSOR_PERIOD_CYCLES == 0:
                 try:

@@ -15,6 +15,9 @@ unusable, and when a write finds that nothing at all has answered for ``link_los
 (``LinkHealth.silent``): a cycle's write is its last request, so the safe outputs of a cycle
 that found the link lost are on the wire before the connection goes. Nothing written before
 a drop is replayed: after a reconnect the next write carries the then-current outputs only.
+
+Time (for ``LinkHealth`` and the backoff) is read from the ``clock`` given, the real one
+unless a test runs the link in virtual time (``gateway.clock``).
 """
 
 from __future__ import annotations
@@ -22,7 +25,6 @@ from __future__ import annotations
 import abc
 import asyncio
 import logging
-import time
 from collections.abc import Awaitable, Callable, Mapping
 from dataclasses import dataclass
 from enum import StrEnum
@@ -30,6 +32,7 @@ from typing import TypeVar
 
 from pydantic import BaseModel, ValidationError
 
+from gateway.clock import MONOTONIC, Clock
 from gateway.plc.link_health import Direction, LinkHealth
 from gateway.plc.signals import PlantSensors, PlcInputs, PlcOutputs
 from gateway.profiles import ControlConfig
@@ -70,7 +73,8 @@ class LinkCounters:
 class PlcLink(abc.ABC):
     """Transport-independent PLC connection; a transport supplies the ``_`` methods."""
 
-    def __init__(self, control: ControlConfig, peer: str) -> None:
+    def __init__(self, control: ControlConfig, peer: str, clock: Clock = MONOTONIC) -> None:
+        self.clock = clock
         self.state: LinkState = LinkState.DISCONNECTED
         self.counters = LinkCounters()
         self.health = LinkHealth(control.link_loss_s)
@@ -204,7 +208,7 @@ class PlcLink(abc.ABC):
         try:
             result = await request()
         except Exception as error:  # a bug in a transport fails the request all the same
-            now = time.monotonic()
+            now = self.clock.now()
             if generation != self._generation or (
                 direction == "write" and isinstance(error, ValueError)  # nothing was sent
             ):
@@ -215,7 +219,7 @@ class PlcLink(abc.ABC):
                 self._drop(generation, f"nothing answered for {silent_ms:.0f} ms")
             raise
         if generation == self._generation:
-            self.health.succeeded(direction, time.monotonic())
+            self.health.succeeded(direction, self.clock.now())
             self._succeeded_on = generation
         return result
 
@@ -246,7 +250,7 @@ class PlcLink(abc.ABC):
                 if ever_connected:
                     self.counters.reconnects += 1
                 ever_connected = True
-                self.health.connected(time.monotonic())
+                self.health.connected(self.clock.now())
                 self.state = LinkState.CONNECTED
                 log.info("PLC link to %s connected", self.peer)
                 await self._lost.wait()
@@ -256,5 +260,5 @@ class PlcLink(abc.ABC):
             if self.state is LinkState.CLOSED:
                 return
             self.state = LinkState.DISCONNECTED
-            await asyncio.sleep(delay)
+            await self.clock.sleep(delay)
             delay = min(2 * delay, self._backoff_max)

@@ -1,0 +1,173 @@
+"""A PLC link over the soft-PLC's process image in this process: the map's codec, no wire.
+
+The gateway's cycle runs against it exactly as against the Modbus or OPC UA link (it is a
+``PlcLink``: the same health verdict, the same reconnect task), so a test can run the whole
+cycle against the plant in virtual time (``sim_plant.virtual_rig``). Every value goes
+through the profile's map as it would through the soft-PLC's servers:
+
+- over a Modbus map the inputs are encoded into their register blocks, a drive's own status
+  words (a SINAMICS ZSW1) laid over them, and decoded again; the outputs are encoded into
+  their blocks (a value too large for its register: ValueError, nothing written) and handed
+  to the image block by block with the words as written, as ``ImageRegisters`` does, so
+  quantisation, scaling and a drive's control words behave as on the wire;
+- over an OPC UA map each signal goes through its node's Variant type, and the outputs
+  reach the image in one write, as ``OpcUaSoftPlc.on_write`` hands them over.
+
+A signal the map does not carry keeps its default, as over a real link. ``unplug`` stands
+for a cable pulled or a PLC switched off: the connection drops at once and every attempt to
+connect fails until ``plug``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Protocol
+
+from pydantic import BaseModel, ValidationError
+
+from gateway.clock import MONOTONIC, Clock
+from gateway.plc.link import LinkError, PlcLink
+from gateway.plc.maps import Blocks, ModbusMap, NodeEntry, OpcUaMap
+from gateway.plc.register_codec import decode_block, encode_block
+from gateway.plc.signals import PlantSensors, PlcInputs, PlcOutputs
+from gateway.profiles import ControlConfig
+from sim_plant.process_image import ProcessImage
+
+Values = dict[str, float | int | bool]
+# One write as the image takes it: the outputs' values, and the registers as written (None
+# where the transport has no registers).
+Write = tuple[Values, Mapping[int, int] | None]
+
+
+class _Codec(Protocol):
+    def inputs(self, image: ProcessImage) -> Values: ...
+
+    def sensors(self, image: ProcessImage) -> Values | None: ...
+
+    def writes(self, image: ProcessImage, outputs: PlcOutputs) -> list[Write]: ...
+
+
+class _Registers:
+    """A Modbus map: the soft-PLC's register blocks, encoded and decoded in place."""
+
+    def __init__(self, modbus_map: ModbusMap) -> None:
+        self._map = modbus_map
+        self._high_first = modbus_map.word_order == "high_first"
+
+    def inputs(self, image: ProcessImage) -> Values:
+        return self._read(image, self._map.input_blocks(), image.inputs.model_dump())
+
+    def sensors(self, image: ProcessImage) -> Values | None:
+        blocks = self._map.sensor_blocks()
+        return self._read(image, blocks, image.sensors.model_dump()) if blocks else None
+
+    def _read(self, image: ProcessImage, blocks: Blocks, values: Values) -> Values:
+        decoded: Values = {}
+        for _, block in blocks:
+            words = encode_block(block, values, self._high_first)
+            for address, word in image.input_words.items():
+                if block.start <= address < block.start + block.count:
+                    words[address - block.start] = word  # a drive's own status word
+            decoded.update(decode_block(block, words, self._high_first))
+        return decoded
+
+    def writes(self, image: ProcessImage, outputs: PlcOutputs) -> list[Write]:
+        """Every block encoded before the first is written; each block then decoded over
+        the outputs the image holds (a map of one block: over nothing), as the server does."""
+        values = outputs.model_dump()
+        encoded = [
+            (block, encode_block(block, values, self._high_first))
+            for _, block in self._map.output_blocks()
+        ]
+        several = len(encoded) > 1
+        written: Values = image.outputs.model_dump() if several else {}
+        words: dict[int, int] = dict(image.output_words) if several else {}
+        writes: list[Write] = []
+        for block, block_words in encoded:
+            written = written | decode_block(block, block_words, self._high_first)
+            words.update(enumerate(block_words, start=block.start))
+            writes.append((written, dict(words)))
+        return writes
+
+
+class _Nodes:
+    """An OPC UA map: each signal through its node's Variant, as client and server do."""
+
+    def __init__(self, opcua_map: OpcUaMap) -> None:
+        from gateway.plc import opcua_codec  # imports asyncua: only for an OPC UA map
+
+        self._codec = opcua_codec
+        self._map = opcua_map
+
+    def _through(self, entries: tuple[NodeEntry, ...], values: BaseModel) -> Values:
+        codec = self._codec
+        return {
+            entry.signal: codec.from_variant(
+                entry, codec.to_variant(entry, getattr(values, entry.signal))
+            )
+            for entry in entries
+        }
+
+    def inputs(self, image: ProcessImage) -> Values:
+        return self._through(self._map.inputs, image.inputs)
+
+    def sensors(self, image: ProcessImage) -> Values | None:
+        return self._through(self._map.sensors, image.sensors) if self._map.sensors else None
+
+    def writes(self, image: ProcessImage, outputs: PlcOutputs) -> list[Write]:
+        del image  # the server reads every output node back: one write, nothing merged
+        return [(self._through(self._map.outputs, outputs), None)]
+
+
+class MemoryLink(PlcLink):
+    """The gateway's link to a soft-PLC's ``image`` in this process, through ``link_map``."""
+
+    def __init__(
+        self,
+        image: ProcessImage,
+        link_map: ModbusMap | OpcUaMap,
+        control: ControlConfig,
+        clock: Clock = MONOTONIC,
+    ) -> None:
+        super().__init__(control, "process image", clock)
+        self.image = image
+        self._codec: _Codec = (
+            _Registers(link_map) if isinstance(link_map, ModbusMap) else _Nodes(link_map)
+        )
+        self.plugged = True
+
+    def unplug(self) -> None:
+        """The PLC gone: the connection drops now, connecting fails until ``plug``."""
+        self.plugged = False
+        self._drop(self._generation, "unplugged")
+
+    def plug(self) -> None:
+        """The PLC back: the link's next attempt connects."""
+        self.plugged = True
+
+    async def _connect(self) -> None:
+        if not self.plugged:
+            raise LinkError("unplugged")
+
+    async def _disconnect(self) -> None:
+        return None
+
+    async def _read_inputs(self) -> PlcInputs:
+        self.counters.requests += 1
+        return self._validated(PlcInputs, "read inputs", self._codec.inputs(self.image))
+
+    async def _write_outputs(self, outputs: PlcOutputs) -> None:
+        writes = self._codec.writes(self.image, outputs)  # ValueError: nothing written
+        self.counters.requests += 1
+        for values, words in writes:
+            try:
+                accepted = PlcOutputs.model_validate(values)
+            except ValidationError as error:  # the server's "illegal data value"
+                raise self._refused(f"write outputs: refused: {error.errors()[0]['msg']}") from None
+            self.image.accept_outputs(accepted, words)
+
+    async def read_sensors(self) -> PlantSensors | None:
+        if not self.connected:
+            raise self._not_connected("read sensors")
+        values = self._codec.sensors(self.image)
+        return None if values is None else self._validated(PlantSensors, "read sensors", values)
