@@ -1,14 +1,16 @@
-"""Hardware-in-the-loop with the real-drive templates: the gateway against `crane-sim`'s
-SINAMICS telegram-1 and Delta VFD state machines over Modbus loopback.
+"""Hardware-in-the-loop with a real-drive template: the gateway against `crane-sim`'s
+SINAMICS telegram-1 state machine over Modbus loopback (the templates are Modbus only).
 
-One gateway and one soft-PLC process per template (working copies pointed at 127.0.0.1,
-with the lab rig's table: `tests/drive_support.py`), one test each that plays what an
-integrator checks at commissioning: a shaped move that starts only once the drive follows
-(SINAMICS: ON, then 0.3 s to "operation enabled"; measured in the simulator's recording
-from the gateway's run bit to the drive's first output), calm at the end; a drive fault
-injected mid-move, which the gateway latches as DRIVE_FAULT with its outputs stopped; the
-drive's fault cleared, the REST reset (which pulses the drive's acknowledge, STW1 bit 7 /
-2002H bit 1), the drive ready again, and a fresh press that moves again.
+One gateway and one soft-PLC process (a working copy of the template pointed at 127.0.0.1,
+with the lab rig's table: `tests/drive_support.py`), one test that plays over the wire and
+in wall-clock time what an integrator checks at commissioning: a shaped move that starts
+only once the drive follows (ON, then 0.3 s to "operation enabled"; measured in the
+simulator's recording from the gateway's run bit to the drive's first output), calm at the
+end; a drive fault injected mid-move, which the gateway latches as DRIVE_FAULT with its
+outputs stopped; the drive's fault cleared, the REST reset (which pulses the drive's
+acknowledge, STW1 bit 7), the drive ready again, and a fresh press that moves again. Both
+templates, SINAMICS and Delta, play the same cycle by cycle in virtual time:
+tests/test_virtual_drives.py.
 """
 
 from __future__ import annotations
@@ -27,9 +29,11 @@ from gateway.demo.swing_report import load_recording
 from gateway.profiles import load_profile
 from gateway.service import GatewayService
 from sim_plant.config import sim_config_from_profile
-from tests.drive_support import DELTA, SINAMICS, template_copy
+from tests.drive_support import SINAMICS, template_copy
 from tests.hil_support import calm_bound, describe, fault, idle, state, wait_until
 from tests.host_faults import rerun_after_host_stalls
+
+pytestmark = [pytest.mark.hil]
 
 CRUISE_S = 2.0
 SETTLE_S = 4.0
@@ -63,9 +67,9 @@ class TemplateRig(DemoRig):
         return self
 
 
-@pytest.fixture(params=[SINAMICS, DELTA], ids=["sinamics", "delta"])
-def rig(request, tmp_path: Path) -> Iterator[TemplateRig]:
-    with TemplateRig(request.param, tmp_path) as rig:
+@pytest.fixture
+def rig(tmp_path: Path) -> Iterator[TemplateRig]:
+    with TemplateRig(SINAMICS, tmp_path) as rig:
         yield rig
 
 

@@ -2,7 +2,11 @@
 
 The soft-PLC runs in its own process (`crane-sim`), the gateway's cycle in the process its
 service starts from here; swing is measured by the simulator (its recording), never by the
-gateway.
+gateway. One run per transport of what sockets and wall time are the subject of: a shaped
+move's residual swing with real scheduling, the PLC killed and back on the same port (a
+reconnect over TCP), and the PLC's watchdog on a gateway that stopped. The cycle's other
+behaviour (releases mid-move, the e-stop, drive faults, both buttons, no shaping) is tested
+cycle by cycle in virtual time: tests/test_virtual_gateway.py.
 """
 
 from __future__ import annotations
@@ -17,7 +21,6 @@ from gateway.codes import FaultCode, GatewayState
 from gateway.demo.runner import DemoPlan, DemoRig, play
 from tests.hil_support import (
     calm_bound,
-    fault,
     idle,
     measure_recorded,
     press_until_cruising,
@@ -26,6 +29,8 @@ from tests.hil_support import (
     wait_until,
 )
 from tests.host_faults import rerun_after_host_stalls
+
+pytestmark = [pytest.mark.hil]
 
 
 @pytest.fixture(scope="module", params=["modbus", "opcua"])
@@ -54,32 +59,6 @@ def test_erl_cycle_is_calm(rig: DemoRig) -> None:
     for row in rows:
         assert row.residual_dmp_deg <= bound, (why, row)
         assert row.window_s >= 1.5  # the cruise (2 s) or the settling time after the stop
-
-
-@rerun_after_host_stalls
-def test_release_during_acceleration_ends_calm(rig: DemoRig) -> None:
-    wait_until(lambda: idle(rig), 15, "gateway idle")
-    started = rig.sim.state()["time_s"]
-    seq = rig.service.telemetry.next_seq()
-    rig.sim.operate("press_forward")
-    time.sleep(0.8)
-    rig.sim.operate("release_forward")
-    time.sleep(0.3)
-    wait_until(lambda: idle(rig), 10, "at rest")
-    time.sleep(4.0)
-    rows = [r for r in measure_recorded(rig, [(started, "erl")], 4.0) if r.start_s >= started]
-    assert rows, "no transition recorded"
-    bound, why = calm_bound(rig, seq, rows)
-    assert rows[-1].residual_dmp_deg <= bound, (why, rows[-1])
-
-
-@rerun_after_host_stalls
-def test_no_shaping_leaves_the_large_swing(rig: DemoRig) -> None:
-    """After the calm tests: the model has no damping, so this swing stays for the rest."""
-    plan = DemoPlan(methods=("none",), cruise_s=2.0, settle_s=3.0)
-    rows = measure_recorded(rig, play(plan, rig.sim, rig.service), plan.settle_s)
-    assert rows[-1].kind == "decelerate" and rows[-1].residual_dmp_deg > 1.0, rows[-1]
-    rig.service.update_profile({"shaping": {"method": "erl"}})
 
 
 def test_killed_simulator_faults_within_three_cycles_and_needs_reset_and_press(rig) -> None:
@@ -115,38 +94,6 @@ def test_killed_simulator_faults_within_three_cycles_and_needs_reset_and_press(r
     press_until_cruising(rig)
     rig.sim.operate("release_forward")
     wait_until(lambda: idle(rig), 10, "at rest")
-
-
-def test_estop_mid_move_faults_and_the_drive_stops(rig: DemoRig) -> None:
-    press_until_cruising(rig)
-    rig.sim.operate("estop")
-    wait_until(lambda: fault(rig) is FaultCode.ESTOP, 1, "e-stop fault")
-    wait_until(lambda: rig.sim.state()["inputs"]["trolley_speed_mps"] == 0.0, 2, "drive stop")
-    rig.sim.operate("estop_release")
-    time.sleep(0.2)
-    assert state(rig) is GatewayState.FAULT  # latched until reset
-    recover(rig)
-
-
-def test_drive_fault_mid_move_faults(rig: DemoRig) -> None:
-    if rig.protocol != "modbus":
-        pytest.skip("drive fault handling is transport-independent; covered over Modbus")
-    press_until_cruising(rig)
-    rig.sim.operate("drive_fault")
-    wait_until(lambda: fault(rig) is FaultCode.DRIVE_FAULT, 1, "drive fault")
-    assert rig.service.snapshot().supervisor.setpoint_mps == 0.0
-    recover(rig)
-
-
-@rerun_after_host_stalls
-def test_both_buttons_stop_with_the_profile(rig: DemoRig) -> None:
-    if rig.protocol != "modbus":
-        pytest.skip("button logic is transport-independent; covered over Modbus")
-    press_until_cruising(rig)
-    rig.sim.operate("press_reverse")
-    wait_until(lambda: state(rig) is GatewayState.STOPPING, 1, "stopping")
-    wait_until(lambda: idle(rig), 10, "at rest")
-    recover(rig)
 
 
 def test_killed_gateway_is_stopped_by_the_plc_watchdog(rig: DemoRig) -> None:

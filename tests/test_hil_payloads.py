@@ -3,31 +3,31 @@
 `crane-sim` carries the lab rig's payload 1, the short beam (l_p 0.30 m, l_2 0.70 m,
 m2 3.0 kg), swings its physics and serves its id (register 0 bits 12-15 over Modbus,
 Crane.Payload.Id over OPC UA). The gateway must plan every move with that payload's own
-table, and must not start at all for an id its profile lacks. Swing is measured by the
-simulator (its recording); what the gateway planned is read from its telemetry, which
-holds the setpoint of every cycle at the very time the supervisor computed it.
+table. Swing is measured by the simulator (its recording); what the gateway planned is
+read from its telemetry, which holds the setpoint of every cycle at the very time the
+supervisor computed it. One run per transport, where the payload id travels over the wire;
+why a calm beam is evidence of its table, and the refusal of an id the profile lacks, are
+tested in virtual time: tests/test_virtual_payloads.py.
 """
 
 from __future__ import annotations
 
 import itertools
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
-from gateway.analysis import metrics as offline
-from gateway.codes import FAULT_TEXT, FaultCode, GatewayState
+from gateway.codes import GatewayState
 from gateway.control.supervisor import SupervisorStatus
 from gateway.control.telemetry import Sample
 from gateway.demo.runner import DemoPlan, DemoRig, play
 from gateway.payloads import Payload
-from gateway.profiles import load_profile
 from gateway.shaping.registry import make_shaper
-from tests.hil_support import CALM_DEG, calm_bound, idle, measure_recorded, recover, wait_until
+from tests.hil_support import calm_bound, idle, measure_recorded, recover, wait_until
 from tests.host_faults import rerun_after_host_stalls
-from tests.sim_support import LAB_RIG_MODBUS
+
+pytestmark = [pytest.mark.hil]
 
 BEAM = 1  # the lab-rig profiles' payload 1, the short beam
 CRUISE_S = 2.0
@@ -43,11 +43,6 @@ def rig(request, tmp_path_factory) -> Iterator[DemoRig]:
 
 def status(rig: DemoRig) -> SupervisorStatus:
     return rig.service.snapshot().supervisor
-
-
-def code_at_the_plc(rig: DemoRig) -> int:
-    """Register 15 / Gateway.FaultCode as the soft-PLC decoded the gateway's last write."""
-    return int(rig.sim.state()["outputs"]["fault_code"])
 
 
 @pytest.fixture
@@ -84,26 +79,6 @@ def deviation_from(payload: Payload, run: list[Sample], accelerate: bool) -> flo
     return max(gaps)
 
 
-def test_payload_0s_table_would_leave_the_short_beam_swinging() -> None:
-    """Offline, on the nonlinear model: why the HIL test below must see the beam's table.
-
-    Payload 0's table planned on the short beam leaves far more than CALM_DEG after the
-    stop; the beam's own table leaves nothing measurable. So a calm beam in the HIL test
-    (and the setpoints that match its shaper) are evidence of the right table.
-    """
-    profile = load_profile(LAB_RIG_MODBUS)
-    beam, paper_dmp = profile.payload(BEAM), profile.payload(0)
-    assert beam is not None and paper_dmp is not None
-    residuals = {}
-    for name, tables in (("own", beam.tables), ("payload 0's", paper_dmp.tables)):
-        shaper = make_shaper("erl", beam.crane, **tables)
-        plan = offline.plan_cycle(shaper, beam.crane, 1.0, CRUISE_S)
-        move = offline.simulate_moves(beam.crane, [plan], [1.0])[0]
-        residuals[name] = offline.measure(shaper, beam.crane, 1.0, move).residual_dmp_deg
-    assert residuals["own"] < 0.1 * CALM_DEG, residuals
-    assert residuals["payload 0's"] > 10 * CALM_DEG, residuals
-
-
 @pytest.mark.usefixtures("carrying_the_beam")
 @rerun_after_host_stalls
 def test_the_beam_the_plc_selects_is_planned_with_its_table_and_ends_calm(rig: DemoRig) -> None:
@@ -138,31 +113,3 @@ def test_the_beam_the_plc_selects_is_planned_with_its_table_and_ends_calm(rig: D
         )
         assert own < 1e-9, (state.name, own)
         assert other > 5e-3, (state.name, other)  # payload 0's plan is clearly another one
-
-
-@pytest.mark.usefixtures("carrying_the_beam")
-def test_a_payload_missing_from_the_gateways_profile_refuses_the_start(rig: DemoRig) -> None:
-    """The beam hangs on the hook and the PLC serves its id, but the gateway's profile (its
-    working copy in tmp_path; crane-sim read its own at start) has no recipe for it."""
-    recipes = [r.model_dump(mode="json", exclude_none=True) for r in rig.service.profile.payloads]
-    rig.service.update_profile({"payloads": []})
-    try:
-        wait_until(lambda: status(rig).payload_name == "", 2, "the recipe gone")
-        time.sleep(0.1)  # buttons released for a few cycles first
-        seq = rig.service.telemetry.next_seq()
-        rig.sim.operate("press_forward")
-        wait_until(lambda: status(rig).refusal is FaultCode.PAYLOAD_UNKNOWN, 2, "refusal 16")
-        wait_until(lambda: code_at_the_plc(rig) == FaultCode.PAYLOAD_UNKNOWN, 2, "16 at the PLC")
-        time.sleep(0.5)  # held: a start would have begun by now
-        now = status(rig)
-        assert now.state is GatewayState.IDLE and now.refusal is FaultCode.PAYLOAD_UNKNOWN
-        assert now.refusal_text == FAULT_TEXT[FaultCode.PAYLOAD_UNKNOWN]
-        assert (now.payload_id, now.payload_name, now.payload_requested) == (BEAM, "", BEAM)
-        assert code_at_the_plc(rig) == FaultCode.PAYLOAD_UNKNOWN
-        sim = rig.sim.state()
-        assert not sim["outputs"]["run"] and sim["inputs"]["trolley_speed_mps"] == 0.0
-        samples = rig.service.telemetry.since(seq, limit=1_000_000)
-        assert all(s.setpoint_mps == 0.0 and s.state == GatewayState.IDLE for s in samples)
-    finally:
-        rig.sim.operate("release_forward")
-        rig.service.update_profile({"payloads": recipes})

@@ -1,9 +1,12 @@
 """Hardware-in-the-loop: the PLC-side controls over Modbus and OPC UA, one run each.
 
-The soft-PLC's pendant (its operator API) drives the new signals as a PLC would: the
-gateway's reset from the PLC, a speed-reference change during a move, a positioning move,
-a target outside the travel, and last (it leaves the model swinging, the model has no
-damping) a move with the anti-sway bypass.
+The soft-PLC's pendant (its operator API) drives the signals as a PLC would, and each one
+crosses the wire both ways: the gateway's reset from the PLC, a speed reference, a
+positioning move onto a target (its register's or node's resolution included), a target
+outside the travel, and last (it leaves the model swinging, the model has no damping) a
+move with the anti-sway bypass. What each control does to the swing (every transition
+calm, a change of reference mid-move a shaped step of its own) and the bypass's ramp are
+tested cycle by cycle in virtual time: tests/test_virtual_plc_controls.py.
 """
 
 from __future__ import annotations
@@ -16,11 +19,12 @@ import numpy as np
 import pytest
 
 from gateway.codes import FaultCode, GatewayState
-from gateway.demo.runner import DemoRig, measure
-from tests.hil_support import calm_bound, describe, fault, idle, recover, state, wait_until
+from gateway.demo.runner import DemoRig
+from tests.hil_support import describe, fault, idle, recover, state, wait_until
 from tests.host_faults import rerun_after_host_stalls
 
-SETTLE_S = 4.0
+pytestmark = [pytest.mark.hil]
+
 POSITION_TOLERANCE_M = 0.005
 
 
@@ -43,16 +47,6 @@ def status(rig: DemoRig):
     return rig.service.snapshot().supervisor
 
 
-def calm(rig: DemoRig, started: float, seq: int, count: int) -> None:
-    """The last ``count`` transitions since sim time ``started`` each end within the bound."""
-    rows = [r for r in measure(rig.record, [(started, "erl")], SETTLE_S) if r.start_s >= started]
-    assert len(rows) >= count, rows
-    bound, why = calm_bound(rig, seq, rows[-count:])
-    for row in rows[-count:]:
-        print(f"{rig.protocol}: {row.kind} {row.duration_s:.2f} s, {row.residual_dmp_deg:.4f} deg")
-        assert row.residual_dmp_deg <= bound, (why, row)
-
-
 @rerun_after_host_stalls
 def test_plc_controls(rig: DemoRig) -> None:
     sim = rig.sim
@@ -69,37 +63,28 @@ def test_plc_controls(rig: DemoRig) -> None:
     wait(rig, lambda: idle(rig), 5, "reset from the PLC")
     sim.operate("release_fault_reset")
 
-    # 2. half speed, then full speed during the move: each change a shaped step of its own
+    # 2. half speed
     sim.operate("speed_reference", fraction=0.5)
     time.sleep(0.2)
-    started, seq = sim.state()["time_s"], rig.service.telemetry.next_seq()
     sim.operate("press_forward")
     wait(rig, lambda: state(rig) is GatewayState.CRUISING, 10, "cruising at half speed")
     time.sleep(1.5)
     assert status(rig).speed_reference == 0.5
     speed = abs(sim.state()["inputs"]["trolley_speed_mps"])
     assert speed == pytest.approx(0.5 * crane.v_max, abs=0.002), describe(rig)
-    sim.operate("speed_reference", fraction=0.0)  # 0 = full
-    wait(rig, lambda: state(rig) is GatewayState.ACCELERATING, 2, "reference step starts")
-    wait(rig, lambda: state(rig) is GatewayState.CRUISING, 10, "cruising at full speed")
-    time.sleep(1.5)
     sim.operate("release_forward")
+    sim.operate("speed_reference", fraction=0.0)  # 0 = full
     wait(rig, lambda: idle(rig), 10, "at rest")
-    time.sleep(SETTLE_S)
-    calm(rig, started, seq, 3)
 
-    # 3. positioning: back by 0.8 m, shaped, on the target within 5 mm
+    # 3. positioning: by 0.8 m, on the target within 5 mm
     here = sim.state()["inputs"]["trolley_position_m"]
     target = round(here - 0.8 if here >= 0.9 else here + 0.8, 3)  # inside the 0..4 m travel
     sim.operate("target", position_m=target)
     time.sleep(0.2)
-    started, seq = sim.state()["time_s"], rig.service.telemetry.next_seq()
     sim.operate("press_go_to_target")
     wait(rig, lambda: status(rig).positioning, 2, "positioning")
     assert status(rig).target_position_m == pytest.approx(target)
     wait(rig, lambda: not status(rig).positioning and idle(rig), 20, "positioned")
-    time.sleep(SETTLE_S)
-    calm(rig, started, seq, 2)
     position = sim.state()["inputs"]["trolley_position_m"]  # the plant's, unquantised
     print(f"{rig.protocol}: positioned {(position - target) * 1e3:+.2f} mm from the target")
     assert position == pytest.approx(target, abs=POSITION_TOLERANCE_M)

@@ -2,9 +2,10 @@
 
 The soft-PLC (`crane-sim`, its own process) simulates one plane per axis; the gateway's
 cycle shapes each axis on its own plane's table. Swing is measured by the simulator's
-recording in each plane, never by the gateway: the bridge alone, the trolley alone and a
-diagonal move with both at once must each leave at most CALM_DEG in every plane, and a
-fault on one axis must stop both.
+recording in each plane, never by the gateway: a diagonal move with both axes at once must
+leave at most CALM_DEG in each plane. One run per transport, over the wire and in wall-clock
+time; each axis alone (the other plane left as it was) and a fault on one axis stopping
+both are tested in virtual time: tests/test_virtual_two_axes.py.
 """
 
 from __future__ import annotations
@@ -16,19 +17,19 @@ from pathlib import Path
 import pytest
 
 from gateway.axes import AxisName
-from gateway.codes import FaultCode, GatewayState
+from gateway.codes import GatewayState
 from gateway.demo.runner import DemoRig
-from gateway.demo.swing_report import TransitionSwing, load_recording
+from gateway.demo.swing_report import TransitionSwing
 from tests.hil_support import (
     calm_bound,
     describe,
-    fault,
     measure_recorded,
-    plane_swing_deg,
     recover,
     wait_until,
 )
 from tests.host_faults import rerun_after_host_stalls
+
+pytestmark = [pytest.mark.hil]
 
 CRUISE_S = 2.0
 SETTLE_S = 5.0
@@ -97,51 +98,8 @@ def assert_calm(rig: DemoRig, seq: int, swings: dict[AxisName, list[TransitionSw
             assert row.residual_dmp_deg <= bound, (axis, why, row)
 
 
-def untouched(rig: DemoRig, axis: AxisName, since_s: float) -> tuple[float, float]:
-    """The largest swing ``axis``'s plane recorded in the 3 s before ``since_s`` and after
-    it. An axis that did not move leaves its plane as it was: the planes are decoupled and
-    the model has no damping, so what an earlier move left there keeps swinging, unchanged."""
-    recording = load_recording(rig.record)
-    t, swing = recording["t_s"], plane_swing_deg(recording, axis)
-    before = (t >= since_s - 3.0) & (t < since_s)
-    return float(swing[before].max()), float(swing[t >= since_s].max())
-
-
-@pytest.mark.parametrize(("axis", "other"), [("bridge", "trolley"), ("trolley", "bridge")])
-@rerun_after_host_stalls
-def test_one_axis_alone_is_calm_and_leaves_the_other_plane_as_it_was(
-    rig: DemoRig, axis: AxisName, other: AxisName
-) -> None:
-    seq = rig.service.telemetry.next_seq()
-    since = float(rig.sim.state()["time_s"])
-    swings = move(rig, (axis,))
-    assert_calm(rig, seq, swings)
-    before, after = untouched(rig, other, since)
-    assert after <= before + 1e-4, (before, after)
-
-
 @rerun_after_host_stalls
 def test_a_diagonal_move_is_calm_in_both_planes(rig: DemoRig) -> None:
     seq = rig.service.telemetry.next_seq()
     swings = move(rig, ("trolley", "bridge"))
     assert_calm(rig, seq, swings)
-
-
-def test_a_fault_on_the_bridge_stops_both_axes(rig: DemoRig) -> None:
-    wait_until(lambda: all_idle(rig), 30, "gateway idle")
-    time.sleep(0.1)
-    rig.sim.operate("press_forward")
-    rig.sim.operate("press_bridge_forward")
-    for axis in ("trolley", "bridge"):
-        wait_until(lambda a=axis: axis_state(rig, a) is GatewayState.CRUISING, 15, axis)
-    rig.sim.operate("bridge_drive_fault")
-    wait_until(lambda: fault(rig) is FaultCode.DRIVE_FAULT, 1, "drive fault")
-    status = rig.service.snapshot().supervisor
-    assert status.fault_axis == "bridge" and "(bridge)" in status.fault_text
-    assert {a.state for a in status.axes.values()} == {GatewayState.FAULT}
-    inputs = lambda: rig.sim.state()["inputs"]  # noqa: E731
-    wait_until(lambda: inputs()["trolley_speed_mps"] == 0.0, 5, "trolley stopped")
-    wait_until(lambda: inputs()["bridge_speed_mps"] == 0.0, 5, "bridge stopped")
-    telemetry = rig.service.telemetry.latest(5)
-    assert all(s.bridge_fault_code == FaultCode.DRIVE_FAULT for s in telemetry[-2:])
-    assert all(s.fault_code == 0 for s in telemetry[-2:]), "the trolley's own code stays 0"

@@ -72,6 +72,7 @@ def deviation_from(payload: Payload, run: list[Sample], accelerate: bool) -> flo
     return max(gaps)
 
 
+@pytest.mark.slow
 def test_payload_0s_table_would_leave_the_short_beam_swinging() -> None:
     """Offline, on the nonlinear model: why the tests below must see the beam's table.
 
