@@ -69,8 +69,8 @@ async def test_release_during_acceleration_ends_calm(transport: str, tmp_path: P
         assert_calm(rig, rows[-1:])
 
 
-async def test_no_shaping_leaves_the_large_swing(tmp_path: Path) -> None:
-    profile = lab_rig("modbus")
+async def test_no_shaping_leaves_the_large_swing(transport: str, tmp_path: Path) -> None:
+    profile = lab_rig(transport)
     unshaped = profile.model_copy(
         update={"shaping": profile.shaping.model_copy(update={"method": "none"})}
     )

@@ -60,10 +60,9 @@ def check_calm(rig: VirtualRig, moved: dict[AxisName, list[TransitionSwing]]) ->
 
 @pytest.mark.parametrize(("axis", "other"), [("bridge", "trolley"), ("trolley", "bridge")])
 async def test_one_axis_alone_is_calm_and_leaves_the_other_plane_as_it_was(
-    axis: AxisName, other: AxisName, tmp_path: Path
+    transport: str, axis: AxisName, other: AxisName, tmp_path: Path
 ) -> None:
-    """Over the Modbus map: the diagonal move below takes both axes through each map."""
-    async with recorded_rig(lab_rig("modbus", two_axes=True), tmp_path) as rig:
+    async with recorded_rig(lab_rig(transport, two_axes=True), tmp_path) as rig:
         assert rig.profile.axis_names == ("trolley", "bridge")
         since = rig.time_s
         check_calm(rig, await move(rig, (axis,)))
