@@ -1,0 +1,57 @@
+"""The clocks the cycle keeps time by: the real one never wakes early, the soft-PLC's one
+moves only with the plant and only as far as its driver allows."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+import pytest
+
+from gateway.clock import MONOTONIC
+from sim_plant.plant_clock import PlantClock
+from sim_plant.softplc import SoftPlc
+from tests.sim_support import lab_rig
+
+
+async def test_the_real_clock_wakes_at_the_deadline_never_before() -> None:
+    """The spin makes the wake-up exact to the microsecond on an idle host; a loaded one
+    adds preemption, so only 'never early' and a generous bound are asserted."""
+    for _ in range(10):
+        deadline = MONOTONIC.now() + 0.005
+        await MONOTONIC.sleep_until(deadline)
+        woke = time.monotonic()
+        assert deadline <= woke < deadline + 0.1
+    start = MONOTONIC.now()
+    await MONOTONIC.sleep(0.01)
+    assert MONOTONIC.now() - start >= 0.01
+
+
+async def test_the_plant_clock_steps_the_soft_plc_to_each_deadline() -> None:
+    plc = SoftPlc(lab_rig())
+    clock = PlantClock(plc)
+    woken: list[float] = []
+
+    async def cycle() -> None:
+        for slot in range(1, 100):
+            await clock.sleep_until(slot * 0.0205)  # not on the 1 ms tick grid
+            woken.append(clock.now())
+
+    async def backoff() -> None:
+        await clock.sleep(0.05)
+        woken.append(-clock.now())  # negative: told apart from the cycle's
+
+    task = asyncio.gather(cycle(), backoff())
+    await asyncio.sleep(0)  # both start at 0 s: the cycle parks, the backoff is due at 0.05 s
+    await clock.run_to(0.1)  # parks at the first deadline past 0.1 s
+    # the first tick at or after each deadline; the backoff, due at 0.05 s, runs at the
+    # deadline that passed it, before the cycle does
+    assert woken == pytest.approx([0.021, 0.041, -0.062, 0.062, 0.082])
+    assert plc.ticks == 82  # the plant stepped with the deadlines, not beyond
+    for _ in range(3):
+        await asyncio.sleep(0)
+    assert plc.ticks == 82  # nothing moves while the driver waits
+    await clock.run_to(0.15)
+    assert woken[-3:] == pytest.approx([0.103, 0.123, 0.144]) and plc.ticks == 144
+    task.cancel()
+    await asyncio.gather(task, return_exceptions=True)
