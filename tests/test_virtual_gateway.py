@@ -89,7 +89,8 @@ async def test_a_lost_link_faults_within_three_cycles_and_needs_reset_and_press(
         await rig.run_until(lambda: fault(rig) is FaultCode.LINK_LOST, 0.2, "link loss")
         samples = rig.telemetry.since(seq)
         first_fault = next(s for s in samples if s.fault_code == FaultCode.LINK_LOST)
-        healthy = [s for s in samples if s.seq < first_fault.seq and s.trolley_speed_mps]
+        # a cycle with inputs to act on reports the rope length it read
+        healthy = [s for s in samples if s.seq < first_fault.seq and s.rope_length_m is not None]
         last_answer = healthy[-1].seq if healthy else seq
         assert first_fault.seq - last_answer <= 3
         assert first_fault.setpoint_mps == 0.0
