@@ -1,7 +1,7 @@
 """The clock the control cycle and the PLC link keep time by: real, or a test's virtual one.
 
 Both read time and wait through a ``Clock`` rather than ``time`` and ``asyncio`` directly,
-so a test can run them in virtual time (``sim_plant.memory_link.PlantClock``: every wait
+so a test can run them in virtual time (``sim_plant.plant_clock.PlantClock``: every wait
 returns at once, with the soft-PLC stepped to the time waited for) and check the cycle's
 logic cycle by cycle in milliseconds. Production passes nothing and gets ``MONOTONIC``.
 
