@@ -3,7 +3,8 @@
 Both read time and wait through a ``Clock`` rather than ``time`` and ``asyncio`` directly,
 so a test can run them in virtual time (``sim_plant.plant_clock.PlantClock``: every wait
 returns at once, with the soft-PLC stepped to the time waited for) and check the cycle's
-logic cycle by cycle in milliseconds. Production passes nothing and gets ``MONOTONIC``.
+logic cycle by cycle without waiting for wall time. Production passes nothing and gets
+``MONOTONIC``.
 
 Two waits, because they ask for different things: the cycle waits for a deadline of its
 schedule (``sleep_until``, to the microsecond), a reconnecting link waits for a backoff to
