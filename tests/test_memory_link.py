@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pytest
 
+from gateway.axes import AxisOutputs, output_fields
 from gateway.plc.link import LinkError
 from gateway.plc.modbus_link import ModbusLink
 from gateway.plc.signals import PlcOutputs
@@ -29,17 +30,21 @@ from sim_plant.softplc import SoftPlc
 from tests.drive_support import SINAMICS, template_copy
 from tests.virtual_support import LAB_RIG_2AXIS, lab_rig
 
+# Both axes' outputs, something in every kind of field (a map without a bridge ignores its).
 OUTPUTS = PlcOutputs(
-    frequency_setpoint_hz=23.456,
-    run=True,
-    reverse=True,
-    anti_sway_active=True,
-    state=2,
-    planned_speed_mps=0.1234,
     heartbeat=4321,
-    bridge_frequency_setpoint_hz=12.34,
-    bridge_run=True,
-    bridge_state=3,
+    **output_fields(
+        AxisOutputs(
+            frequency_setpoint_hz=23.456,
+            run=True,
+            reverse=True,
+            anti_sway_active=True,
+            state=2,
+            planned_speed_mps=0.1234,
+        ),
+        "trolley",
+    ),
+    **output_fields(AxisOutputs(frequency_setpoint_hz=12.34, run=True, state=3), "bridge"),
 )
 
 
