@@ -33,7 +33,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, Field
 
-from gateway.axes import AxisName
+from gateway.plc.signal_names import AxisName
 
 CAPACITY = 1000  # a shift of busy operation: ~10 events per move
 Kind = Literal["state", "fault", "refusal", "reset", "link", "config", "command", "payload"]

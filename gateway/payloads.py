@@ -31,14 +31,15 @@ MAX_PAYLOAD_ID = 15  # four bits of the PLC's status word
 Table = ErlTable | RobustTable
 
 
-class RecipeBridge(BaseModel):
-    """A recipe's bridge plane (``[payloads.bridge]``): its extent there, own limits, tables."""
+class RecipeAxis(BaseModel):
+    """A recipe on a further travel axis (``[payloads.bridge]``, ``[payloads.axes.<name>]``):
+    its extent in that axis's plane, own limits there, tables."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    l_p: Real = PAYLOAD_LENGTH.field("the payload's extent in the bridge plane")
-    v_max: Real | None = TROLLEY_SPEED.field("own bridge cruise speed", None)
-    a_max: Real | None = TROLLEY_ACCELERATION.field("own bridge acceleration limit", None)
+    l_p: Real = PAYLOAD_LENGTH.field("the payload's extent in the axis's plane")
+    v_max: Real | None = TROLLEY_SPEED.field("own cruise speed on the axis", None)
+    a_max: Real | None = TROLLEY_ACCELERATION.field("own acceleration limit on the axis", None)
     erl: ErlTable | None = None
     erl_paper: ErlTable | None = None
     robust: RobustTable | None = None
@@ -60,10 +61,13 @@ class PayloadRecipe(BaseModel):
     erl: ErlTable | None = None
     erl_paper: ErlTable | None = None
     robust: RobustTable | None = None
-    bridge: RecipeBridge | None = Field(
+    bridge: RecipeAxis | None = Field(
         default=None,
         description="the bridge plane on a two-axis crane; without it, payload 0's extent "
         "there and the bridge's limits, and no tables",
+    )
+    axes: dict[str, RecipeAxis] = Field(
+        default_factory=dict, description="further travel axes' planes, as for the bridge"
     )
 
     @model_validator(mode="after")
@@ -85,21 +89,29 @@ class PayloadRecipe(BaseModel):
         )
         return CraneParams.model_validate(fields)
 
-    def on_bridge(self, crane: CraneParams, bridge: BridgeLike, location: str) -> Payload:
-        """This payload as the bridge swings it (``crane``: ``crane_on`` the profile's)."""
-        own = self.bridge
+    def axis_plane(self, axis: str) -> tuple[RecipeAxis | None, str]:
+        """This recipe's own settings on travel axis ``axis`` (not the trolley) and where
+        they live in the recipe."""
+        if axis == "bridge":
+            return self.bridge, "bridge."
+        return self.axes.get(axis), f"axes.{axis}."
+
+    def on_axis(self, crane: CraneParams, axis: str, travel: AxisLike, location: str) -> Payload:
+        """This payload as travel axis ``axis`` swings it (``crane``: ``crane_on`` the
+        profile's; ``travel``: the axis's settings for payload 0)."""
+        own, at = self.axis_plane(axis)
         plane = plane_crane(
             crane,
-            own.l_p if own is not None else bridge.l_p,
-            (own.v_max if own is not None else None) or bridge.v_max,
-            (own.a_max if own is not None else None) or bridge.a_max,
+            own.l_p if own is not None else travel.l_p,
+            (own.v_max if own is not None else None) or travel.v_max,
+            (own.a_max if own is not None else None) or travel.a_max,
         )
         tables = {key: getattr(own, key, None) for key in ("erl", "erl_paper", "robust")}
-        return Payload(self.id, self.name, plane, tables, f"{location}bridge.")
+        return Payload(self.id, self.name, plane, tables, f"{location}{at}")
 
 
-class BridgeLike(Protocol):
-    """What ``on_bridge`` reads of the profile's ``[bridge]``: payload 0's extent and limits."""
+class AxisLike(Protocol):
+    """What ``on_axis`` reads of a travel axis's settings: payload 0's extent and limits."""
 
     @property
     def l_p(self) -> float: ...

@@ -25,7 +25,6 @@ import tomlkit
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 from pydantic_core import ErrorDetails
 
-from gateway.axes import AXIS_INPUT_SIGNALS, AXIS_OUTPUT_SIGNALS, AxisName
 from gateway.bounds import (
     DRIVE_FREQUENCY,
     HOIST_SPEED,
@@ -45,6 +44,7 @@ from gateway.physics.params import CraneParams
 from gateway.physics.robust_spec import RobustSpec
 from gateway.physics.robust_table import RobustTable
 from gateway.plc.maps import ModbusMap, OpcUaMap
+from gateway.plc.signal_names import TROLLEY, AxisName, axes_of, check_axis_name, spell
 from gateway.shaping.registry import TABLE_KEYS, ShaperName
 from gateway.toml_merge import set_location
 
@@ -210,8 +210,9 @@ class PositioningConfig(BaseModel):
         return self
 
 
-class BridgeAxisConfig(BaseModel):
-    """The bridge of a two-axis crane: its own drive, limits, method and tables.
+class TravelAxisConfig(BaseModel):
+    """A travel axis besides the trolley (``[bridge]``, ``[axes.<name>]``): its own drive,
+    limits, method and tables.
 
     The bridge moves the hook perpendicular to the trolley, so it swings the payload in the
     other vertical plane. The rope, hook, rigging and mass are the same; what differs is
@@ -223,17 +224,17 @@ class BridgeAxisConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    v_max: Real = TROLLEY_SPEED.field("bridge cruise speed")
-    a_max: Real = TROLLEY_ACCELERATION.field("bridge acceleration the drive allows")
+    v_max: Real = TROLLEY_SPEED.field("the axis's cruise speed")
+    a_max: Real = TROLLEY_ACCELERATION.field("the axis's acceleration the drive allows")
     l_p: Real = PAYLOAD_LENGTH.field(
-        "payload 0's extent in the bridge plane (a beam along the trolley: its width)"
+        "payload 0's extent in the axis's plane (the bridge's: a beam along the trolley: its width)"
     )
     shaping: ShapingConfig = ShapingConfig()
     inverter: InverterConfig = InverterConfig()
     positioning: PositioningConfig | None = Field(
-        default=None, description="travel limits of the bridge for its go_to_target"
+        default=None, description="travel limits of the axis for its go_to_target"
     )
-    erl: ErlTable | None = Field(default=None, description="the bridge plane's ERL table")
+    erl: ErlTable | None = Field(default=None, description="the axis plane's ERL table")
     erl_paper: ErlTable | None = None
     robust: RobustTable | None = None
 
@@ -246,7 +247,7 @@ class AxisSettings:
     shaping: ShapingConfig
     inverter: InverterConfig
     positioning: PositioningConfig | None
-    location: str  # where its settings live in the profile: "" or "bridge."
+    location: str  # where its settings live in the profile: "", "bridge." or "axes.<name>."
 
 
 class PlcConfig(BaseModel):
@@ -295,8 +296,12 @@ class Profile(BaseModel):
     positioning: PositioningConfig | None = Field(
         default=None, description="travel limits for go_to_target; without them it is refused"
     )
-    bridge: BridgeAxisConfig | None = Field(
+    bridge: TravelAxisConfig | None = Field(
         default=None, description="the bridge axis; without it the profile has the trolley only"
+    )
+    axes: dict[AxisName, TravelAxisConfig] = Field(
+        default_factory=dict,
+        description="further travel axes by name, each configured as the bridge is",
     )
     plc: PlcConfig | None = None
     simulator: dict[str, Any] = Field(
@@ -317,36 +322,47 @@ class Profile(BaseModel):
                     f"payloads: payload {recipe.id} ({recipe.name}) on this crane: "
                     f"{format_validation_error(error)}"
                 ) from None
-            if recipe.bridge is not None and self.bridge is None:
-                raise ValueError(
-                    f"payloads: payload {recipe.id} ({recipe.name}) has a [payloads.bridge] "
-                    "table but the profile has no [bridge] axis"
-                )
+            planes = {**({"bridge": recipe.bridge} if recipe.bridge else {}), **recipe.axes}
+            for axis in planes:
+                if axis not in self.axis_names:
+                    raise ValueError(
+                        f"payloads: payload {recipe.id} ({recipe.name}) has a table for axis "
+                        f"'{axis}' but the profile has no such axis"
+                    )
         return self
 
     @model_validator(mode="after")
     def _axes_mapped(self) -> Self:
-        """A bridge axis needs its signals in the map, and a map with bridge signals needs
-        the axis: either half alone is a bridge whose buttons are silently ignored."""
+        """Every axis needs its buttons and drive in the map, and every axis the map carries
+        needs its settings here: either half alone is an axis whose buttons are silently
+        ignored."""
+        for name in self.axes:
+            check_axis_name(name)
+            if name in (TROLLEY, "bridge"):
+                raise ValueError(f"axes.{name}: the {name} is configured as [{name}] already")
         if self.plc is None:
             return self
-        mapped = self.plc.link_map.signals()
-        bridge = [
-            *AXIS_INPUT_SIGNALS["bridge"].values(),
-            *AXIS_OUTPUT_SIGNALS["bridge"].values(),
-        ]
-        carried = [name for name in bridge if name in mapped]
-        if self.bridge is None and carried:
+        link_map = self.plc.link_map
+        mapped = axes_of(link_map.signals_of("inputs"), "inputs") | axes_of(
+            link_map.signals_of("outputs"), "outputs"
+        )
+        unknown = sorted(mapped - set(self.axis_names))
+        if unknown:
             raise ValueError(
-                f"plc.{self.plc.transport}: the map carries bridge signals ({carried[0]} ...) "
-                "but the profile has no [bridge] axis"
+                f"plc.{self.plc.transport}: the map carries signals of axis '{unknown[0]}' "
+                f"but the profile has no such axis (axes: {', '.join(self.axis_names)})"
             )
-        needed = ("bridge_forward", "bridge_reverse", "bridge_run", "bridge_frequency_setpoint_hz")
-        missing = [name for name in needed if name not in mapped]
-        if self.bridge is not None and missing:
-            raise ValueError(
-                f"plc.{self.plc.transport}: the [bridge] axis needs {', '.join(missing)} in the map"
-            )
+        signals = link_map.signals()
+        for axis in self.axis_names:
+            needed = [
+                spell(axis, field)
+                for field in ("forward", "reverse", "run", "frequency_setpoint_hz")
+            ]
+            missing = [name for name in needed if name not in signals]
+            if missing:
+                raise ValueError(
+                    f"plc.{self.plc.transport}: axis '{axis}' needs {', '.join(missing)} in the map"
+                )
         return self
 
     @model_validator(mode="after")
@@ -382,11 +398,11 @@ class Profile(BaseModel):
         limits: list[tuple[str, Loc, float, str | None]] = []
         for axis in self.axis_names:
             settings = self.axis(axis)
-            inverter, names = settings.inverter, AXIS_OUTPUT_SIGNALS[axis]
+            inverter = settings.inverter
             speed_at, fastest = max(self._cruise_speeds(axis), key=lambda where: where[1])
             limits += [
                 (
-                    names["frequency_setpoint_hz"],
+                    spell(axis, "frequency_setpoint_hz"),
                     (*_loc(settings.location), "inverter", "max_frequency_hz"),
                     inverter.max_frequency_hz,
                     "direction 'signed' writes reverse setpoints negative"
@@ -394,7 +410,7 @@ class Profile(BaseModel):
                     else None,
                 ),
                 (
-                    names["planned_speed_mps"],
+                    spell(axis, "planned_speed_mps"),
                     speed_at,
                     fastest,
                     "reverse moves plan negative speeds",
@@ -419,67 +435,73 @@ class Profile(BaseModel):
         refusal.raise_any()
         return self
 
-    def _cruise_speeds(self, axis: AxisName = "trolley") -> list[tuple[Loc, float]]:
+    def _cruise_speeds(self, axis: AxisName = TROLLEY) -> list[tuple[Loc, float]]:
         """Payload 0's v_max on ``axis`` and each recipe's own, where set in the profile."""
-        if axis == "bridge":
-            assert self.bridge is not None
-            speeds: list[tuple[Loc, float]] = [(("bridge", "v_max"), self.bridge.v_max)]
+        if axis == TROLLEY:
+            speeds = [(("crane", "v_max"), self.crane.v_max)]
             for index, recipe in enumerate(self.payloads):
-                if recipe.bridge is not None and recipe.bridge.v_max is not None:
-                    speeds.append((("payloads", index, "bridge", "v_max"), recipe.bridge.v_max))
+                if recipe.v_max is not None:
+                    speeds.append((("payloads", index, "v_max"), recipe.v_max))
             return speeds
-        speeds = [(("crane", "v_max"), self.crane.v_max)]
+        travel, location = self.travel_axes()[axis]
+        speeds = [((*_loc(location), "v_max"), travel.v_max)]
         for index, recipe in enumerate(self.payloads):
-            if recipe.v_max is not None:
-                speeds.append((("payloads", index, "v_max"), recipe.v_max))
+            own, at = recipe.axis_plane(axis)
+            if own is not None and own.v_max is not None:
+                speeds.append((("payloads", index, *_loc(at), "v_max"), own.v_max))
         return speeds
+
+    def travel_axes(self) -> dict[AxisName, tuple[TravelAxisConfig, str]]:
+        """Every axis besides the trolley, in the profile's order, with the location of its
+        settings ("bridge.", "axes.<name>.")."""
+        found = {"bridge": (self.bridge, "bridge.")} if self.bridge is not None else {}
+        found.update((name, (config, f"axes.{name}.")) for name, config in self.axes.items())
+        return found
 
     @property
     def axis_names(self) -> tuple[AxisName, ...]:
-        """The travel axes this crane has: the trolley, and the bridge where configured."""
-        return ("trolley", "bridge") if self.bridge is not None else ("trolley",)
+        """The travel axes this crane has: the trolley, then the bridge and any further
+        axes where configured."""
+        return (TROLLEY, *self.travel_axes())
 
     def axis(self, name: AxisName) -> AxisSettings:
         """``name``'s method, inverter and travel; ValueError for an axis the crane lacks."""
-        if name == "trolley":
+        if name == TROLLEY:
             return AxisSettings(name, self.shaping, self.inverter, self.positioning, "")
-        if name == "bridge" and self.bridge is not None:
-            bridge = self.bridge
-            return AxisSettings(
-                name, bridge.shaping, bridge.inverter, bridge.positioning, "bridge."
-            )
-        raise ValueError(f"axis '{name}': this crane has {' and '.join(self.axis_names)} only")
+        travel = self.travel_axes().get(name)
+        if travel is None:
+            raise ValueError(f"axis '{name}': this crane has {', '.join(self.axis_names)} only")
+        config, location = travel
+        return AxisSettings(name, config.shaping, config.inverter, config.positioning, location)
 
     @property
     def payload_ids(self) -> tuple[int, ...]:
         return (0, *(recipe.id for recipe in self.payloads))
 
-    def payload(self, payload_id: int, axis: AxisName = "trolley") -> Payload | None:
+    def payload(self, payload_id: int, axis: AxisName = TROLLEY) -> Payload | None:
         """Payload ``payload_id`` as ``axis`` swings it: the crane of that plane and the
         tables solved for it; None if the profile has no such payload. ValueError for an
         axis the crane lacks."""
-        self.axis(axis)
+        settings = self.axis(axis)
+        travel = None if axis == TROLLEY else self.travel_axes()[axis][0]
         if payload_id == 0:
-            if axis == "bridge":
-                assert self.bridge is not None
-                bridge = self.bridge
-                crane = plane_crane(self.crane, bridge.l_p, bridge.v_max, bridge.a_max)
-                tables = {key: getattr(bridge, key) for key in TABLE_KEYS}
-                return Payload(0, self.payload_name, crane, tables, "bridge.")
-            tables = {key: getattr(self, key) for key in TABLE_KEYS}
-            return Payload(0, self.payload_name, self.crane, tables, "")
+            if travel is None:
+                tables = {key: getattr(self, key) for key in TABLE_KEYS}
+                return Payload(0, self.payload_name, self.crane, tables, "")
+            crane = plane_crane(self.crane, travel.l_p, travel.v_max, travel.a_max)
+            tables = {key: getattr(travel, key) for key in TABLE_KEYS}
+            return Payload(0, self.payload_name, crane, tables, settings.location)
         for index, recipe in enumerate(self.payloads):
             if recipe.id == payload_id:
                 crane = recipe.crane_on(self.crane)
                 location = f"payloads.{index}."
-                if axis == "bridge":
-                    assert self.bridge is not None
-                    return recipe.on_bridge(crane, self.bridge, location)
+                if travel is not None:
+                    return recipe.on_axis(crane, axis, travel, location)
                 tables = {key: getattr(recipe, key) for key in TABLE_KEYS}
                 return Payload(recipe.id, recipe.name, crane, tables, location)
         return None
 
-    def all_payloads(self, axis: AxisName = "trolley") -> list[Payload]:
+    def all_payloads(self, axis: AxisName = TROLLEY) -> list[Payload]:
         found = (self.payload(pid, axis) for pid in self.payload_ids)
         return [p for p in found if p is not None]
 

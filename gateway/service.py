@@ -24,7 +24,6 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from gateway.axes import AxisName
 from gateway.codes import FAULT_TEXT, FaultCode, GatewayState
 from gateway.control.channel import Reset, Stop
 from gateway.control.cycle_host import CycleHost, CycleProcessStatus, CycleUnavailable
@@ -35,6 +34,7 @@ from gateway.control.payload_plans import check_controllable
 from gateway.control.realtime import RealtimeConfig
 from gateway.control.supervisor import AxisStatus, SupervisorStatus
 from gateway.control.telemetry import TelemetryBuffer
+from gateway.plc.signal_names import AxisName
 from gateway.profiles import Profile, atomic_write_text, load_profile, update_profile_file
 from gateway.running_profile import (
     Applies,

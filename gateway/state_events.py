@@ -31,10 +31,10 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from gateway.axes import AxisName
 from gateway.codes import FaultCode, GatewayState
 from gateway.events import EventLog, Severity
 from gateway.logs import rate_limit
+from gateway.plc.signal_names import AxisName
 from gateway.service import ServiceSnapshot
 
 POLL_S = 0.05

@@ -21,7 +21,7 @@ ramp and motor physics of `sim_plant.inverter`:
 
 from __future__ import annotations
 
-from gateway.axes import AxisName
+from gateway.plc.signal_names import AxisName
 from gateway.plc.maps import ModbusMap, RegisterBlock
 from sim_plant.config import BridgeSimConfig, DriveConfig, SimConfig
 from sim_plant.delta_vfd import RESET, RUN_BITS, STOP, DeltaConfig, DeltaVfd

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gateway.axes import AxisName
+from gateway.plc.signal_names import AxisName
 from gateway.codes import FaultCode, GatewayState
 from gateway.demo.runner import RECORDER_FLUSH_S, DemoRig, stalls_during
 from gateway.demo.swing_report import TransitionSwing, load_recording, transition_swings

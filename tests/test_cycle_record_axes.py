@@ -13,7 +13,7 @@ from typing import Any
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gateway.axes import AxisName
+from gateway.plc.signal_names import AxisName
 from gateway.codes import FaultCode, GatewayState
 from gateway.control.cycle_record import RecordWriter, decode
 from gateway.control.supervisor import AxisStatus, Supervisor, SupervisorStatus

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from gateway.axes import AxisName
+from gateway.plc.signal_names import AxisName
 from gateway.codes import FaultCode, GatewayState
 from gateway.demo.runner import DemoRig
 from gateway.demo.swing_report import TransitionSwing, load_recording

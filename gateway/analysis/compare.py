@@ -9,9 +9,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from gateway.analysis.metrics import MoveMetrics, SimulatedMove, measure, plan_cycle, simulate_moves
-from gateway.axes import AxisName
 from gateway.payloads import Payload
 from gateway.physics.erl_table import PAPER_RANGE, paper_table
+from gateway.plc.signal_names import AxisName
 from gateway.profiles import Profile
 from gateway.shaping.methods import ErlShaper, Shaper
 from gateway.shaping.registry import METHODS, TABLE_OF_METHOD, make_shaper

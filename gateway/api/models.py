@@ -11,11 +11,11 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from gateway.axes import AxisName
 from gateway.control.telemetry import Sample
 from gateway.physics.erl_table import ErlTable
 from gateway.physics.params import CraneParams
 from gateway.planning.solve_tables import SolveRequest
+from gateway.plc.signal_names import AxisName
 from gateway.profiles import Profile
 from gateway.running_profile import Applies
 from gateway.shaping.registry import ShaperName

@@ -23,11 +23,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from gateway.axes import AxisInputs, AxisName, AxisOutputs
 from gateway.codes import FaultCode, GatewayState
 from gateway.control.drive_enable import DriveEnableGate
 from gateway.control.payload_plans import PayloadPlan
 from gateway.control.scaling import drive_command
+from gateway.plc.signal_names import AxisName
+from gateway.plc.signals import AxisInputs, AxisOutputs
 from gateway.profiles import AxisSettings, ControlConfig
 from gateway.shaping.hoist_prediction import mid_transition_length
 from gateway.shaping.methods import Shaper, TrapezoidShaper

@@ -15,22 +15,22 @@ Pure, like the supervisor that owns it: the cycle's time comes in as an argument
 
 from __future__ import annotations
 
-from gateway.axes import AXIS_INPUT_SIGNALS, AxisName
 from gateway.codes import FaultCode
+from gateway.plc.signal_names import TROLLEY, AxisName, spell
 from gateway.profiles import Profile
 
 
-def map_carries_drive_enabled(profile: Profile, axis: AxisName = "trolley") -> bool:
+def map_carries_drive_enabled(profile: Profile, axis: AxisName = TROLLEY) -> bool:
     """Whether the profile's PLC map reads ``axis``'s ``drive_enabled`` (either transport)."""
     plc = profile.plc
-    signal = AXIS_INPUT_SIGNALS[axis]["drive_enabled"]
+    signal = spell(axis, "drive_enabled")
     return plc is not None and signal in plc.link_map.signals()
 
 
 class DriveEnableGate:
     """Holds one start (its target speed and rope length) until the drive is enabled."""
 
-    def __init__(self, profile: Profile, axis: AxisName = "trolley") -> None:
+    def __init__(self, profile: Profile, axis: AxisName = TROLLEY) -> None:
         self.carried = map_carries_drive_enabled(profile, axis)
         self.timeout_s = profile.control.drive_enable_timeout_s
         self._since: float | None = None

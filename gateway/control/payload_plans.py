@@ -13,9 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gateway.axes import AxisName
 from gateway.payloads import Payload
 from gateway.planning.freshness import check_tables_current
+from gateway.plc.signal_names import AxisName
 from gateway.profiles import Profile, ProfileError
 from gateway.shaping.methods import Shaper
 from gateway.shaping.registry import TABLE_OF_METHOD, MissingTable, make_shaper

@@ -45,16 +45,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from gateway.axes import AxisInputs, AxisName, AxisOutputs, axis_inputs, output_fields
 from gateway.codes import FAULT_TEXT, FaultCode, GatewayState
 from gateway.control.axis_control import AxisController, Shared
 from gateway.control.drive_enable import DriveEnableGate
 from gateway.control.payload_plans import PayloadPlan, plan_payloads
-from gateway.plc.signals import PlcInputs, PlcOutputs
+from gateway.plc.signal_names import AxisName
+from gateway.plc.signals import AxisInputs, AxisOutputs, PlcInputs, PlcOutputs
 from gateway.profiles import Profile
 from gateway.shaping.hoist_prediction import HoistSpeedEstimator
 
@@ -253,7 +252,7 @@ class Supervisor:
         for axis in self.axes.values():
             if not axis.moving:
                 axis.take_bypass(inputs.anti_sway_bypass)
-        views = {name: axis_inputs(inputs, name) for name in self.axes}
+        views = inputs.axes
         cause, where = self._fault_cause(now, inputs, views)
         if cause is not FaultCode.NONE:
             self._latch(cause, where)
@@ -271,7 +270,7 @@ class Supervisor:
             for name, axis in self.axes.items():
                 edge = previous is not None and views[name].go_to_target
                 if edge and previous is not None:
-                    edge = not axis_inputs(previous, name).go_to_target
+                    edge = not previous.axes[name].go_to_target
                 axis.step(now, views[name], edge, shared)
         except ValueError as error:  # e.g. a table that cannot serve this rope length
             self.fail_internal(str(error))
@@ -294,14 +293,14 @@ class Supervisor:
         """Run off, setpoint 0, state FAULT on every axis: what to write when the cycle
         itself must stop."""
         fault = self.fault or FaultCode.INTERNAL
-        fields: dict[str, Any] = {"heartbeat": self.heartbeat}
-        for name in self.axes:
-            words = AxisOutputs(
+        axes = {
+            name: AxisOutputs(
                 state=int(GatewayState.FAULT),
                 fault_code=int(self._axis_code(name, fault, FaultCode.NONE)),
             )
-            fields.update(output_fields(words, name))
-        return PlcOutputs(**fields)
+            for name in self.axes
+        }
+        return PlcOutputs(heartbeat=self.heartbeat, axes=axes)
 
     def _fault_cause(
         self, now: float, inputs: PlcInputs, views: dict[AxisName, AxisInputs]
@@ -373,16 +372,16 @@ class Supervisor:
         faulted = self.fault is not FaultCode.NONE
         enabled = inputs is not None and inputs.remote_enable and inputs.estop_ok
         reset = now < self._reset_until
-        fields: dict[str, Any] = {}
+        axes: dict[AxisName, AxisOutputs] = {}
         states: dict[AxisName, GatewayState] = {}
         for name, axis in self.axes.items():
             states[name] = axis.state(now, faulted, enabled)
             code = self._axis_code(name, self.fault, axis.refusal)
-            fields.update(output_fields(axis.outputs(states[name], code, faulted, reset), name))
+            axes[name] = axis.outputs(states[name], code, faulted, reset)
         transition = any(axis.in_transition(now) for axis in self.axes.values())
         self.status = self._status(now, inputs, states)
-        fields["hoist_inhibit"] = transition and profile.control.hoist_inhibit_during_transition
-        return PlcOutputs(heartbeat=self.heartbeat, **fields)
+        inhibit = transition and profile.control.hoist_inhibit_during_transition
+        return PlcOutputs(heartbeat=self.heartbeat, hoist_inhibit=inhibit, axes=axes)
 
     def _axis_status(self, name: AxisName, axis: AxisController, state: GatewayState) -> AxisStatus:
         sign = axis.direction or 1

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 from pydantic import BaseModel
 
-from gateway.axes import AxisName
+from gateway.plc.signal_names import AxisName
 
 SPEED_STEADY_MPS = 2e-6  # speed change per row below which the trolley counts as steady
 STEADY_S = 1.0  # ... for this long: longer than the coast between two pulses of a profile

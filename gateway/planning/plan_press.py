@@ -11,10 +11,10 @@ from dataclasses import dataclass
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from gateway.axes import AxisName
 from gateway.payloads import MAX_PAYLOAD_ID, Payload
 from gateway.physics.robust_spec import RobustSpec
 from gateway.planning.freshness import SOLVE_HINT, table_problem
+from gateway.plc.signal_names import AxisName
 from gateway.profiles import Profile
 from gateway.shaping.methods import Shaper
 from gateway.shaping.plan import Plan, press_hold_release

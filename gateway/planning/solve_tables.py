@@ -16,7 +16,6 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from gateway.axes import AxisName
 from gateway.payloads import MAX_PAYLOAD_ID, Payload
 from gateway.physics.erl_solve import Relation
 from gateway.physics.erl_table import Fitness
@@ -30,6 +29,7 @@ from gateway.planning.table_solve import (
     TableSolveSettings,
     solve_checked_table,
 )
+from gateway.plc.signal_names import AxisName
 from gateway.profiles import Profile
 
 DEFAULT_GRID_POINTS = 10

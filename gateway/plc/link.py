@@ -31,6 +31,7 @@ from typing import TypeVar
 from pydantic import BaseModel, ValidationError
 
 from gateway.plc.link_health import Direction, LinkHealth
+from gateway.plc.signal_names import SignalValues, Value
 from gateway.plc.signals import PlantSensors, PlcInputs, PlcOutputs
 from gateway.profiles import ControlConfig
 
@@ -170,10 +171,13 @@ class PlcLink(abc.ABC):
         self._drop(generation, message)
         return error
 
-    def _validated(self, model: type[_Model], what: str, values: Mapping[str, object]) -> _Model:
-        """Decoded values as ``model``; values that do not fit it are a wrong answer."""
+    def _validated(
+        self, image: Callable[[Mapping[str, Value]], _Model], what: str, values: SignalValues
+    ) -> _Model:
+        """Decoded values as the process image (``image``: ``signal_names.inputs_from_signals``
+        or its sensors twin); values that do not fit it are a wrong answer."""
         try:
-            return model.model_validate(values)
+            return image(values)
         except ValidationError as error:
             # The map does not fit the model (a fractional value for an int signal, say):
             # to the cycle these inputs are as unusable as a failed read.

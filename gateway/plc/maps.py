@@ -20,7 +20,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from gateway.bounds import Bound, Count, Flag, Loc, Real
 from gateway.plc.raw_values import scaled, scaled_integer
-from gateway.plc.signals import INPUT_SIGNALS, OUTPUT_SIGNALS, SENSOR_SIGNALS
+from gateway.plc.signal_names import Kind, check_axis_name, parse
 
 RegisterType = Literal["bit", "bits", "uint16", "int16", "uint32", "int32", "float32"]
 REGISTER_WIDTH: dict[str, int] = {
@@ -149,16 +149,17 @@ class RegisterBlock(BaseModel):
             )
         return self
 
-    def check(self, allowed: tuple[str, ...], what: str) -> None:
+    def check(self, kind: Kind, what: str) -> None:
         """Raise ValueError when an entry is unknown, outside the block or overlaps another."""
         words: dict[int, str] = {}
         bits: dict[tuple[int, int], str] = {}
         for entry in self.entries:
             label = entry.label
-            if entry.signal is not None and entry.signal not in allowed:
-                raise ValueError(
-                    f"{what}: unknown signal '{entry.signal}' (known: {', '.join(allowed)})"
-                )
+            if entry.signal is not None:
+                try:
+                    parse(entry.signal, kind)
+                except ValueError as error:
+                    raise ValueError(f"{what}: {error}") from None
             end = entry.address + entry.width
             if entry.address < self.start or end > self.start + self.count:
                 raise ValueError(
@@ -186,7 +187,8 @@ class RegisterBlock(BaseModel):
 
 
 class ModbusAxisBlocks(BaseModel):
-    """A second travel axis's registers (``[plc.modbus.bridge]``), in blocks of their own.
+    """A further travel axis's registers (``[plc.modbus.bridge]``, ``[plc.modbus.axes.<name>]``),
+    in blocks of their own.
 
     A two-axis PLC usually keeps each axis's words together (the lab map mirrors the
     trolley's layout 40 registers up), so the axis gets its own input, output and sensor
@@ -218,16 +220,18 @@ class ModbusMap(BaseModel):
     bridge: ModbusAxisBlocks | None = Field(
         default=None, description="the bridge axis's blocks on a two-axis crane"
     )
+    axes: dict[str, ModbusAxisBlocks] = Field(
+        default_factory=dict, description="blocks of further travel axes, by axis name"
+    )
 
     @model_validator(mode="after")
     def _check_blocks(self) -> Self:
-        for blocks, allowed in (
-            (self.input_blocks(), INPUT_SIGNALS),
-            (self.output_blocks(), OUTPUT_SIGNALS),
-            (self.sensor_blocks(), SENSOR_SIGNALS),
-        ):
-            for loc, block in blocks:
-                block.check(allowed, ".".join(str(part) for part in loc))
+        for name in self.axes:
+            check_axis_name(name)
+        kinds: tuple[Kind, ...] = ("inputs", "outputs", "sensors")
+        for kind in kinds:
+            for loc, block in self._blocks(kind):
+                block.check(kind, ".".join(str(part) for part in loc))
         spans = sorted(
             (block.start, block.start + block.count, ".".join(str(part) for part in loc))
             for loc, block in self.all_blocks()
@@ -239,7 +243,12 @@ class ModbusMap(BaseModel):
 
     def _blocks(self, kind: Literal["inputs", "outputs", "sensors"]) -> Blocks:
         found: Blocks = []
-        for prefix, owner in ((), self), (("bridge",), self.bridge):
+        owners: list[tuple[Loc, ModbusMap | ModbusAxisBlocks | None]] = [
+            ((), self),
+            (("bridge",), self.bridge),
+            *((("axes", name), blocks) for name, blocks in self.axes.items()),
+        ]
+        for prefix, owner in owners:
             block = getattr(owner, kind) if owner is not None else None
             if block is not None:
                 found.append(((*prefix, kind), block))
@@ -261,6 +270,10 @@ class ModbusMap(BaseModel):
     def signals(self) -> set[str]:
         """Every signal the map carries."""
         return {e.signal for _, b in self.all_blocks() for e in b.entries if e.signal}
+
+    def signals_of(self, kind: Kind) -> set[str]:
+        """The signals of one kind the map carries."""
+        return {e.signal for _, b in self._blocks(kind) for e in b.entries if e.signal}
 
     def output_entry(self, signal: str) -> tuple[Loc, RegisterEntry] | None:
         """The output entry of ``signal`` and where it is in the map, or None."""
@@ -388,14 +401,17 @@ class OpcUaMap(BaseModel):
     @model_validator(mode="after")
     def _check_nodes(self) -> Self:
         seen: set[str] = set()
-        for entries, allowed, what in (
-            (self.inputs, INPUT_SIGNALS, "inputs"),
-            (self.outputs, OUTPUT_SIGNALS, "outputs"),
-            (self.sensors, SENSOR_SIGNALS, "sensors"),
-        ):
+        nodes: tuple[tuple[tuple[NodeEntry, ...], Kind], ...] = (
+            (self.inputs, "inputs"),
+            (self.outputs, "outputs"),
+            (self.sensors, "sensors"),
+        )
+        for entries, what in nodes:
             for entry in entries:
-                if entry.signal not in allowed:
-                    raise ValueError(f"{what}: unknown signal '{entry.signal}'")
+                try:
+                    parse(entry.signal, what)
+                except ValueError as error:
+                    raise ValueError(f"{what}: {error}") from None
                 if entry.node in seen:
                     raise ValueError(f"{what}: node '{entry.node}' is mapped twice")
                 seen.add(entry.node)
@@ -410,6 +426,11 @@ class OpcUaMap(BaseModel):
     def signals(self) -> set[str]:
         """Every signal the map carries."""
         return {entry.signal for entry in (*self.inputs, *self.outputs, *self.sensors)}
+
+    def signals_of(self, kind: Kind) -> set[str]:
+        """The signals of one kind the map carries."""
+        entries: tuple[NodeEntry, ...] = getattr(self, kind)
+        return {entry.signal for entry in entries}
 
     def output_entry(self, signal: str) -> tuple[Loc, NodeEntry] | None:
         """The output node of ``signal`` and where it is in the map, or None."""

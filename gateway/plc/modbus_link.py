@@ -57,6 +57,7 @@ from gateway.bounds import Loc
 from gateway.plc.link import LinkError, PlcLink
 from gateway.plc.maps import Blocks, ModbusMap, RegisterBlock
 from gateway.plc.register_codec import decode_block, encode_block
+from gateway.plc.signal_names import inputs_from_signals, sensors_from_signals, signals_of_outputs
 from gateway.plc.signals import PlantSensors, PlcInputs, PlcOutputs
 from gateway.profiles import ControlConfig
 
@@ -111,7 +112,7 @@ class ModbusLink(PlcLink):
 
     async def _read_inputs(self) -> PlcInputs:
         values = await self._read_blocks("inputs", self._map.input_blocks())
-        return self._validated(PlcInputs, "read inputs", values)
+        return self._validated(inputs_from_signals, "read inputs", values)
 
     async def read_sensors(self) -> PlantSensors | None:
         blocks = self._map.sensor_blocks()
@@ -120,10 +121,10 @@ class ModbusLink(PlcLink):
         if not self.connected:
             raise self._not_connected("read sensors")
         values = await self._read_blocks("sensors", blocks)
-        return self._validated(PlantSensors, "read sensors", values)
+        return self._validated(sensors_from_signals, "read sensors", values)
 
     async def _write_outputs(self, outputs: PlcOutputs) -> None:
-        values = outputs.model_dump()
+        values = signals_of_outputs(outputs)
         writes = [
             (_what("write", loc), block, encode_block(block, values, self._high_first))
             for loc, block in self._map.output_blocks()

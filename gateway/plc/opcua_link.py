@@ -44,6 +44,7 @@ from gateway.plc.link import LinkError, PlcLink
 from gateway.plc.maps import NodeEntry, OpcUaMap
 from gateway.plc.opcua_codec import data_type_id, from_variant, node_id, to_variant
 from gateway.plc.opcua_trust import ServerTrust
+from gateway.plc.signal_names import inputs_from_signals, sensors_from_signals, signals_of_outputs
 from gateway.plc.signals import PlantSensors, PlcInputs, PlcOutputs
 from gateway.profiles import ControlConfig
 
@@ -106,12 +107,11 @@ class OpcUaLink(PlcLink):
         values = await self._request(
             "read inputs", lambda c: c.client.uaclient.read(c.read_inputs), self._map.inputs
         )
-        return self._validated(PlcInputs, "read inputs", values)
+        return self._validated(inputs_from_signals, "read inputs", values)
 
     async def _write_outputs(self, outputs: PlcOutputs) -> None:
-        variants = [
-            to_variant(entry, getattr(outputs, entry.signal)) for entry in self._map.outputs
-        ]
+        values = signals_of_outputs(outputs)
+        variants = [to_variant(entry, values[entry.signal]) for entry in self._map.outputs]
 
         async def write(connection: _Connection) -> list[ua.StatusCode]:
             params = ua.WriteParameters()
@@ -133,7 +133,7 @@ class OpcUaLink(PlcLink):
         values = await self._request(
             "read sensors", lambda c: c.client.uaclient.read(c.read_sensors), self._map.sensors
         )
-        return self._validated(PlantSensors, "read sensors", values)
+        return self._validated(sensors_from_signals, "read sensors", values)
 
     async def _request(
         self,

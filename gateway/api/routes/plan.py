@@ -16,8 +16,8 @@ from fastapi import APIRouter, Query
 from gateway.api.context import Api
 from gateway.api.errors import invalid
 from gateway.api.models import PlanResponse
-from gateway.axes import AxisName
 from gateway.planning.plan_press import PlanError, PlanRequest, plan_press
+from gateway.plc.signal_names import AxisName
 from gateway.shaping.registry import ShaperName
 
 router = APIRouter(tags=["erl"])
