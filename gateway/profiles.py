@@ -437,6 +437,7 @@ class Profile(BaseModel):
 
     def _cruise_speeds(self, axis: AxisName = TROLLEY) -> list[tuple[Loc, float]]:
         """Payload 0's v_max on ``axis`` and each recipe's own, where set in the profile."""
+        speeds: list[tuple[Loc, float]]
         if axis == TROLLEY:
             speeds = [(("crane", "v_max"), self.crane.v_max)]
             for index, recipe in enumerate(self.payloads):

@@ -10,12 +10,12 @@ from typing import Any
 import numpy as np
 from pydantic import ValidationError
 
-from gateway.axes import AXIS_NAMES
 from gateway.physics.pso import PsoSettings
 from gateway.planning.freshness import check_tables_current
 from gateway.planning.plan_press import PlanError, PlanRequest, payload_of, plan_press
 from gateway.planning.residual_check import TARGET_RATIO
 from gateway.planning.solve_tables import SolveError, SolveRequest, solve_tables
+from gateway.plc.signal_names import TROLLEY, check_axis_name
 from gateway.profiles import (
     Profile,
     format_validation_error,
@@ -46,7 +46,7 @@ def register(commands: argparse._SubParsersAction) -> None:
     plan.add_argument("--dt", type=float, default=0.01, help="sample step, s")
     plan.add_argument("--format", choices=("csv", "json"), default="csv")
     plan.add_argument("--payload", type=int, default=0, help="payload id (default 0)")
-    plan.add_argument("--axis", choices=AXIS_NAMES, default="trolley", help=AXIS_HELP)
+    plan.add_argument("--axis", type=check_axis_name, default=TROLLEY, help=AXIS_HELP)
     plan.set_defaults(handler=run_plan)
 
     comp = commands.add_parser("compare", help="the paper's method comparison in simulation")
@@ -55,7 +55,7 @@ def register(commands: argparse._SubParsersAction) -> None:
     comp.add_argument("--plot", default=None, help="write Figure 7 as PNG to this file")
     comp.add_argument("--format", choices=("text", "json"), default="text")
     comp.add_argument("--payload", type=int, default=0, help="payload id (default 0)")
-    comp.add_argument("--axis", choices=AXIS_NAMES, default="trolley", help=AXIS_HELP)
+    comp.add_argument("--axis", type=check_axis_name, default=TROLLEY, help=AXIS_HELP)
     comp.add_argument(
         "--mismatch",
         action="store_true",
@@ -79,7 +79,7 @@ def register(commands: argparse._SubParsersAction) -> None:
         "--payload", type=int, default=None, help="payload id (default: every payload)"
     )
     solve.add_argument(
-        "--axis", choices=AXIS_NAMES, default=None, help="the axis to solve (default: every axis)"
+        "--axis", type=check_axis_name, default=None, help="the axis to solve (default: every axis)"
     )
     solve.add_argument(
         "--robust",

@@ -15,7 +15,7 @@ Each change of the code written to the PLC is logged once; problems that recur e
 Deadlines are computed from the start time (start + k * cycle), never by sleeping a fixed
 period, so the cycle does not drift. asyncio wakes a sleeper on a 1 ms grid (epoll's
 resolution), so the loop sleeps until just before the deadline and spins the last stretch
-on the monotonic clock; it runs in its own thread and event loop (see service.py), so the
+on the monotonic clock; it runs in a process and event loop of its own (cycle_process.py), so the
 spin costs nobody else a cycle. Lateness against the schedule and overruns are measured
 every cycle, never assumed.
 """
@@ -27,15 +27,21 @@ import logging
 import math
 import threading
 import time
-from typing import Any
 
 from gateway.codes import FAULT_TEXT, FaultCode, GatewayState
 from gateway.control.metrics import CycleMetrics
 from gateway.control.rate_log import RateLimitedLog
-from gateway.control.supervisor import Supervisor
-from gateway.control.telemetry import Sample, TelemetryBuffer
+from gateway.control.supervisor import AxisStatus, Supervisor
+from gateway.control.telemetry import AxisSample, TelemetryBuffer, make_sample
 from gateway.plc.link import LinkError, PlcLink
-from gateway.plc.signals import PlantSensors, PlcInputs, PlcOutputs
+from gateway.plc.signals import (
+    AxisInputs,
+    AxisOutputs,
+    AxisSensors,
+    PlantSensors,
+    PlcInputs,
+    PlcOutputs,
+)
 
 SPIN_S = 0.0015  # the last stretch before a deadline is spun, not slept
 SENSOR_PERIOD_CYCLES = 5  # evaluation sensors are read every 5th cycle, after the write
@@ -68,7 +74,7 @@ class ControlLoop:
         self.started_at = 0.0
         self._sensors: PlantSensors | None = None
         self._last_inputs: PlcInputs | None = None
-        self._code = FaultCode.NONE  # the code last written, to log each change once
+        self._codes: dict[str, FaultCode] = {}  # per axis, the code last written (log once)
         self._reconnects = 0  # the link's count at the last cycle (metrics count on from it)
         self._warnings = RateLimitedLog(log)
 
@@ -154,18 +160,21 @@ class ControlLoop:
             self._warnings.warning("encode safe", "safe outputs do not fit the PLC map: %s", error)
         return outputs
 
-    def _report(self, code: int, latched: bool) -> None:
-        """Log each change of the code written to the PLC, once; ``latched``: a fault."""
-        if code == self._code:
+    def _report(self, axis: str, value: int, latched: bool) -> None:
+        """Log each change of the code written to the PLC for ``axis``, once; ``latched``:
+        a fault. On a crane of several axes the line names the axis."""
+        code = FaultCode(value)
+        if code == self._codes.get(axis, FaultCode.NONE):
             return
-        self._code = FaultCode(code)
-        if self._code is FaultCode.NONE:
-            log.info("fault code cleared")
+        self._codes[axis] = code
+        where = f" ({axis})" if len(self._supervisor.axes) > 1 else ""
+        if code is FaultCode.NONE:
+            log.info("fault code cleared%s", where)
         elif latched:
-            log.warning("fault %d latched: %s", code, FAULT_TEXT[self._code])
+            log.warning("fault %d latched%s: %s", code, where, FAULT_TEXT[code])
         else:
-            level = logging.WARNING if self._code.severe else logging.INFO
-            log.log(level, "code %d: %s", code, FAULT_TEXT[self._code])
+            level = logging.WARNING if code.severe else logging.INFO
+            log.log(level, "code %d%s: %s", code, where, FAULT_TEXT[code])
 
     async def _cycle(self, start: float, deadline: float, lateness_ms: float, slot: int) -> None:
         link = self.link
@@ -199,58 +208,50 @@ class ControlLoop:
         reconnects = link.counters.reconnects  # this process's link: counted from 0
         m.reconnects.inc(reconnects - self._reconnects)
         self._reconnects = reconnects
-        m.state.set(outputs.state)
-        m.fault.set(outputs.fault_code)
-        m.setpoint.set(outputs.planned_speed_mps)
-        m.axis_state.set("trolley", outputs.state)
-        m.axis_fault.set("trolley", outputs.fault_code)
-        m.axis_setpoint.set("trolley", outputs.planned_speed_mps)
         sensors = self._sensors
         status = supervisor.status
-        bridge: dict[str, Any] = {}
-        if "bridge" in status.axes:
-            bridge = _bridge(outputs, inputs, sensors)
-            m.axis_state.set("bridge", outputs.bridge_state)
-            m.axis_fault.set("bridge", outputs.bridge_fault_code)
-            m.axis_setpoint.set("bridge", outputs.bridge_planned_speed_mps)
+        axes: dict[str, AxisSample] = {}
+        for name, sent in outputs.axes.items():
+            m.axis_state.set(name, sent.state)
+            m.axis_fault.set(name, sent.fault_code)
+            m.axis_setpoint.set(name, sent.planned_speed_mps)
+            axes[name] = _axis_sample(
+                sent,
+                inputs.axes[name] if inputs else None,
+                sensors.axes.get(name) if sensors else None,
+                status.axes[name],
+            )
+            self._report(name, sent.fault_code, sent.state == GatewayState.FAULT)
         self.telemetry.append(
-            Sample(
-                seq=self.telemetry.next_seq(),
-                t=now,
-                state=outputs.state,
-                fault_code=outputs.fault_code,
-                setpoint_mps=outputs.planned_speed_mps,
-                trolley_speed_mps=inputs.trolley_speed_mps if inputs else None,
-                rope_length_m=inputs.rope_length_m if inputs else None,
-                frequency_setpoint_hz=outputs.frequency_setpoint_hz,
-                lateness_ms=lateness_ms,
-                output_delay_ms=(written - deadline) * 1e3,
-                theta1_deg=math.degrees(sensors.theta1_rad) if sensors else None,
-                theta2_deg=math.degrees(sensors.theta2_rad) if sensors else None,
-                dmp_deg=math.degrees(sensors.theta1_rad + sensors.theta2_rad) if sensors else None,
-                bypass=status.bypass,
-                speed_reference=status.speed_reference,
-                positioning=status.positioning,
-                target_position_m=status.target_position_m,
-                **bridge,
+            make_sample(
+                self.telemetry.next_seq(),
+                now,
+                inputs.rope_length_m if inputs else None,
+                lateness_ms,
+                (written - deadline) * 1e3,
+                axes,
             )
         )
-        self._report(outputs.fault_code, outputs.state == GatewayState.FAULT)
 
 
-def _bridge(
-    outputs: PlcOutputs, inputs: PlcInputs | None, sensors: PlantSensors | None
-) -> dict[str, Any]:
-    """The bridge's part of a sample (a two-axis crane): its outputs, speed and swing."""
-    return {
-        "bridge_state": outputs.bridge_state,
-        "bridge_fault_code": outputs.bridge_fault_code,
-        "bridge_setpoint_mps": outputs.bridge_planned_speed_mps,
-        "bridge_frequency_setpoint_hz": outputs.bridge_frequency_setpoint_hz,
-        "bridge_speed_mps": inputs.bridge_speed_mps if inputs else None,
-        "bridge_theta1_deg": math.degrees(sensors.bridge_theta1_rad) if sensors else None,
-        "bridge_theta2_deg": math.degrees(sensors.bridge_theta2_rad) if sensors else None,
-        "bridge_dmp_deg": (
-            math.degrees(sensors.bridge_theta1_rad + sensors.bridge_theta2_rad) if sensors else None
-        ),
-    }
+def _axis_sample(
+    outputs: AxisOutputs,
+    inputs: AxisInputs | None,
+    sensors: AxisSensors | None,
+    status: AxisStatus,
+) -> AxisSample:
+    """One axis's part of a sample: what was written, its speed and its plane's swing."""
+    return AxisSample(
+        state=outputs.state,
+        fault_code=outputs.fault_code,
+        setpoint_mps=outputs.planned_speed_mps,
+        speed_mps=inputs.speed_mps if inputs else None,
+        frequency_setpoint_hz=outputs.frequency_setpoint_hz,
+        theta1_deg=math.degrees(sensors.theta1_rad) if sensors else None,
+        theta2_deg=math.degrees(sensors.theta2_rad) if sensors else None,
+        dmp_deg=math.degrees(sensors.theta1_rad + sensors.theta2_rad) if sensors else None,
+        bypass=status.bypass,
+        speed_reference=status.speed_reference,
+        positioning=status.positioning,
+        target_position_m=status.target_position_m,
+    )

@@ -48,7 +48,7 @@ from gateway.control.channel import (
     Started,
     StartFailed,
 )
-from gateway.control.cycle_record import CycleRecord
+from gateway.control.cycle_record import CycleRecord, RecordLayout
 from gateway.control.metrics import CycleMetrics
 from gateway.control.realtime import RealtimeConfig, RealtimeReport
 from gateway.control.record_feed import RecordFeed
@@ -107,11 +107,12 @@ class CycleHost:
         policy: RestartPolicy | None = None,
     ) -> None:
         self._context = multiprocessing.get_context("spawn")
-        self._block = shared_block.allocate(self._context)
+        layout = RecordLayout(profile.axis_names)
+        self._block = shared_block.allocate(self._context, layout)
         self.metrics = CycleMetrics(
             shared_block.metrics_view(self._block), crane=profile.name, axes=profile.axis_names
         )
-        self._feed = RecordFeed(shared_block.ring_reader(self._block), telemetry)
+        self._feed = RecordFeed(shared_block.ring_reader(self._block, layout), layout, telemetry)
         self._realtime = realtime
         self._policy = policy or RestartPolicy()
         self._profile = profile  # what a (re)started process starts from

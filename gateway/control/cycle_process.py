@@ -52,7 +52,7 @@ from gateway.control.channel import (
     Stop,
 )
 from gateway.control.cycle import ControlLoop
-from gateway.control.cycle_record import CycleCounters, RecordWriter
+from gateway.control.cycle_record import CycleCounters, RecordLayout, RecordWriter
 from gateway.control.from_profile import make_link, payload_from_plc, rope_full_scale
 from gateway.control.metrics import CycleMetrics
 from gateway.control.shared_block import Block, metrics_view, ring_writer
@@ -120,14 +120,15 @@ def _build(args: CycleArgs, block: Block) -> _Cycle:
         supervisor.request_payload(args.payload_requested)
     link = make_link(profile)
     lock = threading.Lock()
-    sink = RecordSink(RecordWriter(ring_writer(block)), supervisor, link)
+    layout = RecordLayout(profile.axis_names)
+    sink = RecordSink(RecordWriter(ring_writer(block, layout), layout), supervisor, link)
     loop = ControlLoop(
         link,
         supervisor,
         lock,
         profile.control.cycle_s,
         sink,  # type: ignore[arg-type]  # has the two methods ControlLoop uses of a buffer
-        CycleMetrics(metrics_view(block)),
+        CycleMetrics(metrics_view(block), axes=profile.axis_names),
     )
     sink.follow(loop, args.epoch)
     return _Cycle(profile, supervisor, link, loop, lock)

@@ -15,13 +15,10 @@ the profile's name on every series, so that one Prometheus can scrape several ga
 a dashboard can tell them apart. ``gateway.control.metrics_export`` adds build and process
 metrics to the same registry.
 
-Per travel axis (``gateway.axes``), ``crane_axis_state``, ``crane_axis_fault_code`` and
-``crane_axis_setpoint_meters_per_second`` carry an ``axis`` label ("trolley", "bridge"),
-one series per axis the crane has (a one-axis crane: the trolley's alone). They are new
-families beside ``crane_state``, ``crane_fault_code`` and
-``crane_setpoint_meters_per_second``, which stay the trolley's without an ``axis`` label:
-a label added to an existing series makes it another series, and every scrape, recording
-rule and alert written for a one-axis crane would lose its history or match twice.
+What each travel axis does, ``crane_axis_state``, ``crane_axis_fault_code`` and
+``crane_axis_setpoint_meters_per_second``, carries an ``axis`` label (the profile's axis
+names: "trolley", "bridge" ...), one series per axis the crane has, so a further axis is
+a further series of the same family and no query changes.
 
 ``CycleMetrics()`` without a buffer keeps its values in memory of its own (one process, as
 in the schedule tests). Each service owns its own registry (tests run several gateways in
@@ -44,11 +41,11 @@ from prometheus_client.core import (
 )
 from prometheus_client.utils import floatToGoString
 
-from gateway.axes import AXIS_NAMES, AxisName
+from gateway.plc.signal_names import TROLLEY, AxisName
 
 # 50 µs to 50 ms: the cycle is 20 ms, its target p99 lateness 1 ms (README, "Benchmarks").
 JITTER_BUCKETS_S = (5e-5, 1e-4, 2e-4, 5e-4, 1e-3, 2e-3, 3e-3, 5e-3, 1e-2, 2e-2, 5e-2)
-METRIC_SLOTS = 64  # float64 values the buffer holds; CycleMetrics uses 42
+METRIC_SLOTS = 64  # float64 values the buffer holds; CycleMetrics uses 33 + 3 per axis
 METRICS_BYTES = METRIC_SLOTS * 8
 
 
@@ -102,24 +99,22 @@ class Gauge:
 
 
 class AxisGauge:
-    """A gauge per travel axis (a slot for each of AXIS_NAMES), served with an ``axis``
-    label for the axes the crane has."""
+    """A gauge per travel axis of the crane (a slot each), served with an ``axis`` label."""
 
     def __init__(
         self, slots: _Slots, name: str, documentation: str, axes: tuple[AxisName, ...]
     ) -> None:
-        self._values, self._at = slots.values, slots.take(len(AXIS_NAMES))
+        self._values = slots.values
+        self._slot = {axis: slots.take(1) for axis in axes}
         self.name, self.documentation = name, documentation
-        self._axes = axes
 
     def set(self, axis: AxisName, value: float) -> None:
-        self._values[self._at + AXIS_NAMES.index(axis)] = value
+        self._values[self._slot[axis]] = value
 
     def family(self, created: float, labels: dict[str, str]) -> Metric:
         family = GaugeMetricFamily(self.name, self.documentation, labels=[*labels, "axis"])
-        for axis in self._axes:
-            value = self._values[self._at + AXIS_NAMES.index(axis)]
-            family.add_metric([*labels.values(), axis], value)
+        for axis, slot in self._slot.items():
+            family.add_metric([*labels.values(), axis], self._values[slot])
         return family
 
 
@@ -168,7 +163,7 @@ class CycleMetrics:
         self,
         buffer: memoryview | None = None,
         crane: str = "",
-        axes: tuple[AxisName, ...] = ("trolley",),
+        axes: tuple[AxisName, ...] = (TROLLEY,),
     ) -> None:
         slots = _Slots(buffer if buffer is not None else memoryview(bytearray(METRICS_BYTES)))
         self.jitter = Histogram(
@@ -190,11 +185,6 @@ class CycleMetrics:
         self.link_errors = Counter(slots, "crane_link_errors", "Failed PLC requests")
         self.reconnects = Counter(slots, "crane_link_reconnects", "PLC link reconnects")
         self.link_up = Gauge(slots, "crane_link_up", "1 when the PLC link is connected")
-        self.state = Gauge(slots, "crane_state", "Gateway state code (README, States)")
-        self.fault = Gauge(slots, "crane_fault_code", "Current fault or refusal code (0 none)")
-        self.setpoint = Gauge(
-            slots, "crane_setpoint_meters_per_second", "Planned trolley speed setpoint"
-        )
         self.axis_state = AxisGauge(
             slots, "crane_axis_state", "Gateway state code of each travel axis", axes
         )
@@ -221,9 +211,6 @@ class CycleMetrics:
                     self.link_errors,
                     self.reconnects,
                     self.link_up,
-                    self.state,
-                    self.fault,
-                    self.setpoint,
                     self.axis_state,
                     self.axis_fault,
                     self.axis_setpoint,

@@ -13,14 +13,17 @@ from __future__ import annotations
 
 import threading
 
-from gateway.control.cycle_record import CycleRecord, decode, decode_sample
+from gateway.control.cycle_record import CycleRecord, RecordLayout
 from gateway.control.shared_ring import RingReader
 from gateway.control.telemetry import TelemetryBuffer
 
 
 class RecordFeed:
-    def __init__(self, reader: RingReader, telemetry: TelemetryBuffer) -> None:
+    def __init__(
+        self, reader: RingReader, layout: RecordLayout, telemetry: TelemetryBuffer
+    ) -> None:
         self._reader = reader
+        self._layout = layout
         self._telemetry = telemetry
         self._lock = threading.Lock()
         self._next = reader.head()
@@ -35,7 +38,7 @@ class RecordFeed:
         with self._lock:
             records, self._next = self._reader.read_since(self._next)
             for seq, payload in records:
-                self._telemetry.append(decode_sample(seq, payload))
+                self._telemetry.append(self._layout.decode_sample(seq, payload))
             if records:
                 self._newest = records[-1]
                 self._decoded = None
@@ -45,5 +48,5 @@ class RecordFeed:
         self.pump()
         with self._lock:
             if self._decoded is None and self._newest is not None:
-                self._decoded = decode(*self._newest)
+                self._decoded = self._layout.decode(*self._newest)
             return self._decoded

@@ -14,7 +14,7 @@ from __future__ import annotations
 import ctypes
 from multiprocessing.context import SpawnContext
 
-from gateway.control.cycle_record import RECORD
+from gateway.control.cycle_record import RecordLayout
 from gateway.control.metrics import METRICS_BYTES
 from gateway.control.shared_ring import RingReader, RingWriter, ring_bytes
 
@@ -22,18 +22,18 @@ Block = ctypes.Array[ctypes.c_uint8]
 RING_CAPACITY = 4096  # records: 82 s at 20 ms, longer than any stall of the API process
 
 
-def allocate(context: SpawnContext) -> Block:
+def allocate(context: SpawnContext, layout: RecordLayout) -> Block:
     """A zeroed block for one service (a ctypes array; pass it to the cycle process)."""
-    return context.RawArray(ctypes.c_uint8, METRICS_BYTES + ring_bytes(RECORD.size, RING_CAPACITY))
+    return context.RawArray(ctypes.c_uint8, METRICS_BYTES + ring_bytes(layout.size, RING_CAPACITY))
 
 
 def metrics_view(block: Block) -> memoryview:
     return memoryview(block).cast("B")[:METRICS_BYTES]
 
 
-def ring_writer(block: Block) -> RingWriter:
-    return RingWriter(memoryview(block).cast("B")[METRICS_BYTES:], RECORD, RING_CAPACITY)
+def ring_writer(block: Block, layout: RecordLayout) -> RingWriter:
+    return RingWriter(memoryview(block).cast("B")[METRICS_BYTES:], layout.struct, RING_CAPACITY)
 
 
-def ring_reader(block: Block) -> RingReader:
-    return RingReader(memoryview(block).cast("B")[METRICS_BYTES:], RECORD.size, RING_CAPACITY)
+def ring_reader(block: Block, layout: RecordLayout) -> RingReader:
+    return RingReader(memoryview(block).cast("B")[METRICS_BYTES:], layout.size, RING_CAPACITY)

@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -52,7 +53,7 @@ from gateway.codes import FAULT_TEXT, FaultCode, GatewayState
 from gateway.control.axis_control import AxisController, Shared
 from gateway.control.drive_enable import DriveEnableGate
 from gateway.control.payload_plans import PayloadPlan, plan_payloads
-from gateway.plc.signal_names import AxisName
+from gateway.plc.signal_names import TROLLEY, AxisName
 from gateway.plc.signals import AxisInputs, AxisOutputs, PlcInputs, PlcOutputs
 from gateway.profiles import Profile
 from gateway.shaping.hoist_prediction import HoistSpeedEstimator
@@ -118,6 +119,31 @@ class SupervisorStatus(BaseModel):
         default=None, description="the positioning target in effect; null when not positioning"
     )
     axes: dict[AxisName, AxisStatus] = Field(default_factory=dict, description="every axis")
+
+
+# The one-axis view: the trolley's status at the top level, for one-axis clients.
+ONE_AXIS_STATUS = (
+    "state",
+    "refusal",
+    "refusal_text",
+    "direction",
+    "setpoint_mps",
+    "target_mps",
+    "rope_length_used_m",
+    "method",
+    "bypass",
+    "speed_reference",
+    "positioning",
+    "target_position_m",
+)
+
+
+def crane_status(axes: dict[AxisName, AxisStatus], **crane: Any) -> SupervisorStatus:
+    """The status of a crane whose axes are ``axes`` (``crane``: its own fields), with the
+    trolley's in the one-axis view."""
+    trolley = axes[TROLLEY]
+    view = {name: getattr(trolley, name) for name in ONE_AXIS_STATUS}
+    return SupervisorStatus(axes=axes, **view, **crane)
 
 
 @dataclass
@@ -414,30 +440,17 @@ class Supervisor:
             name: self._axis_status(name, axis, (states or {}).get(name, GatewayState.DISABLED))
             for name, axis in self.axes.items()
         }
-        trolley = axes["trolley"]
         detail = f": {self.fault_detail}" if self.fault_detail else ""
         where = f" ({self.fault_axis})" if self.fault_axis and len(axes) > 1 else ""
         plan = self.active_plan
-        return SupervisorStatus(
-            state=trolley.state,
+        return crane_status(
+            axes,
             fault=self.fault,
             fault_text=FAULT_TEXT[self.fault] + where + detail,
             fault_axis=self.fault_axis,
-            refusal=trolley.refusal,
-            refusal_text=trolley.refusal_text,
-            direction=trolley.direction,
-            setpoint_mps=trolley.setpoint_mps,
-            target_mps=trolley.target_mps,
             rope_length_m=inputs.rope_length_m if inputs is not None else None,
-            rope_length_used_m=trolley.rope_length_used_m,
-            method=trolley.method,
             plc_heartbeat_age_s=now - self._plc_heartbeat_changed,
             payload_id=self.payload_id,
             payload_name=plan.payload.name if plan is not None else "",
             payload_requested=self.payload_requested,
-            bypass=trolley.bypass,
-            speed_reference=trolley.speed_reference,
-            positioning=trolley.positioning,
-            target_position_m=trolley.target_position_m,
-            axes=axes,
         )

@@ -16,6 +16,32 @@ from pydantic import BaseModel, ConfigDict
 RING_CAPACITY = 3000  # 60 s at the default 20 ms cycle: what the dashboard backfills on open
 
 
+class AxisSample(BaseModel):
+    """One travel axis in one control cycle: what was written for it, its speed and swing."""
+
+    model_config = ConfigDict(frozen=True)
+
+    state: int
+    fault_code: int
+    setpoint_mps: float
+    speed_mps: float | None  # null when the PLC was not read
+    frequency_setpoint_hz: float
+    theta1_deg: float | None = None  # the axis's plane, where the PLC has the sensors
+    theta2_deg: float | None = None
+    dmp_deg: float | None = None
+    bypass: bool = False  # anti-sway bypass in effect
+    speed_reference: float = 1.0  # fraction of v_max in effect
+    positioning: bool = False
+    target_position_m: float | None = None  # the positioning target, null when not positioning
+
+
+# The one-axis view: the trolley's numbers at the top level of a sample, under the names
+# one-axis clients have always read (``axes`` has every axis, the trolley included).
+ONE_AXIS_VIEW = {name: name for name in AxisSample.model_fields} | {
+    "speed_mps": "trolley_speed_mps"
+}
+
+
 class Sample(BaseModel):
     """One control cycle as seen by the gateway."""
 
@@ -23,31 +49,45 @@ class Sample(BaseModel):
 
     seq: int
     t: float  # s since the gateway started
+    rope_length_m: float | None
+    lateness_ms: float  # how late the cycle started against its slot
+    output_delay_ms: float = 0.0  # slot start to the outputs written (lateness + I/O)
+    axes: dict[str, AxisSample]
+    # the one-axis view (ONE_AXIS_VIEW): the trolley's
     state: int
     fault_code: int
     setpoint_mps: float
     trolley_speed_mps: float | None
-    rope_length_m: float | None
     frequency_setpoint_hz: float
-    lateness_ms: float  # how late the cycle started against its slot
-    output_delay_ms: float = 0.0  # slot start to the outputs written (lateness + I/O)
     theta1_deg: float | None = None
     theta2_deg: float | None = None
     dmp_deg: float | None = None
-    bypass: bool = False  # anti-sway bypass in effect
-    speed_reference: float = 1.0  # fraction of v_max in effect
+    bypass: bool = False
+    speed_reference: float = 1.0
     positioning: bool = False
-    target_position_m: float | None = None  # the positioning target, null when not positioning
-    # The bridge axis of a two-axis crane (``gateway.axes``), its plane's swing; all null on
-    # a one-axis crane. Its speed and angles are null when the PLC was not read, as above.
-    bridge_state: int | None = None
-    bridge_fault_code: int | None = None
-    bridge_setpoint_mps: float | None = None
-    bridge_speed_mps: float | None = None
-    bridge_frequency_setpoint_hz: float | None = None
-    bridge_theta1_deg: float | None = None
-    bridge_theta2_deg: float | None = None
-    bridge_dmp_deg: float | None = None
+    target_position_m: float | None = None
+
+
+def make_sample(
+    seq: int,
+    t: float,
+    rope_length_m: float | None,
+    lateness_ms: float,
+    output_delay_ms: float,
+    axes: dict[str, AxisSample],
+) -> Sample:
+    """A sample of every axis, with the trolley's numbers in the one-axis view."""
+    trolley = axes["trolley"]
+    view = {top: getattr(trolley, name) for name, top in ONE_AXIS_VIEW.items()}
+    return Sample.model_construct(
+        seq=seq,
+        t=t,
+        rope_length_m=rope_length_m,
+        lateness_ms=lateness_ms,
+        output_delay_ms=output_delay_ms,
+        axes=axes,
+        **view,
+    )
 
 
 class TelemetryBuffer:
