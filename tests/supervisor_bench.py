@@ -1,14 +1,19 @@
 """A supervisor fed healthy PLC inputs every cycle, without I/O, for the rule-by-rule tests.
 
+Inputs and outputs go by the map's signal names (``forward``, ``bridge_run`` ...), as the
+PLC sees them (``tests.image_support``).
+
 Time is injected (20 ms steps), so every run is a replay. ``follow`` feeds the planned
 speed back as the trolley's position (an ideal drive), for the positioning rules.
 """
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 from gateway.control.supervisor import Supervisor
-from gateway.plc.signals import PlcInputs, PlcOutputs
 from gateway.profiles import Profile
+from tests.image_support import as_map, inputs
 
 DT = 0.02
 HEALTHY = dict(estop_ok=True, drive_ready=True, remote_enable=True, rope_length_m=1.0)
@@ -25,16 +30,17 @@ class SupervisorBench:
         self.heartbeat = 0
         self.position = 0.0
         self.inputs: dict[str, object] = dict(HEALTHY) | overrides
-        self.outputs: list[tuple[float, PlcOutputs]] = []
+        self.outputs: list[tuple[float, SimpleNamespace]] = []
         self.run(0.04)  # buttons seen released: a button held at start-up never starts a move
 
-    def run(self, seconds: float, **changes: object) -> PlcOutputs | None:
+    def run(self, seconds: float, **changes: object) -> SimpleNamespace | None:
         self.inputs |= changes
         out = None
         for _ in range(round(seconds / DT)):
             self.heartbeat += 1
             fields = self.inputs | ({"trolley_position_m": self.position} if self.follow else {})
-            out = self.sup.step(self.t, PlcInputs(plc_heartbeat=self.heartbeat, **fields))
+            image = inputs(self.profile.axis_names, plc_heartbeat=self.heartbeat, **fields)
+            out = as_map(self.sup.step(self.t, image))
             self.position += out.planned_speed_mps * DT
             self.outputs.append((self.t, out))
             self.t += DT

@@ -14,7 +14,8 @@ from pydantic import ValidationError
 
 from gateway.plc.maps import ModbusMap, RegisterBlock, RegisterEntry
 from gateway.plc.register_codec import decode_block, encode_block
-from gateway.plc.signals import INPUT_SIGNALS, PlcInputs
+from gateway.plc.signal_names import signals_of_inputs
+from tests.image_support import inputs as image_inputs
 from gateway.profiles import load_profile
 
 LAB_RIG = Path(__file__).resolve().parents[1] / "plc_profiles" / "lab-rig-modbus.toml"
@@ -45,8 +46,8 @@ def test_the_lab_payload_field_round_trips_beside_the_status_bits(
     payload_id: int, status: bool
 ) -> None:
     block = lab_inputs()
-    inputs = PlcInputs(payload_id=payload_id, **dict.fromkeys(STATUS_BITS, status))
-    words = encode_block(block, inputs.model_dump())
+    inputs = image_inputs(payload_id=payload_id, **dict.fromkeys(STATUS_BITS, status))
+    words = encode_block(block, signals_of_inputs(inputs))
     assert words[0] == (payload_id << 12) | (0b111_1111 if status else 0)
     decoded = decode_block(block, words)
     assert decoded["payload_id"] == payload_id and isinstance(decoded["payload_id"], int)
@@ -62,7 +63,7 @@ def test_a_field_decodes_only_its_own_bits() -> None:
 def test_a_value_the_field_cannot_hold_is_refused(value: float, raw: int) -> None:
     block = lab_inputs()
     with pytest.raises(ValueError) as error:
-        encode_block(block, PlcInputs().model_dump() | {"payload_id": value})
+        encode_block(block, signals_of_inputs(image_inputs()) | {"payload_id": value})
     assert str(error.value) == (
         f"'payload_id': {value} is {raw} in register units, outside 4-bit field [0, 15]"
     )
@@ -76,13 +77,13 @@ def test_a_field_overlapping_a_status_bit_is_refused() -> None:
     with pytest.raises(
         ValueError, match=r"'payload_id' overlaps 'remote_enable' \(register 0, bit 13\)"
     ):
-        RegisterBlock(start=0, count=1, entries=entries).check(INPUT_SIGNALS, "inputs")
+        RegisterBlock(start=0, count=1, entries=entries).check("inputs", "inputs")
 
 
 def test_a_word_over_a_field_is_refused() -> None:
     entries = (payload_field(address=1), RegisterEntry(signal="plc_heartbeat", address=1))
     with pytest.raises(ValueError, match=r"'plc_heartbeat' overlaps 'payload_id' \(register 1\)"):
-        RegisterBlock(start=0, count=2, entries=entries).check(INPUT_SIGNALS, "inputs")
+        RegisterBlock(start=0, count=2, entries=entries).check("inputs", "inputs")
 
 
 def test_an_overlap_in_a_profile_names_the_block_and_both_signals() -> None:
