@@ -7,7 +7,7 @@ length, both heartbeats ...) and those every travel axis has of its own (buttons
 speed, setpoint ...). The first are fields here; the second are one model per axis under
 ``axes``, keyed by the axis's name (the profile's list: "trolley", "bridge" ...), so that
 code which handles an axis is written once for all of them. How a map spells a per-axis
-signal (``forward``, ``bridge_forward``) is ``gateway.plc.signal_names``'s business alone.
+signal (``forward``, ``<axis>_forward``) is ``gateway.plc.signal_names``'s business alone.
 """
 
 from __future__ import annotations
