@@ -10,7 +10,7 @@ caller adds, such as a fault code) attached to the record so the JSON log format
 
 ``who`` says who did it: a token's name for what came over REST, "plc" for what the PLC
 did (a reset from the pendant), "gateway" for what the gateway decided itself (a state
-change, a fault). On a two-axis crane ``axis`` names the axis an event concerns (a state
+change, a fault). On a crane of several axes ``axis`` names the axis an event concerns (a state
 change or refusal of one axis, the axis a fault came from); null where it concerns both.
 Sequence numbers start at 1 and never repeat while the process runs,
 so a client polls with ``after`` = the last ``seq`` it saw (0 at first); ``next_seq`` is
@@ -57,7 +57,7 @@ class Event(BaseModel):
     )
     axis: AxisName | None = Field(
         default=None,
-        description="the travel axis it concerns, on a two-axis crane; null: both, or a "
+        description="the travel axis it concerns, on a crane of several axes; null: all of them, or a "
         "one-axis crane",
     )
 

@@ -14,7 +14,7 @@ event (``gateway.events``) for each difference from the one before:
 - payload: the payload the gateway plans for changes, by the token that selected it
   over REST, else "plc" where the PLC's map selects it, else "gateway".
 
-On a two-axis crane, state changes and refusals are each axis's, every event naming its
+On a crane of several axes, state changes and refusals are each axis's, every event naming its
 axis (``axis`` and the text, "bridge: IDLE -> ACCELERATING"); a fault and its reset name
 the axis the fault came from (none for a shared cause). A one-axis crane's events are
 those of its only axis, worded as ever, without an axis.
@@ -58,7 +58,7 @@ NO_AXIS = AxisObserved(state=None, refusal=FaultCode.NONE, refusal_text="")
 @dataclass(frozen=True)
 class Observed:
     """What events are derived from, out of one snapshot. ``axes``: every axis's state and
-    refusal on a two-axis crane (keyed by axis); a one-axis crane's are the top level's."""
+    refusal on a crane of several axes (keyed by axis); a one-axis crane's are the top level's."""
 
     state: GatewayState | None
     fault: FaultCode
@@ -154,7 +154,7 @@ class StateEvents:
             self._events.record("link", "alarm", f"PLC link down{why}", "gateway")
 
     def _fault(self, last: Observed, now: Observed) -> None:
-        """The fault text already names its axis on a two-axis crane (" (bridge)")."""
+        """The fault text already names its axis on a crane of several axes (" (bridge)")."""
         if now.fault is not FaultCode.NONE:
             text = f"fault {now.fault.value}: {now.fault_text}"
             self._events.record(
