@@ -57,8 +57,8 @@ class Event(BaseModel):
     )
     axis: AxisName | None = Field(
         default=None,
-        description="the travel axis it concerns, on a crane of several axes; null: all of them, or a "
-        "one-axis crane",
+        description="the travel axis it concerns, on a crane of several axes; null: all of "
+        "them, or a one-axis crane",
     )
 
 
