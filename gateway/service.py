@@ -30,7 +30,6 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field
 
 from gateway.atomic_file import stage_text
-from gateway.axes import AxisName
 from gateway.codes import FAULT_TEXT, FaultCode, GatewayState
 from gateway.control.channel import Reset, Stop
 from gateway.control.cycle_host import CycleHost, CycleProcessStatus
@@ -41,6 +40,7 @@ from gateway.control.payload_plans import PlannedProfile, plan_profile
 from gateway.control.realtime import RealtimeConfig
 from gateway.control.supervisor import AxisStatus, SupervisorStatus
 from gateway.control.telemetry import TelemetryBuffer
+from gateway.plc.signal_names import AxisName
 from gateway.profiles import Profile, edit_profile_file, load_profile
 from gateway.running_profile import (
     Applies,

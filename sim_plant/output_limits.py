@@ -23,9 +23,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from gateway.axes import AXIS_OUTPUT_SIGNALS, AxisName
 from pydantic import BaseModel, ConfigDict, Field
 
-from gateway.axes import AXIS_OUTPUT_SIGNALS, AxisName
 from gateway.codes import GatewayState
 from gateway.plc.signals import PlcOutputs
 

@@ -48,6 +48,7 @@ from dataclasses import dataclass
 from typing import Literal, NamedTuple, Protocol
 
 from gateway.axes import AxisOutputs
+
 from gateway.plc.signals import PlcOutputs
 from sim_plant.config import PlcLogicConfig
 

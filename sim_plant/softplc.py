@@ -38,9 +38,9 @@ from collections import deque
 from collections.abc import Awaitable, Callable, Mapping, Sequence
 from typing import Any
 
+from gateway.axes import AXIS_INPUT_SIGNALS, AxisOutputs, axis_outputs
 from pydantic import BaseModel, ConfigDict
 
-from gateway.axes import AXIS_INPUT_SIGNALS, AxisOutputs, axis_outputs
 from gateway.physics.params import CraneParams
 from gateway.plc.signals import PlantSensors, PlcInputs, PlcOutputs
 from gateway.profiles import Profile

@@ -25,8 +25,6 @@ from collections.abc import Callable
 from pathlib import Path
 from types import TracebackType
 
-from pydantic import TypeAdapter
-
 from gateway.axes import (
     AxisInputs,
     AxisName,
@@ -36,6 +34,8 @@ from gateway.axes import (
     axis_outputs,
     axis_sensors,
 )
+from pydantic import TypeAdapter
+
 from gateway.control.cycle import ControlLoop
 from gateway.control.from_profile import payload_from_plc, rope_full_scale
 from gateway.control.metrics import CycleMetrics

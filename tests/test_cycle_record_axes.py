@@ -13,12 +13,12 @@ from typing import Any
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gateway.axes import AxisName
 from gateway.codes import FaultCode, GatewayState
 from gateway.control.cycle_record import RecordWriter, decode
 from gateway.control.supervisor import AxisStatus, Supervisor, SupervisorStatus
 from gateway.control.telemetry import Sample
 from gateway.plc.link import LinkState
+from gateway.plc.signal_names import AxisName
 from gateway.plc.signals import PlcInputs
 from gateway.profiles import load_profile
 from tests.test_cycle_record import COUNTERS, LINK, SAMPLE, ring

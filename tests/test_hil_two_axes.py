@@ -16,10 +16,10 @@ from pathlib import Path
 
 import pytest
 
-from gateway.axes import AxisName
 from gateway.codes import GatewayState
 from gateway.demo.runner import DemoRig
 from gateway.demo.swing_report import TransitionSwing
+from gateway.plc.signal_names import AxisName
 from tests.hil_support import (
     calm_bound,
     describe,

@@ -15,8 +15,8 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-
 from gateway.axes import AxisOutputs, output_fields
+
 from gateway.plc.link import LinkError
 from gateway.plc.modbus_link import ModbusLink
 from gateway.plc.signals import PlcOutputs

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import httpx
 import pytest
-
 from gateway.axes import AXIS_OUTPUT_SIGNALS, AxisName
+
 from gateway.plc.signals import PlcOutputs
 from gateway.profiles import load_profile
 from sim_plant.commands import (

@@ -15,10 +15,10 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from gateway.axes import AXIS_INPUT_SIGNALS, AxisInputs, AxisName, AxisOutputs, axis_outputs
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from gateway.axes import AXIS_INPUT_SIGNALS, AxisInputs, AxisName, AxisOutputs, axis_outputs
 from gateway.codes import FaultCode, GatewayState
 from gateway.control.state_table import (
     AXIS_REFUSED,

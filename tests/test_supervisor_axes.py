@@ -11,8 +11,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-
 from gateway.axes import AXIS_OUTPUT_SIGNALS
+
 from gateway.codes import FaultCode, GatewayState
 from gateway.control.supervisor import Supervisor
 from gateway.plc.signals import PlcInputs, PlcOutputs

@@ -11,8 +11,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-
 from gateway.axes import AxisName
+
 from gateway.codes import FaultCode, GatewayState
 from gateway.demo.swing_report import TransitionSwing
 from sim_plant.virtual_rig import VirtualRig

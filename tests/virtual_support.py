@@ -13,8 +13,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-
 from gateway.axes import AxisName
+
 from gateway.codes import FaultCode, GatewayState
 from gateway.demo.swing_report import TransitionSwing, load_recording, transition_swings
 from gateway.profiles import Profile, load_profile

@@ -28,7 +28,6 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from gateway.axes import AxisInputs, AxisName, AxisOutputs
 from gateway.codes import FaultCode, GatewayState
 from gateway.control.drive_enable import DriveEnableGate
 from gateway.control.payload_plans import PayloadPlan
@@ -40,6 +39,8 @@ from gateway.control.state_table import (
     AxisTransition,
     axis_row,
 )
+from gateway.plc.signal_names import AxisName
+from gateway.plc.signals import AxisInputs, AxisOutputs
 from gateway.profiles import AxisSettings, ControlConfig
 from gateway.shaping.hoist_prediction import mid_transition_length
 from gateway.shaping.methods import Shaper, TrapezoidShaper

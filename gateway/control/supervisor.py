@@ -32,7 +32,7 @@ write back. The rules are the ones a crane engineer expects:
   readings: the first reading after start-up or a lost link never starts anything;
 - where the map carries the drive's "operation enabled", a start sets run with setpoint 0
   and the profile begins only once the drive reports it (`drive_enable`);
-- on a two-axis crane (trolley and bridge) each axis runs these rules on its own buttons,
+- on a crane of several axes (trolley, bridge ...) each axis runs these rules on its own buttons,
   drive and tables (``gateway.control.axis_control``), and both may move at once; the
   e-stop, remote enable, both heartbeats, the link, the reset, the rope length and the
   payload are shared; a latched fault stops every axis and names the axis it came from
@@ -54,7 +54,6 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from gateway.axes import AxisInputs, AxisName, AxisOutputs, axis_inputs, output_fields
 from gateway.codes import FAULT_TEXT, FaultCode, GatewayState
 from gateway.control.axis_control import AxisController, Shared
 from gateway.control.drive_enable import DriveEnableGate
@@ -67,7 +66,8 @@ from gateway.control.state_table import (
     CraneTransition,
     crane_row,
 )
-from gateway.plc.signals import PlcInputs, PlcOutputs
+from gateway.plc.signal_names import TROLLEY, AxisName
+from gateway.plc.signals import AxisInputs, AxisOutputs, PlcInputs, PlcOutputs
 from gateway.profiles import Profile
 from gateway.shaping.hoist_prediction import HoistSpeedEstimator
 
@@ -132,6 +132,31 @@ class SupervisorStatus(BaseModel):
         default=None, description="the positioning target in effect; null when not positioning"
     )
     axes: dict[AxisName, AxisStatus] = Field(default_factory=dict, description="every axis")
+
+
+# The one-axis view: the trolley's status at the top level, for one-axis clients.
+ONE_AXIS_STATUS = (
+    "state",
+    "refusal",
+    "refusal_text",
+    "direction",
+    "setpoint_mps",
+    "target_mps",
+    "rope_length_used_m",
+    "method",
+    "bypass",
+    "speed_reference",
+    "positioning",
+    "target_position_m",
+)
+
+
+def crane_status(axes: dict[AxisName, AxisStatus], **crane: Any) -> SupervisorStatus:
+    """The status of a crane whose axes are ``axes`` (``crane``: its own fields), with the
+    trolley's in the one-axis view."""
+    trolley = axes[TROLLEY]
+    view = {name: getattr(trolley, name) for name in ONE_AXIS_STATUS}
+    return SupervisorStatus(axes=axes, **view, **crane)
 
 
 @dataclass
@@ -286,7 +311,7 @@ class Supervisor:
 
     def _views(self, inputs: PlcInputs) -> dict[AxisName, AxisInputs]:
         """Each axis's part of the reading: the one place the supervisor splits it."""
-        return {name: axis_inputs(inputs, name) for name in self.axes}
+        return {name: inputs.axes[name] for name in self.axes}
 
     def _no_reading(self, now: float) -> PlcOutputs:
         """No reading: a lost link is a fault once the link has been up, a report before."""
@@ -450,10 +475,7 @@ class Supervisor:
     def _plc_outputs(self, words: dict[AxisName, AxisOutputs], hoist_inhibit: bool) -> PlcOutputs:
         """The process image's outputs from each axis's words: the one place they are
         joined."""
-        fields: dict[str, Any] = {}
-        for name, axis_words in words.items():
-            fields.update(output_fields(axis_words, name))
-        return PlcOutputs(heartbeat=self.heartbeat, hoist_inhibit=hoist_inhibit, **fields)
+        return PlcOutputs(heartbeat=self.heartbeat, hoist_inhibit=hoist_inhibit, axes=words)
 
     def _axis_status(self, name: AxisName, axis: AxisController, state: GatewayState) -> AxisStatus:
         sign = axis.direction or 1
@@ -486,30 +508,17 @@ class Supervisor:
             name: self._axis_status(name, axis, (states or {}).get(name, GatewayState.DISABLED))
             for name, axis in self.axes.items()
         }
-        trolley = axes["trolley"]
         detail = f": {self.fault_detail}" if self.fault_detail else ""
         where = f" ({self.fault_axis})" if self.fault_axis and len(axes) > 1 else ""
         plan = self.active_plan
-        return SupervisorStatus(
-            state=trolley.state,
+        return crane_status(
+            axes,
             fault=self.fault,
             fault_text=FAULT_TEXT[self.fault] + where + detail,
             fault_axis=self.fault_axis,
-            refusal=trolley.refusal,
-            refusal_text=trolley.refusal_text,
-            direction=trolley.direction,
-            setpoint_mps=trolley.setpoint_mps,
-            target_mps=trolley.target_mps,
             rope_length_m=inputs.rope_length_m if inputs is not None else None,
-            rope_length_used_m=trolley.rope_length_used_m,
-            method=trolley.method,
             plc_heartbeat_age_s=now - self._plc_heartbeat_changed,
             payload_id=self.payload_id,
             payload_name=plan.payload.name if plan is not None else "",
             payload_requested=self.payload_requested,
-            bypass=trolley.bypass,
-            speed_reference=trolley.speed_reference,
-            positioning=trolley.positioning,
-            target_position_m=trolley.target_position_m,
-            axes=axes,
         )
