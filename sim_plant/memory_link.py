@@ -23,12 +23,20 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Protocol
 
-from pydantic import BaseModel, ValidationError
+from pydantic import ValidationError
 
 from gateway.clock import MONOTONIC, Clock
 from gateway.plc.link import LinkError, PlcLink
 from gateway.plc.maps import Blocks, ModbusMap, NodeEntry, OpcUaMap
 from gateway.plc.register_codec import decode_block, encode_block
+from gateway.plc.signal_names import (
+    inputs_from_signals,
+    outputs_from_signals,
+    sensors_from_signals,
+    signals_of_inputs,
+    signals_of_outputs,
+    signals_of_sensors,
+)
 from gateway.plc.signals import PlantSensors, PlcInputs, PlcOutputs
 from gateway.profiles import ControlConfig
 from sim_plant.process_image import ProcessImage
@@ -55,11 +63,11 @@ class _Registers:
         self._high_first = modbus_map.word_order == "high_first"
 
     def inputs(self, image: ProcessImage) -> Values:
-        return self._read(image, self._map.input_blocks(), image.inputs.model_dump())
+        return self._read(image, self._map.input_blocks(), signals_of_inputs(image.inputs))
 
     def sensors(self, image: ProcessImage) -> Values | None:
         blocks = self._map.sensor_blocks()
-        return self._read(image, blocks, image.sensors.model_dump()) if blocks else None
+        return self._read(image, blocks, signals_of_sensors(image.sensors)) if blocks else None
 
     def _read(self, image: ProcessImage, blocks: Blocks, values: Values) -> Values:
         decoded: Values = {}
@@ -74,13 +82,13 @@ class _Registers:
     def writes(self, image: ProcessImage, outputs: PlcOutputs) -> list[Write]:
         """Every block encoded before the first is written; each block then decoded over
         the outputs the image holds (a map of one block: over nothing), as the server does."""
-        values = outputs.model_dump()
+        values = signals_of_outputs(outputs)
         encoded = [
             (block, encode_block(block, values, self._high_first))
             for _, block in self._map.output_blocks()
         ]
         several = len(encoded) > 1
-        written: Values = image.outputs.model_dump() if several else {}
+        written: Values = signals_of_outputs(image.outputs) if several else {}
         words: dict[int, int] = dict(image.output_words) if several else {}
         writes: list[Write] = []
         for block, block_words in encoded:
@@ -99,24 +107,24 @@ class _Nodes:
         self._codec = opcua_codec
         self._map = opcua_map
 
-    def _through(self, entries: tuple[NodeEntry, ...], values: BaseModel) -> Values:
+    def _through(self, entries: tuple[NodeEntry, ...], values: Values) -> Values:
         codec = self._codec
         return {
-            entry.signal: codec.from_variant(
-                entry, codec.to_variant(entry, getattr(values, entry.signal))
-            )
+            entry.signal: codec.from_variant(entry, codec.to_variant(entry, values[entry.signal]))
             for entry in entries
         }
 
     def inputs(self, image: ProcessImage) -> Values:
-        return self._through(self._map.inputs, image.inputs)
+        return self._through(self._map.inputs, signals_of_inputs(image.inputs))
 
     def sensors(self, image: ProcessImage) -> Values | None:
-        return self._through(self._map.sensors, image.sensors) if self._map.sensors else None
+        if not self._map.sensors:
+            return None
+        return self._through(self._map.sensors, signals_of_sensors(image.sensors))
 
     def writes(self, image: ProcessImage, outputs: PlcOutputs) -> list[Write]:
         del image  # the server reads every output node back: one write, nothing merged
-        return [(self._through(self._map.outputs, outputs), None)]
+        return [(self._through(self._map.outputs, signals_of_outputs(outputs)), None)]
 
 
 class MemoryLink(PlcLink):
@@ -154,14 +162,14 @@ class MemoryLink(PlcLink):
 
     async def _read_inputs(self) -> PlcInputs:
         self.counters.requests += 1
-        return self._validated(PlcInputs, "read inputs", self._codec.inputs(self.image))
+        return self._validated(inputs_from_signals, "read inputs", self._codec.inputs(self.image))
 
     async def _write_outputs(self, outputs: PlcOutputs) -> None:
         writes = self._codec.writes(self.image, outputs)  # ValueError: nothing written
         self.counters.requests += 1
         for values, words in writes:
             try:
-                accepted = PlcOutputs.model_validate(values)
+                accepted = outputs_from_signals(values)
             except ValidationError as error:  # the server's "illegal data value"
                 raise self._refused(f"write outputs: refused: {error.errors()[0]['msg']}") from None
             self.image.accept_outputs(accepted, words)
@@ -170,4 +178,6 @@ class MemoryLink(PlcLink):
         if not self.connected:
             raise self._not_connected("read sensors")
         values = self._codec.sensors(self.image)
-        return None if values is None else self._validated(PlantSensors, "read sensors", values)
+        if values is None:
+            return None
+        return self._validated(sensors_from_signals, "read sensors", values)
