@@ -18,8 +18,8 @@ DIR (generated there if absent: ``plc.der``/``plc.pem`` for the server and
 only, with the password from the environment variable CRANE_SIM_OPCUA_PASSWORD (never on
 the command line, where other users could read it).
 
-A two-axis profile (``[bridge]``) simulates the bridge too (``[simulator.bridge]``), served
-over the map's bridge registers or nodes.
+Every travel axis of the profile is simulated (a ``[bridge]``'s by ``[simulator.bridge]``, a
+further ``[axes.<name>]``'s by ``[simulator.axes.<name>]``), served over its map rows.
 
 ``--payload ID`` hangs that payload of the profile on the hook at the start instead of
 ``[simulator] payload_id``; scenarios and the operator API change it later.
@@ -202,11 +202,12 @@ async def _run(args: argparse.Namespace, profile: Profile, security: ServerSecur
             opcua = _loopback_endpoint(_map("opcua", profile, args.maps_from).endpoint)
     modbus_map = _map("modbus", profile, args.maps_from) if modbus else None
     opcua_map = _map("opcua", profile, args.maps_from) if opcua else None
-    problem = register_problem(config, modbus_map if isinstance(modbus_map, ModbusMap) else None)
+    problem = register_problem(
+        config, modbus_map if isinstance(modbus_map, ModbusMap) else None, profile.axis_names
+    )
     if problem is not None:
         raise UsageError(f"{args.profile}: {problem}")
-    bridge = profile.bridge is not None
-    recorder = Recorder(args.record, bridge=bridge) if args.record else None
+    recorder = Recorder(args.record, axes=profile.axis_names) if args.record else None
     sim = SoftPlc.from_profile(profile, config, scenario=scenario, recorder=recorder)
     publishers: list[Publisher] = []
     async with contextlib.AsyncExitStack() as stack:

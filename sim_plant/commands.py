@@ -5,60 +5,100 @@ remote selector, hoist, have another payload hooked on) or what a test injects (
 fault). Scenario entries are the same commands with a time attached, so a scenario step
 and a REST call cannot mean different things.
 
-A two-axis crane's bridge has the trolley's buttons and pendant values under the same
-names with ``bridge`` in them (``press_bridge_forward``, ``bridge_speed_reference``,
-``bridge_target``, ``bridge_drive_fault`` ...), validated alike; a crane without a bridge
-refuses them (``BRIDGE_COMMANDS``), the soft-PLC and scenario files with a clear error.
+A travel axis's buttons, pendant values and drive fault are one command each with an
+``axis`` field (default ``"trolley"``): ``{"do": "press_forward", "axis": "bridge"}``.
+A crane without that axis refuses it (``axis_problem``), the soft-PLC and scenario files
+with a clear error. The spelling with the axis in the action's name
+(``press_<axis>_forward``, ``<axis>_speed_reference``, ``<axis>_target``,
+``<axis>_drive_fault`` ...), which scenario files and clients have used for the bridge, is
+read as the same command (``canonical``): this module is the one place that parses it.
 """
 
 from __future__ import annotations
 
-from typing import Annotated, Literal, get_args
+import re
+from collections.abc import Collection
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
 
 from gateway.payloads import MAX_PAYLOAD_ID
+from gateway.plc.signal_names import AXIS_NAME, TROLLEY
 
-SimpleCommandName = Literal[
-    "press_forward",
-    "release_forward",
-    "press_reverse",
-    "release_reverse",
+CraneCommandName = Literal[
     "estop",
     "estop_release",
     "reset",
     "remote_enable",
     "remote_disable",
-    "drive_fault",
-    "drive_fault_clear",
     "press_fault_reset",
     "release_fault_reset",
     "bypass_on",
     "bypass_off",
+    "end",
+]
+AxisCommandName = Literal[
+    "press_forward",
+    "release_forward",
+    "press_reverse",
+    "release_reverse",
     "press_go_to_target",
     "release_go_to_target",
-    "press_bridge_forward",
-    "release_bridge_forward",
-    "press_bridge_reverse",
-    "release_bridge_reverse",
-    "press_bridge_go_to_target",
-    "release_bridge_go_to_target",
-    "bridge_drive_fault",
-    "bridge_drive_fault_clear",
-    "end",
+    "drive_fault",
+    "drive_fault_clear",
+]
+
+# What each switch command does to the operator panel (``sim_plant.plc_logic``): the
+# crane's own switches, and each axis's buttons (its drive faults act on the drive instead).
+PANEL_SWITCHES: dict[str, tuple[str, bool]] = {
+    "estop": ("estop_pressed", True),
+    "estop_release": ("estop_pressed", False),
+    "reset": ("reset_pressed", True),
+    "remote_enable": ("remote_enable", True),
+    "remote_disable": ("remote_enable", False),
+    "press_fault_reset": ("fault_reset_request", True),
+    "release_fault_reset": ("fault_reset_request", False),
+    "bypass_on": ("anti_sway_bypass", True),
+    "bypass_off": ("anti_sway_bypass", False),
+}
+AXIS_BUTTONS: dict[str, tuple[str, bool]] = {
+    "press_forward": ("forward", True),
+    "release_forward": ("forward", False),
+    "press_reverse": ("reverse", True),
+    "release_reverse": ("reverse", False),
+    "press_go_to_target": ("go_to_target", True),
+    "release_go_to_target": ("go_to_target", False),
+}
+
+AxisField = Annotated[
+    str,
+    Field(
+        default=TROLLEY,
+        pattern=AXIS_NAME.pattern,
+        description="the travel axis (the profile's axis_names)",
+    ),
 ]
 
 
 class SimpleCommand(BaseModel):
-    """A command without arguments. ``reset`` is the operator's reset pushbutton (one press,
-    the PLC's own latches); ``press_fault_reset`` / ``release_fault_reset`` the pendant's
-    gateway reset (its rising edge resets the gateway), ``bypass_on`` / ``bypass_off`` the
-    anti-sway bypass switch, ``press_go_to_target`` / ``release_go_to_target`` the
-    positioning button; ``end`` ends the simulation."""
+    """A command of the crane's own, without arguments. ``reset`` is the operator's reset
+    pushbutton (one press, the PLC's own latches); ``press_fault_reset`` /
+    ``release_fault_reset`` the pendant's gateway reset (its rising edge resets the gateway),
+    ``bypass_on`` / ``bypass_off`` the anti-sway bypass switch; ``end`` ends the simulation."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    do: SimpleCommandName
+    do: CraneCommandName
+
+
+class AxisCommand(BaseModel):
+    """A button of one travel axis (forward, reverse, the positioning button), or a fault
+    injected into its drive."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    do: AxisCommandName
+    axis: AxisField
 
 
 class HoistCommand(BaseModel):
@@ -92,68 +132,74 @@ Position = Annotated[float, Field(ge=-2147483.648, le=2147483.647, description="
 
 
 class SpeedReferenceCommand(BaseModel):
-    """Set the pendant's speed reference (a two-step switch, a joystick). The PLC passes it
-    on as it is, so a test can also send what the gateway must refuse (above 1)."""
+    """Set an axis's pendant speed reference (a two-step switch, a joystick). The PLC passes
+    it on as it is, so a test can also send what the gateway must refuse (above 1)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     do: Literal["speed_reference"]
     fraction: Fraction
+    axis: AxisField
 
 
 class TargetCommand(BaseModel):
-    """Set the target position go_to_target drives the trolley to."""
+    """Set the target position go_to_target drives the axis to."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     do: Literal["target"]
     position_m: Position
-
-
-class BridgeSpeedReferenceCommand(BaseModel):
-    """The bridge's speed reference, as ``speed_reference`` is the trolley's."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    do: Literal["bridge_speed_reference"]
-    fraction: Fraction
-
-
-class BridgeTargetCommand(BaseModel):
-    """The target bridge_go_to_target drives the bridge to."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    do: Literal["bridge_target"]
-    position_m: Position
+    axis: AxisField
 
 
 Command = (
     SimpleCommand
+    | AxisCommand
     | HoistCommand
     | PayloadCommand
     | SpeedReferenceCommand
     | TargetCommand
-    | BridgeSpeedReferenceCommand
-    | BridgeTargetCommand
 )
-BRIDGE_COMMANDS = frozenset(
-    {
-        *(name for name in get_args(SimpleCommandName) if "bridge" in name),
-        "bridge_speed_reference",
-        "bridge_target",
-    }
+AXIS_BOUND = (AxisCommand, SpeedReferenceCommand, TargetCommand)  # commands with an axis
+
+# An axis's action with the axis in its name: press_<axis>_forward, <axis>_drive_fault_clear,
+# <axis>_speed_reference, <axis>_target. The trolley's name never appears in one.
+_NAMED_AXIS = re.compile(
+    r"^(?:(?P<edge>press|release)_(?P<button_axis>[a-z][a-z0-9]*)_"
+    r"(?P<button>forward|reverse|go_to_target)"
+    r"|(?P<axis>[a-z][a-z0-9]*)_(?P<action>drive_fault_clear|drive_fault|speed_reference|target))$"
 )
 
 
-def axis_problem(command: Command, has_bridge: bool) -> str | None:
-    """Why ``command`` cannot be carried out on this crane (None: it can)."""
-    if command.do in BRIDGE_COMMANDS and not has_bridge:
-        return f"'{command.do}': this crane has no bridge axis (the profile has no [bridge])"
-    return None
+def canonical(data: Any) -> Any:
+    """A command as the models read it: ``press_bridge_forward`` becomes ``press_forward``
+    on axis ``bridge`` (see the module). Anything else passes as it is."""
+    if not isinstance(data, dict) or not isinstance(data.get("do"), str) or "axis" in data:
+        return data
+    found = _NAMED_AXIS.match(data["do"])
+    if found is None or TROLLEY in (found["button_axis"], found["axis"]):
+        return data
+    if found["edge"] is not None:
+        do, axis = f"{found['edge']}_{found['button']}", found["button_axis"]
+    else:
+        do, axis = found["action"], found["axis"]
+    if axis in ("press", "release"):  # press_fault_reset and the like are not an axis's
+        return data
+    return {**data, "do": do, "axis": axis}
 
 
-OperatorCommand = Annotated[Command, Field(discriminator="do")]
+def axis_problem(command: Command, axes: Collection[str]) -> str | None:
+    """Why ``command`` cannot be carried out on a crane with travel axes ``axes`` (None:
+    it can)."""
+    if not isinstance(command, AXIS_BOUND) or command.axis in axes:
+        return None
+    return (
+        f"'{command.do}' on axis '{command.axis}': this crane has no {command.axis} axis "
+        f"(its axes: {', '.join(axes)})"
+    )
+
+
+OperatorCommand = Annotated[Command, Field(discriminator="do"), BeforeValidator(canonical)]
 
 
 class _Timed(BaseModel):
@@ -161,6 +207,10 @@ class _Timed(BaseModel):
 
 
 class TimedSimpleCommand(SimpleCommand, _Timed):
+    pass
+
+
+class TimedAxisCommand(AxisCommand, _Timed):
     pass
 
 
@@ -180,21 +230,13 @@ class TimedTargetCommand(TargetCommand, _Timed):
     pass
 
 
-class TimedBridgeSpeedReferenceCommand(BridgeSpeedReferenceCommand, _Timed):
-    pass
-
-
-class TimedBridgeTargetCommand(BridgeTargetCommand, _Timed):
-    pass
-
-
 TimedCommand = Annotated[
     TimedSimpleCommand
+    | TimedAxisCommand
     | TimedHoistCommand
     | TimedPayloadCommand
     | TimedSpeedReferenceCommand
-    | TimedTargetCommand
-    | TimedBridgeSpeedReferenceCommand
-    | TimedBridgeTargetCommand,
+    | TimedTargetCommand,
     Field(discriminator="do"),
+    BeforeValidator(canonical),
 ]

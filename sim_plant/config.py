@@ -5,8 +5,9 @@ what the simulated drive, encoder and PLC *are*. Keeping them apart lets a test 
 gateway a wrong belief (a mis-scaled drive, a slower ramp) and watch what happens.
 
 Every default is the lab rig's (docs/DESIGN.md sections 4.7 and 6.1), so a profile without a
-`[simulator]` table simulates the lab rig. A two-axis profile's bridge has a table of its own
-(``[simulator.bridge]``, `BridgeSimConfig`). Numbers are finite, strictly typed and bounded
+`[simulator]` table simulates the lab rig. Every travel axis besides the trolley has a table of
+its own (`AxisSimConfig`): the bridge's ``[simulator.bridge]``, a further axis's
+``[simulator.axes.<name>]``. Numbers are finite, strictly typed and bounded
 like the gateway's own settings (``gateway.bounds``); the simulated drive shares the
 gateway's frequency ranges, and its ramps reach up to an ideal drive's (any setpoint
 within one 1 ms step).
@@ -29,6 +30,7 @@ from gateway.bounds import (
     Real,
 )
 from gateway.payloads import MAX_PAYLOAD_ID
+from gateway.plc.signal_names import TROLLEY, AxisName
 from gateway.profiles import TRAVEL, Profile, format_validation_error
 from sim_plant.delta_vfd import DeltaConfig
 from sim_plant.rigging import no_such_payload
@@ -119,22 +121,22 @@ class ModbusServerConfig(BaseModel):
     )
 
 
-class BridgeSimConfig(BaseModel):
-    """The simulated bridge of a two-axis profile (``[simulator.bridge]``).
+class AxisSimConfig(BaseModel):
+    """A simulated travel axis besides the trolley (``[simulator.bridge]``,
+    ``[simulator.axes.<name>]``).
 
-    Read only when the profile has a ``[bridge]`` axis (a ``[simulator.bridge]`` table without
-    one is refused). Its drive is a second drive of the same models as the trolley's, with
-    the trolley's ``[simulator.drive]`` unless it has its own; a vendor model takes its
-    register addresses from its own ``sinamics`` / ``delta`` tables here, which must lie in
-    the map's bridge blocks.
+    Read only for an axis the profile has (a table for another is refused). Its drive is a
+    drive of the same models as the trolley's, with the trolley's ``[simulator.drive]``
+    unless it has its own; a vendor model takes its register addresses from its own
+    ``sinamics`` / ``delta`` tables here, which must lie in the map's blocks of that axis.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     drive: DriveConfig | None = Field(
-        default=None, description="the bridge inverter; without it, [simulator.drive]"
+        default=None, description="the axis's inverter; without it, [simulator.drive]"
     )
-    initial_position_m: Real = TRAVEL.field("bridge position at start", 0.0)
+    initial_position_m: Real = TRAVEL.field("the axis's position at start", 0.0)
     sinamics: SinamicsConfig = SinamicsConfig()
     delta: DeltaConfig = DeltaConfig()
 
@@ -172,8 +174,11 @@ class SimConfig(BaseModel):
     modbus: ModbusServerConfig = ModbusServerConfig()
     sinamics: SinamicsConfig = SinamicsConfig()
     delta: DeltaConfig = DeltaConfig()
-    bridge: BridgeSimConfig | None = Field(
+    bridge: AxisSimConfig | None = Field(
         default=None, description="the bridge of a two-axis profile ([simulator.bridge])"
+    )
+    axes: dict[str, AxisSimConfig] = Field(
+        default_factory=dict, description="further travel axes by name ([simulator.axes.<name>])"
     )
 
     @model_validator(mode="after")
@@ -183,8 +188,13 @@ class SimConfig(BaseModel):
             ("plc.heartbeat_period_s", self.plc.heartbeat_period_s),
             ("drive.dead_time_s", self.drive.dead_time_s),
         ]
-        if self.bridge is not None and self.bridge.drive is not None:
-            periods.append(("bridge.drive.dead_time_s", self.bridge.drive.dead_time_s))
+        for name, axis in self.axes.items():
+            if name in (TROLLEY, "bridge"):
+                raise ValueError(f"axes.{name}: the {name}'s table is [{axis_table(name)}]")
+        for name, axis in self.travel_axes().items():
+            if axis.drive is not None:
+                location = axis_table(name).removeprefix("simulator.")
+                periods.append((f"{location}.drive.dead_time_s", axis.drive.dead_time_s))
         for name, value in periods:
             steps = value / self.step_s
             if abs(steps - round(steps)) > 1e-6:
@@ -195,11 +205,28 @@ class SimConfig(BaseModel):
         """Whole number of plant steps in ``seconds``."""
         return round(seconds / self.step_s)
 
-    @property
-    def bridge_drive(self) -> DriveConfig:
-        """The bridge's inverter: its own ``[simulator.bridge.drive]``, else the trolley's."""
-        own = self.bridge.drive if self.bridge is not None else None
+    def travel_axes(self) -> dict[AxisName, AxisSimConfig]:
+        """The tables of the axes besides the trolley, by axis name."""
+        found = {"bridge": self.bridge} if self.bridge is not None else {}
+        return found | self.axes
+
+    def axis(self, name: AxisName) -> AxisSimConfig:
+        """Axis ``name``'s table (the defaults where it has none; the trolley's settings
+        are ``[simulator]``'s own)."""
+        return self.travel_axes().get(name) or AxisSimConfig()
+
+    def drive_of(self, name: AxisName) -> DriveConfig:
+        """Axis ``name``'s inverter: its own table's ``drive``, else the trolley's."""
+        own = self.axis(name).drive if name != TROLLEY else None
         return own or self.drive
+
+
+def axis_table(name: AxisName) -> str:
+    """Where axis ``name``'s table is in a profile: "simulator", "simulator.bridge",
+    "simulator.axes.<name>"."""
+    if name == TROLLEY:
+        return "simulator"
+    return "simulator.bridge" if name == "bridge" else f"simulator.axes.{name}"
 
 
 class SimConfigError(ValueError):
@@ -221,12 +248,11 @@ def sim_config_from_profile(profile: Profile, origin: str = "profile") -> SimCon
     problem = no_such_payload(config.payload_id, profile.payload_ids)
     if problem is not None:
         raise SimConfigError(f"{origin}: simulator.payload_id: {problem}")
-    if profile.bridge is None:
-        if config.bridge is not None:
+    for name in config.travel_axes():
+        if name not in profile.axis_names:
+            table = axis_table(name)
             raise SimConfigError(
-                f"{origin}: simulator.bridge: the profile has no [bridge] axis to simulate"
+                f"{origin}: {table}: the profile has no [{table.removeprefix('simulator.')}] "
+                "axis to simulate"
             )
-        return config
-    if config.bridge is None:  # the bridge's defaults: the trolley's drive, at 0 m
-        config = config.model_copy(update={"bridge": BridgeSimConfig()})
     return config

@@ -1,5 +1,5 @@
 """A travel drive as the soft-PLC's program sees it: one of three models, chosen by
-``[simulator.drive] model`` (the bridge's by ``[simulator.bridge.drive]``, else the same).
+``[simulator.drive] model`` (another axis's by its own table's ``drive``, else the same).
 
 Each joins the PLC's decision for the scan (`DriveCommand`: run permitted, quick stop) to the
 ramp and motor physics of `sim_plant.inverter`:
@@ -21,9 +21,11 @@ ramp and motor physics of `sim_plant.inverter`:
 
 from __future__ import annotations
 
-from gateway.plc.signal_names import AxisName
+from collections.abc import Sequence
+
+from gateway.plc.signal_names import TROLLEY, AxisName
 from gateway.plc.maps import ModbusMap, RegisterBlock
-from sim_plant.config import BridgeSimConfig, DriveConfig, SimConfig
+from sim_plant.config import DriveConfig, SimConfig, axis_table
 from sim_plant.delta_vfd import RESET, RUN_BITS, STOP, DeltaConfig, DeltaVfd
 from sim_plant.inverter import Inverter
 from sim_plant.plc_logic import DriveCommand
@@ -92,7 +94,7 @@ class LabDrive:
 
     def publish(self, words: dict[int, int]) -> dict[str, bool]:
         """The axis's inputs the drive itself reports under their generic names
-        (``gateway.axes.AxisInputs``: none here, the PLC program does), and its whole status
+        (``gateway.plc.signals.AxisInputs``: none here, the PLC program does), and its whole status
         words into ``words`` (address -> word; none here)."""
         del words
         return {}
@@ -239,9 +241,9 @@ class DeltaDrive:
 DriveModel = LabDrive | SinamicsDrive | DeltaDrive
 
 
-def make_drive(config: SimConfig, axis: AxisName = "trolley") -> DriveModel:
-    """``axis``'s drive: the model its ``drive`` table names (``[simulator.drive]``, the
-    bridge's ``[simulator.bridge]``), around a fresh inverter."""
+def make_drive(config: SimConfig, axis: AxisName = TROLLEY) -> DriveModel:
+    """``axis``'s drive: the model its ``drive`` table names (``[simulator.drive]``, or the
+    axis's own table's), around a fresh inverter."""
     drive, sinamics, delta = _drive_tables(config, axis)
     inverter = Inverter(drive, config.step_s)
     if drive.model == "sinamics_telegram1":
@@ -254,34 +256,33 @@ def make_drive(config: SimConfig, axis: AxisName = "trolley") -> DriveModel:
 def _drive_tables(
     config: SimConfig, axis: AxisName
 ) -> tuple[DriveConfig, SinamicsConfig, DeltaConfig]:
-    if axis == "bridge":
-        bridge = config.bridge or BridgeSimConfig()
-        return config.bridge_drive, bridge.sinamics, bridge.delta
-    return config.drive, config.sinamics, config.delta
+    if axis == TROLLEY:
+        return config.drive, config.sinamics, config.delta
+    own = config.axis(axis)
+    return config.drive_of(axis), own.sinamics, own.delta
 
 
 def _inside(block: RegisterBlock, address: int) -> bool:
     return block.start <= address < block.start + block.count
 
 
-def register_problem(config: SimConfig, modbus_map: ModbusMap | None) -> str | None:
-    """Why a drive model cannot be served with ``modbus_map`` (None: it can): a vendor
-    drive reads its command words from its axis's outputs block and answers in its inputs
-    block (the bridge's: ``[plc.modbus.bridge]``)."""
-    axes: list[tuple[AxisName, str, RegisterBlock | None, RegisterBlock | None]] = [
-        ("trolley", "simulator", *_axis_blocks(modbus_map, "trolley"))
-    ]
-    if config.bridge is not None:
-        axes.append(("bridge", "simulator.bridge", *_axis_blocks(modbus_map, "bridge")))
-    for axis, table, outputs, inputs in axes:
+def register_problem(
+    config: SimConfig, modbus_map: ModbusMap | None, axes: Sequence[AxisName] | None = None
+) -> str | None:
+    """Why the drive models of ``axes`` (default: the trolley and every axis ``config`` has
+    a table for) cannot be served with ``modbus_map`` (None: they can): a vendor drive reads
+    its command words from its axis's outputs block and answers in its inputs block."""
+    for axis in axes if axes is not None else (TROLLEY, *config.travel_axes()):
+        table = axis_table(axis)
         drive, sinamics, delta = _drive_tables(config, axis)
         model = drive.model
         if model == "lab_inverter":
             continue
+        outputs, inputs = _axis_blocks(modbus_map, axis)
         if modbus_map is None:
             return f"{table}.drive.model = '{model}' acts on Modbus registers: serve --modbus"
         if outputs is None or inputs is None:
-            return f"{table}.drive.model = '{model}': the map has no [plc.modbus.bridge] blocks"
+            return f"{table}.drive.model = '{model}': the map has no blocks of axis '{axis}'"
         if model == "sinamics_telegram1":
             where, wanted = (
                 f"{table}.sinamics",
@@ -325,7 +326,7 @@ def _axis_blocks(
     """``axis``'s outputs and inputs blocks in ``modbus_map`` (None where it has none)."""
     if modbus_map is None:
         return None, None
-    if axis == "trolley":
+    if axis == TROLLEY:
         return modbus_map.outputs, modbus_map.inputs
-    blocks = modbus_map.bridge
+    blocks = modbus_map.bridge if axis == "bridge" else modbus_map.axes.get(axis)
     return (blocks.outputs, blocks.inputs) if blocks is not None else (None, None)

@@ -13,8 +13,10 @@ Modbus semantics a real PLC has for free:
   read-only rule; to the client the address is simply not writable);
 - an outputs block keeps what was last written, so reading it back shows exactly that.
 
-A two-axis map has a second set of blocks (``ModbusMap.bridge``); each is served the same
-way, and a write to one outputs block changes only that block's signals in the image.
+A map with several travel axes has a set of blocks per further axis (``ModbusMap.bridge``,
+``ModbusMap.axes``); each is served the same way, and a write to one outputs block changes
+only that block's signals in the image. Values go between the image and the registers by
+their map names (``gateway.plc.signal_names``).
 
 The device's ``action`` hook, which pymodbus awaits after its address checks and before it
 touches the registers, ties them to the :class:`ProcessImage`: a read refreshes the inputs
@@ -33,16 +35,16 @@ from __future__ import annotations
 
 import logging
 
-from pydantic import BaseModel
 from pymodbus.constants import ExcCodes
 from pymodbus.simulator import DataType, SimData, SimDevice
 from pymodbus.simulator.simcore import SimCore
 
 from gateway.plc.maps import ModbusMap, RegisterBlock
 from gateway.plc.register_codec import decode_block, encode_block
-from gateway.plc.signals import PlcOutputs
+from gateway.plc.signal_names import Kind, axes_of, outputs_from_signals
+from gateway.plc.signals import PlantSensors, PlcInputs, PlcOutputs
 from sim_plant.log_limit import RateLimitedLog
-from sim_plant.process_image import ProcessImage
+from sim_plant.process_image import ProcessImage, map_values
 
 log = logging.getLogger(__name__)
 
@@ -67,7 +69,9 @@ class ImageRegisters:
         self._map = modbus_map
         self._high_first = modbus_map.word_order == "high_first"
         self._outputs = [block for _, block in modbus_map.output_blocks()]
-        self._live: list[tuple[RegisterBlock, str]] = [
+        kinds: tuple[Kind, ...] = ("inputs", "outputs", "sensors")
+        self._axes = {kind: axes_of(modbus_map.signals_of(kind), kind) for kind in kinds}
+        self._live: list[tuple[RegisterBlock, Kind]] = [
             *((block, "inputs") for _, block in modbus_map.input_blocks()),
             *((block, "sensors") for _, block in modbus_map.sensor_blocks()),
         ]
@@ -84,12 +88,17 @@ class ImageRegisters:
         self.device = SimDevice(id=modbus_map.unit_id, simdata=simdata, action=self._action)
         self.context = SimCore(self.device)
 
+    def _values(self, kind: Kind) -> dict[str, float | int | bool]:
+        """The image's ``kind`` by map name, every axis the map carries included."""
+        image: PlcInputs | PlcOutputs | PlantSensors = getattr(self._image, kind)
+        return map_values(image, self._axes[kind])
+
     def _is_output(self, block: RegisterBlock) -> bool:
         return any(block is output for output in self._outputs)
 
     def _initial_words(self, block: RegisterBlock) -> list[int]:
         if self._is_output(block):
-            return encode_block(block, self._image.outputs.model_dump(), self._high_first)
+            return encode_block(block, self._values("outputs"), self._high_first)
         return [0] * block.count  # refreshed on every read
 
     async def _action(
@@ -113,9 +122,8 @@ class ImageRegisters:
         for block, source in self._live:
             if not _overlaps(block, address, count):
                 continue
-            values: BaseModel = getattr(self._image, source)
             try:
-                words = encode_block(block, values.model_dump(), self._high_first)
+                words = encode_block(block, self._values(source), self._high_first)
             except (ValueError, OverflowError) as error:
                 self.log.warning("cannot encode the plant's values at %d: %s", block.start, error)
                 return ExcCodes.DEVICE_FAILURE
@@ -139,8 +147,8 @@ class ImageRegisters:
         try:
             written = decode_block(block, words, self._high_first)
             if len(self._outputs) > 1:
-                written = self._image.outputs.model_dump() | written
-            outputs = PlcOutputs.model_validate(written)
+                written = self._values("outputs") | written
+            outputs = outputs_from_signals(written)
         except ValueError as error:
             self.log.warning("refused a write to the outputs block at %d: %s", block.start, error)
             return ExcCodes.ILLEGAL_VALUE

@@ -26,13 +26,14 @@ from asyncua import Server, ua
 from asyncua.common.callback import CallbackService, CallbackType, ServerItemCallback
 from asyncua.common.node import Node
 from asyncua.crypto import uacrypto
-from pydantic import BaseModel, ValidationError
+from pydantic import ValidationError
 
 from gateway.plc.maps import NodeEntry, OpcUaMap
 from gateway.plc.opcua_codec import SignalValue, from_variant, node_id, to_variant
-from gateway.plc.signals import PlcOutputs
+from gateway.plc.signal_names import Kind, SignalValues, axes_of, outputs_from_signals
+from gateway.plc.signals import PlantSensors, PlcInputs, PlcOutputs
 from sim_plant.opcua_security import SERVER_APPLICATION_URI, ServerSecurity, SoftPlcUserManager
-from sim_plant.process_image import ProcessImage
+from sim_plant.process_image import ProcessImage, map_values
 from sim_plant.server_handle import StopOnExit
 
 _logger = logging.getLogger(__name__)
@@ -51,6 +52,7 @@ class SoftPlcOpcUaServer(StopOnExit):
             for entries, source in ((opcua_map.inputs, "inputs"), (opcua_map.sensors, "sensors"))
             for entry in entries
         ]
+        self._axes = map_axes(opcua_map)
         self._outputs = [(entry, node_id(entry.node, ns)) for entry in opcua_map.outputs]
         self._output_ids = {nodeid for _, nodeid in self._outputs}
         self._last: dict[ua.NodeId, SignalValue] = {}
@@ -63,9 +65,12 @@ class SoftPlcOpcUaServer(StopOnExit):
         the client-facing access checks and the PostWrite hook.
         """
         now = datetime.now(UTC)
+        values = {
+            source: image_values(self._image, source, self._axes[source])
+            for source in ("inputs", "sensors")
+        }
         for entry, nodeid, source in self._published:
-            model: BaseModel = getattr(self._image, source)
-            variant = to_variant(entry, getattr(model, entry.signal))
+            variant = to_variant(entry, values[source][entry.signal])
             if self._last.get(nodeid) == variant.Value:
                 continue
             # a plain datetime, as asyncua passes itself (its ua.DateTime: a codec marker class)
@@ -83,7 +88,7 @@ class SoftPlcOpcUaServer(StopOnExit):
         ):
             return
         try:
-            outputs = PlcOutputs.model_validate(self._read_outputs())
+            outputs = outputs_from_signals(self._read_outputs())
         except (ValueError, ValidationError) as error:
             _logger.warning("output nodes do not form a valid output set: %s", error)
             return
@@ -111,16 +116,33 @@ async def _folder(parent: Node, path: str, ns: int, folders: dict[str, Node]) ->
     return folder
 
 
+def map_axes(opcua_map: OpcUaMap) -> dict[Kind, set[str]]:
+    """The axes the map carries signals of, for each kind of signal."""
+    kinds: tuple[Kind, ...] = ("inputs", "outputs", "sensors")
+    return {kind: axes_of(opcua_map.signals_of(kind), kind) for kind in kinds}
+
+
+def image_values(image: ProcessImage, kind: Kind, axes: set[str]) -> SignalValues:
+    """The image's ``kind`` by map name, ``axes`` (those the map carries) all included."""
+    model: PlcInputs | PlcOutputs | PlantSensors = getattr(image, kind)
+    return map_values(model, axes)
+
+
 async def _add_nodes(server: Server, ns: int, opcua_map: OpcUaMap, image: ProcessImage) -> None:
-    groups: list[tuple[Sequence[NodeEntry], BaseModel, bool]] = [
-        (opcua_map.inputs, image.inputs, False),
-        (opcua_map.sensors, image.sensors, False),
-        (opcua_map.outputs, image.outputs, True),
+    axes = map_axes(opcua_map)
+    kinds: tuple[tuple[Sequence[NodeEntry], Kind], ...] = (
+        (opcua_map.inputs, "inputs"),
+        (opcua_map.sensors, "sensors"),
+        (opcua_map.outputs, "outputs"),
+    )
+    groups = [
+        (entries, image_values(image, kind, axes[kind]), kind == "outputs")
+        for entries, kind in kinds
     ]
     variables = {entry.node for entries, _, _ in groups for entry in entries}
     folders: dict[str, Node] = {}
     objects = server.nodes.objects
-    for entries, model, writable in groups:
+    for entries, values, writable in groups:
         for entry in entries:
             head, _, leaf = entry.node.rpartition(".")
             if head in variables:
@@ -129,7 +151,7 @@ async def _add_nodes(server: Server, ns: int, opcua_map: OpcUaMap, image: Proces
             variable = await parent.add_variable(
                 node_id(entry.node, ns),
                 ua.QualifiedName(leaf, ns),
-                to_variant(entry, getattr(model, entry.signal)),
+                to_variant(entry, values[entry.signal]),
             )
             await variable.set_writable(writable)
 

@@ -12,8 +12,9 @@ PLC program limits what it passes on, the way its own range checks and the drive
 - **state**: a code the PLC does not know (``GatewayState``) reads as FAULT, the safe
   reading of a gateway that sends nonsense.
 
-On a two-axis crane the bridge's setpoint and state (``bridge_frequency_setpoint_hz``,
-``bridge_state``) are limited alike, at the bridge drive's maximum.
+Every travel axis's setpoint and state are limited alike, the setpoint at its own drive's
+maximum; the report names each limited value by its map name (``frequency_setpoint_hz``
+for the trolley's, ``<axis>_frequency_setpoint_hz`` for another's: ``gateway.plc.signal_names``).
 
 Every write that needed limiting is counted, with its limited values, for the operator API.
 """
@@ -25,9 +26,11 @@ from dataclasses import dataclass
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from gateway.axes import AXIS_OUTPUT_SIGNALS, AxisName
+from collections.abc import Mapping
+
 from gateway.codes import GatewayState
-from gateway.plc.signals import PlcOutputs
+from gateway.plc.signal_names import AxisName, spell
+from gateway.plc.signals import AxisOutputs, PlcOutputs
 
 _KNOWN_STATES = frozenset(int(state) for state in GatewayState)
 
@@ -53,35 +56,46 @@ class OutputLimitReport(BaseModel):
 
 @dataclass(frozen=True)
 class OutputLimits:
-    """The PLC's range checks on the gateway's outputs (``bridge_max_frequency_hz``: the
-    bridge drive's maximum on a two-axis crane, None on a one-axis crane)."""
+    """The PLC's range checks on the gateway's outputs: ``max_frequency_hz``, each travel
+    axis's drive maximum by axis name."""
 
-    max_frequency_hz: float
-    bridge_max_frequency_hz: float | None = None
+    max_frequency_hz: Mapping[AxisName, float]
 
     def apply(self, outputs: PlcOutputs) -> tuple[PlcOutputs, list[LimitedValue]]:
         """``outputs`` as the PLC acts on them, and what had to be limited (empty: nothing)."""
-        limited: dict[str, float | int] = {}
-        axes: list[tuple[AxisName, float]] = [("trolley", self.max_frequency_hz)]
-        if self.bridge_max_frequency_hz is not None:
-            axes.append(("bridge", self.bridge_max_frequency_hz))
-        for axis, largest in axes:
-            names = AXIS_OUTPUT_SIGNALS[axis]
-            setpoint_name, state_name = names["frequency_setpoint_hz"], names["state"]
-            setpoint = getattr(outputs, setpoint_name)
-            if not abs(setpoint) <= largest:  # False for NaN as well
-                limited[setpoint_name] = (
-                    0.0 if math.isnan(setpoint) else math.copysign(largest, setpoint)
-                )
-            if getattr(outputs, state_name) not in _KNOWN_STATES:
-                limited[state_name] = int(GatewayState.FAULT)
-        if not limited:
+        report: list[LimitedValue] = []
+        axes: dict[AxisName, AxisOutputs] = {}
+        for axis, written in outputs.axes.items():
+            largest = self.max_frequency_hz.get(axis)
+            if largest is None:  # an axis this crane has not: its drive never reads it
+                continue
+            limited = _limited(written, largest)
+            if limited:
+                axes[axis] = written.model_copy(update=limited)
+                report += [
+                    LimitedValue(
+                        signal=spell(axis, name),
+                        written=_number(getattr(written, name)),
+                        applied=value,
+                    )
+                    for name, value in limited.items()
+                ]
+        if not report:
             return outputs, []
-        report = [
-            LimitedValue(signal=name, written=_number(getattr(outputs, name)), applied=value)
-            for name, value in limited.items()
-        ]
-        return outputs.model_copy(update=limited), report
+        return outputs.model_copy(update={"axes": outputs.axes | axes}), report
+
+
+def _limited(outputs: AxisOutputs, largest: float) -> dict[str, float | int]:
+    """The values of one axis's outputs that must be limited, as the PLC passes them on."""
+    limited: dict[str, float | int] = {}
+    setpoint = outputs.frequency_setpoint_hz
+    if not abs(setpoint) <= largest:  # False for NaN as well
+        limited["frequency_setpoint_hz"] = (
+            0.0 if math.isnan(setpoint) else math.copysign(largest, setpoint)
+        )
+    if outputs.state not in _KNOWN_STATES:
+        limited["state"] = int(GatewayState.FAULT)
+    return limited
 
 
 def _number(value: float) -> float | str:

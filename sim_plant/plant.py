@@ -25,8 +25,9 @@ Geometry (from the model's own energy function; angles positive when the load la
 hangs behind a trolley accelerating in +x): hook x = x - l1 sin(theta1), DMP centre
 x = hook x - l_h sin(theta1 + theta2).
 
-A two-axis crane has two of these plants, one per vertical plane (`sim_plant.softplc`): the
-"trolley" of the bridge's plant is the bridge, its crane the payload seen in that plane.
+A crane with several travel axes has one of these plants per axis, each in its vertical
+plane (`sim_plant.softplc`): the "trolley" of the bridge's plant is the bridge, its crane
+the payload seen in that plane.
 
 The payload can be changed (``carry``): the same hook, ropes and trolley with another
 payload's geometry and mass, hanging still. When that is allowed is the rigging's business

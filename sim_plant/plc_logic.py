@@ -25,15 +25,15 @@ Rules (the gateway's supervisor relies on them; the README's simulator section r
   bit is off; while inhibited it brakes on the hoist's ramp and waits.
 - **PLC heartbeat** increments (mod 2^16) every ``heartbeat_period_s``.
 
-A two-axis crane (a ``[bridge]`` profile) has a second drive, the bridge's. The e-stop, the
-remote selector, the watchdog, the operator's reset and the hoist are the crane's and stay
-shared: an e-stop or a watchdog trip stops both drives. Each drive has its own run
-interlock and fault, and takes its own run, setpoint and reverse from its axis's outputs
-(``gateway.axes``: ``bridge_run`` ...); a drive fault stops and reports its own axis only
-(its collective fault is its drive's fault or the shared watchdog trip). Either axis's
-fault-reset edge acknowledges the watchdog and that axis's drive; the operator's reset
-acknowledges both. ``scan`` runs the shared part and the trolley, ``scan_bridge`` (after
-it, in the same tick) the bridge.
+Every travel axis (the profile's ``axis_names``: the trolley, a ``[bridge]``, further
+``[axes.<name>]``) has a drive of its own. The e-stop, the remote selector, the watchdog,
+the operator's reset and the hoist are the crane's and stay shared: an e-stop or a
+watchdog trip stops every drive. Each drive has its own run interlock and fault, and takes
+its own run, setpoint and reverse from its axis's outputs (``PlcOutputs.axes``); a drive
+fault stops and reports its own axis only (its collective fault is its drive's fault or
+the shared watchdog trip). An axis's fault-reset edge acknowledges the watchdog and that
+axis's drive; the operator's reset acknowledges every drive. ``scan`` runs the shared part
+and then each axis in the profile's order, in the same scan.
 
 **Direction** is applied in one place for every axis (``signed_setpoint``), read the one
 way the axis's inverter table says the gateway sends it: ``direction = "reverse_bit"``, a
@@ -44,35 +44,39 @@ that sent both, and drive the trolley the wrong way.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal, NamedTuple, Protocol
 
-from gateway.axes import AxisOutputs
-from gateway.plc.signals import PlcOutputs
+from collections.abc import Mapping
+
+from gateway.plc.signal_names import AxisName
+from gateway.plc.signals import AxisOutputs, PlcOutputs
 from sim_plant.config import PlcLogicConfig
 
 
 @dataclass
-class OperatorPanel:
-    """The pendant and control-desk inputs as the PLC reads them (level signals)."""
+class AxisPanel:
+    """One travel axis's buttons and pendant values, passed to the gateway as they are."""
 
     forward: bool = False
     reverse: bool = False
+    go_to_target: bool = False
+    speed_reference: float = 0.0  # fraction of v_max, 0 = full
+    target_position_m: float = 0.0
+
+
+@dataclass
+class OperatorPanel:
+    """The pendant and control-desk inputs as the PLC reads them (level signals): the
+    crane's own, and each travel axis's under ``axes``."""
+
     estop_pressed: bool = False
     remote_enable: bool = True
     reset_pressed: bool = False
     # the pendant's gateway controls, passed through to the gateway as they are
     fault_reset_request: bool = False
     anti_sway_bypass: bool = False
-    go_to_target: bool = False
-    speed_reference: float = 0.0  # fraction of v_max, 0 = full
-    target_position_m: float = 0.0
-    # the bridge's buttons on a two-axis crane (the trolley's above, prefixed)
-    bridge_forward: bool = False
-    bridge_reverse: bool = False
-    bridge_go_to_target: bool = False
-    bridge_speed_reference: float = 0.0
-    bridge_target_position_m: float = 0.0
+    axes: dict[AxisName, AxisPanel] = field(default_factory=dict)
 
 
 class DriveStatus(Protocol):
@@ -96,6 +100,14 @@ class DriveCommand(NamedTuple):
 
 
 Direction = Literal["reverse_bit", "signed"]
+
+
+def axis_outputs(outputs: PlcOutputs, axis: AxisName) -> AxisOutputs:
+    """``axis``'s outputs as written; all-zero for an axis the gateway has not written."""
+    return outputs.axes.get(axis, _UNWRITTEN)
+
+
+_UNWRITTEN = AxisOutputs()  # read only
 
 
 def signed_setpoint(setpoint_hz: float, reverse: bool, direction: Direction) -> float:
@@ -133,17 +145,17 @@ class AxisInterlock:
 
 
 class PlcLogic:
-    """One PLC program instance; ``scan`` (and ``scan_bridge``) run once per plant step."""
+    """One PLC program instance; ``scan`` runs once per plant step."""
 
     def __init__(
         self,
         config: PlcLogicConfig,
         step_s: float,
-        direction: Direction = "reverse_bit",
-        bridge_direction: Direction = "reverse_bit",
+        directions: Mapping[AxisName, Direction] | None = None,
     ) -> None:
-        """``direction``, ``bridge_direction``: how each axis's setpoint carries its
-        direction (the profile's ``[inverter]`` / ``[bridge.inverter]`` ``direction``)."""
+        """``directions``: every travel axis, in the profile's order, with how its setpoint
+        carries its direction (the axis's inverter table's ``direction``; default: the
+        trolley alone, by its reverse bit)."""
         self.config = config
         self._watchdog_steps = round(config.watchdog_s / step_s)
         self._heartbeat_steps = max(1, round(config.heartbeat_period_s / step_s))
@@ -155,11 +167,11 @@ class PlcLogic:
         self._last_gateway_heartbeat: int | None = None
         self._stale_steps = 0
         self._armed = False
-        self._trolley = AxisInterlock(direction)
-        self._bridge = AxisInterlock(bridge_direction)
+        self._axes = {
+            axis: AxisInterlock(direction)
+            for axis, direction in (directions or {"trolley": "reverse_bit"}).items()
+        }
         self._previous_operator_reset = False
-        self._operator_reset = False  # this scan's rising edge of the operator's reset
-        self._remote_enable = False  # the selector as this scan read it
 
     @property
     def estop_ok(self) -> bool:
@@ -189,24 +201,23 @@ class PlcLogic:
             self.watchdog_tripped = True
             self._armed = False
 
-    def signed_setpoints_hz(self, outputs: PlcOutputs) -> tuple[float, float]:
-        """The trolley's and the bridge's setpoints with their direction, as the drives get
-        them while run (the recorder's view of what the gateway asked)."""
-        return (
-            signed_setpoint(
-                outputs.frequency_setpoint_hz, outputs.reverse, self._trolley.direction
-            ),
-            signed_setpoint(
-                outputs.bridge_frequency_setpoint_hz, outputs.bridge_reverse, self._bridge.direction
-            ),
-        )
+    def signed_setpoints_hz(self, outputs: PlcOutputs) -> dict[AxisName, float]:
+        """Every axis's setpoint with its direction, as its drive gets it while run (the
+        recorder's view of what the gateway asked)."""
+        return {
+            axis: signed_setpoint(own.frequency_setpoint_hz, own.reverse, interlock.direction)
+            for axis, interlock in self._axes.items()
+            for own in (axis_outputs(outputs, axis),)
+        }
 
     def _acknowledge(self, drive: DriveStatus) -> None:
         self.watchdog_tripped = False
         drive.reset_fault()
 
-    def scan(self, outputs: PlcOutputs, panel: OperatorPanel, drive: DriveStatus) -> DriveCommand:
-        """One PLC scan: supervision, resets and the drive command."""
+    def scan(
+        self, outputs: PlcOutputs, panel: OperatorPanel, drives: Mapping[AxisName, DriveStatus]
+    ) -> dict[AxisName, DriveCommand]:
+        """One PLC scan: supervision, then each axis's resets and drive command."""
         self._scans += 1
         if self._scans % self._heartbeat_steps == 0:
             self.heartbeat = (self.heartbeat + 1) & 0xFFFF
@@ -216,42 +227,30 @@ class PlcLogic:
             self.estop_latched = True
             self.hoist_target_m = None
         operator_reset = panel.reset_pressed and not self._previous_operator_reset
-        self._operator_reset = operator_reset
         self._previous_operator_reset = panel.reset_pressed
-        gateway_reset = self._trolley.reset_edge(outputs.fault_reset)
         if operator_reset and not panel.estop_pressed:
             self.estop_latched = False
-        if operator_reset or gateway_reset:
-            self._acknowledge(drive)
-        self._remote_enable = panel.remote_enable
-        return self._trolley.command(
-            self._permitted(drive),
-            outputs.run,
-            outputs.frequency_setpoint_hz,
-            outputs.reverse,
-            self.estop_latched,
-        )
+        commands = {}
+        for axis, interlock in self._axes.items():
+            own, drive = axis_outputs(outputs, axis), drives[axis]
+            if interlock.reset_edge(own.fault_reset) or operator_reset:
+                self._acknowledge(drive)
+            commands[axis] = interlock.command(
+                self._permitted(drive, panel.remote_enable),
+                own.run,
+                own.frequency_setpoint_hz,
+                own.reverse,
+                self.estop_latched,
+            )
+        return commands
 
-    def scan_bridge(self, outputs: AxisOutputs, drive: DriveStatus) -> DriveCommand:
-        """The bridge drive's command in the same scan, after ``scan`` (which ran the shared
-        supervision): its reset edge, its interlock, its run, setpoint and reverse."""
-        if self._bridge.reset_edge(outputs.fault_reset) or self._operator_reset:
-            self._acknowledge(drive)
-        return self._bridge.command(
-            self._permitted(drive),
-            outputs.run,
-            outputs.frequency_setpoint_hz,
-            outputs.reverse,
-            self.estop_latched,
-        )
-
-    def _permitted(self, drive: DriveStatus) -> bool:
+    def _permitted(self, drive: DriveStatus, remote_enable: bool) -> bool:
         """Whether the gateway may run ``drive`` this scan."""
         return (
             self.estop_ok
             and not self.watchdog_tripped
             and not drive.fault
-            and self._remote_enable
+            and remote_enable
             and self.gateway_live
         )
 

@@ -15,12 +15,27 @@ hands over ``output_words`` (address -> word); and it answers with whole status 
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
+from typing import TypeVar
 
 from pydantic import BaseModel, ConfigDict
 
-from gateway.plc.signals import PlantSensors, PlcInputs, PlcOutputs
+from gateway.plc.signal_names import (
+    AxisName,
+    SignalValues,
+    signals_of_inputs,
+    signals_of_outputs,
+    signals_of_sensors,
+)
+from gateway.plc.signals import (
+    AxisInputs,
+    AxisOutputs,
+    AxisSensors,
+    PlantSensors,
+    PlcInputs,
+    PlcOutputs,
+)
 
 
 class OutputAccess(BaseModel):
@@ -51,3 +66,26 @@ class ProcessImage:
         if words is not None:
             self.output_words = words
         self.output_writes += 1
+
+
+def map_values(
+    image: PlcInputs | PlcOutputs | PlantSensors, axes: Collection[AxisName]
+) -> SignalValues:
+    """``image``'s values by their map names (``gateway.plc.signal_names``), every axis of
+    ``axes`` included: one the image has no signals of yet (outputs before the gateway's
+    first write) reads as its model's defaults, as a PLC's zeroed memory would."""
+    if isinstance(image, PlcInputs):
+        return signals_of_inputs(_with_axes(image, axes, AxisInputs))
+    if isinstance(image, PlcOutputs):
+        return signals_of_outputs(_with_axes(image, axes, AxisOutputs))
+    return signals_of_sensors(_with_axes(image, axes, AxisSensors))
+
+
+Image = TypeVar("Image", PlcInputs, PlcOutputs, PlantSensors)
+
+
+def _with_axes(
+    image: Image, axes: Collection[AxisName], model: type[BaseModel]
+) -> Image:
+    missing = {axis: model() for axis in axes if axis not in image.axes}
+    return image.model_copy(update={"axes": image.axes | missing}) if missing else image

@@ -1,23 +1,19 @@
 """CSV recording of a simulation run, one row per record period.
 
-Columns are the fields of `RecordRow`, in that order, with a header line:
+Columns, with a header line: the crane's and the trolley's (`COLUMNS`), then each further
+travel axis's (`AXIS_COLUMNS`, each spelled as a map spells the axis's signals:
+``<axis>_speed_mps``, ``<axis>_theta1_rad``; ``columns``):
 
 - ``t_s``: simulated time, s
 - ``setpoint_hz``: the gateway's frequency setpoint, signed by its reverse bit, Hz
 - ``drive_output_hz``: the drive's output frequency (ramp-function generator), signed, Hz
 - ``trolley_speed_mps``, ``trolley_position_m``: the trolley as the motor moves it
 - ``theta1_rad``, ``theta2_rad``: hook-rope angle and DMP angle relative to it
-- ``rope_length_m``: true hoist rope length l1 (not the encoder reading)
+- ``rope_length_m``: true hoist rope length l1 (not the encoder reading), one for every plane
 - ``hook_x_m``, ``dmp_x_m``: absolute positions of the hook and the DMP centre
 - states, 0/1 unless noted: ``gateway_run``, ``gateway_state`` (code of docs/DESIGN.md section 6.3),
   ``forward``, ``reverse`` (operator buttons), ``estop_ok``, ``remote_enable``,
   ``drive_ready``, ``drive_fault``, ``watchdog_tripped``, ``hoist_moving``
-
-A recording of a two-axis crane (``Recorder(path, bridge=True)``) adds the bridge plane's
-columns after those, the fields of `BridgeRecordRow`: the bridge's signed setpoint, drive
-output, speed and position, its plane's angles and positions (``bridge_theta1_rad`` ...;
-the rope length is the one column above, shared by both planes), the gateway's run and
-state for the bridge, its buttons and its drive's status.
 
 Rows are buffered in memory and written once a couple of seconds' worth are pending, and
 on ``close``: the run loop hands them to a worker thread (``flush_async``) so that disk
@@ -28,56 +24,50 @@ from __future__ import annotations
 
 import asyncio
 import csv
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import NamedTuple
+
+from gateway.plc.signal_names import TROLLEY, AxisName, spell
 
 
-class RecordRow(NamedTuple):
-    t_s: float
-    setpoint_hz: float
-    drive_output_hz: float
-    trolley_speed_mps: float
-    trolley_position_m: float
-    theta1_rad: float
-    theta2_rad: float
-    rope_length_m: float
-    hook_x_m: float
-    dmp_x_m: float
-    gateway_run: bool
-    gateway_state: int
-    forward: bool
-    reverse: bool
-    estop_ok: bool
-    remote_enable: bool
-    drive_ready: bool
-    drive_fault: bool
-    watchdog_tripped: bool
-    hoist_moving: bool
+# The crane's columns and the trolley's (by their generic names), in the one-axis order.
+_LAYOUT: tuple[tuple[str, bool], ...] = (
+    ("t_s", False),
+    ("setpoint_hz", True),
+    ("drive_output_hz", True),
+    ("speed_mps", True),
+    ("position_m", True),
+    ("theta1_rad", True),
+    ("theta2_rad", True),
+    ("rope_length_m", False),
+    ("hook_x_m", True),
+    ("dmp_x_m", True),
+    ("gateway_run", True),
+    ("gateway_state", True),
+    ("forward", True),
+    ("reverse", True),
+    ("estop_ok", False),
+    ("remote_enable", False),
+    ("drive_ready", True),
+    ("drive_fault", True),
+    ("watchdog_tripped", False),
+    ("hoist_moving", False),
+)
+CRANE_COLUMNS: tuple[str, ...] = tuple(name for name, per_axis in _LAYOUT if not per_axis)
+AXIS_COLUMNS: tuple[str, ...] = tuple(name for name, per_axis in _LAYOUT if per_axis)
+COLUMNS: tuple[str, ...] = tuple(
+    spell(TROLLEY, name) if per_axis else name for name, per_axis in _LAYOUT
+)
+Value = float | int | bool
+Row = tuple[Value, ...]
 
 
-class BridgeRecordRow(NamedTuple):
-    bridge_setpoint_hz: float
-    bridge_drive_output_hz: float
-    bridge_speed_mps: float
-    bridge_position_m: float
-    bridge_theta1_rad: float
-    bridge_theta2_rad: float
-    bridge_hook_x_m: float
-    bridge_dmp_x_m: float
-    bridge_gateway_run: bool
-    bridge_gateway_state: int
-    bridge_forward: bool
-    bridge_reverse: bool
-    bridge_drive_ready: bool
-    bridge_drive_fault: bool
+def columns(axes: Sequence[AxisName] = (TROLLEY,)) -> tuple[str, ...]:
+    """The recording's columns for a crane with travel axes ``axes`` (the trolley first)."""
+    return COLUMNS + tuple(spell(axis, name) for axis in axes[1:] for name in AXIS_COLUMNS)
 
 
-COLUMNS: tuple[str, ...] = RecordRow._fields
-BRIDGE_COLUMNS: tuple[str, ...] = BridgeRecordRow._fields
-Row = tuple[float | int | bool, ...]  # a RecordRow, or a RecordRow + BridgeRecordRow
-
-
-def _cell(value: float | int | bool) -> str:
+def _cell(value: Value) -> str:
     if isinstance(value, bool):
         return "1" if value else "0"
     if isinstance(value, int):
@@ -86,18 +76,20 @@ def _cell(value: float | int | bool) -> str:
 
 
 class Recorder:
-    """Writes `RecordRow`s to a CSV file, with the bridge plane's columns if ``bridge``."""
+    """Writes rows to a CSV file, with the columns of travel axes ``axes`` (``columns``)."""
 
-    def __init__(self, path: str | Path, *, bridge: bool = False) -> None:
+    def __init__(self, path: str | Path, *, axes: Sequence[AxisName] = (TROLLEY,)) -> None:
         self.path = Path(path)
-        self.bridge = bridge
+        self.axes = tuple(axes)
+        self.columns = columns(self.axes)
         self._file = self.path.open("w", encoding="utf-8", newline="")
         self._writer = csv.writer(self._file)
-        self._writer.writerow(COLUMNS + BRIDGE_COLUMNS if bridge else COLUMNS)
+        self._writer.writerow(self.columns)
         self._rows: list[Row] = []
 
-    def add(self, row: Row) -> None:
-        self._rows.append(row)
+    def add(self, values: Mapping[str, Value]) -> None:
+        """Buffer one row: ``values`` by column name, every column of the recording."""
+        self._rows.append(tuple(values[name] for name in self.columns))
 
     @property
     def pending(self) -> int:

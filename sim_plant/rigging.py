@@ -17,9 +17,9 @@ The new payload hangs still when it is hooked (the plant starts its swing at zer
 the PLC reports its id from then on, never the one still waiting: the gateway must plan
 with the tables of the load that actually hangs on the hook.
 
-On a two-axis crane the payload swings in two planes, each with its own crane
-(``Profile.payload(pid, "bridge")``): a change waits until both travel drives are at rest
-and the load is calm in both planes, and then hangs the new payload in both.
+A crane with several travel axes swings its payload in one plane per axis, each with its
+own crane (``Profile.payload(pid, axis)``): a change waits until every travel drive is at
+rest and the load is calm in every plane, and then hangs the new payload in all of them.
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ from collections.abc import Collection, Mapping
 from typing import TYPE_CHECKING
 
 from gateway.physics.params import CraneParams
+from gateway.plc.signal_names import TROLLEY, AxisName
 
 if TYPE_CHECKING:
     from sim_plant.plant import Plant
@@ -43,22 +44,26 @@ def no_such_payload(payload_id: int, known: Collection[int]) -> str | None:
 
 
 class Rigging:
-    """The carried payload, a change waiting for the crane to come to rest, and the rule."""
+    """The carried payload, a change waiting for the crane to come to rest, and the rule.
+
+    ``planes`` maps every travel axis (the trolley first) to its plane's crane for each
+    payload id; every plane has a crane for the same payloads.
+    """
 
     def __init__(
         self,
-        cranes: Mapping[int, CraneParams],
+        planes: Mapping[AxisName, Mapping[int, CraneParams]],
         carried: int,
         max_swing_deg: float,
-        bridge_cranes: Mapping[int, CraneParams] | None = None,
     ) -> None:
+        cranes = planes[TROLLEY]
         problem = no_such_payload(carried, cranes)
         if problem is not None:
             raise ValueError(problem)
-        if bridge_cranes is not None and set(bridge_cranes) != set(cranes):
-            raise ValueError("the bridge plane must have a crane for every payload")
-        self._cranes = dict(cranes)
-        self._bridge_cranes = dict(bridge_cranes) if bridge_cranes is not None else None
+        for axis, plane in planes.items():
+            if set(plane) != set(cranes):
+                raise ValueError(f"the {axis} plane must have a crane for every payload")
+        self._planes = {axis: dict(plane) for axis, plane in planes.items()}
         self._max_swing_rad = math.radians(max_swing_deg)
         self.carried = carried
         self.pending: int | None = None
@@ -67,51 +72,44 @@ class Rigging:
 
     @property
     def crane(self) -> CraneParams:
-        """The crane with the carried payload on its hook."""
-        return self._cranes[self.carried]
+        """The crane with the carried payload on its hook (the trolley's plane)."""
+        return self.crane_of(TROLLEY)
 
-    @property
-    def bridge_crane(self) -> CraneParams | None:
-        """The bridge plane's crane with the carried payload (None: one travel axis)."""
-        return self._bridge_cranes[self.carried] if self._bridge_cranes is not None else None
+    def crane_of(self, axis: AxisName) -> CraneParams:
+        """``axis``'s plane's crane with the carried payload."""
+        return self._planes[axis][self.carried]
 
     def request(self, payload_id: int) -> None:
         """Ask for ``payload_id``; ValueError if the crane has no such payload."""
-        problem = no_such_payload(payload_id, self._cranes)
+        problem = no_such_payload(payload_id, self._planes[TROLLEY])
         if problem is not None:
             raise ValueError(problem)
         self.pending = None if payload_id == self.carried else payload_id
         self.waiting_for = None
 
-    def change_if_at_rest(
-        self, plant: Plant, hoist_moving: bool, bridge: Plant | None = None
-    ) -> bool:
-        """Hook the pending payload if the crane is at rest now; True if it was hooked.
-        ``bridge``: the bridge plane of a two-axis crane, which must be at rest too."""
+    def change_if_at_rest(self, planes: Mapping[AxisName, Plant], hoist_moving: bool) -> bool:
+        """Hook the pending payload if the crane is at rest now (every axis's plane in
+        ``planes``); True if it was hooked."""
         if self.pending is None:
             return False
-        self.waiting_for = self._obstacle(plant, hoist_moving, bridge)
+        self.waiting_for = self._obstacle(planes, hoist_moving)
         if self.waiting_for is not None:
             return False
         self.carried, self.pending = self.pending, None
-        plant.carry(self.crane)
-        bridge_crane = self.bridge_crane
-        if bridge is not None and bridge_crane is not None:
-            bridge.carry(bridge_crane)
+        for axis, plane in planes.items():
+            plane.carry(self.crane_of(axis))
         return True
 
-    def _obstacle(self, plant: Plant, hoist_moving: bool, bridge: Plant | None) -> str | None:
-        planes = [("trolley", "", plant)]
-        if bridge is not None:
-            planes.append(("bridge", " in the bridge plane", bridge))
-        for name, _, plane in planes:
+    def _obstacle(self, planes: Mapping[AxisName, Plant], hoist_moving: bool) -> str | None:
+        for axis, plane in planes.items():
             if plane.speed_mps != 0.0:
-                return f"{name} moving at {plane.speed_mps:.3f} m/s"
+                return f"{axis} moving at {plane.speed_mps:.3f} m/s"
         if hoist_moving:
             return "hoist moving"
-        for _, where, plane in planes:
+        for axis, plane in planes.items():
             swing = plane.swing_amplitude_rad()
             if swing > self._max_swing_rad:
+                where = "" if axis == TROLLEY else f" in the {axis} plane"
                 return (
                     f"load swinging {math.degrees(swing):.2f} deg{where} "
                     f"(limit {math.degrees(self._max_swing_rad):.2f} deg)"

@@ -124,7 +124,7 @@ def _check_sequence(
         if action.t < previous:
             return index, "t", f"t = {action.t} s is before the previous action's t = {previous} s"
         previous = action.t
-        problem = axis_problem(action, "bridge" in axes) if axes is not None else None
+        problem = axis_problem(action, axes) if axes is not None else None
         if problem is not None:
             return index, "do", problem
         if crane is not None and isinstance(action, TimedHoistCommand):
@@ -148,8 +148,8 @@ def parse_scenario(
 ) -> Scenario:
     """Validate scenario text; ``crane`` (if given) bounds hoist targets to its rope range,
     ``payload_ids`` (if given, a profile's ``payload_ids``) the payloads it may change to,
-    ``axes`` (if given, a profile's ``axis_names``) refuses the bridge's commands on a
-    crane without one."""
+    ``axes`` (if given, a profile's ``axis_names``) refuses commands for an axis the crane
+    does not have."""
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as error:

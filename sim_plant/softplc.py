@@ -16,18 +16,18 @@ Two ways to run it:
   `crane-sim`, virtual for async tests) and yields to the event loop between batches so
   the protocol servers stay responsive.
 
-A two-axis profile (``[bridge]``) adds the bridge (``SoftPlc.bridge``): a second drive,
-stepped after the trolley's from the bridge's outputs (``PlcLogic.scan_bridge``), and a
-second plant for the other vertical plane, stepped with the bridge drive's speed and the
-same rope speed as the trolley's plant. The two planes are simulated as decoupled: for
-small angles the coupling terms between them are of second order in the angles (products
-such as theta_trolley * theta_bridge and the angular speeds squared), so each plane obeys
-its own double pendulum (eqs. (3)-(4)) exactly as the trolley's does. The bridge plane's
-crane is the payload seen across the trolley (``gateway.payloads.plane_crane``: the same
-hook, l_h, m1 and m2, the payload's extent there as l_p). The rope is one rope: both
-plants start at the same length and get the same rope speed every step, so their l1 and
-l1' are the same numbers (the plants compute them identically). A one-axis profile has no
-bridge and runs exactly the ticks it always ran.
+Every travel axis of the profile (``profile.axis_names``: the trolley, a ``[bridge]``,
+further ``[axes.<name>]``) is a `TravelAxis` in ``SoftPlc.axes``: its buttons, its drive,
+stepped from its own outputs (``PlcLogic.scan``), and a plant for its vertical plane, stepped
+with its drive's speed and the one rope speed of the hoist. The planes are simulated as
+decoupled: for small angles the coupling terms between them are of second order in the
+angles (products such as theta_trolley * theta_bridge and the angular speeds squared), so
+each plane obeys its own double pendulum (eqs. (3)-(4)) exactly as the trolley's does. An
+axis's plane has the payload as seen across the other axes (``gateway.payloads.plane_crane``:
+the same hook, l_h, m1 and m2, the payload's extent in that plane as l_p). The rope is one
+rope: every plant starts at the same length and gets the same rope speed every step, so
+their l1 and l1' are the same numbers (the plants compute them identically). A one-axis
+profile has the trolley alone and runs exactly the ticks it always ran.
 """
 
 from __future__ import annotations
@@ -36,34 +36,35 @@ import asyncio
 import logging
 from collections import deque
 from collections.abc import Awaitable, Callable, Mapping, Sequence
-from typing import Any
 
 from pydantic import BaseModel, ConfigDict
 
-from gateway.axes import AXIS_INPUT_SIGNALS, AxisOutputs, axis_outputs
 from gateway.physics.params import CraneParams
-from gateway.plc.signals import PlantSensors, PlcInputs, PlcOutputs
+from gateway.plc.signal_names import TROLLEY, AxisName, spell
+from gateway.plc.signals import AxisInputs, AxisSensors, PlantSensors, PlcInputs, PlcOutputs
 from gateway.profiles import Profile
 from sim_plant.clock import Clock
 from sim_plant.commands import (
-    BridgeSpeedReferenceCommand,
-    BridgeTargetCommand,
+    AXIS_BUTTONS,
+    PANEL_SWITCHES,
+    AxisCommand,
     Command,
     HoistCommand,
     PayloadCommand,
+    SimpleCommand,
     SpeedReferenceCommand,
     TargetCommand,
     axis_problem,
 )
-from sim_plant.config import BridgeSimConfig, SimConfig
+from sim_plant.config import SimConfig
 from sim_plant.drive_models import DriveModel, make_drive
 from sim_plant.hoist import HoistDrive
 from sim_plant.log_limit import RateLimitedLog
 from sim_plant.output_limits import OutputLimitReport, OutputLimits
 from sim_plant.plant import Plant, RopeEncoder
-from sim_plant.plc_logic import Direction, DriveCommand, OperatorPanel, PlcLogic
+from sim_plant.plc_logic import AxisPanel, Direction, OperatorPanel, PlcLogic, axis_outputs
 from sim_plant.process_image import OutputAccess, ProcessImage
-from sim_plant.recorder import BridgeRecordRow, Recorder, RecordRow, Row
+from sim_plant.recorder import Recorder, Value
 from sim_plant.rigging import Rigging
 from sim_plant.scenario import Scenario
 
@@ -80,35 +81,59 @@ _PAYLOAD_CHECK_S = 0.010
 _logger = logging.getLogger(__name__)
 
 
-class BridgeDrive(BaseModel):
-    """The bridge drive of a two-axis crane, as ``SimState`` shows the trolley's."""
+class AxisDrive(BaseModel):
+    """One travel axis's drive, as the operator sees it."""
 
     model_config = ConfigDict(extra="forbid")
 
     drive_fault: bool
     drive_fault_cause: bool
-    drive_model: str
-    drive_state: str
-    drive_fault_code: int
+    drive_model: str  # its table's drive.model
+    drive_state: str  # the drive's own state (a SINAMICS "S4 operation enabled")
+    drive_fault_code: int  # the drive's fault number (SINAMICS F number, Delta error code)
 
 
-class BridgeAxis:
-    """The bridge of a two-axis crane: its plane's plant and its drive."""
+class TravelAxis:
+    """One travel axis: its buttons, its drive and its plane's plant."""
 
-    def __init__(self, plant: Plant, unit: DriveModel) -> None:
+    def __init__(self, name: AxisName, plant: Plant, unit: DriveModel) -> None:
+        self.name = name
         self.plant = plant
-        self.unit = unit
-        self.outputs = AxisOutputs()  # the gateway's bridge outputs as the PLC acts on them
-        self.command = DriveCommand(0.0, False, False)
+        self.unit = unit  # the drive model the PLC talks to
+        self.panel = AxisPanel()
 
-    def state(self) -> BridgeDrive:
+    def state(self) -> AxisDrive:
         unit = self.unit
-        return BridgeDrive(
+        return AxisDrive(
             drive_fault=unit.fault,
             drive_fault_cause=unit.fault_cause,
             drive_model=unit.model,
             drive_state=unit.state_text,
             drive_fault_code=unit.fault_code,
+        )
+
+    def inputs(self, status: dict[str, bool]) -> AxisInputs:
+        """The axis's inputs: its buttons, its drive's ``status``, its motion."""
+        panel, plant = self.panel, self.plant
+        return AxisInputs(
+            forward=panel.forward,
+            reverse=panel.reverse,
+            speed_mps=plant.speed_mps,
+            position_m=plant.position_m,
+            drive_frequency_hz=self.unit.inverter.output_hz,
+            go_to_target=panel.go_to_target,
+            speed_reference=panel.speed_reference,
+            target_position_m=panel.target_position_m,
+            **status,
+        )
+
+    def sensors(self) -> AxisSensors:
+        plant = self.plant
+        return AxisSensors(
+            theta1_rad=plant.theta1,
+            theta2_rad=plant.theta2,
+            hook_x_m=plant.hook_x_m,
+            dmp_x_m=plant.dmp_x_m,
         )
 
 
@@ -124,7 +149,7 @@ class SimState(BaseModel):
     remote_enable: bool
     gateway_live: bool
     watchdog_tripped: bool
-    drive_fault: bool
+    drive_fault: bool  # the trolley's drive (every axis's: drives)
     drive_fault_cause: bool
     drive_model: str  # [simulator.drive] model
     drive_state: str  # the drive's own state (a SINAMICS "S4 operation enabled")
@@ -139,20 +164,22 @@ class SimState(BaseModel):
     output_access: OutputAccess  # who owns the outputs, writes refused from others
     output_limits: OutputLimitReport  # writes the PLC had to limit, the latest one's values
     sensors: PlantSensors
-    bridge: BridgeDrive | None  # the bridge's drive on a two-axis crane
+    drives: dict[AxisName, AxisDrive]  # every travel axis's drive, the trolley's first
 
 
 Publisher = Callable[[], Awaitable[None]]
 
 
 class SoftPlc:
-    """The simulated PLC, drive and crane; see the module docstring for the tick.
+    """The simulated PLC, drives and crane; see the module docstring for the tick.
 
     ``crane`` is the crane with payload 0 on its hook; ``other_payloads`` the same crane
     with each other payload it can carry, by id (``from_profile`` takes them from a
     profile's recipes). ``config.payload_id`` is the one hanging at the start.
-    ``bridge_payloads`` (every payload id, 0 included, to its crane in the bridge plane)
-    makes it a two-axis crane, its bridge configured by ``config.bridge``.
+    ``planes`` (each travel axis besides the trolley, in the profile's order, to its
+    plane's crane for every payload id, 0 included) adds those axes, each configured by its
+    own table (``config.axis(name)``); ``directions`` says how each axis's setpoint carries
+    its direction (default: by the reverse bit).
     """
 
     def __init__(
@@ -164,48 +191,60 @@ class SoftPlc:
         recorder: Recorder | None = None,
         *,
         other_payloads: Mapping[int, CraneParams] | None = None,
-        bridge_payloads: Mapping[int, CraneParams] | None = None,
-        direction: Direction = "reverse_bit",
-        bridge_direction: Direction = "reverse_bit",
+        planes: Mapping[AxisName, Mapping[int, CraneParams]] | None = None,
+        directions: Mapping[AxisName, Direction] | None = None,
     ) -> None:
         self.config = config or SimConfig()
         self.image = image or ProcessImage()
         cranes = {0: crane, **(other_payloads or {})}
         self.rigging = Rigging(
-            cranes,
+            {TROLLEY: cranes, **(planes or {})},
             self.config.payload_id,
             self.config.payload_change_max_swing_deg,
-            bridge_payloads,
         )
-        self.plant = Plant(self.rigging.crane, self.config.initial_rope_length_m)
-        self.unit = make_drive(self.config)  # the drive model the PLC talks to
-        self.drive = self.unit.inverter  # its ramp and motor
-        self.bridge: BridgeAxis | None = None
-        bridge_crane = self.rigging.bridge_crane
-        if bridge_crane is not None:
-            position = (self.config.bridge or BridgeSimConfig()).initial_position_m
-            self.bridge = BridgeAxis(
-                Plant(bridge_crane, self.config.initial_rope_length_m, position),
-                make_drive(self.config, "bridge"),
+        rope = self.config.initial_rope_length_m
+        self.axes: dict[AxisName, TravelAxis] = {
+            name: TravelAxis(
+                name,
+                Plant(
+                    self.rigging.crane_of(name),
+                    rope,
+                    0.0 if name == TROLLEY else self.config.axis(name).initial_position_m,
+                ),
+                make_drive(self.config, name),
             )
-        if recorder is not None and recorder.bridge != (self.bridge is not None):
+            for name in (TROLLEY, *(planes or {}))
+        }
+        if recorder is not None and recorder.axes != tuple(self.axes):
             raise ValueError(
-                "recorder: a two-axis crane is recorded with the bridge's columns "
-                "(Recorder(path, bridge=True)), a one-axis crane without"
+                f"recorder: this crane's axes are {', '.join(self.axes)}: record them with "
+                f"Recorder(path, axes={tuple(self.axes)!r})"
             )
+        trolley = self.axes[TROLLEY]
+        self.plant = trolley.plant  # the trolley's plane
+        self.unit = trolley.unit  # the trolley's drive model
+        self.drive = self.unit.inverter  # its ramp and motor
+        self._planes = {name: axis.plant for name, axis in self.axes.items()}
+        self._units = {name: axis.unit for name, axis in self.axes.items()}
         self.hoist = HoistDrive(
             self.config.hoist_speed_mps, self.config.hoist_accel_mps2, self.config.step_s
         )
-        self.plc = PlcLogic(self.config.plc, self.config.step_s, direction, bridge_direction)
+        self.plc = PlcLogic(
+            self.config.plc,
+            self.config.step_s,
+            {name: (directions or {}).get(name, "reverse_bit") for name in self.axes},
+        )
         self.limits = OutputLimits(
-            self.config.drive.max_frequency_hz,
-            self.config.bridge_drive.max_frequency_hz if self.bridge is not None else None,
+            {name: self.config.drive_of(name).max_frequency_hz for name in self.axes}
         )
         self.limit_report = OutputLimitReport()
         self._log = RateLimitedLog(_logger)  # a gateway may write nonsense every cycle
         self._written: PlcOutputs | None = None  # the written outputs last limited
         self._applied = self.image.outputs
-        self.panel = OperatorPanel(remote_enable=self.config.remote_enable)
+        self.panel = OperatorPanel(
+            remote_enable=self.config.remote_enable,
+            axes={name: axis.panel for name, axis in self.axes.items()},
+        )
         self.encoder = RopeEncoder(self.config.encoder)
         self.recorder = recorder
         self.ticks = 0
@@ -232,13 +271,13 @@ class SoftPlc:
         recorder: Recorder | None = None,
     ) -> SoftPlc:
         """The soft-PLC of a profile's crane, able to carry every payload the profile lists,
-        with the bridge's plane and drive if the profile has a ``[bridge]`` axis."""
+        with a plane and a drive for each of its travel axes."""
         others = {p.id: p.crane for p in profile.all_payloads() if p.id != 0}
-        bridge = (
-            {p.id: p.crane for p in profile.all_payloads("bridge")}
-            if profile.bridge is not None
-            else None
-        )
+        planes = {
+            axis: {p.id: p.crane for p in profile.all_payloads(axis)}
+            for axis in profile.axis_names[1:]
+        }
+        directions = {axis: profile.axis(axis).inverter.direction for axis in profile.axis_names}
         return cls(
             profile.crane,
             config,
@@ -246,11 +285,8 @@ class SoftPlc:
             scenario,
             recorder,
             other_payloads=others,
-            bridge_payloads=bridge,
-            direction=profile.inverter.direction,
-            bridge_direction=(
-                profile.bridge.inverter.direction if profile.bridge is not None else "reverse_bit"
-            ),
+            planes=planes,
+            directions=directions,
         )
 
     @property
@@ -266,64 +302,34 @@ class SoftPlc:
         """Carry out one operator command now (scenario, operator API or test).
 
         ValueError if it cannot be carried out at all (a rope length outside the crane's
-        range, a payload the crane does not have, a bridge command on a crane without a
-        bridge); a payload change while the crane is not at rest is taken and waits
+        range, a payload the crane does not have, a command for an axis the crane does not
+        have); a payload change while the crane is not at rest is taken and waits
         (``rigging.pending``).
         """
-        problem = axis_problem(command, self.bridge is not None)
+        problem = axis_problem(command, tuple(self.axes))
         if problem is not None:
             raise ValueError(problem)
         if isinstance(command, HoistCommand):
             self.crane.check_rope_length(command.length_m)
             self.plc.hoist_target_m = command.length_m
-            return
-        if isinstance(command, PayloadCommand):
+        elif isinstance(command, PayloadCommand):
             self.rigging.request(command.id)
-            self.rigging.change_if_at_rest(self.plant, self.hoist_moving, self._bridge_plant())
-            return
-        panel = self.panel
-        if isinstance(command, SpeedReferenceCommand):
-            panel.speed_reference = command.fraction
-            return
-        if isinstance(command, TargetCommand):
-            panel.target_position_m = command.position_m
-            return
-        if isinstance(command, BridgeSpeedReferenceCommand):
-            panel.bridge_speed_reference = command.fraction
-            return
-        if isinstance(command, BridgeTargetCommand):
-            panel.bridge_target_position_m = command.position_m
-            return
-        match command.do:
-            case "press_forward" | "release_forward":
-                panel.forward = command.do == "press_forward"
-            case "press_reverse" | "release_reverse":
-                panel.reverse = command.do == "press_reverse"
-            case "estop" | "estop_release":
-                panel.estop_pressed = command.do == "estop"
-            case "reset":
-                panel.reset_pressed = True  # momentary: released after the next scan
-            case "remote_enable" | "remote_disable":
-                panel.remote_enable = command.do == "remote_enable"
-            case "drive_fault" | "drive_fault_clear":
-                self.unit.inject_fault(command.do == "drive_fault")
-            case "press_fault_reset" | "release_fault_reset":
-                panel.fault_reset_request = command.do == "press_fault_reset"
-            case "bypass_on" | "bypass_off":
-                panel.anti_sway_bypass = command.do == "bypass_on"
-            case "press_go_to_target" | "release_go_to_target":
-                panel.go_to_target = command.do == "press_go_to_target"
-            case "press_bridge_forward" | "release_bridge_forward":
-                panel.bridge_forward = command.do == "press_bridge_forward"
-            case "press_bridge_reverse" | "release_bridge_reverse":
-                panel.bridge_reverse = command.do == "press_bridge_reverse"
-            case "press_bridge_go_to_target" | "release_bridge_go_to_target":
-                panel.bridge_go_to_target = command.do == "press_bridge_go_to_target"
-            case "bridge_drive_fault" | "bridge_drive_fault_clear":
-                assert self.bridge is not None  # axis_problem refused it otherwise
-                self.bridge.unit.inject_fault(command.do == "bridge_drive_fault")
-            case "end":
+            self.rigging.change_if_at_rest(self._planes, self.hoist_moving)
+        elif isinstance(command, SpeedReferenceCommand):
+            self.axes[command.axis].panel.speed_reference = command.fraction
+        elif isinstance(command, TargetCommand):
+            self.axes[command.axis].panel.target_position_m = command.position_m
+        elif isinstance(command, AxisCommand):
+            axis = self.axes[command.axis]
+            if command.do in AXIS_BUTTONS:
+                setattr(axis.panel, *AXIS_BUTTONS[command.do])
+            else:  # drive_fault, drive_fault_clear
+                axis.unit.inject_fault(command.do == "drive_fault")
+        elif isinstance(command, SimpleCommand):
+            if command.do == "end":
                 self.finished = True
+            else:  # reset is momentary: released after the next scan
+                setattr(self.panel, *PANEL_SWITCHES[command.do])
 
     def _run_due_actions(self) -> None:
         now = self.time_s + 1e-9
@@ -337,28 +343,24 @@ class SoftPlc:
             return
         h = self.config.step_s
         outputs = self._limited_outputs()
-        command = self.plc.scan(outputs, self.panel, self.unit)
-        bridge = self.bridge
-        if bridge is not None:
-            bridge.command = self.plc.scan_bridge(bridge.outputs, bridge.unit)
+        commands = self.plc.scan(outputs, self.panel, self._units)
         self.panel.reset_pressed = False
-        self.unit.step(command, self.time_s, self.image)
-        if bridge is not None:
-            bridge.unit.step(bridge.command, self.time_s, self.image)
+        axes = self.axes.values()
+        for axis in axes:
+            axis.unit.step(commands[axis.name], self.time_s, self.image)
         plant = self.plant
         # Without permission the hoist brakes on its ramp and waits (the target is kept).
         target = self.plc.hoist_target_m if self.plc.hoist_permitted(outputs) else None
         rope_speed = self.hoist.next_speed(plant.rope_length_m, plant.rope_speed_mps, target)
-        plant.step(self.drive.speed_mps, h, rope_speed)
-        if bridge is not None:
-            bridge.plant.step(bridge.unit.inverter.speed_mps, h, rope_speed)
+        for axis in axes:
+            axis.plant.step(axis.unit.inverter.speed_mps, h, rope_speed)
         self.hoist_moving = plant.rope_speed_mps != 0.0
         if target is not None and self.hoist.arrived(
             plant.rope_length_m, plant.rope_speed_mps, target
         ):
             self.plc.hoist_target_m = None
         if self.rigging.pending is not None and self.ticks % self._payload_check_steps == 0:
-            self.rigging.change_if_at_rest(self.plant, self.hoist_moving, self._bridge_plant())
+            self.rigging.change_if_at_rest(self._planes, self.hoist_moving)
         self.ticks += 1
         self._publish()
         if self.recorder is not None and self.ticks % self._record_steps == 0:
@@ -370,8 +372,6 @@ class SoftPlc:
         if written is not self._written:
             self._written = written
             self._applied, limited = self.limits.apply(written)
-            if self.bridge is not None:
-                self.bridge.outputs = axis_outputs(self._applied, "bridge")
             if limited:
                 self.limit_report.limited_writes += 1
                 self.limit_report.last = limited
@@ -381,122 +381,68 @@ class SoftPlc:
                 )
         return self._applied
 
-    def _bridge_plant(self) -> Plant | None:
-        return self.bridge.plant if self.bridge is not None else None
-
     def _publish(self) -> None:
-        plant, unit, plc, panel = self.plant, self.unit, self.plc, self.panel
+        plant, plc, panel = self.plant, self.plc, self.panel
         words: dict[int, int] = {}  # drives' whole status words, served over the map's
-        drive_status = {
-            "drive_ready": plc.drive_ready(unit),
-            "drive_fault": plc.collective_fault(unit),
-        } | unit.publish(words)  # a drive with a status word of its own reports it
-        bridge = self.bridge
-        bridge_inputs = self._bridge_inputs(bridge, words) if bridge is not None else {}
+        inputs = {
+            name: axis.inputs(
+                {
+                    "drive_ready": plc.drive_ready(axis.unit),
+                    "drive_fault": plc.collective_fault(axis.unit),
+                }
+                | axis.unit.publish(words)  # a drive with a status word of its own reports it
+            )
+            for name, axis in self.axes.items()
+        }
         self.image.input_words = words
         self.image.inputs = PlcInputs(
-            forward=panel.forward,
-            reverse=panel.reverse,
             estop_ok=plc.estop_ok,
-            **drive_status,
             hoist_moving=self.hoist_moving,
             remote_enable=panel.remote_enable,
             rope_length_m=self.encoder.read(plant.rope_length_m),
-            trolley_speed_mps=plant.speed_mps,
-            trolley_position_m=plant.position_m,
             plc_heartbeat=plc.heartbeat,
-            drive_frequency_hz=unit.inverter.output_hz,
             payload_id=self.rigging.carried,
             fault_reset_request=panel.fault_reset_request,
             anti_sway_bypass=panel.anti_sway_bypass,
-            go_to_target=panel.go_to_target,
-            speed_reference=panel.speed_reference,
-            target_position_m=panel.target_position_m,
-            **bridge_inputs,
+            axes=inputs,
         )
         self.image.sensors = PlantSensors(
-            theta1_rad=plant.theta1,
-            theta2_rad=plant.theta2,
-            hook_x_m=plant.hook_x_m,
-            dmp_x_m=plant.dmp_x_m,
             sim_time_s=self.time_s,
-            **(self._bridge_sensors(bridge.plant) if bridge is not None else {}),
+            axes={name: axis.sensors() for name, axis in self.axes.items()},
         )
 
-    def _bridge_inputs(self, bridge: BridgeAxis, words: dict[int, int]) -> dict[str, Any]:
-        """The bridge's ``PlcInputs`` fields: its buttons, its drive's status, its motion."""
-        plc, panel, unit, plant = self.plc, self.panel, bridge.unit, bridge.plant
-        status = {
-            "drive_ready": plc.drive_ready(unit),
-            "drive_fault": plc.collective_fault(unit),
-        } | unit.publish(words)
-        generic = status | {
-            "forward": panel.bridge_forward,
-            "reverse": panel.bridge_reverse,
-            "speed_mps": plant.speed_mps,
-            "position_m": plant.position_m,
-            "drive_frequency_hz": unit.inverter.output_hz,
-            "go_to_target": panel.bridge_go_to_target,
-            "speed_reference": panel.bridge_speed_reference,
-            "target_position_m": panel.bridge_target_position_m,
+    def _row(self) -> dict[str, Value]:
+        """The recorder's row: the crane's columns and each axis's (``sim_plant.recorder``)."""
+        out, inputs = self.image.outputs, self.image.inputs
+        row: dict[str, Value] = {
+            "t_s": self.time_s,
+            "rope_length_m": self.plant.rope_length_m,
+            "estop_ok": inputs.estop_ok,
+            "remote_enable": inputs.remote_enable,
+            "watchdog_tripped": self.plc.watchdog_tripped,
+            "hoist_moving": inputs.hoist_moving,
         }
-        names = AXIS_INPUT_SIGNALS["bridge"]
-        return {names[name]: value for name, value in generic.items()}
-
-    @staticmethod
-    def _bridge_sensors(plant: Plant) -> dict[str, float]:
-        return {
-            "bridge_theta1_rad": plant.theta1,
-            "bridge_theta2_rad": plant.theta2,
-            "bridge_hook_x_m": plant.hook_x_m,
-            "bridge_dmp_x_m": plant.dmp_x_m,
-        }
-
-    def _row(self) -> Row:
-        plant, out, inputs = self.plant, self.image.outputs, self.image.inputs
-        setpoint_hz, bridge_setpoint_hz = self.plc.signed_setpoints_hz(out)
-        row = RecordRow(
-            t_s=self.time_s,
-            setpoint_hz=setpoint_hz,
-            drive_output_hz=self.drive.output_hz,
-            trolley_speed_mps=plant.speed_mps,
-            trolley_position_m=plant.position_m,
-            theta1_rad=plant.theta1,
-            theta2_rad=plant.theta2,
-            rope_length_m=plant.rope_length_m,
-            hook_x_m=plant.hook_x_m,
-            dmp_x_m=plant.dmp_x_m,
-            gateway_run=out.run,
-            gateway_state=out.state,
-            forward=inputs.forward,
-            reverse=inputs.reverse,
-            estop_ok=inputs.estop_ok,
-            remote_enable=inputs.remote_enable,
-            drive_ready=inputs.drive_ready,
-            drive_fault=inputs.drive_fault,
-            watchdog_tripped=self.plc.watchdog_tripped,
-            hoist_moving=inputs.hoist_moving,
-        )
-        bridge = self.bridge
-        if bridge is None:
-            return row
-        plane = bridge.plant
-        return row + BridgeRecordRow(
-            bridge_setpoint_hz=bridge_setpoint_hz,
-            bridge_drive_output_hz=bridge.unit.inverter.output_hz,
-            bridge_speed_mps=plane.speed_mps,
-            bridge_position_m=plane.position_m,
-            bridge_theta1_rad=plane.theta1,
-            bridge_theta2_rad=plane.theta2,
-            bridge_hook_x_m=plane.hook_x_m,
-            bridge_dmp_x_m=plane.dmp_x_m,
-            bridge_gateway_run=out.bridge_run,
-            bridge_gateway_state=out.bridge_state,
-            bridge_forward=inputs.bridge_forward,
-            bridge_reverse=inputs.bridge_reverse,
-            bridge_drive_ready=inputs.bridge_drive_ready,
-            bridge_drive_fault=inputs.bridge_drive_fault,
-        )
+        setpoints = self.plc.signed_setpoints_hz(out)
+        for name, axis in self.axes.items():
+            plane, written, own = axis.plant, axis_outputs(out, name), inputs.axes[name]
+            columns: dict[str, Value] = {
+                "setpoint_hz": setpoints[name],
+                "drive_output_hz": axis.unit.inverter.output_hz,
+                "speed_mps": plane.speed_mps,
+                "position_m": plane.position_m,
+                "theta1_rad": plane.theta1,
+                "theta2_rad": plane.theta2,
+                "hook_x_m": plane.hook_x_m,
+                "dmp_x_m": plane.dmp_x_m,
+                "gateway_run": written.run,
+                "gateway_state": written.state,
+                "forward": own.forward,
+                "reverse": own.reverse,
+                "drive_ready": own.drive_ready,
+                "drive_fault": own.drive_fault,
+            }
+            row.update((spell(name, column), value) for column, value in columns.items())
+        return row
 
     def step(self, dt: float) -> None:
         """Stepping mode: advance by ``dt`` (a whole number of steps), or until ``end``."""
@@ -596,5 +542,5 @@ class SoftPlc:
             output_access=self.image.access.model_copy(),
             output_limits=self.limit_report.model_copy(deep=True),
             sensors=self.image.sensors,
-            bridge=self.bridge.state() if self.bridge is not None else None,
+            drives={name: axis.state() for name, axis in self.axes.items()},
         )
