@@ -188,7 +188,7 @@ class SimConfig(BaseModel):
             ("plc.heartbeat_period_s", self.plc.heartbeat_period_s),
             ("drive.dead_time_s", self.drive.dead_time_s),
         ]
-        for name, axis in self.axes.items():
+        for name in self.axes:
             if name in (TROLLEY, "bridge"):
                 raise ValueError(f"axes.{name}: the {name}'s table is [{axis_table(name)}]")
         for name, axis in self.travel_axes().items():

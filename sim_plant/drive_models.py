@@ -23,8 +23,8 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from gateway.plc.signal_names import TROLLEY, AxisName
 from gateway.plc.maps import ModbusMap, RegisterBlock
+from gateway.plc.signal_names import TROLLEY, AxisName
 from sim_plant.config import DriveConfig, SimConfig, axis_table
 from sim_plant.delta_vfd import RESET, RUN_BITS, STOP, DeltaConfig, DeltaVfd
 from sim_plant.inverter import Inverter

@@ -22,11 +22,10 @@ Every write that needed limiting is counted, with its limited values, for the op
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 from pydantic import BaseModel, ConfigDict, Field
-
-from collections.abc import Mapping
 
 from gateway.codes import GatewayState
 from gateway.plc.signal_names import AxisName, spell

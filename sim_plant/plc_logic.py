@@ -44,10 +44,9 @@ that sent both, and drive the trolley the wrong way.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Literal, NamedTuple, Protocol
-
-from collections.abc import Mapping
 
 from gateway.plc.signal_names import AxisName
 from gateway.plc.signals import AxisOutputs, PlcOutputs

@@ -84,8 +84,6 @@ def map_values(
 Image = TypeVar("Image", PlcInputs, PlcOutputs, PlantSensors)
 
 
-def _with_axes(
-    image: Image, axes: Collection[AxisName], model: type[BaseModel]
-) -> Image:
+def _with_axes(image: Image, axes: Collection[AxisName], model: type[BaseModel]) -> Image:
     missing = {axis: model() for axis in axes if axis not in image.axes}
     return image.model_copy(update={"axes": image.axes | missing}) if missing else image

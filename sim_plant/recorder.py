@@ -29,7 +29,6 @@ from pathlib import Path
 
 from gateway.plc.signal_names import TROLLEY, AxisName, spell
 
-
 # The crane's columns and the trolley's (by their generic names), in the one-axis order.
 _LAYOUT: tuple[tuple[str, bool], ...] = (
     ("t_s", False),

@@ -40,7 +40,7 @@ from collections.abc import Awaitable, Callable, Mapping, Sequence
 from pydantic import BaseModel, ConfigDict
 
 from gateway.physics.params import CraneParams
-from gateway.plc.signal_names import TROLLEY, AxisName, spell
+from gateway.plc.signal_names import TROLLEY, AxisName, SignalValues, spell
 from gateway.plc.signals import AxisInputs, AxisSensors, PlantSensors, PlcInputs, PlcOutputs
 from gateway.profiles import Profile
 from sim_plant.clock import Clock
@@ -63,7 +63,7 @@ from sim_plant.log_limit import RateLimitedLog
 from sim_plant.output_limits import OutputLimitReport, OutputLimits
 from sim_plant.plant import Plant, RopeEncoder
 from sim_plant.plc_logic import AxisPanel, Direction, OperatorPanel, PlcLogic, axis_outputs
-from sim_plant.process_image import OutputAccess, ProcessImage
+from sim_plant.process_image import OutputAccess, ProcessImage, map_values
 from sim_plant.recorder import Recorder, Value
 from sim_plant.rigging import Rigging
 from sim_plant.scenario import Scenario
@@ -159,11 +159,13 @@ class SimState(BaseModel):
     payload_pending: int | None  # a change waiting for the crane to come to rest
     payload_waiting_for: str | None  # what that change waits for
     stalls: list[tuple[float, float]]  # (simulated time s, how far behind ms), latest last
-    inputs: PlcInputs
-    outputs: PlcOutputs  # as the gateway wrote them
+    # The process image by its map names (``gateway.plc.signal_names``: ``forward``,
+    # ``trolley_speed_mps``, ``bridge_forward`` ...), every axis of the crane included.
+    inputs: SignalValues
+    outputs: SignalValues  # as the gateway wrote them
     output_access: OutputAccess  # who owns the outputs, writes refused from others
     output_limits: OutputLimitReport  # writes the PLC had to limit, the latest one's values
-    sensors: PlantSensors
+    sensors: SignalValues
     drives: dict[AxisName, AxisDrive]  # every travel axis's drive, the trolley's first
 
 
@@ -537,10 +539,10 @@ class SoftPlc:
             payload_pending=self.rigging.pending,
             payload_waiting_for=self.rigging.waiting_for,
             stalls=list(self.stalls),
-            inputs=self.image.inputs,
-            outputs=self.image.outputs,
+            inputs=map_values(self.image.inputs, self.axes),
+            outputs=map_values(self.image.outputs, self.axes),
             output_access=self.image.access.model_copy(),
             output_limits=self.limit_report.model_copy(deep=True),
-            sensors=self.image.sensors,
+            sensors=map_values(self.image.sensors, self.axes),
             drives={name: axis.state() for name, axis in self.axes.items()},
         )

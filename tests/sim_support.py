@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from gateway.physics.params import CraneParams
-from gateway.plc.signals import PlcOutputs
+from gateway.plc.signal_names import outputs_from_signals
 from gateway.profiles import load_profile
 from sim_plant.config import SimConfig
 from sim_plant.scenario import Scenario
@@ -66,13 +66,15 @@ class ScriptedGateway:
         if self.alive:
             self.heartbeat = (self.heartbeat + 1) & 0xFFFF
         self.sim.image.accept_outputs(
-            PlcOutputs(
-                frequency_setpoint_hz=self.setpoint_hz,
-                run=self.run,
-                reverse=self.reverse,
-                fault_reset=self.fault_reset,
-                hoist_inhibit=self.hoist_inhibit,
-                heartbeat=self.heartbeat,
+            outputs_from_signals(
+                {
+                    "frequency_setpoint_hz": self.setpoint_hz,
+                    "run": self.run,
+                    "reverse": self.reverse,
+                    "fault_reset": self.fault_reset,
+                    "hoist_inhibit": self.hoist_inhibit,
+                    "heartbeat": self.heartbeat,
+                }
             )
         )
 
@@ -83,13 +85,14 @@ class ScriptedGateway:
                 self._write()
             self.sim.step(self.sim.config.step_s)
             inputs = self.sim.image.inputs
+            trolley = inputs.axes["trolley"]
             self.trace.append(
                 Sample(
                     t=self.sim.time_s,
-                    speed=inputs.trolley_speed_mps,
-                    output_hz=inputs.drive_frequency_hz,
-                    drive_fault=inputs.drive_fault,
-                    drive_ready=inputs.drive_ready,
+                    speed=trolley.speed_mps,
+                    output_hz=trolley.drive_frequency_hz,
+                    drive_fault=trolley.drive_fault,
+                    drive_ready=trolley.drive_ready,
                     estop_ok=inputs.estop_ok,
                 )
             )

@@ -17,7 +17,14 @@ from pymodbus.server import ModbusTcpServer
 
 from gateway.plc.maps import ModbusMap
 from gateway.plc.register_codec import decode_block, encode_block
-from gateway.plc.signals import PlantSensors, PlcInputs, PlcOutputs
+from gateway.plc.signal_names import (
+    inputs_from_signals,
+    outputs_from_signals,
+    sensors_from_signals,
+    signals_of_inputs,
+    signals_of_outputs,
+    signals_of_sensors,
+)
 from gateway.profiles import load_profile
 from sim_plant.modbus_datastore import ImageRegisters
 from sim_plant.modbus_server import ModbusServerHandle, serve_modbus
@@ -119,51 +126,65 @@ async def test_inputs_are_read_live_from_the_image(
     image: ProcessImage, lab_map: ModbusMap, client: RawClient
 ) -> None:
     for inputs in (
-        PlcInputs(forward=True, rope_length_m=1.3, trolley_position_m=-2.5, plc_heartbeat=1),
-        PlcInputs(reverse=True, trolley_speed_mps=-0.176, drive_frequency_hz=-29.33),
+        inputs_from_signals(
+            {"forward": True, "rope_length_m": 1.3, "trolley_position_m": -2.5, "plc_heartbeat": 1}
+        ),
+        inputs_from_signals(
+            {"reverse": True, "trolley_speed_mps": -0.176, "drive_frequency_hz": -29.33}
+        ),
     ):
         image.inputs = inputs
         words = registers_of(await client.ask(read_pdu(0, INPUTS)))
-        assert words == encode_block(lab_map.inputs, inputs.model_dump())
+        assert words == encode_block(lab_map.inputs, signals_of_inputs(inputs))
 
 
 async def test_sensors_are_served_as_float32(
     image: ProcessImage, lab_map: ModbusMap, client: RawClient
 ) -> None:
-    image.sensors = PlantSensors(
-        theta1_rad=-0.0125, theta2_rad=0.003, hook_x_m=1.5, dmp_x_m=-1.25, sim_time_s=12.5
+    image.sensors = sensors_from_signals(
+        {
+            "theta1_rad": -0.0125,
+            "theta2_rad": 0.003,
+            "hook_x_m": 1.5,
+            "dmp_x_m": -1.25,
+            "sim_time_s": 12.5,
+        }
     )
     assert lab_map.sensors is not None
     words = registers_of(await client.ask(read_pdu(20, 10)))
     served = decode_block(lab_map.sensors, words)
-    sent = {name: value for name, value in image.sensors.model_dump().items() if name in served}
+    sent = {
+        name: value for name, value in signals_of_sensors(image.sensors).items() if name in served
+    }
     assert len(served) == 5 and served == pytest.approx(sent, rel=1e-6)
 
 
 async def test_a_write_reaches_the_image_and_reads_back(
     image: ProcessImage, lab_map: ModbusMap, client: RawClient
 ) -> None:
-    outputs = PlcOutputs(
-        frequency_setpoint_hz=29.33,
-        run=True,
-        reverse=True,
-        heartbeat=65535,
-        state=3,
-        planned_speed_mps=-0.176,
-        fault_code=7,
+    outputs = outputs_from_signals(
+        {
+            "frequency_setpoint_hz": 29.33,
+            "run": True,
+            "reverse": True,
+            "heartbeat": 65535,
+            "state": 3,
+            "planned_speed_mps": -0.176,
+            "fault_code": 7,
+        }
     )
-    words = encode_block(lab_map.outputs, outputs.model_dump())
+    words = encode_block(lab_map.outputs, signals_of_outputs(outputs))
     assert await client.ask(write_pdu(10, words)) == struct.pack(">BHH", 16, 10, 6)
     assert image.output_writes == 1
-    assert image.outputs.model_dump() == pytest.approx(outputs.model_dump())
+    assert signals_of_outputs(image.outputs) == pytest.approx(signals_of_outputs(outputs))
     assert registers_of(await client.ask(read_pdu(10, 6))) == words
 
 
 async def test_a_single_register_write_merges_into_the_outputs(
     image: ProcessImage, lab_map: ModbusMap, client: RawClient
 ) -> None:
-    first = PlcOutputs(run=True, heartbeat=1, planned_speed_mps=0.1)
-    await client.ask(write_pdu(10, encode_block(lab_map.outputs, first.model_dump())))
+    first = outputs_from_signals({"run": True, "heartbeat": 1, "planned_speed_mps": 0.1})
+    await client.ask(write_pdu(10, encode_block(lab_map.outputs, signals_of_outputs(first))))
     assert await client.ask(struct.pack(">BHH", 6, 12, 2)) == struct.pack(">BHH", 6, 12, 2)
     assert image.outputs == first.model_copy(update={"heartbeat": 2})
     assert image.output_writes == 2
@@ -237,9 +258,9 @@ async def test_another_unit_id_is_exception_0x0b(client: RawClient) -> None:
 async def test_a_plant_value_the_map_cannot_encode_is_exception_4(
     image: ProcessImage, client: RawClient
 ) -> None:
-    image.inputs = PlcInputs(rope_length_m=-0.5)  # uint16 millimetres
+    image.inputs = inputs_from_signals({"rope_length_m": -0.5})  # uint16 millimetres
     assert exception_of(await client.ask(read_pdu(0, INPUTS))) == 4
-    image.inputs = PlcInputs(rope_length_m=0.5)
+    image.inputs = inputs_from_signals({"rope_length_m": 0.5})
     assert registers_of(await client.ask(read_pdu(1, 1))) == [500]
 
 
@@ -286,16 +307,16 @@ async def test_two_requests_in_one_segment_are_both_answered(
     image: ProcessImage, lab_map: ModbusMap, client: RawClient
 ) -> None:
     """A gateway cycle's read and write, pipelined the way libmodbus-era clients do it."""
-    image.inputs = PlcInputs(forward=True, trolley_position_m=-1.0)
-    outputs = PlcOutputs(run=True, heartbeat=9)
+    image.inputs = inputs_from_signals({"forward": True, "trolley_position_m": -1.0})
+    outputs = outputs_from_signals({"run": True, "heartbeat": 9})
     await client.send(
         frame(1, read_pdu(0, INPUTS)),
-        frame(2, write_pdu(10, encode_block(lab_map.outputs, outputs.model_dump()))),
+        frame(2, write_pdu(10, encode_block(lab_map.outputs, signals_of_outputs(outputs)))),
     )
     first_tid, _, first = await client.answer()
     second_tid, _, second = await client.answer()
     assert (first_tid, second_tid) == (1, 2)
-    assert registers_of(first) == encode_block(lab_map.inputs, image.inputs.model_dump())
+    assert registers_of(first) == encode_block(lab_map.inputs, signals_of_inputs(image.inputs))
     assert second == struct.pack(">BHH", 16, 10, 6)
     assert image.outputs == outputs
 

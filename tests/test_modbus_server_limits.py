@@ -18,7 +18,7 @@ import pytest
 
 from gateway.plc.maps import ModbusMap
 from gateway.plc.register_codec import encode_block
-from gateway.plc.signals import PlcOutputs
+from gateway.plc.signal_names import outputs_from_signals, signals_of_outputs
 from gateway.profiles import load_profile
 from sim_plant.config import ModbusServerConfig
 from sim_plant.modbus_server import ModbusServerHandle, serve_modbus
@@ -58,7 +58,7 @@ async def server(image: ProcessImage, lab_map: ModbusMap) -> AsyncIterator[Modbu
 
 
 def outputs_pdu(lab_map: ModbusMap, **outputs: object) -> bytes:
-    words = encode_block(lab_map.outputs, PlcOutputs.model_validate(outputs).model_dump())
+    words = encode_block(lab_map.outputs, signals_of_outputs(outputs_from_signals(outputs)))
     return write_pdu(lab_map.outputs.start, words)
 
 

@@ -24,7 +24,7 @@ from gateway.plc.link import LinkState
 from gateway.plc.maps import OpcUaMap, OpcUaSecurity
 from gateway.plc.opcua_codec import data_type_id
 from gateway.plc.opcua_link import OpcUaLink
-from gateway.plc.signals import PlcInputs, PlcOutputs
+from gateway.plc.signal_names import inputs_from_signals, outputs_from_signals
 from gateway.profiles import ControlConfig, load_profile
 from sim_plant.opcua_security import (
     CLIENT_APPLICATION_URI,
@@ -136,8 +136,8 @@ async def test_published_inputs_are_read_with_raw_values(
     plant: Plant, client: tuple[Client, int]
 ) -> None:
     connected, ns = client
-    plant.image.inputs = PlcInputs(
-        trolley_speed_mps=-0.15, plc_heartbeat=65535, estop_ok=True, payload_id=3
+    plant.image.inputs = inputs_from_signals(
+        {"trolley_speed_mps": -0.15, "plc_heartbeat": 65535, "estop_ok": True, "payload_id": 3}
     )
     await plant.server.publish()
     names = ("Crane.Trolley.Speed", "Plc.Heartbeat", "Crane.EStopOk", "Crane.Payload.Id")
@@ -149,13 +149,13 @@ async def test_published_inputs_are_read_with_raw_values(
 
 async def test_publish_skips_unchanged_values(plant: Plant, client: tuple[Client, int]) -> None:
     connected, ns = client
-    plant.image.inputs = PlcInputs(rope_length_m=0.8, trolley_position_m=1.0)
+    plant.image.inputs = inputs_from_signals({"rope_length_m": 0.8, "trolley_position_m": 1.0})
     await plant.server.publish()
     rope = connected.get_node(ua.NodeId("Crane.Hoist.RopeLength", ns))
     position = connected.get_node(ua.NodeId("Crane.Trolley.Position", ns))
     before = await connected.read_attributes([rope, position])
     await asyncio.sleep(0.002)
-    plant.image.inputs = PlcInputs(rope_length_m=0.8, trolley_position_m=1.5)
+    plant.image.inputs = inputs_from_signals({"rope_length_m": 0.8, "trolley_position_m": 1.5})
     await plant.server.publish()
     after = await connected.read_attributes([rope, position])
     assert after[0].SourceTimestamp == before[0].SourceTimestamp
@@ -197,14 +197,14 @@ async def test_one_write_call_is_one_accept(plant: Plant, client: tuple[Client, 
         ],
     )
     assert plant.image.output_writes == writes + 1
-    assert plant.image.outputs.run and plant.image.outputs.heartbeat == 65535
-    assert plant.image.outputs.frequency_setpoint_hz == 12.5
+    assert plant.image.outputs.axes["trolley"].run and plant.image.outputs.heartbeat == 65535
+    assert plant.image.outputs.axes["trolley"].frequency_setpoint_hz == 12.5
 
     await node("Gateway.Heartbeat").write_value(ua.Variant(0, ua.VariantType.UInt16))
     await node("Gateway.Reverse").write_value(ua.Variant(True, ua.VariantType.Boolean))
     assert plant.image.output_writes == writes + 3
-    assert plant.image.outputs.heartbeat == 0 and plant.image.outputs.reverse
-    assert plant.image.outputs.run  # untouched nodes keep their values
+    assert plant.image.outputs.heartbeat == 0 and plant.image.outputs.axes["trolley"].reverse
+    assert plant.image.outputs.axes["trolley"].run  # untouched nodes keep their values
 
 
 async def test_refused_writes_are_not_accepted(plant: Plant, client: tuple[Client, int]) -> None:
@@ -277,11 +277,11 @@ async def test_link_connects_with_certificates_and_password(
         async with asyncio.timeout(3.0):
             while not link.connected:  # noqa: ASYNC110 - PlcLink is polled by design
                 await asyncio.sleep(0.005)
-        secure.image.inputs = PlcInputs(trolley_speed_mps=-0.1, forward=True)
+        secure.image.inputs = inputs_from_signals({"trolley_speed_mps": -0.1, "forward": True})
         await secure.server.publish()
         assert await link.read_inputs() == secure.image.inputs
-        await link.write_outputs(PlcOutputs(run=True, heartbeat=9))
-        assert secure.image.outputs == PlcOutputs(run=True, heartbeat=9)
+        await link.write_outputs(outputs_from_signals({"run": True, "heartbeat": 9}))
+        assert secure.image.outputs == outputs_from_signals({"run": True, "heartbeat": 9})
     finally:
         await link.close()
 

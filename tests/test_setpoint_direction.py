@@ -27,6 +27,7 @@ from gateway.demo.simulator import free_port
 from gateway.plc.link import LinkError, PlcLink
 from gateway.plc.modbus_link import ModbusLink
 from gateway.plc.opcua_link import OpcUaLink
+from gateway.plc.signal_names import outputs_from_signals, signals_of_outputs
 from gateway.plc.signals import PlcOutputs
 from gateway.profiles import ControlConfig, Profile, parse_profile
 from sim_plant.config import sim_config_from_profile
@@ -146,15 +147,19 @@ async def test_the_trolley_runs_the_commanded_way_at_the_commanded_speed(
     for cycle in range(round(SETTLE_S / CYCLE_S)):
         heartbeat = (heartbeat + 1) & 0xFFFF
         running = cycle >= 5  # run seen low first: the PLC's run interlock wants that
-        outputs = PlcOutputs(
-            frequency_setpoint_hz=command.frequency_hz if running else 0.0,
-            reverse=command.reverse,
-            run=running,
-            heartbeat=heartbeat,
+        outputs = outputs_from_signals(
+            {
+                "frequency_setpoint_hz": command.frequency_hz if running else 0.0,
+                "reverse": command.reverse,
+                "run": running,
+                "heartbeat": heartbeat,
+            }
         )
         await written(served.link, outputs)
         # the link carried it exactly, to the register's 0.01 Hz
-        assert served.image.outputs.model_dump() == pytest.approx(outputs.model_dump(), abs=0.005)
+        assert signals_of_outputs(served.image.outputs) == pytest.approx(
+            signals_of_outputs(outputs), abs=0.005
+        )
         sim.step(CYCLE_S)
     assert sim.plant.speed_mps == pytest.approx(direction * SPEED_MPS, rel=0.01)
 

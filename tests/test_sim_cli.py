@@ -23,7 +23,7 @@ from asyncua import Client, ua
 from pymodbus.client import AsyncModbusTcpClient
 
 from gateway.plc.register_codec import decode_block, encode_block
-from gateway.plc.signals import PlcOutputs
+from gateway.plc.signal_names import outputs_from_signals, signals_of_outputs
 from gateway.profiles import load_profile
 from sim_plant.cli import main
 from tests.sim_support import CRUISE_HZ, LAB_RIG_MODBUS, LAB_RIG_OPCUA, two_payload_profile
@@ -109,8 +109,10 @@ async def test_modbus_hil_move_watchdog_and_clean_sigterm(tmp_path: Path) -> Non
         async def cycle(run: bool, alive: bool = True) -> dict:
             nonlocal heartbeat
             heartbeat += alive
-            outputs = PlcOutputs(run=run, frequency_setpoint_hz=CRUISE_HZ, heartbeat=heartbeat)
-            words = encode_block(MODBUS_MAP.outputs, outputs.model_dump())
+            outputs = outputs_from_signals(
+                {"run": run, "frequency_setpoint_hz": CRUISE_HZ, "heartbeat": heartbeat}
+            )
+            words = encode_block(MODBUS_MAP.outputs, signals_of_outputs(outputs))
             await client.write_registers(address=10, values=words, device_id=1)
             reply = await client.read_holding_registers(
                 address=0, count=MODBUS_MAP.inputs.count, device_id=1

@@ -202,7 +202,10 @@ def first_mode_period(sim: SoftPlc, gateway: ScriptedGateway, seconds: float) ->
     for _ in range(sim.config.steps(seconds)):
         gateway.advance(sim.config.step_s)
         times.append(sim.time_s)
-        angles.append(sim.image.sensors.theta1_rad + sim.image.sensors.theta2_rad)
+        angles.append(
+            sim.image.sensors.axes["trolley"].theta1_rad
+            + sim.image.sensors.axes["trolley"].theta2_rad
+        )
     t, a = np.array(times), np.array(angles)
     sign_change = np.nonzero(np.signbit(a[:-1]) != np.signbit(a[1:]))[0]
     crossings = t[sign_change] - a[sign_change] * (t[1] - t[0]) / (
@@ -299,7 +302,7 @@ async def test_the_carried_payload_is_served_over_modbus(tmp_path: Path) -> None
         await until(lambda: link.state is LinkState.CONNECTED)
         inputs = await link.read_inputs()
         assert inputs.payload_id == 1
-        assert inputs.estop_ok and inputs.drive_ready and inputs.remote_enable
+        assert inputs.estop_ok and inputs.axes["trolley"].drive_ready and inputs.remote_enable
         sim.apply(PayloadCommand(do="change_payload", id=0))
         sim.step(0.001)
         assert (await link.read_inputs()).payload_id == 0

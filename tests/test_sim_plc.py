@@ -27,17 +27,17 @@ def _max_deceleration(samples: list[Sample]) -> float:
 def _restart_needs_run_cycled(gateway: ScriptedGateway) -> None:
     """Run still high after a reset: nothing moves until run has been low once."""
     gateway.advance(0.5)
-    assert abs(gateway.sim.image.inputs.trolley_speed_mps) < 1e-6
+    assert abs(gateway.sim.image.inputs.axes["trolley"].speed_mps) < 1e-6
     gateway.run = False
     gateway.advance(0.06)
     gateway.run = True
     gateway.advance(0.3)
-    assert gateway.sim.image.inputs.trolley_speed_mps > 0.01
+    assert gateway.sim.image.inputs.axes["trolley"].speed_mps > 0.01
 
 
 def test_watchdog_stops_the_trolley_with_the_drive_ramp_and_latches() -> None:
     sim, gateway = moving_sim()
-    assert sim.image.inputs.trolley_speed_mps == pytest.approx(CRUISE_MPS, abs=1e-6)
+    assert sim.image.inputs.axes["trolley"].speed_mps == pytest.approx(CRUISE_MPS, abs=1e-6)
     silent_from = sim.time_s
     last_change = silent_from - 0.020  # the last write that changed the heartbeat
     gateway.alive = False
@@ -62,10 +62,16 @@ def test_watchdog_stops_the_trolley_with_the_drive_ramp_and_latches() -> None:
     # Latched: a live heartbeat again does not clear it, nor does it move the trolley.
     gateway.alive = True
     gateway.advance(1.0)
-    assert sim.image.inputs.drive_fault and not sim.image.inputs.drive_ready
-    assert abs(sim.image.inputs.trolley_speed_mps) < 1e-6
+    assert (
+        sim.image.inputs.axes["trolley"].drive_fault
+        and not sim.image.inputs.axes["trolley"].drive_ready
+    )
+    assert abs(sim.image.inputs.axes["trolley"].speed_mps) < 1e-6
     gateway.pulse_reset()
-    assert not sim.image.inputs.drive_fault and sim.image.inputs.drive_ready
+    assert (
+        not sim.image.inputs.axes["trolley"].drive_fault
+        and sim.image.inputs.axes["trolley"].drive_ready
+    )
     _restart_needs_run_cycled(gateway)
 
 
@@ -73,9 +79,9 @@ def test_no_trip_before_the_first_heartbeat_change() -> None:
     sim = SoftPlc(lab_rig())
     gateway = ScriptedGateway(sim, alive=False, run=True, setpoint_hz=CRUISE_HZ)
     gateway.advance(1.0)
-    assert not sim.image.inputs.drive_fault
+    assert not sim.image.inputs.axes["trolley"].drive_fault
     assert not sim.plc.gateway_live
-    assert abs(sim.image.inputs.trolley_speed_mps) < 1e-6  # no gateway, no motion
+    assert abs(sim.image.inputs.axes["trolley"].speed_mps) < 1e-6  # no gateway, no motion
 
 
 def test_a_held_reset_bit_does_not_acknowledge_a_later_trip() -> None:
@@ -83,15 +89,15 @@ def test_a_held_reset_bit_does_not_acknowledge_a_later_trip() -> None:
     gateway.fault_reset = True
     gateway.alive = False
     gateway.advance(0.5)
-    assert sim.image.inputs.drive_fault
+    assert sim.image.inputs.axes["trolley"].drive_fault
     gateway.alive = True
     gateway.advance(0.5)
-    assert sim.image.inputs.drive_fault  # no rising edge yet
+    assert sim.image.inputs.axes["trolley"].drive_fault  # no rising edge yet
     gateway.fault_reset = False
     gateway.advance(0.04)
-    assert sim.image.inputs.drive_fault
+    assert sim.image.inputs.axes["trolley"].drive_fault
     gateway.pulse_reset()
-    assert not sim.image.inputs.drive_fault
+    assert not sim.image.inputs.axes["trolley"].drive_fault
 
 
 ESTOP_SCENARIO = """\
@@ -114,7 +120,7 @@ def test_estop_from_a_scenario_quick_stops_and_stays_latched_until_operator_rese
     gateway.advance(2.0 - sim.time_s)
     assert sim.image.inputs.estop_ok
     gateway.advance(0.5)
-    assert not sim.image.inputs.estop_ok and not sim.image.inputs.drive_ready
+    assert not sim.image.inputs.estop_ok and not sim.image.inputs.axes["trolley"].drive_ready
     moving = gateway.between(2.0, 2.5)
     assert _max_deceleration(moving) == pytest.approx(
         DRIVE.emergency_ramp_hz_per_s / HZ_PER_MPS, rel=0.02
@@ -128,8 +134,8 @@ def test_estop_from_a_scenario_quick_stops_and_stays_latched_until_operator_rese
     gateway.pulse_reset()  # the gateway cannot reset an e-stop
     assert not sim.image.inputs.estop_ok
     gateway.advance(4.0 + 0.002 - sim.time_s)  # operator reset at 4.0
-    assert sim.image.inputs.estop_ok and sim.image.inputs.drive_ready
-    assert not sim.image.inputs.drive_fault
+    assert sim.image.inputs.estop_ok and sim.image.inputs.axes["trolley"].drive_ready
+    assert not sim.image.inputs.axes["trolley"].drive_fault
     _restart_needs_run_cycled(gateway)
 
 
@@ -156,17 +162,24 @@ def test_drive_fault_from_a_scenario_stops_latches_and_needs_cause_gone_and_rese
     gateway.advance(2.0 - sim.time_s)
     gateway.advance(0.5)
     inputs = sim.image.inputs
-    assert inputs.drive_fault and not inputs.drive_ready and inputs.estop_ok
+    assert (
+        inputs.axes["trolley"].drive_fault
+        and not inputs.axes["trolley"].drive_ready
+        and inputs.estop_ok
+    )
     assert _max_deceleration(gateway.between(2.0, 2.5)) == pytest.approx(
         DRIVE.emergency_ramp_hz_per_s / HZ_PER_MPS, rel=0.02
     )
-    assert inputs.trolley_speed_mps == pytest.approx(0.0, abs=1e-3)
+    assert inputs.axes["trolley"].speed_mps == pytest.approx(0.0, abs=1e-3)
     gateway.pulse_reset()  # cause still present at 2.5 s
-    assert sim.image.inputs.drive_fault
+    assert sim.image.inputs.axes["trolley"].drive_fault
     gateway.advance(3.1 - sim.time_s)
-    assert sim.image.inputs.drive_fault  # cause gone, still latched
+    assert sim.image.inputs.axes["trolley"].drive_fault  # cause gone, still latched
     gateway.pulse_reset()
-    assert not sim.image.inputs.drive_fault and sim.image.inputs.drive_ready
+    assert (
+        not sim.image.inputs.axes["trolley"].drive_fault
+        and sim.image.inputs.axes["trolley"].drive_ready
+    )
     _restart_needs_run_cycled(gateway)
 
 
@@ -176,11 +189,11 @@ def test_remote_disable_ramps_down_normally_and_reenable_needs_run_cycled() -> N
     start = sim.time_s
     gateway.advance(1.2)
     assert not sim.image.inputs.remote_enable
-    assert sim.image.inputs.trolley_speed_mps == pytest.approx(0.0, abs=1e-3)
+    assert sim.image.inputs.axes["trolley"].speed_mps == pytest.approx(0.0, abs=1e-3)
     assert _max_deceleration(gateway.between(start, sim.time_s)) == pytest.approx(
         DRIVE.ramp_hz_per_s / HZ_PER_MPS, rel=0.02
     )
-    assert not sim.image.inputs.drive_fault
+    assert not sim.image.inputs.axes["trolley"].drive_fault
     sim.panel.remote_enable = True
     _restart_needs_run_cycled(gateway)
 

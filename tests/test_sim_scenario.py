@@ -40,9 +40,9 @@ def test_scenario_actions_run_at_their_time_and_end_stops() -> None:
     text = '[[action]]\nt = 0.25\ndo = "press_forward"\n[[action]]\nt = 0.5\ndo = "end"\n'
     sim = SoftPlc(lab_rig(), scenario=parse_scenario(text, "s.toml"))
     sim.step(0.249)
-    assert not sim.image.inputs.forward
+    assert not sim.image.inputs.axes["trolley"].forward
     sim.step(0.002)
-    assert sim.image.inputs.forward
+    assert sim.image.inputs.axes["trolley"].forward
     sim.step(5.0)
     assert sim.finished and sim.time_s == pytest.approx(0.5)
 

@@ -18,7 +18,7 @@ from pymodbus.client import AsyncModbusTcpClient
 
 from gateway.analysis.metrics import RESIDUAL_WINDOW_S, measure, plan_cycle, simulate_moves
 from gateway.plc.register_codec import decode_block, encode_block
-from gateway.plc.signals import PlcOutputs
+from gateway.plc.signal_names import outputs_from_signals, signals_of_outputs
 from gateway.profiles import load_profile
 from gateway.shaping.registry import make_shaper
 from sim_plant.config import sim_config_from_profile
@@ -53,13 +53,15 @@ async def _drive_through_modbus(method: str, record: Path) -> tuple[float, float
         lead_in = 5  # cycles with run low, so the PLC's run interlock releases
         for k in range(-lead_in, len(plan.t) // cycle_steps):
             v = max(float(plan.v[k * cycle_steps]), 0.0) if k >= 0 else 0.0
-            outputs = PlcOutputs(
-                frequency_setpoint_hz=v * hz_per_mps,
-                run=v > 1e-9,
-                heartbeat=(k + lead_in) & 0xFFFF,
-                anti_sway_active=True,
+            outputs = outputs_from_signals(
+                {
+                    "frequency_setpoint_hz": v * hz_per_mps,
+                    "run": v > 1e-9,
+                    "heartbeat": (k + lead_in) & 0xFFFF,
+                    "anti_sway_active": True,
+                }
             )
-            words = encode_block(modbus_map.outputs, outputs.model_dump())
+            words = encode_block(modbus_map.outputs, signals_of_outputs(outputs))
             await client.write_registers(address=10, values=words, device_id=1)
             reply = await client.read_holding_registers(
                 address=0, count=modbus_map.inputs.count, device_id=1

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import httpx
 import pytest
-
 from gateway.axes import AXIS_OUTPUT_SIGNALS, AxisName
+
 from gateway.plc.signals import PlcOutputs
 from gateway.profiles import load_profile
 from sim_plant.commands import (
@@ -166,8 +166,8 @@ def cruising() -> tuple[SoftPlc, TwoAxisGateway]:
         axis.run, axis.setpoint_hz = True, CRUISE_HZ
     gateway.advance(1.5)
     inputs = sim.image.inputs
-    assert inputs.trolley_speed_mps == pytest.approx(0.176, rel=1e-3)
-    assert inputs.bridge_speed_mps == pytest.approx(0.176, rel=1e-3)
+    assert inputs.axes["trolley"].speed_mps == pytest.approx(0.176, rel=1e-3)
+    assert inputs.axes["bridge"].speed_mps == pytest.approx(0.176, rel=1e-3)
     return sim, gateway
 
 
@@ -176,8 +176,12 @@ def test_an_estop_stops_both_drives_on_the_emergency_ramp() -> None:
     sim.apply(SimpleCommand(do="estop"))
     gateway.advance(0.8)  # 0.176 m/s at 0.9 m/s^2: 0.2 s, the lag's tail to rest 0.45 s
     inputs = sim.image.inputs
-    assert inputs.trolley_speed_mps == inputs.bridge_speed_mps == 0.0
-    assert not inputs.estop_ok and not inputs.drive_ready and not inputs.bridge_drive_ready
+    assert inputs.axes["trolley"].speed_mps == inputs.axes["bridge"].speed_mps == 0.0
+    assert (
+        not inputs.estop_ok
+        and not inputs.axes["trolley"].drive_ready
+        and not inputs.axes["bridge"].drive_ready
+    )
 
 
 def test_a_watchdog_trip_stops_both_drives_and_either_reset_acknowledges_it() -> None:
@@ -186,8 +190,10 @@ def test_a_watchdog_trip_stops_both_drives_and_either_reset_acknowledges_it() ->
     gateway.advance(1.5)  # 0.2 s to trip, 0.6 s on the normal ramp, the lag's tail
     inputs = sim.image.inputs
     assert sim.plc.watchdog_tripped
-    assert inputs.trolley_speed_mps == inputs.bridge_speed_mps == 0.0
-    assert inputs.drive_fault and inputs.bridge_drive_fault  # each axis's collective fault
+    assert inputs.axes["trolley"].speed_mps == inputs.axes["bridge"].speed_mps == 0.0
+    assert (
+        inputs.axes["trolley"].drive_fault and inputs.axes["bridge"].drive_fault
+    )  # each axis's collective fault
     gateway.alive = True
     for axis in (gateway.trolley, gateway.bridge):
         axis.run = False
@@ -197,7 +203,10 @@ def test_a_watchdog_trip_stops_both_drives_and_either_reset_acknowledges_it() ->
     gateway.bridge.fault_reset = False
     gateway.advance(0.1)
     assert not sim.plc.watchdog_tripped
-    assert not sim.image.inputs.drive_fault and not sim.image.inputs.bridge_drive_fault
+    assert (
+        not sim.image.inputs.axes["trolley"].drive_fault
+        and not sim.image.inputs.axes["bridge"].drive_fault
+    )
 
 
 def test_a_drive_fault_on_one_axis_shows_and_stops_on_that_axis_only() -> None:
@@ -205,10 +214,10 @@ def test_a_drive_fault_on_one_axis_shows_and_stops_on_that_axis_only() -> None:
     sim.apply(SimpleCommand(do="bridge_drive_fault"))
     gateway.advance(0.8)
     inputs = sim.image.inputs
-    assert inputs.bridge_drive_fault and not inputs.bridge_drive_ready
-    assert not inputs.drive_fault and inputs.drive_ready
-    assert inputs.bridge_speed_mps == 0.0
-    assert inputs.trolley_speed_mps == pytest.approx(0.176, rel=1e-3)
+    assert inputs.axes["bridge"].drive_fault and not inputs.axes["bridge"].drive_ready
+    assert not inputs.axes["trolley"].drive_fault and inputs.axes["trolley"].drive_ready
+    assert inputs.axes["bridge"].speed_mps == 0.0
+    assert inputs.axes["trolley"].speed_mps == pytest.approx(0.176, rel=1e-3)
     state = sim.snapshot()
     assert state.bridge is not None and state.bridge.drive_fault and not state.drive_fault
     # The trolley's reset does not acknowledge the bridge's drive; the bridge's does.
@@ -217,20 +226,23 @@ def test_a_drive_fault_on_one_axis_shows_and_stops_on_that_axis_only() -> None:
     gateway.advance(CYCLE_S)
     gateway.trolley.fault_reset = False
     gateway.advance(CYCLE_S)
-    assert sim.image.inputs.bridge_drive_fault
+    assert sim.image.inputs.axes["bridge"].drive_fault
     gateway.bridge.fault_reset, gateway.bridge.run = True, False
     gateway.advance(CYCLE_S)
     gateway.bridge.fault_reset = False
     gateway.advance(CYCLE_S)
-    assert not sim.image.inputs.bridge_drive_fault
+    assert not sim.image.inputs.axes["bridge"].drive_fault
     # A reset never restarts the axis: run must be seen low first (it was), then high.
     gateway.bridge.run = True
     gateway.advance(1.5)
-    assert sim.image.inputs.bridge_speed_mps == pytest.approx(0.176, rel=1e-3)
+    assert sim.image.inputs.axes["bridge"].speed_mps == pytest.approx(0.176, rel=1e-3)
     sim.apply(SimpleCommand(do="drive_fault"))
     gateway.advance(0.5)
-    assert sim.image.inputs.drive_fault and not sim.image.inputs.bridge_drive_fault
-    assert sim.image.inputs.bridge_speed_mps == pytest.approx(0.176, rel=1e-3)
+    assert (
+        sim.image.inputs.axes["trolley"].drive_fault
+        and not sim.image.inputs.axes["bridge"].drive_fault
+    )
+    assert sim.image.inputs.axes["bridge"].speed_mps == pytest.approx(0.176, rel=1e-3)
 
 
 @pytest.mark.parametrize("signed", [False, True], ids=["reverse_bit", "signed"])
@@ -253,10 +265,10 @@ def test_the_bridge_reverses_by_its_reverse_bit_or_a_negative_setpoint(signed: b
         gateway.bridge.reverse, gateway.bridge.setpoint_hz = True, CRUISE_HZ
     gateway.advance(1.5)
     inputs = sim.image.inputs
-    assert inputs.bridge_speed_mps == pytest.approx(-0.176, rel=1e-3)
-    assert inputs.bridge_drive_frequency_hz == pytest.approx(-CRUISE_HZ, rel=1e-9)
-    assert inputs.bridge_position_m < -0.15
-    assert inputs.trolley_speed_mps == 0.0
+    assert inputs.axes["bridge"].speed_mps == pytest.approx(-0.176, rel=1e-3)
+    assert inputs.axes["bridge"].drive_frequency_hz == pytest.approx(-CRUISE_HZ, rel=1e-9)
+    assert inputs.axes["bridge"].position_m < -0.15
+    assert inputs.axes["trolley"].speed_mps == 0.0
 
 
 def test_the_bridge_setpoint_is_limited_at_its_drives_maximum() -> None:
@@ -265,7 +277,7 @@ def test_the_bridge_setpoint_is_limited_at_its_drives_maximum() -> None:
     gateway.advance(0.1)
     gateway.bridge.run, gateway.bridge.setpoint_hz = True, 400.0
     gateway.advance(2.0)
-    assert sim.image.inputs.bridge_drive_frequency_hz == pytest.approx(50.0)
+    assert sim.image.inputs.axes["bridge"].drive_frequency_hz == pytest.approx(50.0)
     last = sim.limit_report.last
     assert [(v.signal, v.applied) for v in last] == [("bridge_frequency_setpoint_hz", 50.0)]
 
@@ -278,17 +290,31 @@ def test_the_bridge_buttons_and_pendant_values_reach_the_inputs() -> None:
     sim.apply(BridgeTargetCommand(do="bridge_target", position_m=2.5))
     sim.step(0.001)
     inputs = sim.image.inputs
-    assert (inputs.bridge_forward, inputs.bridge_reverse, inputs.bridge_go_to_target) == (
+    assert (
+        inputs.axes["bridge"].forward,
+        inputs.axes["bridge"].reverse,
+        inputs.axes["bridge"].go_to_target,
+    ) == (
         True,
         True,
         True,
     )
-    assert (inputs.bridge_speed_reference, inputs.bridge_target_position_m) == (0.5, 2.5)
-    assert (inputs.forward, inputs.reverse, inputs.go_to_target) == (False, False, False)
-    assert (inputs.speed_reference, inputs.target_position_m) == (0.0, 0.0)
+    assert (inputs.axes["bridge"].speed_reference, inputs.axes["bridge"].target_position_m) == (
+        0.5,
+        2.5,
+    )
+    assert (
+        inputs.axes["trolley"].forward,
+        inputs.axes["trolley"].reverse,
+        inputs.axes["trolley"].go_to_target,
+    ) == (False, False, False)
+    assert (inputs.axes["trolley"].speed_reference, inputs.axes["trolley"].target_position_m) == (
+        0.0,
+        0.0,
+    )
     sim.apply(SimpleCommand(do="release_bridge_forward"))
     sim.step(0.001)
-    assert not sim.image.inputs.bridge_forward and sim.image.inputs.bridge_reverse
+    assert not sim.image.inputs.axes["bridge"].forward and sim.image.inputs.axes["bridge"].reverse
 
 
 @pytest.mark.parametrize(
@@ -459,7 +485,7 @@ def test_the_bridge_starts_where_its_table_says_with_its_own_drive(tmp_path: Pat
     path.write_text(text, encoding="utf-8")
     sim = two_axis_sim(path)
     assert sim.bridge is not None
-    assert sim.image.inputs.bridge_position_m == 1.5
+    assert sim.image.inputs.axes["bridge"].position_m == 1.5
     assert sim.bridge.unit.inverter.config.ramp_hz_per_s == 25.0
     assert sim.drive.config.ramp_hz_per_s == 50.0
 

@@ -23,7 +23,7 @@ from gateway.control.scaling import drive_command
 from gateway.plc.link import PlcAnswerError, PlcLink
 from gateway.plc.modbus_link import ModbusLink
 from gateway.plc.opcua_link import OpcUaLink
-from gateway.plc.signals import PlcOutputs
+from gateway.plc.signal_names import outputs_from_signals
 from gateway.profiles import ControlConfig, Profile, load_profile
 from sim_plant.commands import BridgeTargetCommand, SimpleCommand
 from sim_plant.config import sim_config_from_profile
@@ -129,11 +129,13 @@ async def test_the_gateway_link_drives_the_soft_plcs_bridge(
 
         async def cycle(k: int, run: bool, direction_sign: int) -> None:
             command = drive_command(0.176, direction_sign, bridge)
-            outputs = PlcOutputs(
-                heartbeat=k,
-                bridge_run=run,
-                bridge_frequency_setpoint_hz=command.frequency_hz,
-                bridge_reverse=command.reverse,
+            outputs = outputs_from_signals(
+                {
+                    "heartbeat": k,
+                    "bridge_run": run,
+                    "bridge_frequency_setpoint_hz": command.frequency_hz,
+                    "bridge_reverse": command.reverse,
+                }
             )
             await link.write_outputs(outputs)
             sim.step(CYCLE_S)
@@ -150,18 +152,22 @@ async def test_the_gateway_link_drives_the_soft_plcs_bridge(
         assert (written.bridge_frequency_setpoint_hz < 0) == (direction == "signed")
         inputs = await link.read_inputs()
         plane = sim.bridge.plant
-        assert inputs.bridge_speed_mps == pytest.approx(-0.176, abs=1e-3)
-        assert inputs.bridge_position_m == pytest.approx(plane.position_m, abs=1e-3)
-        assert inputs.bridge_position_m < -0.2
-        assert inputs.bridge_drive_frequency_hz == pytest.approx(-0.176 * 50 / 0.3, abs=0.01)
-        assert inputs.bridge_drive_ready and not inputs.bridge_drive_fault
-        assert inputs.trolley_speed_mps == 0.0 and inputs.trolley_position_m == 0.0
+        assert inputs.axes["bridge"].speed_mps == pytest.approx(-0.176, abs=1e-3)
+        assert inputs.axes["bridge"].position_m == pytest.approx(plane.position_m, abs=1e-3)
+        assert inputs.axes["bridge"].position_m < -0.2
+        assert inputs.axes["bridge"].drive_frequency_hz == pytest.approx(
+            -0.176 * 50 / 0.3, abs=0.01
+        )
+        assert inputs.axes["bridge"].drive_ready and not inputs.axes["bridge"].drive_fault
+        assert inputs.axes["trolley"].speed_mps == 0.0 and inputs.axes["trolley"].position_m == 0.0
         sensors = await link.read_sensors()
         assert sensors is not None
-        assert sensors.bridge_theta1_rad == pytest.approx(plane.theta1, rel=1e-6)
-        assert sensors.bridge_dmp_x_m == pytest.approx(plane.dmp_x_m, rel=1e-6)
-        assert abs(sensors.bridge_theta1_rad) > 1e-4  # it swings
-        assert sensors.theta1_rad == 0.0 and sensors.theta2_rad == 0.0
+        assert sensors.axes["bridge"].theta1_rad == pytest.approx(plane.theta1, rel=1e-6)
+        assert sensors.axes["bridge"].dmp_x_m == pytest.approx(plane.dmp_x_m, rel=1e-6)
+        assert abs(sensors.axes["bridge"].theta1_rad) > 1e-4  # it swings
+        assert (
+            sensors.axes["trolley"].theta1_rad == 0.0 and sensors.axes["trolley"].theta2_rad == 0.0
+        )
 
         # The operator's bridge buttons reach the gateway, and a bridge fault its own bit.
         sim.apply(SimpleCommand(do="press_bridge_forward"))
@@ -169,9 +175,9 @@ async def test_the_gateway_link_drives_the_soft_plcs_bridge(
         sim.apply(SimpleCommand(do="bridge_drive_fault"))
         await cycle(100, True, -1)
         inputs = await link.read_inputs()
-        assert inputs.bridge_forward and not inputs.forward
-        assert inputs.bridge_target_position_m == pytest.approx(2.5)
-        assert inputs.bridge_drive_fault and not inputs.drive_fault
+        assert inputs.axes["bridge"].forward and not inputs.axes["trolley"].forward
+        assert inputs.axes["bridge"].target_position_m == pytest.approx(2.5)
+        assert inputs.axes["bridge"].drive_fault and not inputs.axes["trolley"].drive_fault
 
 
 async def test_the_modbus_link_costs_one_request_per_block(tmp_path: Path) -> None:
@@ -183,7 +189,7 @@ async def test_the_modbus_link_costs_one_request_per_block(tmp_path: Path) -> No
             before = link.counters.requests
             await link.read_inputs()
             assert link.counters.requests - before == blocks
-            await link.write_outputs(PlcOutputs(heartbeat=1))
+            await link.write_outputs(outputs_from_signals({"heartbeat": 1}))
             assert link.counters.requests - before == 2 * blocks
             await link.read_sensors()
             assert link.counters.requests - before == 3 * blocks
@@ -195,9 +201,9 @@ async def test_only_the_owner_of_the_outputs_writes_the_bridges(tmp_path: Path) 
     sim = SoftPlc.from_profile(profile, sim_config_from_profile(profile))
     assert profile.plc is not None and profile.plc.modbus is not None
     async with served(profile, sim, "modbus") as (owner, _):
-        await owner.write_outputs(PlcOutputs(heartbeat=1, bridge_run=True))
+        await owner.write_outputs(outputs_from_signals({"heartbeat": 1, "bridge_run": True}))
         modbus_map = profile.plc.modbus.model_copy(update={"port": owner.peer.split(":")[1]})
         async with connected(ModbusLink(modbus_map, CONTROL)) as other:
             with pytest.raises(PlcAnswerError, match="write outputs: Modbus exception code 1"):
-                await other.write_outputs(PlcOutputs(heartbeat=2))
-        assert sim.image.outputs.bridge_run and sim.image.outputs.heartbeat == 1
+                await other.write_outputs(outputs_from_signals({"heartbeat": 2}))
+        assert sim.image.outputs.axes["bridge"].run and sim.image.outputs.heartbeat == 1
