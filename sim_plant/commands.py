@@ -17,10 +17,18 @@ read as the same command (``canonical``): this module is the one place that pars
 from __future__ import annotations
 
 import re
-from collections.abc import Collection
+from collections.abc import Collection, Mapping
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    RootModel,
+    TypeAdapter,
+    model_validator,
+)
 
 from gateway.payloads import MAX_PAYLOAD_ID
 from gateway.plc.signal_names import AXIS_NAME, TROLLEY
@@ -200,6 +208,22 @@ def axis_problem(command: Command, axes: Collection[str]) -> str | None:
 
 
 OperatorCommand = Annotated[Command, Field(discriminator="do"), BeforeValidator(canonical)]
+_OPERATOR_COMMAND: TypeAdapter[Command] = TypeAdapter(OperatorCommand)
+
+
+class OperatorRequest(RootModel[Annotated[Command, Field(discriminator="do")]]):
+    """An operator command as a request body: FastAPI validates a body model as a whole,
+    so the spelling with the axis in the name is read here (``canonical``)."""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _canonical(cls, data: Any) -> Any:
+        return canonical(data)
+
+
+def parse_command(data: Mapping[str, Any]) -> Command:
+    """The command ``data`` (a scenario entry without ``t``, a request body) spells."""
+    return _OPERATOR_COMMAND.validate_python(dict(data))
 
 
 class _Timed(BaseModel):

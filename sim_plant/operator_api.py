@@ -2,7 +2,8 @@
 
 People (curl, a browser at ``/docs``) and tests use it to play the operator while
 `crane-sim` runs; the commands are those of scenario files (`sim_plant.commands`), so
-``POST /api/v1/operator {"do": "press_forward"}`` means what the same scenario entry means.
+``POST /api/v1/operator {"do": "press_forward"}`` means what the same scenario entry means
+(``{"do": "press_forward", "axis": "bridge"}``, or ``press_bridge_forward``, the bridge's).
 ``PUT /api/v1/payload {"id": 1}`` is the payload change as a resource: 200 when payload 1
 hangs on the hook on return, 202 when the change waits for the crane to come to rest (the
 state's ``payload_waiting_for`` says what for), 422 when the crane has no such payload.
@@ -16,7 +17,7 @@ from __future__ import annotations
 
 from fastapi import FastAPI, HTTPException, Response, status
 
-from sim_plant.commands import Command, OperatorCommand, PayloadCommand, PayloadSelection
+from sim_plant.commands import Command, OperatorRequest, PayloadCommand, PayloadSelection
 from sim_plant.softplc import SimState, SoftPlc
 
 
@@ -34,8 +35,8 @@ def create_app(sim: SoftPlc) -> FastAPI:
         return sim.snapshot()
 
     @app.post("/api/v1/operator")
-    async def operate(command: OperatorCommand) -> SimState:
-        carry_out(command)
+    async def operate(command: OperatorRequest) -> SimState:
+        carry_out(command.root)
         return sim.snapshot()
 
     @app.put(

@@ -87,10 +87,9 @@ def free_swing(tmp_path: Path, mode: int, amplitude_rad: float = 0.001) -> tuple
     profile = load_profile(TWO_AXIS)
     config = sim_config_from_profile(profile).model_copy(update={"record_period_s": RECORD_S})
     path = tmp_path / f"mode{mode}.csv"
-    sim = SoftPlc.from_profile(profile, config, recorder=Recorder(path, bridge=True))
-    assert sim.bridge is not None
-    shape = linear_modes(sim.bridge.plant.params, [L1]).shapes[0][:, mode]
-    plane = sim.bridge.plant
+    sim = SoftPlc.from_profile(profile, config, recorder=Recorder(path, axes=profile.axis_names))
+    plane = sim.axes["bridge"].plant
+    shape = linear_modes(plane.params, [L1]).shapes[0][:, mode]
     plane.theta1, plane.theta2 = amplitude_rad * shape / np.abs(shape).max()
     sim.step(FREE_SWING_S)
     assert sim.recorder is not None
@@ -140,8 +139,7 @@ def test_the_free_bridge_swing_keeps_its_energy(tmp_path: Path) -> None:
     equations of motion), at rope length l1, over 30 s of a mixed, larger swing."""
     profile = load_profile(TWO_AXIS)
     sim = SoftPlc.from_profile(profile, sim_config_from_profile(profile))
-    assert sim.bridge is not None
-    plane = sim.bridge.plant
+    plane = sim.axes["bridge"].plant
     plane.theta1, plane.theta2, plane.omega2 = 0.08, -0.05, 0.3
     model = DmpModel.for_lengths(plane.params, L1)
 

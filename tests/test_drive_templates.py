@@ -16,7 +16,7 @@ from gateway.control.supervisor import Supervisor
 from gateway.plc.register_codec import decode_block, encode_block
 from gateway.plc.signals import PlcInputs, PlcOutputs
 from gateway.profiles import load_profile
-from sim_plant.commands import SimpleCommand
+from sim_plant.commands import parse_command
 from sim_plant.config import sim_config_from_profile
 from sim_plant.modbus_server import serve_modbus
 from sim_plant.softplc import SoftPlc
@@ -131,7 +131,7 @@ class Lockstep:
             self.t += CYCLE_S
 
     def operate(self, do: str) -> None:
-        self.sim.apply(SimpleCommand(do=do))
+        self.sim.apply(parse_command({"do": do}))
 
 
 async def test_old_ready_bit_refuses_every_start_against_a_sinamics(tmp_path: Path) -> None:

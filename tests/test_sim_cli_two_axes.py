@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from sim_plant.cli import main
-from sim_plant.recorder import BRIDGE_COLUMNS, COLUMNS
+from sim_plant.recorder import COLUMNS, columns
 from tests.sim_support import LAB_RIG_MODBUS, REPO
 
 TWO_AXIS = {
@@ -39,7 +39,8 @@ def test_crane_sim_serves_and_records_a_two_axis_profile(
     with record.open(newline="") as file:
         reader = csv.DictReader(file)
         rows = list(reader)
-    assert tuple(reader.fieldnames or ()) == COLUMNS + BRIDGE_COLUMNS
+    assert tuple(reader.fieldnames or ()) == columns(("trolley", "bridge"))
+    assert reader.fieldnames[len(COLUMNS)] == "bridge_setpoint_hz"
     pressed = {row["bridge_forward"] for row in rows if float(row["t_s"]) > 0.1}
     assert pressed == {"1"}
     assert {row["forward"] for row in rows} == {"0"}

@@ -12,7 +12,7 @@ from sim_plant.output_limits import LimitedValue, OutputLimits
 from sim_plant.softplc import SoftPlc
 from tests.sim_support import lab_rig
 
-LIMITS = OutputLimits(max_frequency_hz=50.0)
+LIMITS = OutputLimits(max_frequency_hz={"trolley": 50.0})
 
 
 @pytest.mark.parametrize(

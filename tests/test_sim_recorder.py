@@ -47,7 +47,7 @@ def test_recording_has_the_documented_columns_and_rows(tmp_path: Path) -> None:
     path = tmp_path / "run.csv"
     sim = SoftPlc(lab_rig(), recorder=Recorder(path))
     gateway = ScriptedGateway(sim, reverse=True, setpoint_hz=CRUISE_HZ)
-    sim.panel.reverse = True
+    sim.panel.axes["trolley"].reverse = True
     gateway.advance(0.1)
     gateway.run = True
     gateway.advance(1.9)
@@ -76,7 +76,7 @@ def test_recording_has_the_documented_columns_and_rows(tmp_path: Path) -> None:
 async def test_an_async_run_records_the_same_rows_as_stepping(tmp_path: Path) -> None:
     def scenario_sim(path: Path) -> SoftPlc:
         sim = SoftPlc(lab_rig(), recorder=Recorder(path))
-        sim.panel.forward = True
+        sim.panel.axes["trolley"].forward = True
         sim.plant.theta1 = 0.05  # a free swing, so that the rows differ
         return sim
 

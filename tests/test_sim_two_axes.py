@@ -12,22 +12,21 @@ from pathlib import Path
 
 import httpx
 import pytest
-from gateway.axes import AXIS_OUTPUT_SIGNALS, AxisName
 
-from gateway.plc.signals import PlcOutputs
+from gateway.plc.signal_names import AxisName, outputs_from_signals, spell
 from gateway.profiles import load_profile
 from sim_plant.commands import (
-    BridgeSpeedReferenceCommand,
-    BridgeTargetCommand,
+    AxisCommand,
     HoistCommand,
     PayloadCommand,
     SimpleCommand,
     SpeedReferenceCommand,
+    TargetCommand,
 )
 from sim_plant.config import SimConfigError, sim_config_from_profile
 from sim_plant.drive_models import register_problem
 from sim_plant.operator_api import create_app
-from sim_plant.recorder import BRIDGE_COLUMNS, COLUMNS, Recorder
+from sim_plant.recorder import AXIS_COLUMNS, COLUMNS, Recorder
 from sim_plant.scenario import ScenarioError, parse_scenario
 from sim_plant.softplc import SoftPlc
 from tests.sim_support import CRUISE_HZ, CYCLE_S, LAB_RIG_MODBUS, REPO
@@ -67,12 +66,11 @@ class TwoAxisGateway:
             ("bridge", self.bridge),
         )
         for name, axis in axes:
-            names = AXIS_OUTPUT_SIGNALS[name]
-            values[names["run"]] = axis.run
-            values[names["reverse"]] = axis.reverse
-            values[names["frequency_setpoint_hz"]] = axis.setpoint_hz
-            values[names["fault_reset"]] = axis.fault_reset
-        self.sim.image.accept_outputs(PlcOutputs.model_validate(values))
+            values[spell(name, "run")] = axis.run
+            values[spell(name, "reverse")] = axis.reverse
+            values[spell(name, "frequency_setpoint_hz")] = axis.setpoint_hz
+            values[spell(name, "fault_reset")] = axis.fault_reset
+        self.sim.image.accept_outputs(outputs_from_signals(values))
 
     def advance(self, seconds: float) -> None:
         cycle_steps = round(CYCLE_S / self.sim.config.step_s)
@@ -84,10 +82,9 @@ class TwoAxisGateway:
 
 def planes(sim: SoftPlc) -> tuple[tuple[float, ...], tuple[float, ...]]:
     """(trolley plane, bridge plane): position, speed and swing state of each."""
-    assert sim.bridge is not None
     return tuple(
         (p.position_m, p.speed_mps, p.theta1, p.theta2, p.omega1, p.omega2)
-        for p in (sim.plant, sim.bridge.plant)
+        for p in (sim.plant, sim.axes["bridge"].plant)
     )  # type: ignore[return-value]
 
 
@@ -148,13 +145,13 @@ def test_a_diagonal_move_swings_each_plane_like_its_single_axis_move() -> None:
 
 def test_the_rope_is_one_rope_for_both_planes() -> None:
     sim = two_axis_sim()
-    assert sim.bridge is not None
-    sim.apply(SimpleCommand(do="press_bridge_forward"))
+    sim.apply(AxisCommand(do="press_forward", axis="bridge"))
     sim.apply(HoistCommand(do="hoist", length_m=0.6))
+    bridge = sim.axes["bridge"].plant
     for _ in range(60):
         sim.step(0.1)
-        assert sim.bridge.plant.rope_length_m == sim.plant.rope_length_m
-        assert sim.bridge.plant.rope_speed_mps == sim.plant.rope_speed_mps
+        assert bridge.rope_length_m == sim.plant.rope_length_m
+        assert bridge.rope_speed_mps == sim.plant.rope_speed_mps
     assert sim.plant.rope_length_m == pytest.approx(0.6, abs=1e-9)
 
 
@@ -211,7 +208,7 @@ def test_a_watchdog_trip_stops_both_drives_and_either_reset_acknowledges_it() ->
 
 def test_a_drive_fault_on_one_axis_shows_and_stops_on_that_axis_only() -> None:
     sim, gateway = cruising()
-    sim.apply(SimpleCommand(do="bridge_drive_fault"))
+    sim.apply(AxisCommand(do="drive_fault", axis="bridge"))
     gateway.advance(0.8)
     inputs = sim.image.inputs
     assert inputs.axes["bridge"].drive_fault and not inputs.axes["bridge"].drive_ready
@@ -219,9 +216,10 @@ def test_a_drive_fault_on_one_axis_shows_and_stops_on_that_axis_only() -> None:
     assert inputs.axes["bridge"].speed_mps == 0.0
     assert inputs.axes["trolley"].speed_mps == pytest.approx(0.176, rel=1e-3)
     state = sim.snapshot()
-    assert state.bridge is not None and state.bridge.drive_fault and not state.drive_fault
+    assert state.drives["bridge"].drive_fault and not state.drive_fault
+    assert not state.drives["trolley"].drive_fault
     # The trolley's reset does not acknowledge the bridge's drive; the bridge's does.
-    sim.apply(SimpleCommand(do="bridge_drive_fault_clear"))
+    sim.apply(AxisCommand(do="drive_fault_clear", axis="bridge"))
     gateway.trolley.fault_reset = True
     gateway.advance(CYCLE_S)
     gateway.trolley.fault_reset = False
@@ -236,7 +234,7 @@ def test_a_drive_fault_on_one_axis_shows_and_stops_on_that_axis_only() -> None:
     gateway.bridge.run = True
     gateway.advance(1.5)
     assert sim.image.inputs.axes["bridge"].speed_mps == pytest.approx(0.176, rel=1e-3)
-    sim.apply(SimpleCommand(do="drive_fault"))
+    sim.apply(AxisCommand(do="drive_fault"))
     gateway.advance(0.5)
     assert (
         sim.image.inputs.axes["trolley"].drive_fault
@@ -284,10 +282,10 @@ def test_the_bridge_setpoint_is_limited_at_its_drives_maximum() -> None:
 
 def test_the_bridge_buttons_and_pendant_values_reach_the_inputs() -> None:
     sim = two_axis_sim()
-    for do in ("press_bridge_forward", "press_bridge_reverse", "press_bridge_go_to_target"):
-        sim.apply(SimpleCommand.model_validate({"do": do}))
-    sim.apply(BridgeSpeedReferenceCommand(do="bridge_speed_reference", fraction=0.5))
-    sim.apply(BridgeTargetCommand(do="bridge_target", position_m=2.5))
+    for do in ("press_forward", "press_reverse", "press_go_to_target"):
+        sim.apply(AxisCommand.model_validate({"do": do, "axis": "bridge"}))
+    sim.apply(SpeedReferenceCommand(do="speed_reference", fraction=0.5, axis="bridge"))
+    sim.apply(TargetCommand(do="target", position_m=2.5, axis="bridge"))
     sim.step(0.001)
     inputs = sim.image.inputs
     assert (
@@ -312,21 +310,25 @@ def test_the_bridge_buttons_and_pendant_values_reach_the_inputs() -> None:
         0.0,
         0.0,
     )
-    sim.apply(SimpleCommand(do="release_bridge_forward"))
+    sim.apply(AxisCommand(do="release_forward", axis="bridge"))
     sim.step(0.001)
     assert not sim.image.inputs.axes["bridge"].forward and sim.image.inputs.axes["bridge"].reverse
 
 
 @pytest.mark.parametrize(
-    "command",
+    ("command", "canonical"),
     [
-        {"do": "press_bridge_forward"},
-        {"do": "bridge_drive_fault"},
-        {"do": "bridge_speed_reference", "fraction": 0.5},
-        {"do": "bridge_target", "position_m": 1.0},
+        ({"do": "press_bridge_forward"}, "press_forward"),
+        ({"do": "press_forward", "axis": "bridge"}, "press_forward"),
+        ({"do": "bridge_drive_fault"}, "drive_fault"),
+        ({"do": "bridge_speed_reference", "fraction": 0.5}, "speed_reference"),
+        ({"do": "speed_reference", "fraction": 0.5, "axis": "bridge"}, "speed_reference"),
+        ({"do": "bridge_target", "position_m": 1.0}, "target"),
     ],
 )
-async def test_a_one_axis_crane_refuses_bridge_commands(command: dict[str, object]) -> None:
+async def test_a_one_axis_crane_refuses_bridge_commands(
+    command: dict[str, object], canonical: str
+) -> None:
     sim = SoftPlc.from_profile(load_profile(LAB_RIG_MODBUS))
     before = sim.snapshot()
     transport = httpx.ASGITransport(app=create_app(sim))
@@ -334,7 +336,7 @@ async def test_a_one_axis_crane_refuses_bridge_commands(command: dict[str, objec
         answer = await client.post("/api/v1/operator", json=command)
     assert answer.status_code == 422
     assert answer.json()["detail"] == (
-        f"'{command['do']}': this crane has no bridge axis (the profile has no [bridge])"
+        f"'{canonical}' on axis 'bridge': this crane has no bridge axis (its axes: trolley)"
     )
     assert sim.snapshot() == before
     two = two_axis_sim()
@@ -350,34 +352,51 @@ def test_a_scenario_with_bridge_commands_needs_a_bridge() -> None:
     with pytest.raises(ScenarioError) as refused:
         parse_scenario(text, "s.toml", axes=one_axis)
     assert str(refused.value) == (
-        "s.toml:8: action 2: do: 'press_bridge_reverse': this crane has no bridge axis "
-        "(the profile has no [bridge])"
+        "s.toml:8: action 2: do: 'press_reverse' on axis 'bridge': this crane has no bridge "
+        "axis (its axes: trolley)"
     )
     two = parse_scenario(text, "s.toml", axes=load_profile(TWO_AXIS).axis_names)
-    assert [a.do for a in two.action] == ["speed_reference", "press_bridge_reverse"]
+    assert [(a.do, getattr(a, "axis", None)) for a in two.action] == [
+        ("speed_reference", "trolley"),
+        ("press_reverse", "bridge"),
+    ]
     assert isinstance(two.action[0], SpeedReferenceCommand)
+
+
+# The bridge's columns as recordings and tools have named them.
+BRIDGE_COLUMNS = (
+    "bridge_setpoint_hz",
+    "bridge_drive_output_hz",
+    "bridge_speed_mps",
+    "bridge_position_m",
+    "bridge_theta1_rad",
+    "bridge_theta2_rad",
+    "bridge_hook_x_m",
+    "bridge_dmp_x_m",
+    "bridge_gateway_run",
+    "bridge_gateway_state",
+    "bridge_forward",
+    "bridge_reverse",
+    "bridge_drive_ready",
+    "bridge_drive_fault",
+)
 
 
 def test_a_two_axis_recording_has_the_bridge_columns(tmp_path: Path) -> None:
     path = tmp_path / "run.csv"
-    sim = two_axis_sim(recorder=Recorder(path, bridge=True))
+    sim = two_axis_sim(recorder=Recorder(path, axes=("trolley", "bridge")))
     gateway = TwoAxisGateway(sim)
     gateway.advance(0.1)
     gateway.bridge.run, gateway.bridge.reverse, gateway.bridge.setpoint_hz = True, True, CRUISE_HZ
     gateway.advance(1.9)
-    assert sim.recorder is not None and sim.bridge is not None
+    assert sim.recorder is not None
     sim.recorder.close()
     with path.open(newline="") as file:
         reader = csv.DictReader(file)
         rows = list(reader)
     assert tuple(reader.fieldnames or ()) == COLUMNS + BRIDGE_COLUMNS
-    assert BRIDGE_COLUMNS[:4] == (
-        "bridge_setpoint_hz",
-        "bridge_drive_output_hz",
-        "bridge_speed_mps",
-        "bridge_position_m",
-    )
-    last, plane = rows[-1], sim.bridge.plant
+    assert tuple(f"bridge_{name}" for name in AXIS_COLUMNS) == BRIDGE_COLUMNS
+    last, plane = rows[-1], sim.axes["bridge"].plant
     assert float(last["bridge_setpoint_hz"]) == pytest.approx(-CRUISE_HZ)
     assert float(last["setpoint_hz"]) == 0.0
     assert float(last["bridge_speed_mps"]) == pytest.approx(plane.speed_mps, rel=1e-8)
@@ -390,11 +409,12 @@ def test_a_two_axis_recording_has_the_bridge_columns(tmp_path: Path) -> None:
 
 
 def test_the_recorder_must_match_the_axes(tmp_path: Path) -> None:
-    with pytest.raises(ValueError, match="bridge=True"):
+    with pytest.raises(ValueError, match="axes are trolley, bridge: record them"):
         two_axis_sim(recorder=Recorder(tmp_path / "a.csv"))
-    with pytest.raises(ValueError, match="bridge=True"):
+    with pytest.raises(ValueError, match="axes are trolley: record them"):
         SoftPlc.from_profile(
-            load_profile(LAB_RIG_MODBUS), recorder=Recorder(tmp_path / "b.csv", bridge=True)
+            load_profile(LAB_RIG_MODBUS),
+            recorder=Recorder(tmp_path / "b.csv", axes=("trolley", "bridge")),
         )
 
 
@@ -414,7 +434,6 @@ def test_a_payload_change_waits_for_the_bridge_and_changes_both_planes(tmp_path:
     path = two_payload_two_axis(tmp_path)
     profile = load_profile(path)
     sim = two_axis_sim(path)
-    assert sim.bridge is not None
     gateway = TwoAxisGateway(sim)
     gateway.advance(0.1)
     gateway.bridge.run, gateway.bridge.setpoint_hz = True, CRUISE_HZ
@@ -430,7 +449,7 @@ def test_a_payload_change_waits_for_the_bridge_and_changes_both_planes(tmp_path:
     assert sim.rigging.waiting_for is not None
     assert "in the bridge plane" in sim.rigging.waiting_for
     # Calm both planes by hand (the plant has no damping), and the change happens.
-    plane = sim.bridge.plant
+    plane = sim.axes["bridge"].plant
     plane.theta1 = plane.theta2 = plane.omega1 = plane.omega2 = 0.0
     gateway.advance(0.02)
     assert sim.rigging.carried == 1 and sim.rigging.pending is None
@@ -445,7 +464,7 @@ def test_a_payload_change_waits_for_the_bridge_and_changes_both_planes(tmp_path:
 def test_the_bridges_simulator_table_is_validated(tmp_path: Path) -> None:
     profile = load_profile(TWO_AXIS)
     config = sim_config_from_profile(profile)
-    assert config.bridge is not None and config.bridge_drive == config.drive
+    assert config.bridge is not None and config.drive_of("bridge") == config.drive
     text = TWO_AXIS.read_text(encoding="utf-8")
     cases = {
         "initial_position_m = 0.0": (
@@ -484,9 +503,8 @@ def test_the_bridge_starts_where_its_table_says_with_its_own_drive(tmp_path: Pat
     path = tmp_path / "moved.toml"
     path.write_text(text, encoding="utf-8")
     sim = two_axis_sim(path)
-    assert sim.bridge is not None
     assert sim.image.inputs.axes["bridge"].position_m == 1.5
-    assert sim.bridge.unit.inverter.config.ramp_hz_per_s == 25.0
+    assert sim.axes["bridge"].unit.inverter.config.ramp_hz_per_s == 25.0
     assert sim.drive.config.ramp_hz_per_s == 50.0
 
 

@@ -23,9 +23,10 @@ from gateway.control.scaling import drive_command
 from gateway.plc.link import PlcAnswerError, PlcLink
 from gateway.plc.modbus_link import ModbusLink
 from gateway.plc.opcua_link import OpcUaLink
-from gateway.plc.signal_names import outputs_from_signals
+from gateway.plc.signal_names import SignalValues, outputs_from_signals, spell
+from gateway.plc.signals import PlcOutputs
 from gateway.profiles import ControlConfig, Profile, load_profile
-from sim_plant.commands import BridgeTargetCommand, SimpleCommand
+from sim_plant.commands import AxisCommand, TargetCommand
 from sim_plant.config import sim_config_from_profile
 from sim_plant.modbus_server import serve_modbus
 from sim_plant.opcua_server import SoftPlcOpcUaServer, serve_opcua
@@ -33,6 +34,14 @@ from sim_plant.softplc import SoftPlc
 from tests.sim_support import CYCLE_S, LAB_RIG_MODBUS, REPO
 
 PROFILES = REPO / "plc_profiles"
+
+
+def every_axis(profile: Profile, values: SignalValues) -> PlcOutputs:
+    """``values`` (map names) as the gateway writes them: every axis of the crane's, those
+    not in ``values`` at rest."""
+    return outputs_from_signals({spell(axis, "run"): False for axis in profile.axis_names} | values)
+
+
 # Generous timings: the cycle here is played by hand, and what is tested is what arrives,
 # not how fast (a loaded test machine stalled one OPC UA write past 100 ms): the longest
 # request timeout the profile's bounds allow.
@@ -123,19 +132,19 @@ async def test_the_gateway_link_drives_the_soft_plcs_bridge(
 ) -> None:
     profile = two_axis_profile(tmp_path, transport, direction)
     sim = SoftPlc.from_profile(profile, sim_config_from_profile(profile))
-    assert sim.bridge is not None
     bridge = profile.axis("bridge").inverter
     async with served(profile, sim, transport) as (link, opcua):
 
         async def cycle(k: int, run: bool, direction_sign: int) -> None:
             command = drive_command(0.176, direction_sign, bridge)
-            outputs = outputs_from_signals(
+            outputs = every_axis(
+                profile,
                 {
                     "heartbeat": k,
                     "bridge_run": run,
                     "bridge_frequency_setpoint_hz": command.frequency_hz,
                     "bridge_reverse": command.reverse,
-                }
+                },
             )
             await link.write_outputs(outputs)
             sim.step(CYCLE_S)
@@ -147,11 +156,11 @@ async def test_the_gateway_link_drives_the_soft_plcs_bridge(
         for k in range(5, 100):  # 1.9 s of reverse: the drive is at cruise
             await cycle(k, True, -1)
         written = sim.image.outputs
-        assert written.bridge_run and not written.run
-        assert written.bridge_reverse == (direction == "reverse_bit")
-        assert (written.bridge_frequency_setpoint_hz < 0) == (direction == "signed")
+        assert written.axes["bridge"].run and not written.axes["trolley"].run
+        assert written.axes["bridge"].reverse == (direction == "reverse_bit")
+        assert (written.axes["bridge"].frequency_setpoint_hz < 0) == (direction == "signed")
         inputs = await link.read_inputs()
-        plane = sim.bridge.plant
+        plane = sim.axes["bridge"].plant
         assert inputs.axes["bridge"].speed_mps == pytest.approx(-0.176, abs=1e-3)
         assert inputs.axes["bridge"].position_m == pytest.approx(plane.position_m, abs=1e-3)
         assert inputs.axes["bridge"].position_m < -0.2
@@ -170,9 +179,9 @@ async def test_the_gateway_link_drives_the_soft_plcs_bridge(
         )
 
         # The operator's bridge buttons reach the gateway, and a bridge fault its own bit.
-        sim.apply(SimpleCommand(do="press_bridge_forward"))
-        sim.apply(BridgeTargetCommand(do="bridge_target", position_m=2.5))
-        sim.apply(SimpleCommand(do="bridge_drive_fault"))
+        sim.apply(AxisCommand(do="press_forward", axis="bridge"))
+        sim.apply(TargetCommand(do="target", position_m=2.5, axis="bridge"))
+        sim.apply(AxisCommand(do="drive_fault", axis="bridge"))
         await cycle(100, True, -1)
         inputs = await link.read_inputs()
         assert inputs.axes["bridge"].forward and not inputs.axes["trolley"].forward
@@ -189,7 +198,7 @@ async def test_the_modbus_link_costs_one_request_per_block(tmp_path: Path) -> No
             before = link.counters.requests
             await link.read_inputs()
             assert link.counters.requests - before == blocks
-            await link.write_outputs(outputs_from_signals({"heartbeat": 1}))
+            await link.write_outputs(every_axis(profile, {"heartbeat": 1}))
             assert link.counters.requests - before == 2 * blocks
             await link.read_sensors()
             assert link.counters.requests - before == 3 * blocks
@@ -201,9 +210,9 @@ async def test_only_the_owner_of_the_outputs_writes_the_bridges(tmp_path: Path) 
     sim = SoftPlc.from_profile(profile, sim_config_from_profile(profile))
     assert profile.plc is not None and profile.plc.modbus is not None
     async with served(profile, sim, "modbus") as (owner, _):
-        await owner.write_outputs(outputs_from_signals({"heartbeat": 1, "bridge_run": True}))
+        await owner.write_outputs(every_axis(profile, {"heartbeat": 1, "bridge_run": True}))
         modbus_map = profile.plc.modbus.model_copy(update={"port": owner.peer.split(":")[1]})
         async with connected(ModbusLink(modbus_map, CONTROL)) as other:
             with pytest.raises(PlcAnswerError, match="write outputs: Modbus exception code 1"):
-                await other.write_outputs(outputs_from_signals({"heartbeat": 2}))
+                await other.write_outputs(every_axis(profile, {"heartbeat": 2}))
         assert sim.image.outputs.axes["bridge"].run and sim.image.outputs.heartbeat == 1
