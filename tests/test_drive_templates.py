@@ -14,7 +14,8 @@ from gateway.control.from_profile import rope_full_scale
 from gateway.control.scaling import drive_command
 from gateway.control.supervisor import Supervisor
 from gateway.plc.register_codec import decode_block, encode_block
-from gateway.plc.signals import PlcInputs, PlcOutputs
+from gateway.plc.signal_names import inputs_from_signals, outputs_from_signals, signals_of_outputs
+from gateway.plc.signals import PlcOutputs
 from gateway.profiles import load_profile
 from sim_plant.commands import parse_command
 from sim_plant.config import sim_config_from_profile
@@ -29,12 +30,10 @@ PROFILES = Path(__file__).resolve().parents[1] / "plc_profiles"
 def words_for(profile_name: str, speed: float, direction: int, **fields: object) -> list[int]:
     profile = load_profile(PROFILES / profile_name)
     command = drive_command(speed, direction, profile.inverter)
-    outputs = PlcOutputs(
-        frequency_setpoint_hz=command.frequency_hz,
-        reverse=command.reverse,
-        **fields,
+    outputs = outputs_from_signals(
+        {"frequency_setpoint_hz": command.frequency_hz, "reverse": command.reverse, **fields}
     )
-    return encode_block(profile.plc.modbus.outputs, outputs.model_dump())
+    return encode_block(profile.plc.modbus.outputs, signals_of_outputs(outputs))
 
 
 def test_sinamics_stw1_and_hsw() -> None:
@@ -120,8 +119,8 @@ class Lockstep:
                 address=inputs.start, count=inputs.count, device_id=self.map.unit_id
             )
             signals = decode_block(inputs, reply.registers)
-            written = self.supervisor.step(self.t, PlcInputs.model_validate(signals))
-            words = encode_block(outputs, written.model_dump())
+            written = self.supervisor.step(self.t, inputs_from_signals(signals))
+            words = encode_block(outputs, signals_of_outputs(written))
             if self.writing:
                 await self.client.write_registers(
                     address=outputs.start, values=words, device_id=self.map.unit_id

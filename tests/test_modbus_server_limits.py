@@ -58,7 +58,8 @@ async def server(image: ProcessImage, lab_map: ModbusMap) -> AsyncIterator[Modbu
 
 
 def outputs_pdu(lab_map: ModbusMap, **outputs: object) -> bytes:
-    words = encode_block(lab_map.outputs, signals_of_outputs(outputs_from_signals(outputs)))
+    written = outputs_from_signals({"run": False, **outputs})  # the trolley's, at rest
+    words = encode_block(lab_map.outputs, signals_of_outputs(written))
     return write_pdu(lab_map.outputs.start, words)
 
 

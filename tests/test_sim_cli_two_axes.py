@@ -55,6 +55,6 @@ def test_a_bridge_scenario_is_refused_on_a_one_axis_profile(
     assert main([*argv, "--scenario", str(scenario)]) == 2
     err = capsys.readouterr().err
     assert err == (
-        f"crane-sim: {scenario}:3: action 1: do: 'press_bridge_forward': this crane has no "
-        "bridge axis (the profile has no [bridge])\n"
+        f"crane-sim: {scenario}:3: action 1: do: 'press_forward' on axis 'bridge': this crane "
+        "has no bridge axis (its axes: trolley)\n"
     )
