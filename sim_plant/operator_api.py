@@ -3,7 +3,7 @@
 People (curl, a browser at ``/docs``) and tests use it to play the operator while
 `crane-sim` runs; the commands are those of scenario files (`sim_plant.commands`), so
 ``POST /api/v1/operator {"do": "press_forward"}`` means what the same scenario entry means
-(``{"do": "press_forward", "axis": "bridge"}``, or ``press_bridge_forward``, the bridge's).
+(``{"do": "press_forward", "axis": "bridge"}``, or ``press_<axis>_forward``: `sim_plant.commands`).
 ``PUT /api/v1/payload {"id": 1}`` is the payload change as a resource: 200 when payload 1
 hangs on the hook on return, 202 when the change waits for the crane to come to rest (the
 state's ``payload_waiting_for`` says what for), 422 when the crane has no such payload.

@@ -160,7 +160,7 @@ class SimState(BaseModel):
     payload_waiting_for: str | None  # what that change waits for
     stalls: list[tuple[float, float]]  # (simulated time s, how far behind ms), latest last
     # The process image by its map names (``gateway.plc.signal_names``: ``forward``,
-    # ``trolley_speed_mps``, ``bridge_forward`` ...), every axis of the crane included.
+    # ``trolley_speed_mps``, ``<axis>_forward`` ...), every axis of the crane included.
     inputs: SignalValues
     outputs: SignalValues  # as the gateway wrote them
     output_access: OutputAccess  # who owns the outputs, writes refused from others

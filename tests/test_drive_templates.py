@@ -142,7 +142,7 @@ async def test_old_ready_bit_refuses_every_start_against_a_sinamics(tmp_path: Pa
         rig.operate("press_forward")
         await rig.cycles(1.0)
         assert rig.supervisor.trolley.refusal is FaultCode.DRIVE_NOT_READY_AT_START
-        assert rig.sim.plant.speed_mps == 0.0 and not rig.trace[-1][1].run
+        assert rig.sim.plant.speed_mps == 0.0 and not rig.trace[-1][1].axes["trolley"].run
 
 
 async def test_sinamics_start_holds_the_profile_until_operation_enabled(tmp_path: Path) -> None:
@@ -153,11 +153,13 @@ async def test_sinamics_start_holds_the_profile_until_operation_enabled(tmp_path
         assert rig.sim.image.output_words[100] == 0x047E  # OFF1 at rest
         rig.operate("press_forward")
         await rig.cycles(1.5)
-        run_from = next(t for t, out, _ in rig.trace if out.run)
+        run_from = next(t for t, out, _ in rig.trace if out.axes["trolley"].run)
         enabled_at = next(t for t, _, signals in rig.trace if signals["drive_enabled"])
-        moving_from = next(t for t, out, _ in rig.trace if out.frequency_setpoint_hz > 0)
+        moving_from = next(
+            t for t, out, _ in rig.trace if out.axes["trolley"].frequency_setpoint_hz > 0
+        )
         held = [out for t, out, _ in rig.trace if run_from <= t < moving_from]
-        assert all(o.state == GatewayState.ACCELERATING for o in held)
+        assert all(o.axes["trolley"].state == GatewayState.ACCELERATING for o in held)
         assert rig.sim.image.output_words[100] == 0x047F  # ON
         # The drive enables after its delay; the gateway reads it a cycle later and the
         # profile's time zero is that cycle: its first setpoint (the shape's value at t=0)
@@ -180,7 +182,7 @@ async def test_sinamics_enable_timeout_latches_fault_7(tmp_path: Path) -> None:
         assert rig.supervisor.fault is FaultCode.NONE
         await rig.cycles(0.2)
         assert rig.supervisor.fault is FaultCode.DRIVE_ENABLE_TIMEOUT
-        assert not rig.trace[-1][1].run and rig.sim.plant.speed_mps == 0.0
+        assert not rig.trace[-1][1].axes["trolley"].run and rig.sim.plant.speed_mps == 0.0
 
 
 async def test_sinamics_telegram_loss_faults_the_drive_and_the_reset_brings_it_back(
