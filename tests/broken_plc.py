@@ -24,11 +24,13 @@ from pymodbus.constants import ExcCodes
 from pymodbus.pdu import ExceptionResponse
 
 from gateway.plc.maps import ModbusMap
-from gateway.plc.signals import PlcInputs
+from gateway.plc.signal_names import inputs_from_signals
 from sim_plant.modbus_server import ClientConnection, ModbusServerHandle, serve_modbus
 from sim_plant.process_image import ProcessImage
 
-HEALTHY = PlcInputs(estop_ok=True, drive_ready=True, remote_enable=True, rope_length_m=1.0)
+HEALTHY = inputs_from_signals(
+    {"estop_ok": True, "drive_ready": True, "remote_enable": True, "rope_length_m": 1.0}
+)
 _READ, _WRITES = 3, frozenset({6, 16})  # the function codes the gateway uses, and 6
 
 

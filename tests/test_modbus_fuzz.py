@@ -25,7 +25,8 @@ import pytest
 from gateway.plc.link import LinkError, LinkState, PlcAnswerError
 from gateway.plc.maps import ModbusMap
 from gateway.plc.modbus_link import ModbusLink
-from gateway.plc.signals import PlcInputs, PlcOutputs
+from gateway.plc.signal_names import inputs_from_signals, outputs_from_signals, signals_of_inputs
+from gateway.plc.signals import PlcOutputs
 from gateway.profiles import ControlConfig, load_profile
 from sim_plant.modbus_server import serve_modbus
 from sim_plant.process_image import ProcessImage
@@ -42,6 +43,11 @@ CONTROL = ControlConfig(
 ANSWERS = 300
 REQUESTS = 400
 MBAP = struct.Struct(">HHHB")
+
+
+def idle(heartbeat: int) -> PlcOutputs:
+    """The outputs of a gateway at rest with ``heartbeat``, the trolley's included."""
+    return outputs_from_signals({"heartbeat": heartbeat, "run": False})
 
 
 @pytest.fixture
@@ -95,7 +101,7 @@ async def test_the_gateways_client_survives_a_plc_answering_garbage(
         for k in range(ANSWERS):
             while not link.connected:  # noqa: ASYNC110 - the link offers no event to await
                 await asyncio.sleep(0.001)
-            request = link.read_inputs() if k % 2 else link.write_outputs(PlcOutputs(heartbeat=k))
+            request = link.read_inputs() if k % 2 else link.write_outputs(idle(k))
             try:
                 async with asyncio.timeout(CONTROL.request_timeout_s + 0.5):  # never hangs
                     await request
@@ -105,13 +111,15 @@ async def test_the_gateways_client_survives_a_plc_answering_garbage(
             except LinkError:
                 outcomes["dropped" if not link.connected else "no answer"] += 1
         plc.misbehaviour = Misbehaviour.NONE
-        plc.image.inputs = HEALTHY.model_copy(update={"trolley_position_m": 4.25})
+        plc.image.inputs = inputs_from_signals(
+            signals_of_inputs(HEALTHY) | {"trolley_position_m": 4.25}
+        )
         async with asyncio.timeout(2.0):
             while not link.connected:  # noqa: ASYNC110
                 await asyncio.sleep(0.001)
         await asyncio.sleep(2 * CONTROL.request_timeout_s)  # any garbage still in flight
-        assert (await link.read_inputs()).trolley_position_m == 4.25
-        await link.write_outputs(PlcOutputs(heartbeat=9999))
+        assert (await link.read_inputs()).axes["trolley"].position_m == 4.25
+        await link.write_outputs(idle(9999))
         assert plc.image.outputs.heartbeat == 9999
     finally:
         await link.close()
@@ -151,7 +159,7 @@ async def test_the_soft_plc_server_survives_garbage_requests_and_keeps_serving(
     lab_map: ModbusMap, caplog: pytest.LogCaptureFixture
 ) -> None:
     rng = random.Random(15122026)
-    image = ProcessImage(inputs=PlcInputs(plc_heartbeat=42))
+    image = ProcessImage(inputs=inputs_from_signals({"plc_heartbeat": 42, "forward": False}))
     server = await serve_modbus(image, lab_map, port=0)
     good = ModbusLink(lab_map.model_copy(update={"port": server.port}), CONTROL)
     await good.start()
@@ -176,7 +184,7 @@ async def test_the_soft_plc_server_survives_garbage_requests_and_keeps_serving(
                     while good.state is not LinkState.CONNECTED:  # noqa: ASYNC110
                         await asyncio.sleep(0.001)
                 assert (await good.read_inputs()).plc_heartbeat == 42
-                await good.write_outputs(PlcOutputs(heartbeat=k))
+                await good.write_outputs(idle(k))
                 assert image.outputs.heartbeat == k
     finally:
         if writer is not None:

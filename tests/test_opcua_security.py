@@ -35,7 +35,7 @@ from gateway.plc.link import LinkState
 from gateway.plc.maps import OpcUaMap, OpcUaSecurity
 from gateway.plc.opcua_link import OpcUaLink
 from gateway.plc.opcua_trust import fingerprint
-from gateway.plc.signals import PlcInputs
+from gateway.plc.signal_names import inputs_from_signals
 from gateway.profiles import ControlConfig, load_profile
 from sim_plant.opcua_security import (
     CLIENT_APPLICATION_URI,
@@ -317,7 +317,9 @@ async def connected_round_trip(server: Server, opcua_map: OpcUaMap) -> None:
         async with asyncio.timeout(3.0):
             while not link.connected:  # noqa: ASYNC110 - PlcLink is polled by design
                 await asyncio.sleep(0.005)
-        server.image.inputs = PlcInputs(trolley_speed_mps=0.12, remote_enable=True)
+        server.image.inputs = inputs_from_signals(
+            {"trolley_speed_mps": 0.12, "remote_enable": True}
+        )
         await server.handle.publish()
         assert await link.read_inputs() == server.image.inputs
     finally:
