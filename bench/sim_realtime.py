@@ -38,7 +38,7 @@ from pathlib import Path
 from pymodbus.client import AsyncModbusTcpClient
 
 from gateway.plc.register_codec import decode_block, encode_block
-from gateway.plc.signals import PlcOutputs
+from gateway.plc.signal_names import outputs_from_signals, signals_of_outputs
 from gateway.profiles import load_profile
 from sim_plant.clock import RealTimeClock
 from sim_plant.modbus_server import serve_modbus
@@ -90,8 +90,8 @@ async def _gateway(sim: SoftPlc, port: int, stop: asyncio.Event) -> int:
     await client.connect()
     cycles, start = 0, time.monotonic()
     while not stop.is_set():
-        outputs = PlcOutputs(heartbeat=cycles & 0xFFFF, run=False)
-        words = encode_block(modbus_map.outputs, outputs.model_dump())
+        outputs = outputs_from_signals({"heartbeat": cycles & 0xFFFF, "run": False})
+        words = encode_block(modbus_map.outputs, signals_of_outputs(outputs))
         await client.write_registers(address=10, values=words, device_id=1)
         reply = await client.read_holding_registers(address=0, count=8, device_id=1)
         decode_block(modbus_map.inputs, reply.registers)
