@@ -127,6 +127,32 @@ async def test_the_operator_presses_the_gantry_by_either_spelling() -> None:
     )
 
 
+@pytest.mark.parametrize(
+    ("spelled", "read"),
+    [
+        ("press_bridge_go_to_target", ("press_go_to_target", "bridge")),
+        ("release_gantry_forward", ("release_forward", "gantry")),
+        ("gantry_drive_fault_clear", ("drive_fault_clear", "gantry")),
+        ("drive_fault", ("drive_fault", "trolley")),
+        ("press_fault_reset", ("press_fault_reset", None)),  # the crane's, not an axis's
+        ("release_fault_reset", ("release_fault_reset", None)),
+    ],
+)
+def test_an_action_with_the_axis_in_its_name_is_the_axis_command(
+    spelled: str, read: tuple[str, str | None]
+) -> None:
+    command = parse_command({"do": spelled})
+    assert (command.do, getattr(command, "axis", None)) == read
+
+
+@pytest.mark.parametrize("spelled", ["press_trolley_forward", "trolley_target"])
+def test_the_trolley_is_never_spelled_in_an_actions_name(spelled: str) -> None:
+    with pytest.raises(ValueError, match="does not match any of the expected tags"):
+        parse_command(
+            {"do": spelled, "position_m": 1.0} if "target" in spelled else {"do": spelled}
+        )
+
+
 def test_a_gantry_drive_fault_stops_the_gantry_only() -> None:
     _, sim = three_axis_sim()
     gateway = Gateway(sim)
