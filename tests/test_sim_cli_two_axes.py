@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from sim_plant.cli import main
-from sim_plant.recorder import BRIDGE_COLUMNS, COLUMNS
+from sim_plant.recorder import COLUMNS, columns
 from tests.sim_support import LAB_RIG_MODBUS, REPO
 
 TWO_AXIS = {
@@ -39,7 +39,8 @@ def test_crane_sim_serves_and_records_a_two_axis_profile(
     with record.open(newline="") as file:
         reader = csv.DictReader(file)
         rows = list(reader)
-    assert tuple(reader.fieldnames or ()) == COLUMNS + BRIDGE_COLUMNS
+    assert tuple(reader.fieldnames or ()) == columns(("trolley", "bridge"))
+    assert reader.fieldnames[len(COLUMNS)] == "bridge_setpoint_hz"
     pressed = {row["bridge_forward"] for row in rows if float(row["t_s"]) > 0.1}
     assert pressed == {"1"}
     assert {row["forward"] for row in rows} == {"0"}
@@ -54,6 +55,6 @@ def test_a_bridge_scenario_is_refused_on_a_one_axis_profile(
     assert main([*argv, "--scenario", str(scenario)]) == 2
     err = capsys.readouterr().err
     assert err == (
-        f"crane-sim: {scenario}:3: action 1: do: 'press_bridge_forward': this crane has no "
-        "bridge axis (the profile has no [bridge])\n"
+        f"crane-sim: {scenario}:3: action 1: do: 'press_forward' on axis 'bridge': this crane "
+        "has no bridge axis (its axes: trolley)\n"
     )
