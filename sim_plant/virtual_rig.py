@@ -25,15 +25,6 @@ from collections.abc import Callable
 from pathlib import Path
 from types import TracebackType
 
-from gateway.axes import (
-    AxisInputs,
-    AxisName,
-    AxisOutputs,
-    AxisSensors,
-    axis_inputs,
-    axis_outputs,
-    axis_sensors,
-)
 from pydantic import TypeAdapter
 
 from gateway.control.cycle import ControlLoop
@@ -41,6 +32,8 @@ from gateway.control.from_profile import payload_from_plc, rope_full_scale
 from gateway.control.metrics import CycleMetrics
 from gateway.control.supervisor import Supervisor, SupervisorStatus
 from gateway.control.telemetry import TelemetryBuffer
+from gateway.plc.signal_names import TROLLEY, AxisName
+from gateway.plc.signals import AxisInputs, AxisOutputs, AxisSensors
 from gateway.profiles import Profile
 from sim_plant.commands import Command, OperatorCommand, PayloadCommand
 from sim_plant.config import SimConfig, sim_config_from_profile
@@ -68,8 +61,8 @@ class VirtualRig:
         if profile.plc is None:
             raise ValueError(f"profile '{profile.name}' has no [plc] table: no map to link by")
         self.profile = profile
-        bridge = profile.bridge is not None
-        self.recorder = Recorder(record, bridge=bridge) if record is not None else None
+        axes = profile.axis_names
+        self.recorder = Recorder(record, axes=axes) if record is not None else None
         config = sim_config or sim_config_from_profile(profile)
         self.plc = SoftPlc.from_profile(profile, config, recorder=self.recorder)
         self.clock = PlantClock(self.plc)
@@ -177,21 +170,16 @@ class VirtualRig:
         """One operator command, as ``POST /api/v1/operator {"do": ...}`` on crane-sim."""
         self.plc.apply(_COMMAND.validate_python({"do": do, **fields}))
 
-    def press(self, button: str, axis: AxisName = "trolley") -> None:
+    def press(self, button: str, axis: AxisName = TROLLEY) -> None:
         """Press ``axis``'s ``button`` ("forward", "reverse", "go_to_target")."""
-        self.operate(f"press_{self._axis_name(button, axis)}")
+        self.axis_command(f"press_{button}", axis)
 
-    def release(self, button: str, axis: AxisName = "trolley") -> None:
-        self.operate(f"release_{self._axis_name(button, axis)}")
+    def release(self, button: str, axis: AxisName = TROLLEY) -> None:
+        self.axis_command(f"release_{button}", axis)
 
-    @staticmethod
-    def _axis_name(name: str, axis: AxisName) -> str:
-        """A command's name for ``axis`` ("forward" -> "bridge_forward" on the bridge)."""
-        return name if axis == "trolley" else f"{axis}_{name}"
-
-    def axis_command(self, name: str, axis: AxisName = "trolley", **fields: float) -> None:
+    def axis_command(self, name: str, axis: AxisName = TROLLEY, **fields: float) -> None:
         """An axis's command with values ("target", "speed_reference", "drive_fault" ...)."""
-        self.operate(self._axis_name(name, axis), **fields)
+        self.plc.apply(_COMMAND.validate_python({"do": name, "axis": axis, **fields}))
 
     def change_payload(self, payload_id: int) -> None:
         """Hang payload ``payload_id`` on the hook (it waits for the crane to be at rest)."""
@@ -200,27 +188,26 @@ class VirtualRig:
     def state(self) -> SimState:
         return self.plc.snapshot()
 
-    def inputs(self, axis: AxisName = "trolley") -> AxisInputs:
+    def inputs(self, axis: AxisName = TROLLEY) -> AxisInputs:
         """``axis``'s inputs as the soft-PLC publishes them (unquantised)."""
-        return axis_inputs(self.plc.image.inputs, axis)
+        return self.plc.image.inputs.axes[axis]
 
-    def outputs(self, axis: AxisName = "trolley") -> AxisOutputs:
-        """``axis``'s outputs as the gateway last wrote them to the soft-PLC."""
-        return axis_outputs(self.plc.image.outputs, axis)
+    def outputs(self, axis: AxisName = TROLLEY) -> AxisOutputs:
+        """``axis``'s outputs as the gateway last wrote them to the soft-PLC (its defaults
+        before the first write)."""
+        return self.plc.image.outputs.axes.get(axis, AxisOutputs())
 
-    def sensors(self, axis: AxisName = "trolley") -> AxisSensors:
-        return axis_sensors(self.plc.image.sensors, axis)
+    def sensors(self, axis: AxisName = TROLLEY) -> AxisSensors:
+        return self.plc.image.sensors.axes[axis]
 
-    def plant(self, axis: AxisName = "trolley") -> Plant:
+    def plant(self, axis: AxisName = TROLLEY) -> Plant:
         """The plane ``axis`` swings the payload in."""
-        if axis == "trolley":
-            return self.plc.plant
-        bridge = self.plc.bridge
-        if bridge is None:
+        travel = self.plc.axes.get(axis)
+        if travel is None:
             raise ValueError(f"this crane has no {axis} axis")
-        return bridge.plant
+        return travel.plant
 
-    def swing_deg(self, axis: AxisName = "trolley") -> float:
+    def swing_deg(self, axis: AxisName = TROLLEY) -> float:
         """|theta1 + theta2| of the payload in ``axis``'s plane now, in degrees."""
         plant = self.plant(axis)
         return abs(math.degrees(plant.theta1 + plant.theta2))

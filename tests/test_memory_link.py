@@ -15,11 +15,10 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-from gateway.axes import AxisOutputs, output_fields
 
 from gateway.plc.link import LinkError
 from gateway.plc.modbus_link import ModbusLink
-from gateway.plc.signals import PlcOutputs
+from gateway.plc.signals import AxisOutputs, PlcOutputs
 from gateway.profiles import Profile, load_profile
 from sim_plant.commands import HoistCommand
 from sim_plant.config import sim_config_from_profile
@@ -33,8 +32,8 @@ from tests.virtual_support import LAB_RIG_2AXIS, lab_rig
 # Both axes' outputs, something in every kind of field (a map without a bridge ignores its).
 OUTPUTS = PlcOutputs(
     heartbeat=4321,
-    **output_fields(
-        AxisOutputs(
+    axes={
+        "trolley": AxisOutputs(
             frequency_setpoint_hz=23.456,
             run=True,
             reverse=True,
@@ -42,9 +41,8 @@ OUTPUTS = PlcOutputs(
             state=2,
             planned_speed_mps=0.1234,
         ),
-        "trolley",
-    ),
-    **output_fields(AxisOutputs(frequency_setpoint_hz=12.34, run=True, state=3), "bridge"),
+        "bridge": AxisOutputs(frequency_setpoint_hz=12.34, run=True, state=3),
+    },
 )
 
 

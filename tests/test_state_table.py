@@ -15,7 +15,6 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-from gateway.axes import AXIS_INPUT_SIGNALS, AxisInputs, AxisName, AxisOutputs, axis_outputs
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -34,7 +33,8 @@ from gateway.control.state_table import (
     crane_row,
 )
 from gateway.control.supervisor import Supervisor
-from gateway.plc.signals import PlcInputs, PlcOutputs
+from gateway.plc.signal_names import AxisName
+from gateway.plc.signals import AxisInputs, AxisOutputs, PlcInputs, PlcOutputs
 from gateway.profiles import Profile, load_profile
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -72,15 +72,13 @@ def reading(
 ) -> PlcInputs:
     """The process image from the shared fields and each axis's generic signals: the one
     place these tests spell its layout."""
-    fields = dict(shared)
-    for axis, signals in axes.items():
-        names = AXIS_INPUT_SIGNALS[axis]  # type: ignore[index]
-        fields.update({names[generic]: value for generic, value in signals.items()})
-    return PlcInputs(plc_heartbeat=heartbeat, **fields)  # type: ignore[arg-type]
+    return PlcInputs.model_validate(
+        {"plc_heartbeat": heartbeat, **shared, "axes": {a: dict(s) for a, s in axes.items()}}
+    )
 
 
 def words(outputs: PlcOutputs, axis: AxisName) -> AxisOutputs:
-    return axis_outputs(outputs, axis)
+    return outputs.axes[axis]
 
 
 MOTION_STATES = {GatewayState.ACCELERATING, GatewayState.CRUISING, GatewayState.DECELERATING}

@@ -11,10 +11,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from gateway.axes import AxisName
 
 from gateway.codes import FaultCode, GatewayState
 from gateway.demo.swing_report import TransitionSwing
+from gateway.plc.signal_names import AxisName
 from sim_plant.virtual_rig import VirtualRig
 from tests.hil_support import plane_swing_deg
 from tests.virtual_support import (

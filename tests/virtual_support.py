@@ -13,10 +13,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from gateway.axes import AxisName
 
 from gateway.codes import FaultCode, GatewayState
 from gateway.demo.swing_report import TransitionSwing, load_recording, transition_swings
+from gateway.plc.signal_names import AxisName
 from gateway.profiles import Profile, load_profile
 from sim_plant.virtual_rig import VirtualRig
 from tests.hil_support import CALM_DEG, plane_swing_deg
