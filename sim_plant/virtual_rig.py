@@ -77,7 +77,7 @@ class VirtualRig:
             self.lock,
             self.cycle_s,
             self.telemetry,
-            CycleMetrics(),
+            CycleMetrics(axes=profile.axis_names),
             self.clock,
         )
         self._stop = threading.Event()
