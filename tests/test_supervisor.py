@@ -11,10 +11,10 @@ import pytest
 
 from gateway.codes import FaultCode, GatewayState
 from gateway.control.supervisor import RESET_PULSE_S, Supervisor
-from gateway.plc.signals import PlcInputs
 from gateway.profiles import load_profile
 from gateway.shaping.plan import Command, plan_commands
 from gateway.shaping.registry import make_shaper
+from tests.image_support import as_map, inputs
 from tests.supervisor_bench import DT, SupervisorBench
 
 PROFILE_DIR = Path(__file__).resolve().parents[1] / "plc_profiles"
@@ -30,7 +30,7 @@ class Bench(SupervisorBench):
     def silent(self, cycles: int):
         out = None
         for _ in range(cycles):
-            out = self.sup.step(self.t, None)
+            out = as_map(self.sup.step(self.t, None))
             self.t += DT
         return out
 
@@ -43,7 +43,7 @@ def test_a_button_held_since_start_up_does_not_start_a_move() -> None:
     sup = Supervisor(PROFILE)
     base = dict(estop_ok=True, drive_ready=True, remote_enable=True, rope_length_m=1.0)
     for k in range(50):
-        out = sup.step(k * DT, PlcInputs(plc_heartbeat=k, forward=True, **base))
+        out = as_map(sup.step(k * DT, inputs(plc_heartbeat=k, forward=True, **base)))
     assert out.planned_speed_mps == 0.0 and not out.run
 
 
@@ -180,7 +180,7 @@ def test_stale_plc_heartbeat_is_a_fault() -> None:
     bench = Bench()
     bench.run(1.0, forward=True)
     for _ in range(round(0.3 / DT)):  # the PLC keeps answering but its heartbeat froze
-        bench.sup.step(bench.t, PlcInputs(plc_heartbeat=bench.heartbeat, **bench.inputs))
+        bench.sup.step(bench.t, inputs(plc_heartbeat=bench.heartbeat, **bench.inputs))
         bench.t += DT
     assert bench.sup.fault is FaultCode.PLC_HEARTBEAT
 
@@ -188,10 +188,10 @@ def test_stale_plc_heartbeat_is_a_fault() -> None:
 def test_a_link_not_yet_up_is_reported_not_latched() -> None:
     sup = Supervisor(PROFILE)
     for k in range(5):
-        out = sup.step(k * DT, None)
+        out = as_map(sup.step(k * DT, None))
     assert sup.status.state is GatewayState.DISABLED and out.fault_code == FaultCode.LINK_LOST
     base = dict(estop_ok=True, drive_ready=True, remote_enable=True, rope_length_m=1.0)
-    out = sup.step(5 * DT, PlcInputs(plc_heartbeat=1, **base))
+    out = as_map(sup.step(5 * DT, inputs(plc_heartbeat=1, **base)))
     assert sup.status.state is GatewayState.IDLE and out.fault_code == 0
 
 

@@ -9,14 +9,16 @@ is in transition, and a one-axis profile writes nothing to the bridge's signals.
 from __future__ import annotations
 
 from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
 
 import pytest
 
-from gateway.axes import AXIS_OUTPUT_SIGNALS
 from gateway.codes import FaultCode, GatewayState
 from gateway.control.supervisor import Supervisor
-from gateway.plc.signals import PlcInputs, PlcOutputs
+from gateway.plc.signal_names import axis_fields, spell
 from gateway.profiles import Profile, load_profile
+from tests.image_support import as_map, inputs
 from tests.supervisor_bench import DT, HEALTHY
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -38,18 +40,19 @@ def two_axis(bridge_method: str = "zv-zv", bridge_v_max: float = 0.12) -> Profil
 class Bench:
     def __init__(self, profile: Profile) -> None:
         self.sup = Supervisor(profile, rope_full_scale_m=65.535)
+        self.axes = profile.axis_names
         self.t = 0.0
         self.heartbeat = 0
-        self.inputs: dict[str, object] = HEALTHY | BRIDGE_HEALTHY
-        self.outputs: list[PlcOutputs] = []
+        self.inputs: dict[str, Any] = HEALTHY | BRIDGE_HEALTHY
+        self.outputs: list[SimpleNamespace] = []
         self.run(0.04)
 
-    def run(self, seconds: float, **changes: object) -> PlcOutputs:
+    def run(self, seconds: float, **changes: object) -> SimpleNamespace:
         self.inputs |= changes
         for _ in range(round(seconds / DT)):
             self.heartbeat += 1
-            inputs = PlcInputs(plc_heartbeat=self.heartbeat, **self.inputs)  # type: ignore[arg-type]
-            self.outputs.append(self.sup.step(self.t, inputs))
+            image = inputs(self.axes, plc_heartbeat=self.heartbeat, **self.inputs)
+            self.outputs.append(as_map(self.sup.step(self.t, image)))
             self.t += DT
         return self.outputs[-1]
 
@@ -154,11 +157,13 @@ def test_a_one_axis_profile_leaves_the_bridge_signals_at_their_defaults() -> Non
     profile = load_profile(ROOT / "plc_profiles" / "lab-rig-modbus.toml")
     assert profile.axis_names == ("trolley",)
     sup = Supervisor(profile)
-    default = PlcOutputs()
     for k in range(100):
-        inputs = PlcInputs(plc_heartbeat=k, forward=k > 2, bridge_forward=True, **HEALTHY)
-        out = sup.step(k * DT, inputs)
-    assert out.run
-    for field in AXIS_OUTPUT_SIGNALS["bridge"].values():
-        assert getattr(out, field) == getattr(default, field), field
+        # a PLC that delivers the bridge's buttons all the same
+        both = ("trolley", "bridge")
+        image = inputs(both, plc_heartbeat=k, forward=k > 2, bridge_forward=True, **HEALTHY)
+        out = sup.step(k * DT, image)
+    assert out.axes["trolley"].run
+    assert list(out.axes) == ["trolley"]  # no bridge signals written at all
+    written = vars(as_map(out))
+    assert not {spell("bridge", field) for field in axis_fields("outputs")} & set(written)
     assert list(sup.status.axes) == ["trolley"]

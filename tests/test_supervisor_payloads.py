@@ -6,9 +6,9 @@ import pytest
 
 from gateway.codes import FaultCode
 from gateway.control.supervisor import Supervisor
-from gateway.plc.signals import PlcInputs
 from gateway.profiles import Profile
 from gateway.shaping.registry import make_shaper
+from tests.image_support import as_map, inputs
 from tests.test_supervisor import DT, PROFILE
 
 HEALTHY = dict(estop_ok=True, drive_ready=True, remote_enable=True, rope_length_m=1.0)
@@ -27,7 +27,8 @@ class Cycles:
         out = None
         for _ in range(round(seconds / DT)):
             self.count += 1
-            out = self.sup.step(self.t, PlcInputs(plc_heartbeat=self.count, **self.inputs))
+            image = inputs(self.sup.profile.axis_names, plc_heartbeat=self.count, **self.inputs)
+            out = as_map(self.sup.step(self.t, image))
             self.t += DT
         return out
 
