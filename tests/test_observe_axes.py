@@ -19,6 +19,7 @@ from prometheus_client.parser import text_string_to_metric_families
 from gateway.codes import FaultCode, GatewayState
 from gateway.control import shared_block
 from gateway.control.cycle_host import CycleProcessStatus
+from gateway.control.cycle_record import RecordLayout
 from gateway.control.metrics import CycleMetrics
 from gateway.control.supervisor import Supervisor, SupervisorStatus
 from gateway.events import EventLog
@@ -130,11 +131,13 @@ def series(name: str, **labels: str) -> tuple[str, frozenset[tuple[str, str]]]:
 
 
 def test_per_axis_gauges_carry_an_axis_label_one_series_per_axis_of_the_crane() -> None:
-    block = shared_block.allocate(multiprocessing.get_context("spawn"))
-    cycle_side = CycleMetrics(shared_block.metrics_view(block))
+    """The cycle process and the gateway lay the slots out from the same axis list."""
+    context = multiprocessing.get_context("spawn")
+    block = shared_block.allocate(context, RecordLayout(("trolley", "bridge")))
+    cycle_side = CycleMetrics(shared_block.metrics_view(block), axes=("trolley", "bridge"))
     two = CycleMetrics(shared_block.metrics_view(block), "rig-2", ("trolley", "bridge"))
-    one = CycleMetrics(shared_block.metrics_view(block), "rig-1")
-    cycle_side.state.set(GatewayState.CRUISING)
+    one_block = shared_block.allocate(context, RecordLayout(("trolley",)))
+    one = CycleMetrics(shared_block.metrics_view(one_block), "rig-1")
     cycle_side.axis_state.set("trolley", GatewayState.CRUISING)
     cycle_side.axis_state.set("bridge", GatewayState.FAULT)
     cycle_side.axis_fault.set("bridge", FaultCode.DRIVE_FAULT)
@@ -149,7 +152,8 @@ def test_per_axis_gauges_carry_an_axis_label_one_series_per_axis_of_the_crane() 
     setpoint = "crane_axis_setpoint_meters_per_second"
     assert got[series(setpoint, crane=crane, axis="bridge")] == 0.12
     assert got[series(setpoint, crane=crane, axis="trolley")] == -0.176
-    assert got[series("crane_state", crane=crane)] == 2.0, "the trolley's series as before"
+    unlabelled = ("crane_state", "crane_fault_code", "crane_setpoint_meters_per_second")
+    assert not [key for key in got if key[0] in unlabelled], "the axis label on every axis series"
     per_axis = {key for key in exposition(one) if key[0].startswith("crane_axis_")}
     assert per_axis == {
         series(f"crane_axis_{family}", crane="rig-1", axis="trolley")
