@@ -13,6 +13,7 @@ import itertools
 import logging
 import threading
 import time
+from types import SimpleNamespace
 
 import pytest
 
@@ -22,7 +23,9 @@ from gateway.control.metrics import CycleMetrics
 from gateway.control.supervisor import Supervisor
 from gateway.control.telemetry import TelemetryBuffer
 from gateway.plc.link import LinkError
+from gateway.plc.signal_names import Value
 from gateway.plc.signals import PlcInputs, PlcOutputs
+from tests.image_support import as_map
 from tests.test_cycle_schedule import PROFILE, InMemoryPlc
 
 LOSS_S = PROFILE.control.link_loss_s
@@ -50,11 +53,15 @@ class FailingPlc(InMemoryPlc):
         if self.reads in self.failing_reads:
             raise LinkError("no answer (test)")
         self.good_reads.append(time.monotonic())
-        return inputs.model_copy(update={"forward": self.reads >= PRESS_AT})
+        return inputs
+
+    def signals(self) -> dict[str, Value]:
+        return super().signals() | {"forward": self.reads >= PRESS_AT}
 
     async def _write_outputs(self, outputs: PlcOutputs) -> None:
-        if outputs.frequency_setpoint_hz > self.max_setpoint_hz:
-            raise ValueError(f"'frequency_setpoint_hz': {outputs.frequency_setpoint_hz} too big")
+        setpoint_hz = as_map(outputs).frequency_setpoint_hz
+        if setpoint_hz > self.max_setpoint_hz:
+            raise ValueError(f"'frequency_setpoint_hz': {setpoint_hz} too big")
         self.write_attempts += 1
         if self.write_attempts in self.failing_writes:
             raise LinkError("exception answer (test)")
@@ -87,7 +94,7 @@ def first_with(loop: ControlLoop, code: FaultCode) -> int:
     return next(i for i, s in enumerate(samples) if s.fault_code == code)
 
 
-def assert_safe(outputs: PlcOutputs, code: FaultCode) -> None:
+def assert_safe(outputs: SimpleNamespace, code: FaultCode) -> None:
     assert not outputs.run and outputs.frequency_setpoint_hz == 0.0
     assert outputs.state == GatewayState.FAULT and outputs.fault_code == code
 

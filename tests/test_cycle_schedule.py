@@ -11,14 +11,17 @@ import asyncio
 import itertools
 import threading
 from pathlib import Path
+from types import SimpleNamespace
 
 from gateway.control.cycle import ControlLoop
 from gateway.control.metrics import CycleMetrics
 from gateway.control.supervisor import Supervisor
 from gateway.control.telemetry import TelemetryBuffer
 from gateway.plc.link import PlcLink
+from gateway.plc.signal_names import Value
 from gateway.plc.signals import PlantSensors, PlcInputs, PlcOutputs
 from gateway.profiles import load_profile
+from tests.image_support import as_map, inputs
 
 PROFILE = load_profile(Path(__file__).resolve().parents[1] / "plc_profiles" / "lab-rig-modbus.toml")
 
@@ -28,7 +31,7 @@ class InMemoryPlc(PlcLink):
         super().__init__(PROFILE.control, "in memory")
         self.slow_reads = slow_reads  # read number -> extra seconds
         self.reads = 0
-        self.writes: list[PlcOutputs] = []
+        self.writes: list[SimpleNamespace] = []  # as the map names them
 
     async def _connect(self) -> None:
         return None
@@ -39,16 +42,15 @@ class InMemoryPlc(PlcLink):
     async def _read_inputs(self) -> PlcInputs:
         self.reads += 1
         await asyncio.sleep(self.slow_reads.get(self.reads, 0.0))
-        return PlcInputs(
-            estop_ok=True,
-            drive_ready=True,
-            remote_enable=True,
-            rope_length_m=1.0,
-            plc_heartbeat=self.reads,
-        )
+        return inputs(**self.signals())
+
+    def signals(self) -> dict[str, Value]:
+        """What the PLC reports on this read, by map names: a healthy crane at rest."""
+        healthy = dict(estop_ok=True, drive_ready=True, remote_enable=True, rope_length_m=1.0)
+        return healthy | {"plc_heartbeat": self.reads}
 
     async def _write_outputs(self, outputs: PlcOutputs) -> None:
-        self.writes.append(outputs)
+        self.writes.append(as_map(outputs))
 
     async def read_sensors(self) -> PlantSensors | None:
         return None
