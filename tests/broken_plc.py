@@ -24,11 +24,11 @@ from pymodbus.constants import ExcCodes
 from pymodbus.pdu import ExceptionResponse
 
 from gateway.plc.maps import ModbusMap
-from gateway.plc.signals import PlcInputs
 from sim_plant.modbus_server import ClientConnection, ModbusServerHandle, serve_modbus
 from sim_plant.process_image import ProcessImage
+from tests.image_support import inputs
 
-HEALTHY = PlcInputs(estop_ok=True, drive_ready=True, remote_enable=True, rope_length_m=1.0)
+HEALTHY = inputs(estop_ok=True, drive_ready=True, remote_enable=True, rope_length_m=1.0)
 _READ, _WRITES = 3, frozenset({6, 16})  # the function codes the gateway uses, and 6
 
 

@@ -8,6 +8,7 @@ signals set; ``gateway.plc.signal_names`` does the parsing, as for a real read.
 from __future__ import annotations
 
 from types import SimpleNamespace
+from typing import TypeVar
 
 from gateway.plc.signal_names import (
     TROLLEY,
@@ -28,6 +29,8 @@ from gateway.plc.signals import (
     PlcOutputs,
 )
 
+ImageT = TypeVar("ImageT", PlcInputs, PlcOutputs, PlantSensors)
+
 
 def inputs(axes: tuple[str, ...] = (TROLLEY,), **signals: Value) -> PlcInputs:
     base = signals_of_inputs(PlcInputs(axes={axis: AxisInputs() for axis in axes}))
@@ -42,6 +45,15 @@ def outputs(axes: tuple[str, ...] = (TROLLEY,), **signals: Value) -> PlcOutputs:
 def sensors(axes: tuple[str, ...] = (TROLLEY,), **signals: Value) -> PlantSensors:
     base = signals_of_sensors(PlantSensors(axes={axis: AxisSensors() for axis in axes}))
     return sensors_from_signals(base | signals)
+
+
+def changed(image: ImageT, **signals: Value) -> ImageT:
+    """``image`` with the named signals (map names) set, the rest as they were."""
+    if isinstance(image, PlcInputs):
+        return inputs_from_signals(signals_of_inputs(image) | signals)
+    if isinstance(image, PlcOutputs):
+        return outputs_from_signals(signals_of_outputs(image) | signals)
+    return sensors_from_signals(signals_of_sensors(image) | signals)
 
 
 def as_map(image: PlcInputs | PlcOutputs | PlantSensors) -> SimpleNamespace:

@@ -25,6 +25,7 @@ from gateway.profiles import ControlConfig, load_profile
 from sim_plant.modbus_server import ModbusServerHandle, serve_modbus
 from sim_plant.process_image import ProcessImage
 from tests.broken_plc import BrokenPlc, Misbehaviour
+from tests.image_support import as_map, changed, inputs, outputs
 
 LAB_RIG = Path(__file__).resolve().parents[1] / "plc_profiles" / "lab-rig-modbus.toml"
 # A slow cycle for loopback tests; the link-loss time that must span two cycles follows it.
@@ -87,41 +88,42 @@ async def rig(lab_map: ModbusMap) -> AsyncIterator[Rig]:
 
 
 @pytest.mark.parametrize(
-    "inputs",
+    "image",
     [
-        PlcInputs(rope_length_m=1.234, trolley_speed_mps=-0.176, trolley_position_m=-12.345,
-                  plc_heartbeat=65535, drive_frequency_hz=-49.99, payload_id=1),
-        PlcInputs(rope_length_m=65.535, trolley_speed_mps=32.767, trolley_position_m=-2_147_483.648,
-                  plc_heartbeat=0, drive_frequency_hz=327.67, payload_id=15),
-        PlcInputs(rope_length_m=0.31, trolley_speed_mps=-32.768, trolley_position_m=2_147_483.647,
-                  drive_frequency_hz=-327.68),
-        PlcInputs(trolley_position_m=-65.536),  # -65536 mm: words 0xFFFF, 0x0000
+        inputs(rope_length_m=1.234, trolley_speed_mps=-0.176, trolley_position_m=-12.345,
+               plc_heartbeat=65535, drive_frequency_hz=-49.99, payload_id=1),
+        inputs(rope_length_m=65.535, trolley_speed_mps=32.767, trolley_position_m=-2_147_483.648,
+               plc_heartbeat=0, drive_frequency_hz=327.67, payload_id=15),
+        inputs(rope_length_m=0.31, trolley_speed_mps=-32.768, trolley_position_m=2_147_483.647,
+               drive_frequency_hz=-327.68),
+        inputs(trolley_position_m=-65.536),  # -65536 mm: words 0xFFFF, 0x0000
     ],
     ids=["lab", "top-of-range", "bottom-of-range", "word-boundary"],
 )  # fmt: skip
 async def test_every_input_value_round_trips_with_scale_and_sign(
-    rig: Rig, inputs: PlcInputs
+    rig: Rig, image: PlcInputs
 ) -> None:
-    rig.image.inputs = inputs
-    assert (await rig.link.read_inputs()).model_dump() == pytest.approx(inputs.model_dump())
+    rig.image.inputs = image
+    read = as_map(await rig.link.read_inputs())
+    assert vars(read) == pytest.approx(vars(as_map(image)))
 
 
 @pytest.mark.parametrize(
-    "outputs",
+    "image",
     [
-        PlcOutputs(frequency_setpoint_hz=29.33, heartbeat=65535, state=GatewayState.DISABLED,
-                   planned_speed_mps=-0.176, fault_code=65535),
-        PlcOutputs(frequency_setpoint_hz=655.35, planned_speed_mps=32.767,
-                   state=GatewayState.CRUISING, fault_code=1),
-        PlcOutputs(planned_speed_mps=-32.768, heartbeat=1),
+        outputs(frequency_setpoint_hz=29.33, heartbeat=65535, state=GatewayState.DISABLED,
+                planned_speed_mps=-0.176, fault_code=65535),
+        outputs(frequency_setpoint_hz=655.35, planned_speed_mps=32.767,
+                state=GatewayState.CRUISING, fault_code=1),
+        outputs(planned_speed_mps=-32.768, heartbeat=1),
     ],
     ids=["lab", "top-of-range", "bottom-of-range"],
 )  # fmt: skip
 async def test_every_output_value_round_trips_with_scale_and_sign(
-    rig: Rig, outputs: PlcOutputs
+    rig: Rig, image: PlcOutputs
 ) -> None:
-    await rig.link.write_outputs(outputs)
-    assert rig.image.outputs.model_dump() == pytest.approx(outputs.model_dump())
+    await rig.link.write_outputs(image)
+    assert vars(as_map(rig.image.outputs)) == pytest.approx(vars(as_map(image)))
 
 
 async def test_a_map_without_sensors_reads_none_without_a_request(lab_map: ModbusMap) -> None:
@@ -195,13 +197,13 @@ async def test_a_broken_plc_fails_requests_cleanly_and_the_link_recovers(
     plc, link = broken
     read_error, write_error, kept = ANSWERS[mode]
     read_error = read_error.format(short=plc.map.inputs.count - 1)  # one register short
-    plc.image.inputs = plc.image.inputs.model_copy(update={"trolley_position_m": 7.0})
+    plc.image.inputs = changed(plc.image.inputs, trolley_position_m=7.0)
     plc.misbehaviour = mode
     assert plc.server is not None
     plc.server.delay_s = 2 * CONTROL.request_timeout_s  # late: after the timeout
     for call, expected in (
         (link.read_inputs, read_error),
-        (lambda: link.write_outputs(PlcOutputs(heartbeat=3)), write_error),
+        (lambda: link.write_outputs(outputs(heartbeat=3)), write_error),
     ):
         if expected:
             with pytest.raises(LinkError, match=expected):
@@ -212,10 +214,10 @@ async def test_a_broken_plc_fails_requests_cleanly_and_the_link_recovers(
     if mode in (Misbehaviour.EXCEPTION_ON_READS, Misbehaviour.SHORT_BYTE_COUNT):
         assert link.counters.timeouts == 0  # answered, if wrongly: no timeout
     plc.misbehaviour = Misbehaviour.NONE
-    plc.image.inputs = plc.image.inputs.model_copy(update={"trolley_position_m": 8.0})
+    plc.image.inputs = changed(plc.image.inputs, trolley_position_m=8.0)
     await wait_for_state(link, LinkState.CONNECTED, within=CONTROL.reconnect_max_s + 0.3)
     await asyncio.sleep(2 * plc.server.delay_s)  # late answers have all arrived
-    assert (await link.read_inputs()).trolley_position_m == 8.0  # the current answer
-    await link.write_outputs(PlcOutputs(heartbeat=4))
+    assert as_map(await link.read_inputs()).trolley_position_m == 8.0  # the current answer
+    await link.write_outputs(outputs(heartbeat=4))
     assert plc.image.outputs.heartbeat == 4
     assert not [r for r in caplog.records if r.exc_info], "a traceback was logged"
