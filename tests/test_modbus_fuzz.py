@@ -25,11 +25,11 @@ import pytest
 from gateway.plc.link import LinkError, LinkState, PlcAnswerError
 from gateway.plc.maps import ModbusMap
 from gateway.plc.modbus_link import ModbusLink
-from gateway.plc.signals import PlcInputs, PlcOutputs
 from gateway.profiles import ControlConfig, load_profile
 from sim_plant.modbus_server import serve_modbus
 from sim_plant.process_image import ProcessImage
 from tests.broken_plc import HEALTHY, BrokenPlc, Misbehaviour
+from tests.image_support import as_map, changed, inputs, outputs
 
 LAB_RIG = Path(__file__).resolve().parents[1] / "plc_profiles" / "lab-rig-modbus.toml"
 CONTROL = ControlConfig(
@@ -95,7 +95,7 @@ async def test_the_gateways_client_survives_a_plc_answering_garbage(
         for k in range(ANSWERS):
             while not link.connected:  # noqa: ASYNC110 - the link offers no event to await
                 await asyncio.sleep(0.001)
-            request = link.read_inputs() if k % 2 else link.write_outputs(PlcOutputs(heartbeat=k))
+            request = link.read_inputs() if k % 2 else link.write_outputs(outputs(heartbeat=k))
             try:
                 async with asyncio.timeout(CONTROL.request_timeout_s + 0.5):  # never hangs
                     await request
@@ -105,13 +105,13 @@ async def test_the_gateways_client_survives_a_plc_answering_garbage(
             except LinkError:
                 outcomes["dropped" if not link.connected else "no answer"] += 1
         plc.misbehaviour = Misbehaviour.NONE
-        plc.image.inputs = HEALTHY.model_copy(update={"trolley_position_m": 4.25})
+        plc.image.inputs = changed(HEALTHY, trolley_position_m=4.25)
         async with asyncio.timeout(2.0):
             while not link.connected:  # noqa: ASYNC110
                 await asyncio.sleep(0.001)
         await asyncio.sleep(2 * CONTROL.request_timeout_s)  # any garbage still in flight
-        assert (await link.read_inputs()).trolley_position_m == 4.25
-        await link.write_outputs(PlcOutputs(heartbeat=9999))
+        assert as_map(await link.read_inputs()).trolley_position_m == 4.25
+        await link.write_outputs(outputs(heartbeat=9999))
         assert plc.image.outputs.heartbeat == 9999
     finally:
         await link.close()
@@ -151,7 +151,7 @@ async def test_the_soft_plc_server_survives_garbage_requests_and_keeps_serving(
     lab_map: ModbusMap, caplog: pytest.LogCaptureFixture
 ) -> None:
     rng = random.Random(15122026)
-    image = ProcessImage(inputs=PlcInputs(plc_heartbeat=42))
+    image = ProcessImage(inputs=inputs(plc_heartbeat=42))
     server = await serve_modbus(image, lab_map, port=0)
     good = ModbusLink(lab_map.model_copy(update={"port": server.port}), CONTROL)
     await good.start()
@@ -176,7 +176,7 @@ async def test_the_soft_plc_server_survives_garbage_requests_and_keeps_serving(
                     while good.state is not LinkState.CONNECTED:  # noqa: ASYNC110
                         await asyncio.sleep(0.001)
                 assert (await good.read_inputs()).plc_heartbeat == 42
-                await good.write_outputs(PlcOutputs(heartbeat=k))
+                await good.write_outputs(outputs(heartbeat=k))
                 assert image.outputs.heartbeat == k
     finally:
         if writer is not None:
