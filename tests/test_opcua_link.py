@@ -27,10 +27,10 @@ import pytest_asyncio
 from gateway.plc.link import LinkError
 from gateway.plc.maps import OpcUaMap
 from gateway.plc.opcua_link import OpcUaLink
-from gateway.plc.signals import PlcInputs, PlcOutputs
 from gateway.profiles import ControlConfig, load_profile
 from sim_plant.opcua_server import SoftPlcOpcUaServer, serve_opcua
 from sim_plant.process_image import ProcessImage
+from tests.image_support import inputs, outputs
 
 pytestmark = pytest.mark.asyncio(loop_scope="module")
 
@@ -150,10 +150,10 @@ async def test_a_restarted_server_that_renumbered_its_namespace_is_resolved_agai
             server = await start_server(image, opcua_map, extra_namespaces=["urn:vendor:plc"])
             await until(lambda: link.connected, within=CONTROL.reconnect_max_s + 1.0)
             assert link.namespace_index == server.namespace_index == 3
-            image.inputs = PlcInputs(trolley_speed_mps=-0.1, plc_heartbeat=65535)
+            image.inputs = inputs(trolley_speed_mps=-0.1, plc_heartbeat=65535)
             await server.publish()
             assert await link.read_inputs() == image.inputs
-            await link.write_outputs(PlcOutputs(heartbeat=2))
+            await link.write_outputs(outputs(heartbeat=2))
             assert image.outputs.heartbeat == 2
     finally:
         await server.stop()
