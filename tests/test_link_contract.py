@@ -40,12 +40,13 @@ from gateway.plc.link import LinkError, LinkState, PlcAnswerError, PlcLink
 from gateway.plc.maps import ModbusMap, OpcUaMap, OpcUaSecurity
 from gateway.plc.modbus_link import ModbusLink
 from gateway.plc.opcua_link import OpcUaLink
-from gateway.plc.signals import PlantSensors, PlcInputs, PlcOutputs
+from gateway.plc.signals import PlcInputs, PlcOutputs
 from gateway.profiles import ControlConfig, Profile, load_profile
 from sim_plant.modbus_server import serve_modbus
 from sim_plant.opcua_security import ServerSecurity, generate_certificates
 from sim_plant.opcua_server import serve_opcua
 from sim_plant.process_image import ProcessImage
+from tests.image_support import as_map, inputs, outputs, sensors
 from tests.sim_support import LAB_RIG_MODBUS, LAB_RIG_OPCUA
 from tests.tcp_relay import TcpRelay
 
@@ -221,8 +222,13 @@ def raises_without_waiting(call: Coroutine[Any, Any, object]) -> LinkError:
 # --- values -------------------------------------------------------------------------------
 
 # Values at both maps' resolution (Modbus: 0.001 m, 0.01 Hz; OPC UA: Double and UInt16).
+def _flags(image: PlcInputs | PlcOutputs) -> list[str]:
+    """The map names of ``image``'s signals that are flags and False by default."""
+    return [name for name, value in vars(as_map(image)).items() if value is False]
+
+
 INPUTS = [
-    PlcInputs(
+    inputs(
         rope_length_m=1.234,
         trolley_speed_mps=-0.176,
         trolley_position_m=-12.345,
@@ -230,26 +236,25 @@ INPUTS = [
         drive_frequency_hz=-29.33,
         payload_id=15,
     ),
-    *[PlcInputs.model_validate({name: True}) for name, f in PlcInputs.model_fields.items()
-      if f.annotation is bool and name != "drive_enabled"],
-]  # fmt: skip
+    *[inputs(**{name: True}) for name in _flags(inputs())],
+]
 OUTPUTS = [
-    PlcOutputs(
+    outputs(
         frequency_setpoint_hz=29.33,
         heartbeat=65535,
         state=GatewayState.CRUISING,
         planned_speed_mps=-0.176,
         fault_code=7,
     ),
-    *[PlcOutputs.model_validate({name: True}) for name, f in PlcOutputs.model_fields.items()
-      if f.annotation is bool],
-]  # fmt: skip
+    *[outputs(**{name: True}) for name in _flags(outputs())],
+]
 
 
 def mapped(plc: Plc, model: PlcInputs | PlcOutputs) -> dict[str, object]:
-    """The fields of ``model`` that the transport's map carries (the rest keep defaults)."""
+    """The signals of ``model`` that the transport's map carries (the rest keep defaults),
+    by their map names."""
     names = {e.signal for e in _entries(plc.link_map, type(model) is PlcInputs)}
-    return {k: v for k, v in model.model_dump().items() if k in names}
+    return {k: v for k, v in vars(as_map(model)).items() if k in names}
 
 
 def _entries(link_map: LinkMap, inputs: bool) -> list[Any]:
@@ -262,20 +267,21 @@ async def test_inputs_outputs_and_sensors_round_trip_through_the_map_one_request
     plc: Plc,
 ) -> None:
     async with linked(plc) as link:
-        for inputs in INPUTS:
-            plc.image.inputs = inputs
+        for image in INPUTS:
+            plc.image.inputs = image
             await plc.publish()
-            assert mapped(plc, await link.read_inputs()) == pytest.approx(mapped(plc, inputs))
-        for outputs in OUTPUTS:
-            await link.write_outputs(outputs)
-            assert mapped(plc, plc.image.outputs) == pytest.approx(mapped(plc, outputs))
-        plc.image.sensors = PlantSensors(
+            assert mapped(plc, await link.read_inputs()) == pytest.approx(mapped(plc, image))
+        for image in OUTPUTS:
+            await link.write_outputs(image)
+            assert mapped(plc, plc.image.outputs) == pytest.approx(mapped(plc, image))
+        plc.image.sensors = sensors(
             theta1_rad=-0.0125, theta2_rad=0.0031, hook_x_m=2.25, sim_time_s=3600.125
         )
         await plc.publish()
-        sensors = await link.read_sensors()
-        assert sensors is not None
-        assert sensors.model_dump() == pytest.approx(plc.image.sensors.model_dump(), rel=1e-7)
+        read = await link.read_sensors()
+        assert read is not None
+        expected = vars(as_map(plc.image.sensors))
+        assert vars(as_map(read)) == pytest.approx(expected, rel=1e-7)
         assert link.counters.requests == len(INPUTS) + len(OUTPUTS) + 1
         assert (link.counters.errors, link.counters.timeouts) == (0, 0)
 
@@ -289,7 +295,7 @@ async def test_the_encoder_full_scale_is_known_and_reads_back(plc: Plc) -> None:
     assert math.isinf(full_scale) is (rope.type == "Double")
     top = full_scale if math.isfinite(full_scale) else 1e6
     async with linked(plc) as link:
-        plc.image.inputs = PlcInputs(rope_length_m=top)
+        plc.image.inputs = inputs(rope_length_m=top)
         await plc.publish()
         assert (await link.read_inputs()).rope_length_m == pytest.approx(top)
 
@@ -298,7 +304,7 @@ async def test_an_output_that_does_not_fit_is_a_value_error_and_sends_nothing(pl
     async with linked(plc) as link:
         writes = plc.image.output_writes
         with pytest.raises(ValueError, match="heartbeat"):
-            await link.write_outputs(PlcOutputs(heartbeat=65536))  # uint16 / UInt16
+            await link.write_outputs(outputs(heartbeat=65536))  # uint16 / UInt16
         assert plc.image.output_writes == writes
         assert (link.counters.requests, link.connected) == (0, True)
 
@@ -311,13 +317,13 @@ async def test_an_answer_that_does_not_validate_is_a_plc_answer_error_and_keeps_
 ) -> None:
     """The server's heartbeat 3 arrives as 1.5 through a map that scales it by 0.5."""
     async with linked(plc, plc.with_input_scale("plc_heartbeat", 0.5)) as link:
-        plc.image.inputs = PlcInputs(plc_heartbeat=3)
+        plc.image.inputs = inputs(plc_heartbeat=3)
         await plc.publish()
         with pytest.raises(PlcAnswerError, match="read inputs: decoded values do not validate"):
             await link.read_inputs()
         assert link.connected and not link.lost  # the PLC answered: the connection works
         assert (link.counters.errors, link.counters.timeouts) == (1, 0)
-        await link.write_outputs(PlcOutputs(heartbeat=9))
+        await link.write_outputs(outputs(heartbeat=9))
         assert plc.image.outputs.heartbeat == 9
     assert not [r for r in caplog.records if r.exc_info], "a traceback was logged"
 
@@ -351,7 +357,7 @@ async def test_a_plc_that_stops_answering_bounds_each_request_and_is_lost_after_
         )
         # The write after that finds nothing answered for link_loss_s: the connection goes.
         with pytest.raises(LinkError, match="no answer"):
-            await link.write_outputs(PlcOutputs())
+            await link.write_outputs(outputs())
         assert not link.connected and "nothing answered for" in link.counters.last_error
         raises_without_waiting(link.read_inputs())
         assert link.counters.requests == n + 2  # not on the wire
@@ -363,21 +369,21 @@ async def test_a_plc_that_stops_answering_bounds_each_request_and_is_lost_after_
 
 async def test_a_closed_connection_is_lost_at_once_and_nothing_is_replayed(plc: Plc) -> None:
     async with linked(plc) as link:
-        await link.write_outputs(PlcOutputs(run=True, heartbeat=1))
+        await link.write_outputs(outputs(run=True, heartbeat=1))
         writes = plc.image.output_writes
         cut = time.monotonic()
         plc.relay.cut()
         await until(lambda: link.lost, within=CONTROL.link_loss_s / 2)  # without a request
         assert time.monotonic() - cut < CONTROL.link_loss_s / 2
         assert link.state is not LinkState.CONNECTED
-        raises_without_waiting(link.write_outputs(PlcOutputs(run=True, heartbeat=2)))
+        raises_without_waiting(link.write_outputs(outputs(run=True, heartbeat=2)))
         assert link.counters.reconnects == 0
 
         await until(lambda: link.connected, within=CONTROL.reconnect_max_s + 2.0)
         assert link.counters.reconnects == 1
         await asyncio.sleep(0.1)
         assert (plc.image.output_writes, plc.image.outputs.heartbeat) == (writes, 1)
-        await link.write_outputs(PlcOutputs(run=True, heartbeat=3))
+        await link.write_outputs(outputs(run=True, heartbeat=3))
         assert (plc.image.output_writes, plc.image.outputs.heartbeat) == (writes + 1, 3)
 
 
@@ -389,7 +395,7 @@ async def test_no_plc_fails_every_request_at_once_and_is_retried_with_backoff(pl
         await asyncio.sleep(1.0)
         assert not link.connected and link.lost
         raises_without_waiting(link.read_inputs())
-        raises_without_waiting(link.write_outputs(PlcOutputs()))
+        raises_without_waiting(link.write_outputs(outputs()))
         assert link.counters.requests == 0
         # waits of 50, 100, 200, 400 ms: about 5 attempts in a second, never hundreds
         assert 3 <= link.connect_attempts <= 7
