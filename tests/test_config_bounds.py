@@ -31,11 +31,12 @@ from gateway.physics.params import CraneParams
 from gateway.physics.provenance import ResidualCheck
 from gateway.plc.maps import ModbusMap, NodeEntry, RegisterBlock, RegisterEntry
 from gateway.plc.register_codec import encode_block
-from gateway.plc.signals import PlcOutputs
+from gateway.plc.signal_names import signals_of_outputs
 from gateway.profiles import ControlConfig, InverterConfig, Profile, ProfileError, parse_profile
 from gateway.service import GatewayService
 from sim_plant.config import DriveConfig, EncoderConfig, PlcLogicConfig, SimConfig
 from tests.api_support import AUTH, TOKEN, running_app
+from tests.image_support import outputs
 from tests.sim_support import LAB_RIG_MODBUS
 
 REPO = Path(__file__).resolve().parents[1]
@@ -415,9 +416,9 @@ def test_a_profile_that_validates_writes_every_setpoint_of_its_range_unclamped(
         speed = speed_share * v_max
         command = drive_command(speed, sign, profile.inverter)
         assert abs(command.frequency_hz) == pytest.approx(speed * hz_per_mps, rel=1e-12)
-        outputs = PlcOutputs(
+        image = outputs(
             frequency_setpoint_hz=command.frequency_hz,
             reverse=command.reverse,
             planned_speed_mps=sign * speed,
         )
-        encode_block(block, outputs.model_dump())
+        encode_block(block, signals_of_outputs(image))
