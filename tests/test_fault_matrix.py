@@ -28,6 +28,7 @@ import time
 from collections.abc import AsyncIterator, Awaitable, Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 import pytest_asyncio
@@ -36,13 +37,14 @@ from asyncua import ua
 from gateway.codes import FaultCode, GatewayState
 from gateway.control.telemetry import Sample
 from gateway.demo.simulator import free_port
-from gateway.plc.signals import PlcOutputs
+from gateway.plc.signal_names import Value
 from gateway.profiles import Profile, load_profile
 from gateway.service import GatewayService
 from sim_plant.opcua_server import SoftPlcOpcUaServer, serve_opcua
-from sim_plant.process_image import ProcessImage
+from sim_plant.process_image import ProcessImage, map_values
 from tests.broken_plc import HEALTHY, BrokenPlc, Misbehaviour, PlcInputsTicker
 from tests.fault_matrix_table import ROWS_KEY, Row
+from tests.image_support import changed
 
 pytestmark = pytest.mark.asyncio(loop_scope="module")
 
@@ -158,9 +160,9 @@ def misbehave(mode: Misbehaviour, for_s: float | None = None) -> Inject:
     return inject
 
 
-def inputs(**changes: object) -> Inject:
+def inputs(**changes: Value) -> Inject:
     async def inject(plc: Plc) -> None:
-        plc.image.inputs = plc.image.inputs.model_copy(update=changes)
+        plc.image.inputs = changed(plc.image.inputs, **changes)
 
     return inject
 
@@ -307,7 +309,12 @@ def gateway_for(tmp_path: Path) -> Iterator[Callable[[Profile], Gateway]]:
         service.stop()
 
 
-def safe_in_store(outputs: PlcOutputs, code: FaultCode) -> bool:
+def store(plc: Plc) -> SimpleNamespace:
+    """The PLC's output registers or nodes by map names (zero before the first write)."""
+    return SimpleNamespace(**map_values(plc.image.outputs, MODBUS.axis_names))
+
+
+def safe_in_store(outputs: SimpleNamespace, code: FaultCode) -> bool:
     return (
         not outputs.run
         and outputs.frequency_setpoint_hz == 0.0
@@ -318,11 +325,11 @@ def safe_in_store(outputs: PlcOutputs, code: FaultCode) -> bool:
 
 async def press(plc: Plc, gateway: Gateway) -> None:
     """A fresh press of forward (released first, as an operator's button is)."""
-    plc.image.inputs = plc.image.inputs.model_copy(update={"forward": False, "reverse": False})
+    plc.image.inputs = changed(plc.image.inputs, forward=False, reverse=False)
     await asyncio.sleep(0.1)
-    plc.image.inputs = plc.image.inputs.model_copy(update={"forward": True})
+    plc.image.inputs = changed(plc.image.inputs, forward=True)
     try:
-        await until(lambda: gateway.state in MOVING and plc.image.outputs.run, 3, "moving")
+        await until(lambda: gateway.state in MOVING and store(plc).run, 3, "moving")
     except AssertionError as error:
         status = gateway.service.snapshot()
         raise AssertionError(f"{error}: {status}; PLC outputs {plc.image.outputs}") from None
@@ -377,7 +384,7 @@ async def test_fault_matrix(
             margin_ms = (LOSS - 4 * CYCLE) * 1e3  # the late answers' outage is 2 cycles + 2
             assert schedule_loss_ms(samples) > margin_ms, describe(samples)
         else:
-            assert gateway.state in MOVING and plc.image.outputs.run
+            assert gateway.state in MOVING and store(plc).run
     else:
 
         def reported() -> bool:  # in the telemetry: the cycle that decided it is complete
@@ -404,19 +411,19 @@ async def test_fault_matrix(
             await back_up(plc)  # OPC UA: a second or more to build the address space
             wait_s = CONTROL.reconnect_max_s + 1.0  # the backoff may have grown meanwhile
         deadline = time.monotonic() + wait_s
-        while not (safe := safe_in_store(plc.image.outputs, case.expected)):
+        while not (safe := safe_in_store(store(plc), case.expected)):
             if time.monotonic() > deadline:
                 break
             await asyncio.sleep(0.01)
         assert safe is case.safe_outputs, (plc.image.outputs, gateway.service.snapshot().link)
     elif case.expected is not FaultCode.NONE:  # reported, not latched: the move goes on
-        assert plc.image.outputs.run and plc.image.outputs.fault_code == case.expected
+        assert store(plc).run and store(plc).fault_code == case.expected
 
     # -- recovery -----------------------------------------------------------------------------
     await heal(plc)
     if observed.latched:
         await until(lambda: gateway.service.snapshot().link.state == "connected", 6, "link back")
-        plc.image.inputs = plc.image.inputs.model_copy(update={"forward": False, "reverse": False})
+        plc.image.inputs = changed(plc.image.inputs, forward=False, reverse=False)
         await asyncio.sleep(0.1)
         assert gateway.state is GatewayState.FAULT  # latched until reset
         gateway.service.request_reset()
@@ -424,7 +431,7 @@ async def test_fault_matrix(
         await press(plc, gateway)
     else:
         await until(lambda: gateway.code is FaultCode.NONE, 1.0, "the code cleared")
-        assert gateway.state in MOVING and plc.image.outputs.run
+        assert gateway.state in MOVING and store(plc).run
     rows.append(
         Row(
             case=case.name,
