@@ -2,8 +2,8 @@
 
 The two-axis case is the two-axis lab profile (bridge on zv-zv) against the two-axis
 soft-PLC: the trolley moves first, then the bridge joins, and one stop brings both to rest.
-The one-axis case is the lab rig,
-unchanged for its clients: every field it had, and the bridge's fields null or absent.
+The one-axis case is the lab rig, unchanged for its clients: every field it had at the
+top level (the trolley's), and its one axis alone under ``axes``.
 """
 
 from __future__ import annotations
@@ -21,15 +21,15 @@ from gateway.profiles import load_profile
 from tests.api_support import AUTH, Rig, gateway_state, rig, serving, wait_until
 from tests.test_api_telemetry import sse_samples
 
-BRIDGE_FIELDS = {
-    "bridge_state",
-    "bridge_fault_code",
-    "bridge_setpoint_mps",
-    "bridge_speed_mps",
-    "bridge_frequency_setpoint_hz",
-    "bridge_theta1_deg",
-    "bridge_theta2_deg",
-    "bridge_dmp_deg",
+AXIS_FIELDS = {
+    "state",
+    "fault_code",
+    "setpoint_mps",
+    "speed_mps",
+    "frequency_setpoint_hz",
+    "theta1_deg",
+    "theta2_deg",
+    "dmp_deg",
 }
 
 
@@ -74,9 +74,10 @@ async def test_state_telemetry_and_metrics_show_both_axes(two: Rig) -> None:
     await wait_until(lambda: two.service.telemetry.next_seq() > 10, 5, "10 cycles")
     samples = (await two.client.get("/api/v1/telemetry", params={"limit": 10})).json()["samples"]
     for sample in samples:
-        assert sample["bridge_state"] == int(GatewayState.IDLE)
-        assert sample["bridge_setpoint_mps"] == sample["bridge_frequency_setpoint_hz"] == 0.0
-        assert sample["bridge_speed_mps"] == 0.0  # the bridge's input at its default
+        bridge = sample["axes"]["bridge"]
+        assert bridge["state"] == int(GatewayState.IDLE)
+        assert bridge["setpoint_mps"] == bridge["frequency_setpoint_hz"] == 0.0
+        assert bridge["speed_mps"] == 0.0  # the bridge's input at its default
 
     metrics = await metric_values(two)
     crane = profile.name
@@ -93,9 +94,10 @@ async def test_the_live_stream_carries_the_bridge_over_a_real_server(two: Rig) -
         client.stream("GET", "/api/v1/telemetry/stream") as response,
     ):
         samples = await sse_samples(response, 10)
-    assert {s["bridge_state"] for s in samples} == {int(GatewayState.IDLE)}
-    assert {s["bridge_setpoint_mps"] for s in samples} == {0.0}
-    assert set(samples[0]) >= BRIDGE_FIELDS
+    assert {s["axes"]["bridge"]["state"] for s in samples} == {int(GatewayState.IDLE)}
+    assert {s["axes"]["bridge"]["setpoint_mps"] for s in samples} == {0.0}
+    assert set(samples[0]["axes"]) == {"trolley", "bridge"}
+    assert set(samples[0]["axes"]["bridge"]) >= AXIS_FIELDS
 
 
 async def test_a_trolley_move_and_the_stop_are_seen_per_axis(two: Rig) -> None:
@@ -108,7 +110,7 @@ async def test_a_trolley_move_and_the_stop_are_seen_per_axis(two: Rig) -> None:
     assert state["axes"]["bridge"]["state"] == int(GatewayState.IDLE)
     assert state["axes"]["trolley"]["setpoint_mps"] == state["setpoint_mps"]
     stream = (await two.client.get("/api/v1/telemetry", params={"limit": 5})).json()
-    assert {s["bridge_setpoint_mps"] for s in stream["samples"]} == {0.0}
+    assert {s["axes"]["bridge"]["setpoint_mps"] for s in stream["samples"]} == {0.0}
     assert stream["samples"][-1]["setpoint_mps"] > 0.0
     two.plc.operate("press_bridge_forward")  # the bridge joins: a diagonal move
 
@@ -119,7 +121,7 @@ async def test_a_trolley_move_and_the_stop_are_seen_per_axis(two: Rig) -> None:
     state = (await two.client.get("/api/v1/state")).json()["supervisor"]
     assert state["axes"]["bridge"]["state"] in moving and state["axes"]["bridge"]["direction"] == 1
     stream = (await two.client.get("/api/v1/telemetry", params={"limit": 5})).json()
-    assert stream["samples"][-1]["bridge_setpoint_mps"] > 0.0
+    assert stream["samples"][-1]["axes"]["bridge"]["setpoint_mps"] > 0.0
     assert (await two.client.post("/api/v1/stop", headers=AUTH)).status_code == 202
     await wait_until(lambda: not two.service.moving(), 10, "every axis to stop")
     await asyncio.sleep(0.1)  # the events are derived every 50 ms
@@ -141,8 +143,13 @@ async def test_a_one_axis_crane_shows_its_one_axis_and_no_bridge(one: Rig) -> No
     assert state["supervisor"]["axes"]["trolley"]["state"] == state["supervisor"]["state"]
     await wait_until(lambda: one.service.telemetry.next_seq() > 5, 5, "5 cycles")
     sample = (await one.client.get("/api/v1/telemetry", params={"limit": 1})).json()["samples"][0]
-    assert {name: sample[name] for name in BRIDGE_FIELDS} == dict.fromkeys(BRIDGE_FIELDS)
+    assert list(sample["axes"]) == ["trolley"]
+    assert not [name for name in sample if "bridge" in name]
     assert sample["trolley_speed_mps"] is not None
+    trolley = sample["axes"]["trolley"]
+    assert set(trolley) >= AXIS_FIELDS
+    assert trolley["speed_mps"] == sample["trolley_speed_mps"]  # the one-axis view
+    assert trolley["setpoint_mps"] == sample["setpoint_mps"]
     per_axis = {labels for name, labels in await metric_values(one) if name == "crane_axis_state"}
     crane = load_profile(one.profile).name
     assert per_axis == {frozenset({"crane": crane, "axis": "trolley"}.items())}
