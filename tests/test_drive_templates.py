@@ -5,6 +5,7 @@ machine in lockstep (the gateway's real supervisor, the soft-PLC's real Modbus s
 from __future__ import annotations
 
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 from pymodbus.client import AsyncModbusTcpClient
@@ -14,27 +15,28 @@ from gateway.control.from_profile import rope_full_scale
 from gateway.control.scaling import drive_command
 from gateway.control.supervisor import Supervisor
 from gateway.plc.register_codec import decode_block, encode_block
-from gateway.plc.signals import PlcInputs, PlcOutputs
+from gateway.plc.signal_names import Value, inputs_from_signals, signals_of_outputs
 from gateway.profiles import load_profile
 from sim_plant.commands import parse_command
 from sim_plant.config import sim_config_from_profile
 from sim_plant.modbus_server import serve_modbus
 from sim_plant.softplc import SoftPlc
 from tests.drive_support import DELTA, SINAMICS, template_copy
+from tests.image_support import as_map, outputs
 from tests.sim_support import CYCLE_S
 
 PROFILES = Path(__file__).resolve().parents[1] / "plc_profiles"
 
 
-def words_for(profile_name: str, speed: float, direction: int, **fields: object) -> list[int]:
+def words_for(profile_name: str, speed: float, direction: int, **fields: Value) -> list[int]:
     profile = load_profile(PROFILES / profile_name)
     command = drive_command(speed, direction, profile.inverter)
-    outputs = PlcOutputs(
+    image = outputs(
         frequency_setpoint_hz=command.frequency_hz,
         reverse=command.reverse,
         **fields,
     )
-    return encode_block(profile.plc.modbus.outputs, outputs.model_dump())
+    return encode_block(profile.plc.modbus.outputs, signals_of_outputs(image))
 
 
 def test_sinamics_stw1_and_hsw() -> None:
@@ -101,7 +103,7 @@ class Lockstep:
         self.supervisor = Supervisor(self.profile, rope_full_scale(self.profile))
         self.t = 0.0
         self.writing = True  # False: the gateway's writes stop (its reads go on)
-        self.trace: list[tuple[float, PlcOutputs, dict]] = []
+        self.trace: list[tuple[float, SimpleNamespace, dict]] = []  # outputs by map names
 
     async def __aenter__(self) -> Lockstep:
         self.handle = await serve_modbus(self.sim.image, self.map, "127.0.0.1", 0)
@@ -114,19 +116,19 @@ class Lockstep:
         await self.handle.stop()
 
     async def cycles(self, seconds: float) -> None:
-        inputs, outputs = self.map.inputs, self.map.outputs
+        in_block, out_block = self.map.inputs, self.map.outputs
         for _ in range(round(seconds / CYCLE_S)):
             reply = await self.client.read_holding_registers(
-                address=inputs.start, count=inputs.count, device_id=self.map.unit_id
+                address=in_block.start, count=in_block.count, device_id=self.map.unit_id
             )
-            signals = decode_block(inputs, reply.registers)
-            written = self.supervisor.step(self.t, PlcInputs.model_validate(signals))
-            words = encode_block(outputs, written.model_dump())
+            signals = decode_block(in_block, reply.registers)
+            written = self.supervisor.step(self.t, inputs_from_signals(signals))
+            words = encode_block(out_block, signals_of_outputs(written))
             if self.writing:
                 await self.client.write_registers(
-                    address=outputs.start, values=words, device_id=self.map.unit_id
+                    address=out_block.start, values=words, device_id=self.map.unit_id
                 )
-            self.trace.append((self.t, written, signals))
+            self.trace.append((self.t, as_map(written), signals))
             self.sim.step(CYCLE_S)
             self.t += CYCLE_S
 
