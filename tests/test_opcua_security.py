@@ -35,7 +35,6 @@ from gateway.plc.link import LinkState
 from gateway.plc.maps import OpcUaMap, OpcUaSecurity
 from gateway.plc.opcua_link import OpcUaLink
 from gateway.plc.opcua_trust import fingerprint
-from gateway.plc.signals import PlcInputs
 from gateway.profiles import ControlConfig, load_profile
 from sim_plant.opcua_security import (
     CLIENT_APPLICATION_URI,
@@ -46,6 +45,7 @@ from sim_plant.opcua_security import (
 )
 from sim_plant.opcua_server import SoftPlcOpcUaServer, serve_opcua
 from sim_plant.process_image import ProcessImage
+from tests.image_support import inputs
 
 pytestmark = pytest.mark.asyncio(loop_scope="module")
 
@@ -317,7 +317,7 @@ async def connected_round_trip(server: Server, opcua_map: OpcUaMap) -> None:
         async with asyncio.timeout(3.0):
             while not link.connected:  # noqa: ASYNC110 - PlcLink is polled by design
                 await asyncio.sleep(0.005)
-        server.image.inputs = PlcInputs(trolley_speed_mps=0.12, remote_enable=True)
+        server.image.inputs = inputs(trolley_speed_mps=0.12, remote_enable=True)
         await server.handle.publish()
         assert await link.read_inputs() == server.image.inputs
     finally:
