@@ -143,5 +143,5 @@ def test_a_fault_on_the_bridge_stops_both_axes(rig: DemoRig) -> None:
     wait_until(lambda: inputs()["trolley_speed_mps"] == 0.0, 5, "trolley stopped")
     wait_until(lambda: inputs()["bridge_speed_mps"] == 0.0, 5, "bridge stopped")
     telemetry = rig.service.telemetry.latest(5)
-    assert all(s.bridge_fault_code == FaultCode.DRIVE_FAULT for s in telemetry[-2:])
+    assert all(s.axes["bridge"].fault_code == FaultCode.DRIVE_FAULT for s in telemetry[-2:])
     assert all(s.fault_code == 0 for s in telemetry[-2:]), "the trolley's own code stays 0"
