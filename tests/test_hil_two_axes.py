@@ -15,10 +15,10 @@ from pathlib import Path
 
 import pytest
 
-from gateway.plc.signal_names import AxisName
 from gateway.codes import FaultCode, GatewayState
 from gateway.demo.runner import DemoRig
 from gateway.demo.swing_report import TransitionSwing, load_recording
+from gateway.plc.signal_names import AxisName
 from tests.hil_support import (
     calm_bound,
     describe,
