@@ -10,10 +10,10 @@ from pathlib import Path
 
 import numpy as np
 
-from gateway.plc.signal_names import AxisName
 from gateway.codes import FaultCode, GatewayState
 from gateway.demo.runner import RECORDER_FLUSH_S, DemoRig, stalls_during
 from gateway.demo.swing_report import TransitionSwing, load_recording, transition_swings
+from gateway.plc.signal_names import AxisName
 
 CALM_DEG = 0.01  # docs/DESIGN.md section 8: residual with the realistic drive
 

@@ -15,8 +15,8 @@ from pydantic import ValidationError
 from gateway.plc.maps import ModbusMap, RegisterBlock, RegisterEntry
 from gateway.plc.register_codec import decode_block, encode_block
 from gateway.plc.signal_names import signals_of_inputs
-from tests.image_support import inputs as image_inputs
 from gateway.profiles import load_profile
+from tests.image_support import inputs as image_inputs
 
 LAB_RIG = Path(__file__).resolve().parents[1] / "plc_profiles" / "lab-rig-modbus.toml"
 STATUS_BITS = (
