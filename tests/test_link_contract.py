@@ -221,6 +221,7 @@ def raises_without_waiting(call: Coroutine[Any, Any, object]) -> LinkError:
 
 # --- values -------------------------------------------------------------------------------
 
+
 # Values at both maps' resolution (Modbus: 0.001 m, 0.01 Hz; OPC UA: Double and UInt16).
 def _flags(image: PlcInputs | PlcOutputs) -> list[str]:
     """The map names of ``image``'s signals that are flags and False by default."""
