@@ -5,6 +5,7 @@ machine in lockstep (the gateway's real supervisor, the soft-PLC's real Modbus s
 from __future__ import annotations
 
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 from pymodbus.client import AsyncModbusTcpClient
@@ -14,26 +15,28 @@ from gateway.control.from_profile import rope_full_scale
 from gateway.control.scaling import drive_command
 from gateway.control.supervisor import Supervisor
 from gateway.plc.register_codec import decode_block, encode_block
-from gateway.plc.signal_names import inputs_from_signals, outputs_from_signals, signals_of_outputs
-from gateway.plc.signals import PlcOutputs
+from gateway.plc.signal_names import Value, inputs_from_signals, signals_of_outputs
 from gateway.profiles import load_profile
 from sim_plant.commands import parse_command
 from sim_plant.config import sim_config_from_profile
 from sim_plant.modbus_server import serve_modbus
 from sim_plant.softplc import SoftPlc
 from tests.drive_support import DELTA, SINAMICS, template_copy
+from tests.image_support import as_map, outputs
 from tests.sim_support import CYCLE_S
 
 PROFILES = Path(__file__).resolve().parents[1] / "plc_profiles"
 
 
-def words_for(profile_name: str, speed: float, direction: int, **fields: object) -> list[int]:
+def words_for(profile_name: str, speed: float, direction: int, **fields: Value) -> list[int]:
     profile = load_profile(PROFILES / profile_name)
     command = drive_command(speed, direction, profile.inverter)
-    outputs = outputs_from_signals(
-        {"frequency_setpoint_hz": command.frequency_hz, "reverse": command.reverse, **fields}
+    image = outputs(
+        frequency_setpoint_hz=command.frequency_hz,
+        reverse=command.reverse,
+        **fields,
     )
-    return encode_block(profile.plc.modbus.outputs, signals_of_outputs(outputs))
+    return encode_block(profile.plc.modbus.outputs, signals_of_outputs(image))
 
 
 def test_sinamics_stw1_and_hsw() -> None:
@@ -100,7 +103,7 @@ class Lockstep:
         self.supervisor = Supervisor(self.profile, rope_full_scale(self.profile))
         self.t = 0.0
         self.writing = True  # False: the gateway's writes stop (its reads go on)
-        self.trace: list[tuple[float, PlcOutputs, dict]] = []
+        self.trace: list[tuple[float, SimpleNamespace, dict]] = []  # outputs by map names
 
     async def __aenter__(self) -> Lockstep:
         self.handle = await serve_modbus(self.sim.image, self.map, "127.0.0.1", 0)
@@ -113,19 +116,19 @@ class Lockstep:
         await self.handle.stop()
 
     async def cycles(self, seconds: float) -> None:
-        inputs, outputs = self.map.inputs, self.map.outputs
+        in_block, out_block = self.map.inputs, self.map.outputs
         for _ in range(round(seconds / CYCLE_S)):
             reply = await self.client.read_holding_registers(
-                address=inputs.start, count=inputs.count, device_id=self.map.unit_id
+                address=in_block.start, count=in_block.count, device_id=self.map.unit_id
             )
-            signals = decode_block(inputs, reply.registers)
+            signals = decode_block(in_block, reply.registers)
             written = self.supervisor.step(self.t, inputs_from_signals(signals))
-            words = encode_block(outputs, signals_of_outputs(written))
+            words = encode_block(out_block, signals_of_outputs(written))
             if self.writing:
                 await self.client.write_registers(
-                    address=outputs.start, values=words, device_id=self.map.unit_id
+                    address=out_block.start, values=words, device_id=self.map.unit_id
                 )
-            self.trace.append((self.t, written, signals))
+            self.trace.append((self.t, as_map(written), signals))
             self.sim.step(CYCLE_S)
             self.t += CYCLE_S
 
@@ -142,7 +145,7 @@ async def test_old_ready_bit_refuses_every_start_against_a_sinamics(tmp_path: Pa
         rig.operate("press_forward")
         await rig.cycles(1.0)
         assert rig.supervisor.trolley.refusal is FaultCode.DRIVE_NOT_READY_AT_START
-        assert rig.sim.plant.speed_mps == 0.0 and not rig.trace[-1][1].axes["trolley"].run
+        assert rig.sim.plant.speed_mps == 0.0 and not rig.trace[-1][1].run
 
 
 async def test_sinamics_start_holds_the_profile_until_operation_enabled(tmp_path: Path) -> None:
@@ -153,13 +156,11 @@ async def test_sinamics_start_holds_the_profile_until_operation_enabled(tmp_path
         assert rig.sim.image.output_words[100] == 0x047E  # OFF1 at rest
         rig.operate("press_forward")
         await rig.cycles(1.5)
-        run_from = next(t for t, out, _ in rig.trace if out.axes["trolley"].run)
+        run_from = next(t for t, out, _ in rig.trace if out.run)
         enabled_at = next(t for t, _, signals in rig.trace if signals["drive_enabled"])
-        moving_from = next(
-            t for t, out, _ in rig.trace if out.axes["trolley"].frequency_setpoint_hz > 0
-        )
+        moving_from = next(t for t, out, _ in rig.trace if out.frequency_setpoint_hz > 0)
         held = [out for t, out, _ in rig.trace if run_from <= t < moving_from]
-        assert all(o.axes["trolley"].state == GatewayState.ACCELERATING for o in held)
+        assert all(o.state == GatewayState.ACCELERATING for o in held)
         assert rig.sim.image.output_words[100] == 0x047F  # ON
         # The drive enables after its delay; the gateway reads it a cycle later and the
         # profile's time zero is that cycle: its first setpoint (the shape's value at t=0)
@@ -182,7 +183,7 @@ async def test_sinamics_enable_timeout_latches_fault_7(tmp_path: Path) -> None:
         assert rig.supervisor.fault is FaultCode.NONE
         await rig.cycles(0.2)
         assert rig.supervisor.fault is FaultCode.DRIVE_ENABLE_TIMEOUT
-        assert not rig.trace[-1][1].axes["trolley"].run and rig.sim.plant.speed_mps == 0.0
+        assert not rig.trace[-1][1].run and rig.sim.plant.speed_mps == 0.0
 
 
 async def test_sinamics_telegram_loss_faults_the_drive_and_the_reset_brings_it_back(
