@@ -9,6 +9,16 @@
 // plus `epoch`, the gateway's wall clock at t = 0, so the plots' axis reads as a clock. A
 // jump in the sequence numbers (samples the ring overwrote before they were fetched) gets a
 // row of nulls, so the plots break the line there instead of drawing across the hole.
+//
+// A column is a field at a sample's top level (`setpoint_mps`), or one of an axis's fields
+// in the sample's `axes` (`axisKey("bridge", "speed_mps")`). The page learns a crane's axes
+// from its state poll, which may answer after the first samples: an axis's columns are
+// added then, with nulls for the samples held already.
+
+/** The column of `field` of axis `axis`, e.g. "bridge.speed_mps". */
+export function axisKey(axis, field) {
+  return `${axis}.${field}`;
+}
 
 export class SampleWindow {
   /**
@@ -17,7 +27,7 @@ export class SampleWindow {
    * @param {number} maxPoints hard cap on samples kept
    */
   constructor(fields, windowS, maxPoints) {
-    this.fields = fields;
+    this.readers = new Map(fields.map((f) => [f, (sample) => sample[f]]));
     this.windowS = windowS;
     this.maxPoints = maxPoints;
     this.slack = Math.max(16, Math.floor(maxPoints / 20));
@@ -29,13 +39,25 @@ export class SampleWindow {
   clear() {
     this.t = [];
     this.seq = [];
-    this.columns = Object.fromEntries(this.fields.map((f) => [f, []]));
+    this.columns = Object.fromEntries([...this.readers.keys()].map((f) => [f, []]));
     this.lastSeq = -1;
     this.gaps = 0; // samples missing between two that are held
   }
 
   get length() {
     return this.t.length;
+  }
+
+  /** Columns of `fields` of axis `axis` (from each sample's `axes`), null where not held. */
+  addAxis(axis, fields) {
+    for (const field of fields) {
+      const key = axisKey(axis, field);
+      if (this.readers.has(key)) {
+        continue;
+      }
+      this.readers.set(key, (sample) => sample.axes?.[axis]?.[field]);
+      this.columns[key] = new Array(this.t.length).fill(null);
+    }
   }
 
   /** The newest sample's value of `field`, or undefined when empty. */
@@ -68,8 +90,8 @@ export class SampleWindow {
   row(t, seq, sample) {
     this.t.push(t);
     this.seq.push(seq);
-    for (const f of this.fields) {
-      const v = sample[f];
+    for (const [f, read] of this.readers) {
+      const v = read(sample);
       // uPlot draws null as a gap: a missing reading must not look like a zero.
       this.columns[f].push(v === undefined ? null : v);
     }
@@ -86,7 +108,7 @@ export class SampleWindow {
     if (cut > 0) {
       t.splice(0, cut);
       this.seq.splice(0, cut);
-      for (const f of this.fields) {
+      for (const f of this.readers.keys()) {
         this.columns[f].splice(0, cut);
       }
     }

@@ -16,7 +16,8 @@
 // l_v and t_alpha, swing angles and cycle timing (view.js).
 
 import { command, getJson, token } from "./api.js";
-import { SampleWindow } from "./buffers.js";
+import { AxisBlocks, furtherAxes } from "./axes.js";
+import { SampleWindow, axisKey } from "./buffers.js";
 import { timeOfDay } from "./clock.js";
 import { EventList } from "./events.js";
 import { TelemetryFeed } from "./feed.js";
@@ -49,14 +50,9 @@ const FIELDS = [
   "theta1_deg",
   "theta2_deg",
   "dmp_deg",
-  // the bridge (a two-axis crane; null on a one-axis one)
-  "bridge_state",
-  "bridge_setpoint_mps",
-  "bridge_speed_mps",
-  "bridge_theta1_deg",
-  "bridge_theta2_deg",
-  "bridge_dmp_deg",
 ];
+// Each further axis's columns (its samples' `axes` entry), kept once GET state names it.
+const AXIS_FIELDS = ["state", "setpoint_mps", "speed_mps", "theta1_deg", "theta2_deg", "dmp_deg"];
 
 const $ = (id) => document.getElementById(id);
 const fmt = (v, digits, unit = "") =>
@@ -71,6 +67,7 @@ function methodText(name) {
   return label ? `${label} (${name})` : name;
 }
 let plots = null;
+let axisBlocks = null; // the further axes' status blocks and plot sections (axes.js)
 let erlPlot = null;
 let config = null; // GET config: the running profile
 let erl = null; // GET erl: every payload's name and tables
@@ -116,11 +113,14 @@ function redraw() {
     $("now-hook").textContent = fmt(samples.last("theta1_deg"), 3);
     $("now-theta2").textContent = fmt(samples.last("theta2_deg"), 3);
     $("now-dmp").textContent = fmt(samples.last("dmp_deg"), 3);
-    $("now-bridge-setpoint").textContent = fmt(samples.last("bridge_setpoint_mps"), 3);
-    $("now-bridge-speed").textContent = fmt(samples.last("bridge_speed_mps"), 3);
-    $("now-bridge-hook").textContent = fmt(samples.last("bridge_theta1_deg"), 3);
-    $("now-bridge-theta2").textContent = fmt(samples.last("bridge_theta2_deg"), 3);
-    $("now-bridge-dmp").textContent = fmt(samples.last("bridge_dmp_deg"), 3);
+    for (const axis of axisBlocks.names) {
+      const last = (field) => fmt(samples.last(axisKey(axis, field)), 3);
+      $(`now-${axis}-setpoint`).textContent = last("setpoint_mps");
+      $(`now-${axis}-speed`).textContent = last("speed_mps");
+      $(`now-${axis}-hook`).textContent = last("theta1_deg");
+      $(`now-${axis}-theta2`).textContent = last("theta2_deg");
+      $(`now-${axis}-dmp`).textContent = last("dmp_deg");
+    }
     const last = samples.last("lateness_ms");
     const worst = samples.maxOver("lateness_ms", LATENESS_WINDOW_S);
     $("st-lateness").textContent =
@@ -198,39 +198,58 @@ function showState(snapshot) {
 }
 
 /**
- * A two-axis crane: the state, fault and refusal above are the trolley's (so titled), and
- * the bridge's are shown in a block of their own. A one-axis crane shows neither title nor
- * block, as before; an older gateway without `axes` counts as one-axis.
+ * A crane with further axes: the state, fault and refusal above are the trolley's (so
+ * titled), and each further axis's are shown in a block of its own, with its plots. A
+ * one-axis crane shows neither title nor block; an older gateway without `axes` counts as
+ * one-axis.
  */
 function showAxes(snapshot) {
-  const bridge = snapshot.supervisor.axes?.bridge;
-  const twoAxis = bridge != null;
-  $("trolley-title").hidden = !twoAxis;
-  $("bridge-status").hidden = !twoAxis;
+  const s = snapshot.supervisor;
+  const names = furtherAxes(s);
+  const { added, removed } = axisBlocks.sync(names);
+  for (const axis of removed) {
+    plots.removeAxis(axis);
+  }
+  for (const axis of added) {
+    samples.addAxis(axis, AXIS_FIELDS);
+    plots.addAxis(axis, {
+      section: $(`${axis}-plots`),
+      velocity: $(`plot-${axis}-velocity`),
+      swing: $(`plot-${axis}-swing`),
+    });
+    dirty = true; // its readouts and plots from the samples held
+  }
+  const further = names.length > 0;
+  $("trolley-title").hidden = !further;
   for (const word of document.querySelectorAll(".axis-word")) {
-    word.hidden = !twoAxis;
+    word.hidden = !further;
   }
-  if (!twoAxis) {
-    return;
+  for (const axis of names) {
+    // A fault stops every axis: its text (naming the axis it came from) is the crane's.
+    showAxis(axis, s.axes[axis], s.fault_text);
   }
-  const name = codes.states[bridge.state] ?? String(bridge.state);
-  const stateEl = $("st-bridge-state");
-  // A fault stops both axes: its text (naming the axis it came from) is the crane's.
-  show(stateEl, headline({ ...bridge, fault_text: snapshot.supervisor.fault_text }, name));
+}
+
+/** One further axis's status block (GET state's `supervisor.axes[axis]`). */
+function showAxis(axis, status, faultText) {
+  const name = codes.states[status.state] ?? String(status.state);
+  const stateEl = $(`st-${axis}-state`);
+  show(stateEl, headline({ ...status, fault_text: faultText }, name));
   stateEl.dataset.state = name;
-  $("st-bridge-state-code").textContent = `${name} (${bridge.state})`;
-  const faultText = codes.faults[bridge.fault] ?? "";
+  $(`st-${axis}-state-code`).textContent = `${name} (${status.state})`;
   show(
-    $("st-bridge-fault"),
-    bridge.fault === 0 ? { text: "none", level: "ok" } : { text: `${bridge.fault}: ${faultText}`, level: "bad" },
+    $(`st-${axis}-fault`),
+    status.fault === 0
+      ? { text: "none", level: "ok" }
+      : { text: `${status.fault}: ${codes.faults[status.fault] ?? ""}`, level: "bad" },
   );
   show(
-    $("st-bridge-refusal"),
-    bridge.refusal === 0 ? { text: "—", level: "" } : { text: `${bridge.refusal}: ${bridge.refusal_text}`, level: "warn" },
+    $(`st-${axis}-refusal`),
+    status.refusal === 0 ? { text: "—", level: "" } : { text: `${status.refusal}: ${status.refusal_text}`, level: "warn" },
   );
-  $("st-bridge-setpoint").textContent =
-    `${fmt(bridge.setpoint_mps, 3)} / ${fmt(bridge.target_mps, 3)} m/s`;
-  $("st-bridge-method").textContent = bridge.method;
+  $(`st-${axis}-setpoint`).textContent =
+    `${fmt(status.setpoint_mps, 3)} / ${fmt(status.target_mps, 3)} m/s`;
+  $(`st-${axis}-method`).textContent = status.method;
 }
 
 async function pollState() {
@@ -398,13 +417,14 @@ async function start() {
       state: $("plot-state"),
       swing: $("plot-swing"),
       swingSection: $("swing"),
-      bridgeVelocity: $("plot-bridge-velocity"),
-      bridgeSwing: $("plot-bridge-swing"),
-      bridgeSection: $("bridge-plots"),
     },
     codes.states,
     WINDOW_S,
   );
+  axisBlocks = new AxisBlocks([
+    { template: $("axis-status-template"), container: $("axes-status") },
+    { template: $("axis-plots-template"), container: $("axes-plots") },
+  ]);
   erlPlot = new ErlPlot($("plot-erl"));
   new ResizeObserver(() => requestAnimationFrame(() => erlPlot.resize())).observe($("plot-erl"));
   // Plots hidden in the operator view were sized while hidden: size them once shown.

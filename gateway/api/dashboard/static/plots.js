@@ -4,6 +4,7 @@
 // zone, 24 h), that always shows the last `windowS` seconds, so a move scrolls through
 // from the right; their cursors are synced, so hovering one shows the same instant in all.
 
+import { axisKey } from "./buffers.js";
 import { timeOfDay, timeOfDayPrecise } from "./clock.js";
 import uPlot from "./vendor/uplot/uPlot.esm.js";
 
@@ -67,8 +68,8 @@ function line(label, stroke, digits, unit) {
 
 export class LivePlots {
   /**
-   * @param {Record<string, HTMLElement>} elements velocity, rope, state, swing containers
-   *   (and the swing's section), the bridge's velocity and swing containers and section
+   * @param {Record<string, HTMLElement>} elements the trolley's velocity, rope, state and
+   *   swing containers (and the swing's section); further axes come with addAxis
    * @param {Record<number, string>} stateNames gateway state code -> name
    * @param {number} windowS seconds shown
    */
@@ -121,7 +122,7 @@ export class LivePlots {
       elements.state,
     );
     this.swing = null; // made on the first sample that carries swing angles
-    this.bridge = null; // the bridge's speed and swing, made on the first sample carrying it
+    this.axes = new Map(); // further axes: each one's speed and swing, by name (addAxis)
     this.windowS = windowS;
     // Resized in the next frame, not inside the observer's callback: resizing there can
     // re-trigger the observer ("ResizeObserver loop" errors).
@@ -142,43 +143,57 @@ export class LivePlots {
     if (this.swing) {
       yield [this.swing, this.elements.swing];
     }
-    if (this.bridge) {
-      yield [this.bridge.velocity, this.elements.bridgeVelocity];
-      yield [this.bridge.swing, this.elements.bridgeSwing];
+    for (const { elements, velocity, swing } of this.axes.values()) {
+      if (velocity) {
+        yield [velocity, elements.velocity];
+        yield [swing, elements.swing];
+      }
     }
   }
 
-  /** The bridge's plots (a two-axis crane): its speed, and the swing in its plane. */
-  ensureBridge() {
-    if (this.bridge) {
-      return;
-    }
-    const e = this.elements;
-    e.bridgeSection.hidden = false;
-    this.bridge = {
-      velocity: new uPlot(
-        liveOptions(e.bridgeVelocity, this.windowS, [
-          line("bridge setpoint", COLORS.setpoint, 3, "m/s"),
-          line("bridge measured", COLORS.measured, 3, "m/s"),
-        ], { axes: [{ label: "m/s" }], scales: { y: { range: atLeast(MIN_SPEED_MPS) } } }),
-        [[], [], []],
-        e.bridgeVelocity,
+  /**
+   * Plots for a further axis (ids and titles from axes.js's template): its speed, and the
+   * swing in its plane, made once its samples come; its section stays hidden until then.
+   * @param {string} axis the axis's name, as its samples' `axes` and GET state name it
+   * @param {{section: HTMLElement, velocity: HTMLElement, swing: HTMLElement}} elements
+   */
+  addAxis(axis, elements) {
+    this.axes.set(axis, { elements, velocity: null, swing: null });
+  }
+
+  /** The plots of an axis the crane no longer has: gone with its section. */
+  removeAxis(axis) {
+    const plots = this.axes.get(axis);
+    plots?.velocity?.destroy();
+    plots?.swing?.destroy();
+    this.axes.delete(axis);
+  }
+
+  makeAxis(axis, plots) {
+    const e = plots.elements;
+    e.section.hidden = false;
+    plots.velocity = new uPlot(
+      liveOptions(e.velocity, this.windowS, [
+        line(`${axis} setpoint`, COLORS.setpoint, 3, "m/s"),
+        line(`${axis} measured`, COLORS.measured, 3, "m/s"),
+      ], { axes: [{ label: "m/s" }], scales: { y: { range: atLeast(MIN_SPEED_MPS) } } }),
+      [[], [], []],
+      e.velocity,
+    );
+    plots.swing = new uPlot(
+      liveOptions(
+        e.swing,
+        this.windowS,
+        [
+          line(`${axis} hook θ1`, COLORS.hook, 3, "°"),
+          line(`${axis} θ2`, COLORS.rope2, 3, "°"),
+          line(`${axis} DMP θ1+θ2`, COLORS.dmp, 3, "°"),
+        ],
+        { axes: [{ label: "deg" }], scales: { y: { range: atLeast(MIN_SWING_DEG) } } },
       ),
-      swing: new uPlot(
-        liveOptions(
-          e.bridgeSwing,
-          this.windowS,
-          [
-            line("bridge hook θ1", COLORS.hook, 3, "°"),
-            line("bridge θ2", COLORS.rope2, 3, "°"),
-            line("bridge DMP θ1+θ2", COLORS.dmp, 3, "°"),
-          ],
-          { axes: [{ label: "deg" }], scales: { y: { range: atLeast(MIN_SWING_DEG) } } },
-        ),
-        [[], [], [], []],
-        e.bridgeSwing,
-      ),
-    };
+      [[], [], [], []],
+      e.swing,
+    );
   }
 
   ensureSwing() {
@@ -217,18 +232,16 @@ export class LivePlots {
     if (this.swing) {
       this.swing.setData([window.t, c.theta1_deg, c.theta2_deg, c.dmp_deg]);
     }
-    if (window.last("bridge_state") != null) {
-      this.ensureBridge();
-    }
-    if (this.bridge) {
-      this.bridge.velocity.setData([window.t, c.bridge_setpoint_mps, c.bridge_speed_mps]);
-      this.bridge.swing.setData([
-        window.t,
-        c.bridge_theta1_deg,
-        c.bridge_theta2_deg,
-        c.bridge_dmp_deg,
-      ]);
-      this.elements.bridgeVelocity.dataset.samples = String(window.length);
+    for (const [axis, plots] of this.axes) {
+      const column = (field) => c[axisKey(axis, field)];
+      if (!plots.velocity && window.last(axisKey(axis, "state")) != null) {
+        this.makeAxis(axis, plots);
+      }
+      if (plots.velocity) {
+        plots.velocity.setData([window.t, column("setpoint_mps"), column("speed_mps")]);
+        plots.swing.setData([window.t, column("theta1_deg"), column("theta2_deg"), column("dmp_deg")]);
+        plots.elements.velocity.dataset.samples = String(window.length);
+      }
     }
     // For people and tests alike: what the velocity plot holds right now.
     const data = this.elements.velocity.dataset;
