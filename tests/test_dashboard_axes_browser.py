@@ -87,7 +87,7 @@ def test_a_two_axis_crane_shows_the_bridge_beside_the_trolley(
     if not idle(rig.service):  # a stall on this busy machine latched a fault: reset it
         rig.service.request_reset()
         wait_until(lambda: idle(rig.service), 30, "idle after a reset")
-    until(page, log, "!document.querySelector('#bridge-status').hidden", 60)
+    until(page, log, "document.querySelector('#bridge-status')?.hidden === false", 60)
     assert page.is_visible("#trolley-title") and page.inner_text("#trolley-title") == "Trolley"
     assert page.inner_text("#bridge-status h3") == "Bridge"
     until(page, log, "document.querySelector('#st-bridge-state').dataset.state === 'IDLE'")
