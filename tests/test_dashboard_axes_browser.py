@@ -1,11 +1,13 @@
-"""The dashboard of a two-axis crane, in headless Chromium against a real gateway.
+"""The dashboard of a crane with further axes, in headless Chromium against a real gateway.
 
-The gateway runs the two-axis lab profile (bridge on zv-zv) against the two-axis soft-PLC
-(`crane-sim` in its own process) and its app is served by uvicorn on a loopback port. With
-the bridge at rest, the page must
-title the trolley's displays "Trolley", show the bridge's state, fault, refusal and setpoint
-in a block of its own, and plot the bridge's speed and swing. The one-axis page (no
-titles, no bridge block or plots) is checked in tests/test_dashboard_browser.py.
+The gateway runs a profile with further travel axes against the soft-PLC (`crane-sim` in
+its own process, on the same profile) and its app is served by uvicorn on a loopback port:
+the two-axis lab profile (bridge on zv-zv), and the three-axis test profile, the lab rig
+with a "gantry" beside the bridge. The page must title the trolley's displays "Trolley",
+give each further axis, in the gateway's order, a block of its own (state, fault, refusal,
+setpoint; method and state code in the engineer view) and plot its speed and swing from
+its own samples. The one-axis page (no titles, no axis blocks or plots) is checked in
+tests/test_dashboard_browser.py.
 """
 
 from __future__ import annotations
@@ -23,45 +25,61 @@ from gateway.api.app import create_app
 from gateway.api.server import ApiServer
 from gateway.codes import GatewayState
 from gateway.demo.runner import clear_start_up_fault
+from gateway.demo.simulator import SimulatorProcess, free_port
 from gateway.service import GatewayService
-from tests.api_support import TOKEN, SoftPlcProcess, two_axis_profile_copy
+from tests.api_support import LAB_RIG_2AXIS, TOKEN
 from tests.hil_support import wait_until
-from tests.test_dashboard_browser import PLC_HEARTBEAT_TIMEOUT_S, page, text_of, until
+from tests.sim_support import REPO
+from tests.test_dashboard_browser import page, relax_supervision, text_of, until
 
 __all__ = ["page"]  # the one-axis module's page fixture, on this module's ``served``
-LINK_LOSS_S = 1.0
+CRANES = {
+    "two-axis": LAB_RIG_2AXIS,
+    "three-axis": REPO / "tests" / "profiles" / "three-axis-modbus.toml",
+}
 
 
-@pytest.fixture(scope="module")
-def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[SimpleNamespace, str]]:
-    """Soft-PLC process + a two-axis gateway + its app under uvicorn on 127.0.0.1:0."""
-    workdir = tmp_path_factory.mktemp("dashboard-2axis")
-    plc = SoftPlcProcess(two_axis=True)
+def crane_profile(crane: str, folder: Path, port: int) -> Path:
+    """The crane's profile pointed at the soft-PLC on ``port``, its bridge on zv-zv, its
+    supervision relaxed as in the one-axis module (a busy machine, not the page)."""
+    document = tomlkit.parse(CRANES[crane].read_text(encoding="utf-8"))
+    document["plc"]["modbus"]["port"] = port  # type: ignore[index]
+    document["bridge"]["shaping"]["method"] = "zv-zv"  # type: ignore[index]
+    target = folder / f"{crane}.toml"
+    target.write_text(tomlkit.dumps(document), encoding="utf-8")
+    relax_supervision(target)
+    return target
+
+
+@pytest.fixture(scope="module", params=list(CRANES))
+def served(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[tuple[SimpleNamespace, str]]:
+    """Soft-PLC process + the gateway on the same profile + its app on 127.0.0.1:0."""
+    folder = tmp_path_factory.mktemp(f"dashboard-{request.param}")
+    port = free_port()
+    profile = crane_profile(request.param, folder, port)
+    plc = SimulatorProcess(
+        profile, folder / "recording.csv", modbus_port=port, log=folder / "crane-sim.log"
+    )
     plc.start()
     try:
-        yield from _gateway(workdir, plc)
+        yield from _gateway(folder, profile, plc)
     finally:
-        plc.stop()
+        plc.close()
 
 
-def _gateway(workdir: Path, plc: SoftPlcProcess) -> Iterator[tuple[SimpleNamespace, str]]:
-    """The two-axis gateway on ``plc`` and its app; the soft-PLC is stopped by the caller
-    even when this fails (a profile that does not load, a cycle that does not start)."""
-    profile = two_axis_profile_copy(workdir, plc.port)
-    document = tomlkit.parse(profile.read_text(encoding="utf-8"))
-    # As in the one-axis module: heartbeat (and here link) supervision is tested elsewhere,
-    # and Chromium on this shared machine has stalled the soft-PLC past both limits.
-    document["control"]["plc_heartbeat_timeout_s"] = PLC_HEARTBEAT_TIMEOUT_S  # type: ignore[index]
-    document["control"]["link_loss_s"] = LINK_LOSS_S  # type: ignore[index]
-    document["control"]["plc_watchdog_s"] = 2 * LINK_LOSS_S  # type: ignore[index]  # a check
-    profile.write_text(tomlkit.dumps(document), encoding="utf-8")
+def _gateway(
+    workdir: Path, profile: Path, plc: SimulatorProcess
+) -> Iterator[tuple[SimpleNamespace, str]]:
+    """The gateway on ``plc`` and its app; the soft-PLC is stopped by the caller even when
+    this fails (a profile that does not load, a cycle that does not start)."""
     service = GatewayService(profile)
     try:
         service.start()
         wait_until(lambda: service.snapshot().link.state == "connected", 15, "the PLC link")
         clear_start_up_fault(service)
-        idle = GatewayState.IDLE
-        wait_until(lambda: service.snapshot().supervisor.state is idle, 15, "idle")
+        wait_until(lambda: idle(service), 15, "idle")
         server = ApiServer(create_app(service, TOKEN, workdir), "127.0.0.1", 0)
         thread = threading.Thread(target=asyncio.run, args=(server.serve(),), daemon=True)
         thread.start()
@@ -79,29 +97,42 @@ def idle(service: GatewayService) -> bool:
     return service.snapshot().supervisor.state is GatewayState.IDLE
 
 
-def test_a_two_axis_crane_shows_the_bridge_beside_the_trolley(
-    served: tuple[SimpleNamespace, str], page
-) -> None:
+def at_rest(service: GatewayService) -> None:
+    """Idle, or back to idle through a reset if a stall on this busy machine latched a fault."""
+    if not idle(service):
+        service.request_reset()
+        wait_until(lambda: idle(service), 30, "idle after a reset")
+
+
+def state_of(selector: str) -> str:
+    return f"document.querySelector('{selector}')?.dataset.state"
+
+
+def samples_of(plot: str) -> str:
+    return f"Number(document.querySelector('{plot}')?.dataset.samples)"
+
+
+def ids_in(page, container: str) -> list[str]:
+    ids: list[str] = page.eval_on_selector_all(
+        f"{container} > *", "blocks => blocks.map(b => b.id)"
+    )
+    return ids
+
+
+def test_the_bridge_is_shown_beside_the_trolley(served: tuple[SimpleNamespace, str], page) -> None:
     rig, _url = served
     page, log = page
-    if not idle(rig.service):  # a stall on this busy machine latched a fault: reset it
-        rig.service.request_reset()
-        wait_until(lambda: idle(rig.service), 30, "idle after a reset")
+    at_rest(rig.service)
     until(page, log, "document.querySelector('#bridge-status')?.hidden === false", 60)
     assert page.is_visible("#trolley-title") and page.inner_text("#trolley-title") == "Trolley"
     assert page.inner_text("#bridge-status h3") == "Bridge"
-    until(page, log, "document.querySelector('#st-bridge-state').dataset.state === 'IDLE'")
+    until(page, log, f"{state_of('#st-bridge-state')} === 'IDLE'")
     assert page.inner_text("#st-bridge-state") == "Ready, at rest"
     assert page.inner_text("#st-bridge-fault") == "none"
     assert page.inner_text("#st-bridge-refusal") == "—"
     assert page.inner_text("#st-bridge-setpoint") == "0.000 / 0.000 m/s"
-    # The bridge's speed plot, fed by the samples' bridge fields, in the operator view.
-    until(
-        page,
-        log,
-        "Number(document.querySelector('#plot-bridge-velocity').dataset.samples) > 20",
-        60,
-    )
+    # The bridge's speed plot, fed by the samples' bridge entries, in the operator view.
+    until(page, log, f"{samples_of('#plot-bridge-velocity')} > 20", 60)
     page.wait_for_selector("#plot-bridge-velocity canvas", state="attached")
     assert page.is_visible("#bridge-plots")
     until(page, log, f"{text_of('#now-bridge-setpoint')} === '0.000'")
@@ -114,4 +145,49 @@ def test_a_two_axis_crane_shows_the_bridge_beside_the_trolley(
     assert page.inner_text("#st-bridge-state-code") == f"IDLE ({int(GatewayState.IDLE)})"
     page.wait_for_selector("#plot-swing canvas", state="visible")  # the trolley's plane
     assert page.inner_text("#swing h3").startswith("Trolley Swing")
+    log.check()
+
+
+@pytest.mark.parametrize("served", ["three-axis"], indirect=True)
+def test_a_third_axis_gets_its_own_block_and_plots(
+    served: tuple[SimpleNamespace, str], page
+) -> None:
+    """The gantry, which no page file names: its block and plots after the bridge's, and
+    its own samples in them (it moves while the trolley and the bridge stand still)."""
+    rig, _url = served
+    page, log = page
+    at_rest(rig.service)
+    until(page, log, "document.querySelector('#gantry-status')?.hidden === false", 60)
+    assert ids_in(page, "#axes-status") == ["bridge-status", "gantry-status"]
+    assert ids_in(page, "#axes-plots") == ["bridge-plots", "gantry-plots"]
+    assert page.inner_text("#gantry-status h3") == "Gantry"
+    until(page, log, f"{state_of('#st-gantry-state')} === 'IDLE'")
+    assert page.inner_text("#st-gantry-state") == "Ready, at rest"
+    assert page.inner_text("#st-gantry-fault") == "none"
+    assert page.inner_text("#st-gantry-refusal") == "—"
+    assert page.inner_text("#st-gantry-setpoint") == "0.000 / 0.000 m/s"
+    until(page, log, f"{samples_of('#plot-gantry-velocity')} > 20", 60)
+    page.wait_for_selector("#plot-gantry-velocity canvas", state="attached")
+    assert page.is_visible("#gantry-plots")
+    assert "Gantry speed" in page.inner_text("#gantry-plots h3")
+
+    rig.plc.operate("press_forward", axis="gantry")
+    try:
+        until(page, log, f"Number({text_of('#now-gantry-setpoint')}) > 0.05", 30)
+        until(page, log, f"{text_of('#st-gantry-state')}.startsWith('Moving forward')")
+        until(page, log, f"Number({text_of('#now-gantry-speed')}) > 0.05")
+        # The other axes' readouts come from their own samples: they stand still.
+        assert page.inner_text("#now-setpoint") == "0.000"
+        assert page.inner_text("#now-bridge-setpoint") == "0.000"
+        assert page.get_attribute("#st-bridge-state", "data-state") == "IDLE"
+        assert page.get_attribute("#st-state", "data-state") == "IDLE"
+    finally:
+        rig.plc.operate("release_forward", axis="gantry")
+    until(page, log, f"{state_of('#st-gantry-state')} === 'IDLE'", 30)
+
+    page.click("#btn-view")
+    page.wait_for_selector("#plot-gantry-swing canvas", state="visible")
+    assert page.inner_text("#st-gantry-method") == "erl"
+    assert page.inner_text("#st-gantry-state-code") == f"IDLE ({int(GatewayState.IDLE)})"
+    assert "Gantry swing" in page.inner_text("#gantry-plots .eng h3")
     log.check()

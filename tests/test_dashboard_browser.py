@@ -33,12 +33,14 @@ from zoneinfo import ZoneInfo
 
 import httpx
 import pytest
+import tomlkit
 
 from gateway.api.app import create_app
 from gateway.api.dashboard.routes import FILES, STATIC
 from gateway.api.server import ApiServer
 from gateway.codes import FAULT_TEXT, FaultCode, GatewayState
 from gateway.demo.runner import DemoRig
+from gateway.service import GatewayService
 from tests.api_support import TOKEN
 from tests.browser_support import CHROMIUM, CHROMIUM_FLAGS, require_chromium
 from tests.hil_support import recover, wait_until
@@ -52,10 +54,24 @@ TIMEZONE = "Asia/Kolkata"  # UTC+05:30: a wrong offset cannot pass by a whole-ho
 ZONE = ZoneInfo(TIMEZONE)
 # Chromium's start-up and software rendering share this machine's two cores with the
 # soft-PLC and the gateway, and other work may run beside the tests: the PLC's heartbeat
-# has been seen unchanged for over 200 ms then, which (rightly) latches a fault. Heartbeat
+# has been seen unchanged for over 200 ms then, the PLC silent for over 100 ms (link lost),
+# and the gateway's heartbeat unchanged past the soft-PLC's 200 ms watchdog (which the
+# gateway reports as the trolley's drive fault); each (rightly) latches a fault. That
 # supervision is tested elsewhere; here it is relaxed so that a busy machine does not fail
 # a test about the page. Everything else keeps the lab rig's settings.
 PLC_HEARTBEAT_TIMEOUT_S = 1.0
+LINK_LOSS_S = 1.0
+
+
+def relax_supervision(profile: Path) -> None:
+    """The link's and both heartbeats' limits in ``profile`` relaxed (see above)."""
+    document = tomlkit.parse(profile.read_text(encoding="utf-8"))
+    control = document["control"]
+    control["plc_heartbeat_timeout_s"] = PLC_HEARTBEAT_TIMEOUT_S  # type: ignore[index]
+    control["link_loss_s"] = LINK_LOSS_S  # type: ignore[index]
+    control["plc_watchdog_s"] = 2 * LINK_LOSS_S  # type: ignore[index]
+    document["simulator"]["plc"]["watchdog_s"] = 2 * LINK_LOSS_S  # type: ignore[index]
+    profile.write_text(tomlkit.dumps(document), encoding="utf-8")
 
 
 # -- the routes, without a browser ----------------------------------------------------------
@@ -91,13 +107,13 @@ class Api:
 def api(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Api]:
     """Soft-PLC process + gateway service + the app under uvicorn on 127.0.0.1:0."""
     workdir = tmp_path_factory.mktemp("dashboard")
-    with DemoRig("modbus", workdir) as rig:
+    rig = DemoRig("modbus", workdir)
+    relax_supervision(rig.profile)
+    rig.service = GatewayService(rig.profile)  # on the relaxed profile
+    with rig:
         served = Api(rig, workdir)
         served.start()
         try:
-            control = rig.service.profile.control.model_dump(mode="json")
-            control["plc_heartbeat_timeout_s"] = PLC_HEARTBEAT_TIMEOUT_S
-            rig.service.update_profile({"control": control})
             wait_until(lambda: idle(rig), 15, "the gateway to connect and be idle")
             yield served
         finally:
