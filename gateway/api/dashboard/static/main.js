@@ -427,11 +427,13 @@ async function start() {
   ]);
   erlPlot = new ErlPlot($("plot-erl"));
   new ResizeObserver(() => requestAnimationFrame(() => erlPlot.resize())).observe($("plot-erl"));
-  // Plots hidden in the operator view were sized while hidden: size them once shown.
+  // Plots hidden in the operator view were sized while hidden, and not drawn: size them
+  // once shown, and draw them at the next redraw.
   wireViewToggle($("btn-view"), () =>
     requestAnimationFrame(() => {
       plots.resize();
       erlPlot.resize();
+      dirty = true;
     }),
   );
   feed = new TelemetryFeed(samples, {

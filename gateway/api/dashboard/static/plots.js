@@ -52,6 +52,13 @@ function liveOptions(element, windowS, series, extra = {}) {
   };
 }
 
+/** New data into `plot`, drawn only where its container is shown (not display: none). */
+function draw(plot, element, data) {
+  if (element.offsetParent !== null) {
+    plot.setData(data);
+  }
+}
+
 /** A y range that spans at least -least..least, so that a flat zero line stays legible. */
 function atLeast(least) {
   return (_u, min, max) => [Math.min(min ?? 0, -least), Math.max(max ?? 0, least)];
@@ -220,17 +227,23 @@ export class LivePlots {
     );
   }
 
-  /** Redraw from the window's columns (the same arrays, so no copies are made). */
+  /**
+   * Redraw from the window's columns (the same arrays, so no copies are made). A plot the
+   * view hides (the engineer's, in the operator view) is not drawn: on a crane of several
+   * axes those are half the plots, and drawing is most of what the page does. It is drawn
+   * at the first update after it is shown.
+   */
   update(window) {
     const c = window.columns;
-    this.velocity.setData([window.t, c.setpoint_mps, c.trolley_speed_mps]);
-    this.rope.setData([window.t, c.rope_length_m]);
-    this.state.setData([window.t, c.state]);
+    const t = window.t;
+    draw(this.velocity, this.elements.velocity, [t, c.setpoint_mps, c.trolley_speed_mps]);
+    draw(this.rope, this.elements.rope, [t, c.rope_length_m]);
+    draw(this.state, this.elements.state, [t, c.state]);
     if (window.last("theta1_deg") != null || window.last("dmp_deg") != null) {
       this.ensureSwing();
     }
     if (this.swing) {
-      this.swing.setData([window.t, c.theta1_deg, c.theta2_deg, c.dmp_deg]);
+      draw(this.swing, this.elements.swing, [t, c.theta1_deg, c.theta2_deg, c.dmp_deg]);
     }
     for (const [axis, plots] of this.axes) {
       const column = (field) => c[axisKey(axis, field)];
@@ -238,9 +251,10 @@ export class LivePlots {
         this.makeAxis(axis, plots);
       }
       if (plots.velocity) {
-        plots.velocity.setData([window.t, column("setpoint_mps"), column("speed_mps")]);
-        plots.swing.setData([window.t, column("theta1_deg"), column("theta2_deg"), column("dmp_deg")]);
-        plots.elements.velocity.dataset.samples = String(window.length);
+        const e = plots.elements;
+        draw(plots.velocity, e.velocity, [t, column("setpoint_mps"), column("speed_mps")]);
+        draw(plots.swing, e.swing, [t, column("theta1_deg"), column("theta2_deg"), column("dmp_deg")]);
+        e.velocity.dataset.samples = String(window.length);
       }
     }
     // For people and tests alike: what the velocity plot holds right now.
