@@ -14,9 +14,10 @@ from gateway.control.from_profile import rope_full_scale
 from gateway.control.scaling import drive_command
 from gateway.control.supervisor import Supervisor
 from gateway.plc.register_codec import decode_block, encode_block
-from gateway.plc.signals import PlcInputs, PlcOutputs
+from gateway.plc.signal_names import inputs_from_signals, outputs_from_signals, signals_of_outputs
+from gateway.plc.signals import PlcOutputs
 from gateway.profiles import load_profile
-from sim_plant.commands import SimpleCommand
+from sim_plant.commands import parse_command
 from sim_plant.config import sim_config_from_profile
 from sim_plant.modbus_server import serve_modbus
 from sim_plant.softplc import SoftPlc
@@ -29,12 +30,10 @@ PROFILES = Path(__file__).resolve().parents[1] / "plc_profiles"
 def words_for(profile_name: str, speed: float, direction: int, **fields: object) -> list[int]:
     profile = load_profile(PROFILES / profile_name)
     command = drive_command(speed, direction, profile.inverter)
-    outputs = PlcOutputs(
-        frequency_setpoint_hz=command.frequency_hz,
-        reverse=command.reverse,
-        **fields,
+    outputs = outputs_from_signals(
+        {"frequency_setpoint_hz": command.frequency_hz, "reverse": command.reverse, **fields}
     )
-    return encode_block(profile.plc.modbus.outputs, outputs.model_dump())
+    return encode_block(profile.plc.modbus.outputs, signals_of_outputs(outputs))
 
 
 def test_sinamics_stw1_and_hsw() -> None:
@@ -120,8 +119,8 @@ class Lockstep:
                 address=inputs.start, count=inputs.count, device_id=self.map.unit_id
             )
             signals = decode_block(inputs, reply.registers)
-            written = self.supervisor.step(self.t, PlcInputs.model_validate(signals))
-            words = encode_block(outputs, written.model_dump())
+            written = self.supervisor.step(self.t, inputs_from_signals(signals))
+            words = encode_block(outputs, signals_of_outputs(written))
             if self.writing:
                 await self.client.write_registers(
                     address=outputs.start, values=words, device_id=self.map.unit_id
@@ -131,7 +130,7 @@ class Lockstep:
             self.t += CYCLE_S
 
     def operate(self, do: str) -> None:
-        self.sim.apply(SimpleCommand(do=do))
+        self.sim.apply(parse_command({"do": do}))
 
 
 async def test_old_ready_bit_refuses_every_start_against_a_sinamics(tmp_path: Path) -> None:
@@ -143,7 +142,7 @@ async def test_old_ready_bit_refuses_every_start_against_a_sinamics(tmp_path: Pa
         rig.operate("press_forward")
         await rig.cycles(1.0)
         assert rig.supervisor.trolley.refusal is FaultCode.DRIVE_NOT_READY_AT_START
-        assert rig.sim.plant.speed_mps == 0.0 and not rig.trace[-1][1].run
+        assert rig.sim.plant.speed_mps == 0.0 and not rig.trace[-1][1].axes["trolley"].run
 
 
 async def test_sinamics_start_holds_the_profile_until_operation_enabled(tmp_path: Path) -> None:
@@ -154,11 +153,13 @@ async def test_sinamics_start_holds_the_profile_until_operation_enabled(tmp_path
         assert rig.sim.image.output_words[100] == 0x047E  # OFF1 at rest
         rig.operate("press_forward")
         await rig.cycles(1.5)
-        run_from = next(t for t, out, _ in rig.trace if out.run)
+        run_from = next(t for t, out, _ in rig.trace if out.axes["trolley"].run)
         enabled_at = next(t for t, _, signals in rig.trace if signals["drive_enabled"])
-        moving_from = next(t for t, out, _ in rig.trace if out.frequency_setpoint_hz > 0)
+        moving_from = next(
+            t for t, out, _ in rig.trace if out.axes["trolley"].frequency_setpoint_hz > 0
+        )
         held = [out for t, out, _ in rig.trace if run_from <= t < moving_from]
-        assert all(o.state == GatewayState.ACCELERATING for o in held)
+        assert all(o.axes["trolley"].state == GatewayState.ACCELERATING for o in held)
         assert rig.sim.image.output_words[100] == 0x047F  # ON
         # The drive enables after its delay; the gateway reads it a cycle later and the
         # profile's time zero is that cycle: its first setpoint (the shape's value at t=0)
@@ -181,7 +182,7 @@ async def test_sinamics_enable_timeout_latches_fault_7(tmp_path: Path) -> None:
         assert rig.supervisor.fault is FaultCode.NONE
         await rig.cycles(0.2)
         assert rig.supervisor.fault is FaultCode.DRIVE_ENABLE_TIMEOUT
-        assert not rig.trace[-1][1].run and rig.sim.plant.speed_mps == 0.0
+        assert not rig.trace[-1][1].axes["trolley"].run and rig.sim.plant.speed_mps == 0.0
 
 
 async def test_sinamics_telegram_loss_faults_the_drive_and_the_reset_brings_it_back(
