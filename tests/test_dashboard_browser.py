@@ -346,6 +346,8 @@ def test_dashboard_shows_a_move_and_its_buttons_stop_and_reset(
     # browser.py shows them on a two-axis crane).
     for two_axis_only in ("#trolley-title", "#bridge-status", "#bridge-plots"):
         assert page.is_hidden(two_axis_only), two_axis_only
+    for further_axes in ("#axes-status", "#axes-plots"):
+        assert page.eval_on_selector(further_axes, "e => e.childElementCount") == 0
     # The main view speaks plainly and hides the engineer's quantities.
     assert page.inner_text("#st-state") == "Ready, at rest"
     assert page.inner_text("#st-link") == "connected"
@@ -745,4 +747,84 @@ def test_the_plot_window_stays_bounded_in_the_browser(page) -> None:
     assert kept["slack"] <= 300 and kept["longest"] <= 3001 + kept["slack"], kept
     assert 60 - 1e-6 <= kept["span"] <= 60 + 0.02 * kept["slack"], kept
     assert kept["afterRestart"] == 1
+    log.check()
+
+
+def test_an_axis_named_after_the_first_samples_gets_nulls_for_them(page) -> None:
+    """GET state may name the crane's further axes after the stream's first samples: their
+    columns then start with nulls (a gap in the plot, not a zero), read from `axes`."""
+    page, log = page
+    kept = page.evaluate(
+        """async () => {
+            const { SampleWindow, axisKey } = await import('./dashboard/buffers.js');
+            const window = new SampleWindow(['setpoint_mps'], 60, 6000);
+            const sample = (seq, speed) => ({ seq, t: seq * 0.02, setpoint_mps: 0.1,
+                axes: { trolley: { speed_mps: 0.1 }, gantry: { speed_mps: speed } } });
+            window.push(sample(0, 0.5));
+            window.push(sample(1, 0.6));
+            window.addAxis('gantry', ['speed_mps', 'dmp_deg']);
+            window.addAxis('gantry', ['speed_mps']);  // named again: nothing changes
+            window.push(sample(2, 0.7));
+            window.push(sample(4, 0.9));  // 3 lost
+            const speed = window.columns[axisKey('gantry', 'speed_mps')];
+            const held = { speed: [...speed], dmp: [...window.columns['gantry.dmp_deg']],
+                           last: window.last('gantry.speed_mps'),
+                           keys: Object.keys(window.columns) };
+            window.push(sample(0, 0.2));  // the gateway restarted: the axis stays
+            return { ...held, afterRestart: window.columns['gantry.speed_mps'] };
+        }"""
+    )
+    assert kept["keys"] == ["setpoint_mps", "gantry.speed_mps", "gantry.dmp_deg"]
+    assert kept["speed"] == [None, None, 0.7, None, 0.9] and kept["last"] == 0.9
+    assert kept["dmp"] == [None] * 5  # no such field in the samples: null, not 0
+    assert kept["afterRestart"] == [0.2]
+    log.check()
+
+
+def test_further_axes_blocks_follow_the_axis_list(page) -> None:
+    """Each further axis gets a copy of each kind's template, with its ids and title, in
+    the gateway's order; the copies of an axis the crane no longer has are removed."""
+    page, log = page
+    shown = page.evaluate(
+        """async () => {
+            const { AxisBlocks, furtherAxes } = await import('./dashboard/axes.js');
+            const status = document.createElement('div');
+            const plotted = document.createElement('div');
+            const blocks = new AxisBlocks([
+                { template: document.getElementById('axis-status-template'), container: status },
+                { template: document.getElementById('axis-plots-template'), container: plotted },
+            ]);
+            const ids = (container) => [...container.children].map((e) => e.id);
+            const steps = [];
+            for (const axes of [['gantry', 'portal'], ['portal'], ['crab', 'portal']]) {
+                const change = blocks.sync(axes);
+                steps.push({ ...change, status: ids(status), plotted: ids(plotted) });
+            }
+            const names = furtherAxes({ axes: { trolley: {}, crab: {}, portal: {} } });
+            return {
+                steps, names,
+                title: status.querySelector('#crab-status h3').textContent,
+                state: status.querySelector('#st-crab-state') !== null,
+                plot: plotted.querySelector('#plot-crab-velocity').dataset.samples,
+                speedTitle: plotted.querySelector('#crab-plots h3').textContent,
+                templated: status.querySelectorAll('[data-id]').length,
+                unchanged: blocks.sync(['crab', 'portal']),
+            };
+        }"""
+    )
+    first, second, third = shown["steps"]
+    assert first == {
+        "added": ["gantry", "portal"],
+        "removed": [],
+        "status": ["gantry-status", "portal-status"],
+        "plotted": ["gantry-plots", "portal-plots"],
+    }
+    assert second["removed"] == ["gantry"] and second["status"] == ["portal-status"]
+    assert third["added"] == ["crab"] and third["status"] == ["crab-status", "portal-status"]
+    assert third["plotted"] == ["crab-plots", "portal-plots"]
+    assert shown["names"] == ["crab", "portal"]  # the trolley is the page's own displays
+    assert shown["title"] == "Crab" and shown["state"] and shown["plot"] == "0"
+    assert shown["speedTitle"].startswith("Crab speed")
+    assert shown["templated"] == 0  # every data-id became an id
+    assert shown["unchanged"] == {"added": [], "removed": []}
     log.check()
