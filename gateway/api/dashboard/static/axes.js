@@ -53,11 +53,11 @@ export class AxisBlocks {
    * the crane no longer has removed. Says which axes came and went.
    */
   sync(names) {
+    if (names.join() === this.names.join()) {
+      return { added: [], removed: [] };
+    }
     const added = names.filter((name) => !this.blocks.has(name));
     const removed = this.names.filter((name) => !names.includes(name));
-    if (added.length === 0 && removed.length === 0 && names.join() === this.names.join()) {
-      return { added, removed };
-    }
     for (const name of removed) {
       for (const block of this.blocks.get(name)) {
         block.remove();
@@ -65,10 +65,7 @@ export class AxisBlocks {
       this.blocks.delete(name);
     }
     for (const name of added) {
-      this.blocks.set(
-        name,
-        this.kinds.map(({ template }) => copyFor(template, name)),
-      );
+      this.blocks.set(name, this.kinds.map(({ template }) => copyFor(template, name)));
     }
     this.kinds.forEach(({ container }, kind) => {
       container.append(...names.map((name) => this.blocks.get(name)[kind]));

@@ -176,6 +176,7 @@ export class LivePlots {
     this.axes.delete(axis);
   }
 
+  /** An axis's plots, on its first sample: its section shown, its uPlots made. */
   makeAxis(axis, plots) {
     const e = plots.elements;
     e.section.hidden = false;
