@@ -23,8 +23,9 @@ const STALE_MS = 1500; // 75 cycles at 20 ms; stream batches come every 50 ms
 const CHECK_MS = 250;
 const RETRY_MS = 1000;
 const SAME_CLOCK_S = 1.0; // epoch_unix of one gateway varies by ms (clock slew), not by s
-// Up to 3000 samples (about 0.9 MB of JSON): seconds on a busy gateway, where the 3 s of
-// the small polls would abort it again and again and leave the page without history.
+// Up to 3000 samples (about 1.8 MB of JSON on a one-axis crane, 3.2 MB on a three-axis
+// one): seconds on a busy gateway, where the 3 s of the small polls would abort it again
+// and again and leave the page without history.
 const FETCH_TIMEOUT_MS = 20000;
 
 export class TelemetryFeed {
