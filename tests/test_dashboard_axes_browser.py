@@ -30,7 +30,7 @@ from gateway.service import GatewayService
 from tests.api_support import LAB_RIG_2AXIS, TOKEN
 from tests.hil_support import wait_until
 from tests.sim_support import REPO
-from tests.test_dashboard_browser import page, relax_supervision, text_of, until
+from tests.test_dashboard_browser import ARTIFACTS, page, relax_supervision, text_of, until
 
 __all__ = ["page"]  # the one-axis module's page fixture, on this module's ``served``
 CRANES = {
@@ -168,6 +168,12 @@ def test_a_third_axis_gets_its_own_block_and_plots(
     assert page.inner_text("#st-gantry-setpoint") == "0.000 / 0.000 m/s"
     until(page, log, f"{samples_of('#plot-gantry-velocity')} > 20", 60)
     page.wait_for_selector("#plot-gantry-velocity canvas", state="attached")
+    # The history on open has the gantry's samples too, not only what came after it: each
+    # sample the window holds (none is a hole here) carries the gantry's numbers.
+    held = page.eval_on_selector("#plot-gantry-velocity", "e => ({ ...e.dataset })")
+    trolley = page.eval_on_selector("#plot-velocity", "e => ({ ...e.dataset })")
+    assert int(trolley["backfill"]) > 20, trolley
+    assert trolley["gaps"] == "0" and held["held"] == held["samples"], (held, trolley)
     assert page.is_visible("#gantry-plots")
     assert "Gantry speed" in page.inner_text("#gantry-plots h3")
 
@@ -190,4 +196,6 @@ def test_a_third_axis_gets_its_own_block_and_plots(
     assert page.inner_text("#st-gantry-method") == "erl"
     assert page.inner_text("#st-gantry-state-code") == f"IDLE ({int(GatewayState.IDLE)})"
     assert "Gantry swing" in page.inner_text("#gantry-plots .eng h3")
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.screenshot(path=ARTIFACTS / "dashboard-three-axis.png", full_page=True)
     log.check()

@@ -114,6 +114,11 @@ export class SampleWindow {
     }
   }
 
+  /** How many held samples have a value of `field` (not null). */
+  count(field) {
+    return this.columns[field].reduce((n, v) => (v === null ? n : n + 1), 0);
+  }
+
   /** Largest value of `field` over the last `seconds`, ignoring nulls. */
   maxOver(field, seconds) {
     const t = this.t;

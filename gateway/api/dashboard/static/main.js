@@ -5,7 +5,8 @@
 //   per control cycle) into a bounded 60 s window for the plots; greyed with "no data
 //   since" when it stops;
 // - GET state, polled about twice a second, feeds the status panel (fault text, link,
-//   payload, speed reference, target, bypass: things a sample does not carry);
+//   payload, speed reference, target, bypass: things a sample does not carry) and names
+//   the crane's further axes, each with a status block and plots of its own (axes.js);
 // - GET events (events.js), polled each second, feeds the event and alarm list;
 // - GET config and GET erl, on start, every 10 s and whenever the profile name or the
 //   payload the gateway plans for changes (a recipe may have come or gone with it), feed
@@ -446,9 +447,11 @@ async function start() {
       showStale();
     },
   });
+  // The first state answer names the crane's axes, and so the window's columns, before
+  // the history on open fills them (else the further axes' plots would start empty).
+  await pollState();
   feed.start();
   new EventList($("events-body"), $("events-note")).start();
-  pollState();
   pollConfig();
   setInterval(redraw, REDRAW_MS);
 }

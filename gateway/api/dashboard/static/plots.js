@@ -256,6 +256,7 @@ export class LivePlots {
         draw(plots.velocity, e.velocity, [t, column("setpoint_mps"), column("speed_mps")]);
         draw(plots.swing, e.swing, [t, column("theta1_deg"), column("theta2_deg"), column("dmp_deg")]);
         e.velocity.dataset.samples = String(window.length);
+        e.velocity.dataset.held = String(window.count(axisKey(axis, "state"))); // its own
       }
     }
     // For people and tests alike: what the velocity plot holds right now.
