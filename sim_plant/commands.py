@@ -180,8 +180,8 @@ _NAMED_AXIS = re.compile(
 
 
 def canonical(data: Any) -> Any:
-    """A command as the models read it: ``press_bridge_forward`` becomes ``press_forward``
-    on axis ``bridge`` (see the module). Anything else passes as it is."""
+    """A command as the models read it: ``press_<axis>_forward`` becomes ``press_forward``
+    on axis ``<axis>`` (see the module). Anything else passes as it is."""
     if not isinstance(data, dict) or not isinstance(data.get("do"), str) or "axis" in data:
         return data
     found = _NAMED_AXIS.match(data["do"])
