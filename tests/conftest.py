@@ -1,14 +1,54 @@
-"""Session-wide hooks and fixtures: the fault matrix's table at the end of a run that
-measured it; profiles solved once a session for the tests that only read them."""
+"""Session-wide hooks and fixtures: the tiers' scheduling across xdist workers, the fault
+matrix's table at the end of a run that measured it, profiles solved once a session for
+the tests that only read them."""
 
 from __future__ import annotations
 
 from collections.abc import Iterator
+from dataclasses import asdict
+from typing import Any
 
 import pytest
 
-from tests.fault_matrix_table import ROWS_KEY, format_table
+from tests.fault_matrix_table import ROWS_KEY, Row, format_table
 from tests.solved_profiles import INDUSTRIAL, SolvedProfile, solve_as_the_readme_says
+
+WALL_CLOCK = "wall-clock"
+"""The xdist group of every test whose verdict depends on wall-clock timing: the ``hil``
+tier and the timing tests that carry ``xdist_group(WALL_CLOCK)`` themselves. One worker
+runs them one after another (``--dist loadgroup``), so no two of them compete for the
+two cores; the other worker runs the CPU-only tests beside them at normal priority, which
+the gateway's cycle and the soft-PLC (SCHED_FIFO) preempt."""
+
+INDUSTRIAL_SOLVE = "industrial-solve"
+"""The tests of the session's one industrial solve (``industrial_solved``): on one worker,
+so that the solve runs once, not once per worker."""
+
+_WORKER_ROWS = "fault_matrix_rows"
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        if item.get_closest_marker("xdist_group"):
+            continue
+        if item.get_closest_marker("hil"):
+            item.add_marker(pytest.mark.xdist_group(WALL_CLOCK))
+        elif "industrial_solved" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.xdist_group(INDUSTRIAL_SOLVE))
+
+
+def pytest_sessionfinish(session: pytest.Session) -> None:
+    """On an xdist worker: hand the fault matrix's rows to the controller, which prints them."""
+    workeroutput: dict[str, Any] | None = getattr(session.config, "workeroutput", None)
+    if workeroutput is not None:
+        workeroutput[_WORKER_ROWS] = [asdict(row) for row in session.config.stash.get(ROWS_KEY, [])]
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_testnodedown(node: Any, error: object) -> None:
+    """xdist's controller: a worker finished; keep the rows it measured."""
+    rows = getattr(node, "workeroutput", {}).get(_WORKER_ROWS, [])
+    node.config.stash.setdefault(ROWS_KEY, []).extend(Row(**row) for row in rows)
 
 
 def pytest_terminal_summary(

@@ -21,6 +21,8 @@ from gateway.profiles import load_profile
 from tests.api_support import AUTH, Rig, gateway_state, rig, serving, wait_until
 from tests.test_api_telemetry import sse_samples
 
+pytestmark = [pytest.mark.hil]
+
 BRIDGE_FIELDS = {
     "bridge_state",
     "bridge_fault_code",

@@ -17,6 +17,8 @@ from gateway.profiles import load_profile
 from tests.api_support import AUTH, TOKEN, Rig, gateway_state, rig, running_app, started_service
 from tests.api_support import wait_until as wait_for
 
+pytestmark = [pytest.mark.hil]
+
 
 @pytest.fixture
 async def gw(tmp_path: Path) -> AsyncIterator[Rig]:

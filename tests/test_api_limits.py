@@ -38,6 +38,8 @@ from tests import loopback_http
 from tests.api_support import AUTH, TOKEN, offline_service, serving
 from tests.cycle_probe import TickProbe
 
+pytestmark = [pytest.mark.protocol]
+
 BIG = 10 * 1024 * 1024
 WORST_GAP_S = 0.060
 ANSWER_S = 0.1  # "in milliseconds": far below the 434 ms a parse took

@@ -23,6 +23,8 @@ from gateway.api.server import ApiServer
 from gateway.api.stream import MAX_CLIENTS, TelemetryStreams
 from tests.api_support import TOKEN, offline_service, serving, wait_until
 
+pytestmark = [pytest.mark.protocol]
+
 BURST = 500
 STREAM = "/api/v1/telemetry/stream"
 

@@ -16,6 +16,8 @@ from gateway.api.stream import TelemetryStreams
 from gateway.control.telemetry import RING_CAPACITY
 from tests.api_support import Rig, rig, wait_until
 
+pytestmark = [pytest.mark.hil]
+
 
 @pytest.fixture
 async def gw(tmp_path: Path) -> AsyncIterator[Rig]:

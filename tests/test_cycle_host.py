@@ -30,6 +30,8 @@ from gateway.profiles import load_profile
 from gateway.service import GatewayService
 from tests.api_support import profile_copy
 
+pytestmark = [pytest.mark.slow]
+
 
 def wait_until(condition: Callable[[], bool], timeout_s: float, what: str) -> None:
     deadline = time.monotonic() + timeout_s

@@ -38,6 +38,8 @@ from gateway.demo.runner import DemoRig, at_rest, clear_start_up_fault, wait_for
 from gateway.service import GatewayService
 from tests.host_stalls import HostStallProbe
 
+pytestmark = [pytest.mark.hil]
+
 BODY = ("[" + ",".join(["0"] * 5_000_000) + "]").encode()  # 10 MB
 HOGS = 6
 IDLE_S = 3.0

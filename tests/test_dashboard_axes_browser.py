@@ -28,6 +28,8 @@ from tests.api_support import TOKEN, SoftPlcProcess, two_axis_profile_copy
 from tests.hil_support import wait_until
 from tests.test_dashboard_browser import PLC_HEARTBEAT_TIMEOUT_S, page, text_of, until
 
+pytestmark = [pytest.mark.hil, pytest.mark.browser]
+
 __all__ = ["page"]  # the one-axis module's page fixture, on this module's ``served``
 LINK_LOSS_S = 1.0
 

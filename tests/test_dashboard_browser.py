@@ -43,6 +43,8 @@ from tests.api_support import TOKEN
 from tests.browser_support import CHROMIUM, CHROMIUM_FLAGS, require_chromium
 from tests.hil_support import recover, wait_until
 
+pytestmark = [pytest.mark.hil, pytest.mark.browser]
+
 REPO = Path(__file__).resolve().parents[1]
 ARTIFACTS = REPO / "artifacts"
 VIEWPORT = {"width": 1280, "height": 1500}

@@ -32,6 +32,8 @@ from gateway.demo.runner import DemoPlan, DemoRig, measure, play
 from gateway.demo.simulator import free_port
 from tests.hil_support import calm_bound, wait_until
 
+pytestmark = [pytest.mark.hil]
+
 REPO = Path(__file__).resolve().parents[1]
 STALL_S = 0.4  # twice the soft-PLC's watchdog (200 ms)
 # Starting Python, numba and crane-sim on a 2-core machine that other work keeps busy has

@@ -23,6 +23,8 @@ from gateway.api.server import ApiServer
 from tests.api_support import offline_service
 from tests.browser_support import chromium_page
 
+pytestmark = [pytest.mark.browser]
+
 
 @pytest.fixture(scope="module")
 def docs_url(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:

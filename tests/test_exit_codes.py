@@ -25,6 +25,8 @@ from gateway.version import gateway_version
 from sim_plant.cli import main as sim_main
 from tests.sim_support import LAB_RIG_MODBUS, LAB_RIG_OPCUA
 
+pytestmark = [pytest.mark.slow]
+
 GATEWAY = (sys.executable, "-m", "gateway.cli")
 SIM = (sys.executable, "-m", "sim_plant.cli")
 

@@ -44,7 +44,7 @@ from sim_plant.process_image import ProcessImage
 from tests.broken_plc import HEALTHY, BrokenPlc, Misbehaviour, PlcInputsTicker
 from tests.fault_matrix_table import ROWS_KEY, Row
 
-pytestmark = pytest.mark.asyncio(loop_scope="module")
+pytestmark = [pytest.mark.hil, pytest.mark.asyncio(loop_scope="module")]
 
 PROFILES = Path(__file__).resolve().parents[1] / "plc_profiles"
 MODBUS = load_profile(PROFILES / "lab-rig-modbus.toml")

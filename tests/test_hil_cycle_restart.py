@@ -28,6 +28,8 @@ from gateway.demo.runner import DemoRig
 from tests.api_support import AUTH, TOKEN
 from tests.hil_support import idle, press_until_cruising, state, wait_until
 
+pytestmark = [pytest.mark.hil]
+
 POLL_S = 0.02
 
 

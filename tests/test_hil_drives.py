@@ -31,6 +31,8 @@ from tests.drive_support import DELTA, SINAMICS, template_copy
 from tests.hil_support import calm_bound, describe, fault, idle, state, wait_until
 from tests.host_faults import rerun_after_host_stalls
 
+pytestmark = [pytest.mark.hil]
+
 CRUISE_S = 2.0
 SETTLE_S = 4.0
 # From the drive's "operation enabled" to its first output: the gateway's next read (one

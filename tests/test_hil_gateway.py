@@ -27,6 +27,8 @@ from tests.hil_support import (
 )
 from tests.host_faults import rerun_after_host_stalls
 
+pytestmark = [pytest.mark.hil]
+
 
 @pytest.fixture(scope="module", params=["modbus", "opcua"])
 def rig(request, tmp_path_factory) -> Iterator[DemoRig]:

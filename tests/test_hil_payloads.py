@@ -29,6 +29,8 @@ from tests.hil_support import CALM_DEG, calm_bound, idle, measure_recorded, reco
 from tests.host_faults import rerun_after_host_stalls
 from tests.sim_support import LAB_RIG_MODBUS
 
+pytestmark = [pytest.mark.hil]
+
 BEAM = 1  # the lab-rig profiles' payload 1, the short beam
 CRUISE_S = 2.0
 SETTLE_S = 5.0

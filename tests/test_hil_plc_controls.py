@@ -20,6 +20,8 @@ from gateway.demo.runner import DemoRig, measure
 from tests.hil_support import calm_bound, describe, fault, idle, recover, state, wait_until
 from tests.host_faults import rerun_after_host_stalls
 
+pytestmark = [pytest.mark.hil]
+
 SETTLE_S = 4.0
 POSITION_TOLERANCE_M = 0.005
 

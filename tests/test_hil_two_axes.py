@@ -30,6 +30,8 @@ from tests.hil_support import (
 )
 from tests.host_faults import rerun_after_host_stalls
 
+pytestmark = [pytest.mark.hil]
+
 CRUISE_S = 2.0
 SETTLE_S = 5.0
 BUTTON = {"trolley": "forward", "bridge": "bridge_forward"}

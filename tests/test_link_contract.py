@@ -49,7 +49,7 @@ from sim_plant.process_image import ProcessImage
 from tests.sim_support import LAB_RIG_MODBUS, LAB_RIG_OPCUA
 from tests.tcp_relay import TcpRelay
 
-pytestmark = pytest.mark.asyncio(loop_scope="module")
+pytestmark = [pytest.mark.protocol, pytest.mark.asyncio(loop_scope="module")]
 
 CONTROL = ControlConfig(
     cycle_s=0.2,

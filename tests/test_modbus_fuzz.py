@@ -31,6 +31,8 @@ from sim_plant.modbus_server import serve_modbus
 from sim_plant.process_image import ProcessImage
 from tests.broken_plc import HEALTHY, BrokenPlc, Misbehaviour
 
+pytestmark = [pytest.mark.protocol]
+
 LAB_RIG = Path(__file__).resolve().parents[1] / "plc_profiles" / "lab-rig-modbus.toml"
 CONTROL = ControlConfig(
     cycle_s=0.05,

@@ -26,6 +26,8 @@ from sim_plant.modbus_server import ModbusServerHandle, serve_modbus
 from sim_plant.process_image import ProcessImage
 from tests.broken_plc import BrokenPlc, Misbehaviour
 
+pytestmark = [pytest.mark.protocol]
+
 LAB_RIG = Path(__file__).resolve().parents[1] / "plc_profiles" / "lab-rig-modbus.toml"
 # A slow cycle for loopback tests; the link-loss time that must span two cycles follows it.
 CONTROL = ControlConfig(

@@ -23,6 +23,8 @@ from sim_plant.modbus_datastore import ImageRegisters
 from sim_plant.modbus_server import ModbusServerHandle, serve_modbus
 from sim_plant.process_image import ProcessImage
 
+pytestmark = [pytest.mark.protocol]
+
 LAB_RIG = Path(__file__).resolve().parents[1] / "plc_profiles" / "lab-rig-modbus.toml"
 ANSWER_TIMEOUT_S = 1.0
 INPUTS = 10  # the lab map's input block, registers 0..9 (docs/DESIGN.md section 6.1)

@@ -35,6 +35,8 @@ from tests.test_modbus_server import (
     write_pdu,
 )
 
+pytestmark = [pytest.mark.protocol]
+
 LAB_RIG = Path(__file__).resolve().parents[1] / "plc_profiles" / "lab-rig-modbus.toml"
 SERVER_LOG = "sim_plant.modbus_server"
 

@@ -35,7 +35,7 @@ from sim_plant.opcua_security import (
 from sim_plant.opcua_server import SoftPlcOpcUaServer, serve_opcua
 from sim_plant.process_image import ProcessImage
 
-pytestmark = pytest.mark.asyncio(loop_scope="module")
+pytestmark = [pytest.mark.protocol, pytest.mark.asyncio(loop_scope="module")]
 
 PROFILE = Path(__file__).resolve().parents[1] / "plc_profiles" / "lab-rig-opcua.toml"
 # A slow cycle for loopback tests; the supervision times that must span cycles follow it.

@@ -36,6 +36,8 @@ from tests.api_support import (
     wait_until,
 )
 
+pytestmark = [pytest.mark.hil]
+
 T = TypeVar("T")
 
 

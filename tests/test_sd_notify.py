@@ -33,6 +33,8 @@ from gateway.cli_commands.run_command import TOKEN_FILE_ENV
 from gateway.state_dir import WORKING_PROFILE
 from tests.api_support import AUTH, TOKEN, SoftPlcProcess, profile_copy
 
+pytestmark = [pytest.mark.hil]
+
 WATCHDOG_USEC = 1_000_000  # systemd's WatchdogSec=1: the gateway pings every 0.5 s
 DEADLINE_S = WATCHDOG_USEC / 1e6  # a longer gap and systemd would kill the unit
 

@@ -37,6 +37,8 @@ from sim_plant.process_image import ProcessImage
 from sim_plant.softplc import SoftPlc
 from tests.sim_support import CYCLE_S, LAB_RIG_MODBUS, LAB_RIG_OPCUA
 
+pytestmark = [pytest.mark.protocol]
+
 # Timing is not what this file tests: generous for a loaded host running server and link.
 CONTROL = ControlConfig(
     cycle_s=0.2,

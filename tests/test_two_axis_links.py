@@ -32,6 +32,8 @@ from sim_plant.opcua_server import SoftPlcOpcUaServer, serve_opcua
 from sim_plant.softplc import SoftPlc
 from tests.sim_support import CYCLE_S, LAB_RIG_MODBUS, REPO
 
+pytestmark = [pytest.mark.protocol]
+
 PROFILES = REPO / "plc_profiles"
 # Generous timings: the cycle here is played by hand, and what is tested is what arrives,
 # not how fast (a loaded test machine stalled one OPC UA write past 100 ms): the longest
