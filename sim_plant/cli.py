@@ -10,7 +10,9 @@ transport is served on its map's port or endpoint. Every listener binds 127.0.0.
 address says otherwise (a profile's map names the PLC the *gateway* talks to, which is not
 an address this machine can bind). A server's map comes from ``--profile`` or, when that
 profile lacks it, from the first ``--maps-from`` profile that has it: the lab rig's Modbus
-and OPC UA maps live in two profiles.
+and OPC UA maps live in two profiles. Port 0 binds a free port; each listener, once bound,
+prints the port it got on stdout ("crane-sim: Modbus TCP on 127.0.0.1:PORT", "... OPC UA
+on URL", "... operator API on http://HOST:PORT/docs"), which is how a parent learns it.
 
 ``--opcua-secure DIR`` serves Basic256Sha256 SignAndEncrypt only, with the certificates in
 DIR (generated there if absent: ``plc.der``/``plc.pem`` for the server and
@@ -233,7 +235,8 @@ async def _run(args: argparse.Namespace, profile: Profile, security: ServerSecur
             )
             api_task = asyncio.create_task(api.serve(sockets=[listener]))
             stack.push_async_callback(_stop_api, api, api_task)
-            print(f"crane-sim: operator API on http://{host}:{port}/docs", flush=True)
+            bound = listener.getsockname()[1]  # the one it got, when 0 was asked for
+            print(f"crane-sim: operator API on http://{host}:{bound}/docs", flush=True)
         # Everything built so far (libraries, servers, address space) leaves the collector's
         # reach: full collections over asyncua's objects stalled the plant loop 45-105 ms.
         gc.freeze()

@@ -187,5 +187,8 @@ async def serve_opcua(
     handle = SoftPlcOpcUaServer(server, image, opcua_map, ns)
     server.subscribe_server_callback(CallbackType.PostWrite, handle.on_write)
     await server.start()
+    if server.bserver is not None:  # the port it got, when 0 was asked for
+        bound = server.endpoint._replace(netloc=f"{server.endpoint.hostname}:{server.bserver.port}")
+        handle.endpoint = bound.geturl()
     await handle.publish()
     return handle

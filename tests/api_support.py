@@ -1,10 +1,11 @@
 """Shared helpers for the REST API tests: a real soft-PLC, a real gateway service, the app.
 
-The soft-PLC is `crane-sim` in a process of its own, serving Modbus TCP on a free loopback
-port. Not a thread of the tests: the gateway's cycle runs in its own process and never
-waits for this one, so a soft-PLC sharing the test process's interpreter answered late
-whenever a test or the ASGI app held it (6-13 ms stalls, now and then long enough for
-five timeouts in a row), and the cycle then rightly reported the PLC link lost.
+The soft-PLC is `crane-sim` in a process of its own, serving Modbus TCP on the free
+loopback port it binds (and says which). Not a thread of the tests: the gateway's cycle
+runs in its own process and never waits for this one, so a soft-PLC sharing the test
+process's interpreter answered late whenever a test or the ASGI app held it (6-13 ms
+stalls, now and then long enough for five timeouts in a row), and the cycle then rightly
+reported the PLC link lost.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from gateway.api.app import create_app
 from gateway.api.server import ApiServer
 from gateway.codes import GatewayState
 from gateway.demo.runner import at_rest, clear_start_up_fault
-from gateway.demo.simulator import SimulatorProcess, free_port
+from gateway.demo.simulator import SimulatorProcess
 from gateway.jobs.solve_jobs import ErlJob, ErlJobRunner
 from gateway.service import GatewayService
 from tests.sim_support import LAB_RIG_MODBUS, REPO
@@ -43,18 +44,22 @@ class SoftPlcProcess:
     ``two_axis``: the two-axis lab rig, serving the bridge's registers too."""
 
     def __init__(self, two_axis: bool = False) -> None:
-        self.port = free_port()
         self._folder = Path(tempfile.mkdtemp(prefix="soft-plc-"))
-        copy = two_axis_profile_copy if two_axis else profile_copy
         self._sim = SimulatorProcess(
-            copy(self._folder, self.port),
+            LAB_RIG_2AXIS if two_axis else LAB_RIG_MODBUS,
             self._folder / "recording.csv",
-            modbus_port=self.port,
+            modbus_port=0,
             log=self._folder / "crane-sim.log",
         )
 
     def start(self) -> None:
         self._sim.start()
+
+    @property
+    def port(self) -> int:
+        """The Modbus port crane-sim bound (once started)."""
+        assert self._sim.modbus_port, "the soft-PLC has not started"
+        return self._sim.modbus_port
 
     def operate(self, do: str) -> None:
         """An operator action, carried out between two soft-PLC ticks."""

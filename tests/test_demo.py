@@ -29,7 +29,6 @@ from pathlib import Path
 import pytest
 
 from gateway.demo.runner import DemoPlan, DemoRig, measure, play
-from gateway.demo.simulator import free_port
 from tests.hil_support import calm_bound, wait_until
 
 pytestmark = [pytest.mark.hil]
@@ -176,8 +175,7 @@ def alive(pid: int) -> bool:
 
 @pytest.mark.timeout(4 * START_S)
 def test_sigterm_while_starting_and_while_serving_leaves_nothing_behind(demo_factory) -> None:
-    sim_port = free_port()
-    serving = demo_factory("serving", "--sim-port", str(sim_port))
+    serving = demo_factory("serving")
     starting = demo_factory("starting")
 
     # While starting: once crane-sim runs, before the gateway's cycle is up.
@@ -189,7 +187,8 @@ def test_sigterm_while_starting_and_while_serving_leaves_nothing_behind(demo_fac
 
     # While serving: the scenario plays; a graceful stop.
     line = serving.wait_for_line("soft-PLC on", START_S)
-    assert f"127.0.0.1:{sim_port}," in line
+    sim_port = int(line.split("127.0.0.1:", 1)[1].split(",", 1)[0])
+    socket.create_connection(("127.0.0.1", sim_port), timeout=5).close()  # the one it serves
     serving.wait_for_line("(removed on exit)", 5)
     serving_below = serving.descendants()
     assert len(serving_below) >= 2, "crane-sim and the cycle process"
@@ -209,3 +208,6 @@ def test_a_taken_sim_port_is_refused_before_anything_starts(demo_factory) -> Non
         code, output = demo.finish()
     assert code != 0 and f"--sim-port {port}: cannot listen" in output, output
     assert list(demo.tmp.iterdir()) == []
+    # A free one is what crane-sim is told to bind (nothing is started to show it).
+    argv = DemoRig("modbus", demo.tmp, port=port).sim.command_line()
+    assert argv[argv.index("--modbus") + 1] == f"127.0.0.1:{port}"

@@ -22,10 +22,8 @@ import pytest
 
 from gateway.codes import FaultCode, GatewayState
 from gateway.demo.runner import DemoRig, clear_start_up_fault, measure
-from gateway.demo.simulator import SimulatorProcess, free_port
 from gateway.demo.swing_report import load_recording
 from gateway.profiles import load_profile
-from gateway.service import GatewayService
 from sim_plant.config import sim_config_from_profile
 from tests.drive_support import DELTA, SINAMICS, template_copy
 from tests.hil_support import calm_bound, describe, fault, idle, state, wait_until
@@ -45,24 +43,8 @@ class TemplateRig(DemoRig):
     """`DemoRig` with a drive template's working copy instead of the lab-rig profile."""
 
     def __init__(self, template: Path, workdir: Path) -> None:
-        self.workdir = workdir
-        self.protocol = "modbus"
-        self.port = free_port()
-        self.profile = template_copy(template, workdir, self.port)
-        self.record = workdir / "recording.csv"
-        self.sim = SimulatorProcess(
-            self.profile, self.record, modbus_port=self.port, log=workdir / "crane-sim.log"
-        )
-        self.service = GatewayService(self.profile)
-
-    def __enter__(self) -> TemplateRig:
-        self.sim.start()
-        try:
-            self.service.start()
-        except BaseException:
-            self.sim.close()  # a gateway that did not start leaves no soft-PLC behind
-            raise
-        return self
+        # 502 until entered, then the port crane-sim bound (DemoRig.__enter__ points it there)
+        super().__init__("modbus", workdir, profile=template_copy(template, workdir, 502))
 
 
 @pytest.fixture(params=[SINAMICS, DELTA], ids=["sinamics", "delta"])

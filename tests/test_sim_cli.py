@@ -10,12 +10,12 @@ from __future__ import annotations
 import asyncio
 import csv
 import signal
-import socket
 import sys
 import time
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
+from urllib.parse import urlsplit
 
 import httpx
 import pytest
@@ -29,12 +29,6 @@ from sim_plant.cli import main
 from tests.sim_support import CRUISE_HZ, LAB_RIG_MODBUS, LAB_RIG_OPCUA, two_payload_profile
 
 MODBUS_MAP = load_profile(LAB_RIG_MODBUS).plc.modbus
-
-
-def _free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
 
 
 @pytest.mark.parametrize(
@@ -97,11 +91,21 @@ async def _wait_for(process: asyncio.subprocess.Process, words: str) -> str:
             return line
 
 
+async def _port(process: asyncio.subprocess.Process, listener: str) -> int:
+    """The port crane-sim bound for ``listener`` ("Modbus TCP", "OPC UA", "operator API"),
+    asked for port 0, as it announced it."""
+    line = await _wait_for(process, f"{listener} on ")
+    address = line.split(f"{listener} on ", 1)[1].strip()
+    port = urlsplit(address if "://" in address else f"//{address}").port
+    assert port, line
+    return port
+
+
 async def test_modbus_hil_move_watchdog_and_clean_sigterm(tmp_path: Path) -> None:
-    port, record = _free_port(), tmp_path / "run.csv"
-    args = ("--profile", str(LAB_RIG_MODBUS), "--modbus", f"127.0.0.1:{port}")
+    record = tmp_path / "run.csv"
+    args = ("--profile", str(LAB_RIG_MODBUS), "--modbus", "127.0.0.1:0")
     async with _crane_sim(*args, "--record", str(record)) as process:
-        await _wait_for(process, "Modbus TCP on")
+        port = await _port(process, "Modbus TCP")
         client = AsyncModbusTcpClient("127.0.0.1", port=port)
         await client.connect()
         heartbeat = 0
@@ -140,16 +144,16 @@ async def test_modbus_hil_move_watchdog_and_clean_sigterm(tmp_path: Path) -> Non
 
 
 async def test_both_servers_at_once_with_a_scenario(tmp_path: Path) -> None:
-    modbus_port, opcua_port = _free_port(), _free_port()
     scenario = tmp_path / "hoist.toml"
     scenario.write_text('[[action]]\nt = 0\ndo = "hoist"\nlength_m = 0.8\n')
     args = (
         "--profile", str(LAB_RIG_MODBUS), "--maps-from", str(LAB_RIG_OPCUA),
-        "--modbus", f"127.0.0.1:{modbus_port}", "--opcua", f"opc.tcp://127.0.0.1:{opcua_port}/crane",
+        "--modbus", "127.0.0.1:0", "--opcua", "opc.tcp://127.0.0.1:0/crane",
         "--scenario", str(scenario), "--speed", "4",
     )  # fmt: skip
     async with _crane_sim(*args) as process:
-        await _wait_for(process, "OPC UA on")
+        modbus_port = await _port(process, "Modbus TCP")
+        opcua_port = await _port(process, "OPC UA")
         modbus = AsyncModbusTcpClient("127.0.0.1", port=modbus_port)
         await modbus.connect()
         async with Client(f"opc.tcp://127.0.0.1:{opcua_port}/crane") as opcua:
@@ -179,13 +183,13 @@ async def test_both_servers_at_once_with_a_scenario(tmp_path: Path) -> None:
 async def test_the_payload_flag_is_served_and_the_operator_api_changes_it(
     tmp_path: Path,
 ) -> None:
-    modbus_port, api_port = _free_port(), _free_port()
     args = (
         "--profile", str(two_payload_profile(tmp_path)), "--payload", "1",
-        "--modbus", f"127.0.0.1:{modbus_port}", "--api", f"127.0.0.1:{api_port}",
+        "--modbus", "127.0.0.1:0", "--api", "127.0.0.1:0",
     )  # fmt: skip
     async with _crane_sim(*args) as process:
-        await _wait_for(process, "operator API on")
+        modbus_port = await _port(process, "Modbus TCP")
+        api_port = await _port(process, "operator API")
         modbus = AsyncModbusTcpClient("127.0.0.1", port=modbus_port)
         await modbus.connect()
 

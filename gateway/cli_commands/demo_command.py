@@ -79,6 +79,20 @@ def check_sim_port(port: int) -> None:
         ) from None
 
 
+def check_api_port(host: str, port: int) -> None:
+    """A taken ``--api`` port fails here, before the soft-PLC and the gateway start (their
+    start takes seconds; the API is bound once the soft-PLC said which port it serves)."""
+    if port == 0:
+        return
+    try:
+        socket.create_server((host, port)).close()
+    except OSError as error:
+        raise OSError(
+            error.errno or errno.EADDRINUSE,
+            f"--api {host}:{port}: cannot listen: {error.strerror or error}",
+        ) from None
+
+
 class _Signals:
     """SIGINT/SIGTERM stop the demo in order, whenever they come.
 
@@ -146,6 +160,7 @@ def run_demo(args: argparse.Namespace) -> int:
     if args.workdir is not None and args.workdir.exists() and not args.workdir.is_dir():
         raise ValueError(f"--workdir {args.workdir}: not a folder")
     check_sim_port(args.sim_port)
+    check_api_port(host, port)
     from gateway.demo.runner import DemoPlan
 
     plan = DemoPlan(
@@ -177,10 +192,10 @@ def _serve_demo(
     outcome: dict[str, object] = {}
     with signals.installed(), work_folder(args.workdir, args.keep) as workdir:
         rig = DemoRig(args.protocol, workdir, plan.scenario, port=args.sim_port)
-        # Bound before anything starts: a taken API port fails at once.
-        server = ApiServer(create_app(rig.service, token, workdir), host, port)
-        try:
-            with rig:
+        # The soft-PLC first: the gateway's profile points at the port it bound.
+        with rig:
+            server = ApiServer(create_app(rig.service, token, workdir), host, port)
+            try:
 
                 def scenario() -> None:
                     try:
@@ -207,8 +222,8 @@ def _serve_demo(
                 signals.server = server
                 threading.Thread(target=scenario, name="demo-scenario", daemon=True).start()
                 asyncio.run(server.serve())
-        finally:
-            server.close()
+            finally:
+                server.close()
     if signals.signum is not None:
         note("stopped")
         return for_signal(signals.signum)

@@ -21,7 +21,7 @@ import tomlkit
 from pydantic import BaseModel
 
 from gateway.codes import GatewayState
-from gateway.demo.simulator import LOOPBACK, SimulatorProcess, free_port
+from gateway.demo.simulator import LOOPBACK, SimulatorProcess
 from gateway.demo.swing_report import TransitionSwing, load_recording, transition_swings
 from gateway.profiles import load_profile
 from gateway.service import GatewayService
@@ -47,16 +47,24 @@ def bundled_profile(name: str) -> str:
 
 def demo_profile(protocol: Protocol, workdir: Path, port: int, rig: str = "lab-rig") -> Path:
     """A working copy of the bundled ``rig`` profile for ``protocol`` ("lab-rig",
-    "lab-rig-2axis"), pointed at ``port``."""
+    "lab-rig-2axis"), pointed at ``port`` (0: left at the bundled port, for ``point_at``
+    to set once the soft-PLC has bound one)."""
     target = workdir / f"{rig}-{protocol}.toml"
-    document = tomlkit.parse(bundled_profile(f"{rig}-{protocol}.toml"))
+    target.write_text(bundled_profile(f"{rig}-{protocol}.toml"), encoding="utf-8")
+    if port:
+        point_at(target, protocol, port)
+    load_profile(target)
+    return target
+
+
+def point_at(profile: Path, protocol: Protocol, port: int) -> None:
+    """Point the profile's ``protocol`` map at ``port`` on loopback, its other lines as they are."""
+    document = tomlkit.parse(profile.read_text(encoding="utf-8"))
     if protocol == "modbus":
         document["plc"]["modbus"]["port"] = port
     else:
         document["plc"]["opcua"]["endpoint"] = f"opc.tcp://{LOOPBACK}:{port}/crane"
-    target.write_text(tomlkit.dumps(document), encoding="utf-8")
-    load_profile(target)
-    return target
+    profile.write_text(tomlkit.dumps(document), encoding="utf-8")
 
 
 def wait_for(condition: Callable[[], bool], timeout_s: float, what: str) -> None:
@@ -299,34 +307,49 @@ class DemoRig:
         scenario: Path | None = None,
         port: int = 0,
         rig: str = "lab-rig",
+        profile: Path | None = None,
     ) -> None:
-        """``port``: the soft-PLC's Modbus or OPC UA port, 0 for one that is free; ``rig``:
-        the bundled profile's name without its protocol ("lab-rig-2axis": two axes)."""
+        """``port``: the soft-PLC's Modbus or OPC UA port, 0 for the free one it binds
+        (``port`` and ``service`` are there once entered); ``rig``: the bundled profile's
+        name without its protocol ("lab-rig-2axis": two axes); ``profile``: a working copy
+        of another profile instead (its ``protocol`` map is pointed at the soft-PLC)."""
         self.workdir = workdir
         self.protocol = protocol
-        self.port = port or free_port()
-        self.profile = demo_profile(protocol, workdir, self.port, rig)
+        self.port = port
+        self.profile = profile or demo_profile(protocol, workdir, port, rig)
         self.record = workdir / "recording.csv"
         modbus = protocol == "modbus"
         self.sim = SimulatorProcess(
             self.profile,
             self.record,
-            modbus_port=self.port if modbus else None,
-            opcua_port=None if modbus else self.port,
+            modbus_port=port if modbus else None,
+            opcua_port=None if modbus else port,
             log=workdir / "crane-sim.log",
             scenario=scenario,
         )
-        self.service = GatewayService(self.profile)
+        self._service: GatewayService | None = None
+
+    @property
+    def service(self) -> GatewayService:
+        """The gateway, on the working profile pointed at the port the soft-PLC bound."""
+        assert self._service is not None, "the rig's gateway exists once the rig is entered"
+        return self._service
 
     def __enter__(self) -> DemoRig:
         try:
             self.sim.start()
-            self.service.start()
+            port = self.sim.modbus_port if self.protocol == "modbus" else self.sim.opcua_port
+            assert port, "crane-sim did not say which port it serves"
+            self.port = port
+            point_at(self.profile, self.protocol, port)
+            self._service = GatewayService(self.profile)
+            self._service.start()
         except BaseException:  # a failed start (or Ctrl-C during it) leaves no process
             self.__exit__()
             raise
         return self
 
     def __exit__(self, *_exc: object) -> None:
-        self.service.stop()
+        if self._service is not None:
+            self._service.stop()
         self.sim.close()

@@ -15,27 +15,75 @@ from __future__ import annotations
 
 import contextlib
 import os
-import socket
+import re
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
+from typing import IO
+from urllib.parse import urlsplit
 
 import httpx
 
 LOOPBACK = "127.0.0.1"
 PLC_FIFO_PRIORITY = 10  # below the gateway cycle's 20 (RealtimeConfig.fifo_priority)
+# What crane-sim prints once each listener is bound (sim_plant/cli.py).
+_ANNOUNCED = {
+    "modbus": re.compile(r"^crane-sim: Modbus TCP on \S+:(\d+)$"),
+    "opcua": re.compile(r"^crane-sim: OPC UA on (opc\.tcp://\S+)$"),
+    "api": re.compile(r"^crane-sim: operator API on http://\S+:(\d+)/docs$"),
+}
 
 
-def free_port() -> int:
-    """A TCP port on loopback that was free a moment ago."""
-    with socket.socket() as sock:
-        sock.bind((LOOPBACK, 0))
-        return int(sock.getsockname()[1])
+class _Announcements:
+    """crane-sim's stdout, copied line by line to its log (if any), and the ports it bound."""
+
+    def __init__(self, stdout: IO[bytes], log: Path | None) -> None:
+        self.ports: dict[str, int] = {}
+        self.last_line = ""  # its error message, when it exits
+        self._changed = threading.Condition()
+        self._thread = threading.Thread(
+            target=self._read, args=(stdout, log), name="crane-sim stdout", daemon=True
+        )
+        self._thread.start()
+
+    def _read(self, stdout: IO[bytes], log: Path | None) -> None:
+        with contextlib.ExitStack() as files:
+            copy = files.enter_context(log.open("ab")) if log is not None else None
+            for raw in stdout:
+                if copy is not None:
+                    copy.write(raw)
+                    copy.flush()
+                self._note(raw.decode("utf-8", errors="replace").strip())
+
+    def _note(self, line: str) -> None:
+        if line:
+            self.last_line = line
+        for what, pattern in _ANNOUNCED.items():
+            match = pattern.match(line)
+            if match is not None:
+                text = match.group(1)
+                port = urlsplit(text).port if what == "opcua" else int(text)
+                with self._changed:
+                    self.ports[what] = int(port or 0)
+                    self._changed.notify_all()
+
+    def join(self, timeout_s: float) -> None:
+        """Until the output has ended (the process exited) or ``timeout_s``."""
+        self._thread.join(timeout_s)
+
+    def wait(self, what: set[str], timeout_s: float) -> bool:
+        """Whether every listener in ``what`` was announced within ``timeout_s``."""
+        with self._changed:
+            return self._changed.wait_for(lambda: what <= self.ports.keys(), timeout_s)
 
 
 class SimulatorProcess:
-    """`crane-sim` serving Modbus and/or OPC UA, its operator API and a CSV recording."""
+    """`crane-sim` serving Modbus and/or OPC UA, its operator API and a CSV recording.
+
+    Each port is the one asked for, or (0) the one crane-sim bound: known once ``start``
+    returns."""
 
     def __init__(
         self,
@@ -52,12 +100,13 @@ class SimulatorProcess:
         self.record = record
         self.modbus_port = modbus_port
         self.opcua_port = opcua_port
-        self.api_port = api_port or free_port()
+        self.api_port = api_port or 0
         self.log = log
         self.maps_from = maps_from
         self.scenario = scenario
         self.process: subprocess.Popen[bytes] | None = None
-        self._client = httpx.Client(base_url=f"http://{LOOPBACK}:{self.api_port}", timeout=2.0)
+        self._announced: _Announcements | None = None
+        self._client = httpx.Client(timeout=2.0)
 
     def command_line(self) -> list[str]:
         argv = [sys.executable, "-m", "sim_plant.cli", "--profile", str(self.profile)]
@@ -73,15 +122,28 @@ class SimulatorProcess:
         return argv
 
     def start(self, timeout_s: float = 20.0) -> None:
-        output = self.log.open("ab") if self.log is not None else subprocess.DEVNULL
         self.process = subprocess.Popen(
-            self.command_line(), stdout=output, stderr=subprocess.STDOUT
+            self.command_line(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT
         )
+        assert self.process.stdout is not None
+        announced = self._announced = _Announcements(self.process.stdout, self.log)
         # Set before it starts any thread (those inherit it); without the right: as it is.
         with contextlib.suppress(OSError, AttributeError):
             priority = os.sched_param(PLC_FIFO_PRIORITY)
             os.sched_setscheduler(self.process.pid, os.SCHED_FIFO, priority)
+        listeners = {"api"} | {
+            what
+            for what, port in (("modbus", self.modbus_port), ("opcua", self.opcua_port))
+            if port is not None
+        }
         deadline = time.monotonic() + timeout_s
+        while not announced.wait(listeners, 0.05):
+            if self.process.poll() is not None or time.monotonic() > deadline:
+                break
+        self.modbus_port = announced.ports.get("modbus", self.modbus_port)
+        self.opcua_port = announced.ports.get("opcua", self.opcua_port)
+        self.api_port = announced.ports.get("api", self.api_port)
+        self._client.base_url = httpx.URL(f"http://{LOOPBACK}:{self.api_port}")
         while time.monotonic() < deadline:
             if self.process.poll() is not None:
                 raise RuntimeError(
@@ -96,11 +158,12 @@ class SimulatorProcess:
         raise RuntimeError(f"crane-sim did not answer on port {self.api_port} in {timeout_s} s")
 
     def _last_words(self) -> str:
-        """The last line crane-sim wrote to its log (its error message), if it has one."""
-        if self.log is None or not self.log.is_file():
+        """The last line crane-sim wrote (its error message), once its stdout has ended."""
+        announced = self._announced
+        if announced is None:
             return ""
-        lines = self.log.read_text(encoding="utf-8", errors="replace").strip().splitlines()
-        return f": {lines[-1]}" if lines else ""
+        announced.join(1.0)
+        return f": {announced.last_line}" if announced.last_line else ""
 
     def operate(self, do: str, **fields: float) -> dict:
         response = self._client.post("/api/v1/operator", json={"do": do, **fields})
