@@ -1,14 +1,25 @@
-"""Shared helpers for the soft-PLC tests: the lab rig and a scripted stand-in for the gateway."""
+"""Shared helpers for the soft-PLC tests: the lab rig, a scripted stand-in for the gateway,
+the soft-PLC's OPC UA server on a loopback port of its own, and a port nobody serves."""
 
 from __future__ import annotations
 
+import contextlib
+import gc
+import socket
+from collections.abc import AsyncIterator, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
+from urllib.parse import urlsplit
 
 from gateway.physics.params import CraneParams
+from gateway.plc.maps import OpcUaMap
 from gateway.plc.signals import PlcOutputs
 from gateway.profiles import load_profile
 from sim_plant.config import SimConfig
+from sim_plant.opcua_security import ServerSecurity
+from sim_plant.opcua_server import SoftPlcOpcUaServer, serve_opcua
+from sim_plant.process_image import ProcessImage
 from sim_plant.scenario import Scenario
 from sim_plant.softplc import SoftPlc
 
@@ -118,3 +129,51 @@ def moving_sim(
     gateway.run, gateway.setpoint_hz = True, CRUISE_HZ
     gateway.advance(1.5)
     return sim, gateway
+
+
+@dataclass(frozen=True)
+class ServedOpcUa:
+    """A running soft-PLC OPC UA server and its map, pointed at the port it bound."""
+
+    server: SoftPlcOpcUaServer
+    map: OpcUaMap
+
+
+@contextlib.asynccontextmanager
+async def opcua_server(
+    image: ProcessImage,
+    opcua_map: OpcUaMap,
+    security: ServerSecurity | None = None,
+    port: int = 0,
+    **options: Any,
+) -> AsyncIterator[ServedOpcUa]:
+    """The soft-PLC's OPC UA server for ``opcua_map`` on 127.0.0.1: on the free port it
+    binds (``port`` 0), or on ``port`` again (a restart). Its address space is moved out of
+    the garbage collector's reach while it serves, as crane-sim does: a full collection
+    over asyncua's objects takes 50-100 ms, which stalls the loop (and any cycle beside it).
+    ``options``: more of ``serve_opcua``'s (``extra_namespaces``)."""
+    endpoint = urlsplit(opcua_map.endpoint)._replace(netloc=f"127.0.0.1:{port}").geturl()
+    server = await serve_opcua(image, opcua_map, endpoint, security, **options)
+    gc.freeze()
+    try:
+        yield ServedOpcUa(server, opcua_map.model_copy(update={"endpoint": server.endpoint}))
+    finally:
+        await server.stop()
+        gc.unfreeze()
+
+
+def endpoint_port(endpoint: str) -> int:
+    """The port of an ``opc.tcp://host:port/...`` endpoint."""
+    port = urlsplit(endpoint).port
+    assert port is not None, endpoint
+    return port
+
+
+@contextlib.contextmanager
+def port_nobody_serves() -> Iterator[int]:
+    """A loopback port held, bound but not listening, for as long as the block runs: a
+    connection to it is refused, and no other process can start serving it meanwhile (as
+    it could a port found free and let go)."""
+    with socket.socket() as held:
+        held.bind(("127.0.0.1", 0))
+        yield held.getsockname()[1]

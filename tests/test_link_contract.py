@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import gc
 import math
 import os
 import time
@@ -35,7 +34,6 @@ import pytest_asyncio
 
 from gateway.codes import GatewayState
 from gateway.control.from_profile import rope_full_scale
-from gateway.demo.simulator import free_port
 from gateway.plc.link import LinkError, LinkState, PlcAnswerError, PlcLink
 from gateway.plc.maps import ModbusMap, OpcUaMap, OpcUaSecurity
 from gateway.plc.modbus_link import ModbusLink
@@ -44,9 +42,14 @@ from gateway.plc.signals import PlantSensors, PlcInputs, PlcOutputs
 from gateway.profiles import ControlConfig, Profile, load_profile
 from sim_plant.modbus_server import serve_modbus
 from sim_plant.opcua_security import ServerSecurity, generate_certificates
-from sim_plant.opcua_server import serve_opcua
 from sim_plant.process_image import ProcessImage
-from tests.sim_support import LAB_RIG_MODBUS, LAB_RIG_OPCUA
+from tests.sim_support import (
+    LAB_RIG_MODBUS,
+    LAB_RIG_OPCUA,
+    endpoint_port,
+    opcua_server,
+    port_nobody_serves,
+)
 from tests.tcp_relay import TcpRelay
 
 pytestmark = [pytest.mark.protocol, pytest.mark.asyncio(loop_scope="module")]
@@ -128,11 +131,8 @@ async def modbus_plc() -> AsyncIterator[Plc]:
 async def opcua_plc(pki: Path | None) -> AsyncIterator[Plc]:
     profile = load_profile(LAB_RIG_OPCUA)
     assert profile.plc is not None and profile.plc.opcua is not None
-    served = profile.plc.opcua.model_copy(
-        update={"endpoint": f"opc.tcp://127.0.0.1:{free_port()}/crane"}
-    )
     security: ServerSecurity | None = None
-    gateway_security = served.security
+    gateway_security = profile.plc.opcua.security
     if pki is not None:
         certs = await asyncio.to_thread(generate_certificates, pki)
         security = ServerSecurity(
@@ -151,19 +151,16 @@ async def opcua_plc(pki: Path | None) -> AsyncIterator[Plc]:
             password_env=PASSWORD_ENV,
         )
     image = ProcessImage()
-    server = await serve_opcua(image, served, security=security)
-    gc.freeze()
-    relay = TcpRelay(int(served.endpoint.split(":")[2].split("/")[0]))
-    port = await relay.start()
-    link_map = served.model_copy(
-        update={"endpoint": f"opc.tcp://127.0.0.1:{port}/crane", "security": gateway_security}
-    )
-    try:
-        yield Plc(profile, image, relay, link_map, server.publish)
-    finally:
-        await relay.close()
-        await server.stop()
-        gc.unfreeze()
+    async with opcua_server(image, profile.plc.opcua, security) as served:
+        relay = TcpRelay(endpoint_port(served.map.endpoint))
+        port = await relay.start()
+        link_map = served.map.model_copy(
+            update={"endpoint": f"opc.tcp://127.0.0.1:{port}/crane", "security": gateway_security}
+        )
+        try:
+            yield Plc(profile, image, relay, link_map, served.server.publish)
+        finally:
+            await relay.close()
 
 
 @pytest_asyncio.fixture(
@@ -382,20 +379,21 @@ async def test_a_closed_connection_is_lost_at_once_and_nothing_is_replayed(plc: 
 
 
 async def test_no_plc_fails_every_request_at_once_and_is_retried_with_backoff(plc: Plc) -> None:
-    link = plc.link(plc.pointed_at(free_port()))  # nothing listens there
-    try:
-        raises_without_waiting(link.read_inputs())  # not even started
-        await link.start()
-        await asyncio.sleep(1.0)
-        assert not link.connected and link.lost
-        raises_without_waiting(link.read_inputs())
-        raises_without_waiting(link.write_outputs(PlcOutputs()))
-        assert link.counters.requests == 0
-        # waits of 50, 100, 200, 400 ms: about 5 attempts in a second, never hundreds
-        assert 3 <= link.connect_attempts <= 7
-        assert link.counters.last_error.startswith("connect: ")
-    finally:
-        await link.close()
+    with port_nobody_serves() as port:
+        link = plc.link(plc.pointed_at(port))
+        try:
+            raises_without_waiting(link.read_inputs())  # not even started
+            await link.start()
+            await asyncio.sleep(1.0)
+            assert not link.connected and link.lost
+            raises_without_waiting(link.read_inputs())
+            raises_without_waiting(link.write_outputs(PlcOutputs()))
+            assert link.counters.requests == 0
+            # waits of 50, 100, 200, 400 ms: about 5 attempts in a second, never hundreds
+            assert 3 <= link.connect_attempts <= 7
+            assert link.counters.last_error.startswith("connect: ")
+        finally:
+            await link.close()
 
 
 async def test_the_backoff_doubles_and_restarts_only_after_a_successful_request(

@@ -12,10 +12,9 @@ test_opcua_security_rules. Address spaces are moved out of the garbage collector
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import datetime
-import gc
 import shutil
-import socket
 from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
@@ -44,8 +43,9 @@ from sim_plant.opcua_security import (
     ServerSecurity,
     generate_certificates,
 )
-from sim_plant.opcua_server import SoftPlcOpcUaServer, serve_opcua
+from sim_plant.opcua_server import SoftPlcOpcUaServer
 from sim_plant.process_image import ProcessImage
+from tests.sim_support import opcua_server
 
 pytestmark = [pytest.mark.protocol, pytest.mark.asyncio(loop_scope="module")]
 
@@ -62,16 +62,10 @@ CONTROL = ControlConfig(
 USER, PASSWORD, PASSWORD_ENV = "gateway", "correct horse battery", "CRANE_TEST_OPCUA_PASSWORD"
 
 
-def free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
-
-
 def lab_map() -> OpcUaMap:
     opcua = load_profile(PROFILE).plc.opcua
     assert opcua is not None
-    return opcua.model_copy(update={"endpoint": f"opc.tcp://127.0.0.1:{free_port()}/crane"})
+    return opcua
 
 
 class CredentialRecorder(UserManager):
@@ -97,11 +91,11 @@ class Server:
         self.image, self.handle, self.map = image, handle, opcua_map
 
 
-async def serve(security: ServerSecurity) -> Server:
-    image, opcua_map = ProcessImage(), lab_map()
-    handle = await serve_opcua(image, opcua_map, security=security)
-    gc.freeze()
-    return Server(image, handle, opcua_map)
+@contextlib.asynccontextmanager
+async def serve(security: ServerSecurity | None = None) -> AsyncIterator[Server]:
+    image = ProcessImage()
+    async with opcua_server(image, lab_map(), security) as served:
+        yield Server(image, served.server, served.map)
 
 
 @pytest.fixture(scope="module")
@@ -136,25 +130,22 @@ def plc_security(certs: CertificateSet, **users: str) -> ServerSecurity:
 
 @pytest_asyncio.fixture(scope="module", loop_scope="module")
 async def plc(certs: CertificateSet) -> AsyncIterator[Server]:
-    server = await serve(plc_security(certs))
-    yield server
-    await server.handle.stop()
+    async with serve(plc_security(certs)) as server:
+        yield server
 
 
 @pytest_asyncio.fixture(scope="module", loop_scope="module")
 async def rogue(rogue_certs: CertificateSet) -> AsyncIterator[tuple[Server, CredentialRecorder]]:
     """Other certificates, same endpoint shape: what a man in the middle would offer."""
-    server = await serve(
-        ServerSecurity(
-            certificate=rogue_certs.server_certificate,
-            private_key=rogue_certs.server_private_key,
-            users={USER: "whatever"},  # offers user-name tokens, like the PLC
-        )
+    security = ServerSecurity(
+        certificate=rogue_certs.server_certificate,
+        private_key=rogue_certs.server_private_key,
+        users={USER: "whatever"},  # offers user-name tokens, like the PLC
     )
-    recorder = CredentialRecorder()
-    server.handle.server.iserver.set_user_manager(recorder)
-    yield server, recorder
-    await server.handle.stop()
+    async with serve(security) as server:
+        recorder = CredentialRecorder()
+        server.handle.server.iserver.set_user_manager(recorder)
+        yield server, recorder
 
 
 @pytest.fixture
@@ -256,22 +247,18 @@ async def test_an_impostor_with_the_plc_certificate_but_not_its_key_gets_no_cred
     certs: CertificateSet, rogue_certs: CertificateSet, password: None
 ) -> None:
     """The PLC's certificate is public; only its private key proves the PLC."""
-    impostor = await serve(
-        ServerSecurity(
-            certificate=certs.server_certificate,
-            private_key=rogue_certs.server_private_key,
-            users={USER: "whatever"},
-        )
+    security = ServerSecurity(
+        certificate=certs.server_certificate,
+        private_key=rogue_certs.server_private_key,
+        users={USER: "whatever"},
     )
-    recorder = CredentialRecorder()
-    impostor.handle.server.iserver.set_user_manager(recorder)
-    try:
+    async with serve(security) as impostor:
+        recorder = CredentialRecorder()
+        impostor.handle.server.iserver.set_user_manager(recorder)
         opcua_map = gateway_map(impostor, certs, server_certificate=str(certs.server_certificate))
         link = OpcUaLink(opcua_map, CONTROL, connect_timeout_s=0.5)
         await refusal(link, "no answer within 500 ms while opening the secure channel and session")
         assert recorder.received == []
-    finally:
-        await impostor.handle.stop()
 
 
 # --- clear errors -----------------------------------------------------------------------
@@ -279,9 +266,8 @@ async def test_an_impostor_with_the_plc_certificate_but_not_its_key_gets_no_cred
 
 @pytest_asyncio.fixture(scope="module", loop_scope="module")
 async def expired(expired_certs: CertificateSet) -> AsyncIterator[Server]:
-    server = await serve(plc_security(expired_certs))
-    yield server
-    await server.handle.stop()
+    async with serve(plc_security(expired_certs)) as server:
+        yield server
 
 
 @pytest.mark.parametrize("trust", ["server_certificate", "trust_list"])
@@ -402,26 +388,19 @@ async def test_a_server_certificate_issued_by_a_trusted_ca_is_reached(
     certs: CertificateSet, tmp_path: Path, password: None
 ) -> None:
     ca, certificate, key = await asyncio.to_thread(ca_issued_server, tmp_path / "ca")
-    server = await serve(
-        ServerSecurity(
-            certificate=certificate,
-            private_key=key,
-            users={USER: PASSWORD},
-            trusted_client_certificates=(certs.client_certificate,),
-        )
+    security = ServerSecurity(
+        certificate=certificate,
+        private_key=key,
+        users={USER: PASSWORD},
+        trusted_client_certificates=(certs.client_certificate,),
     )
-    try:
+    async with serve(security) as server:
         trusted = trust_folder(tmp_path, ca)  # the CA only, not the server's certificate
         await connected_round_trip(server, gateway_map(server, certs, trust_list=trusted))
-    finally:
-        await server.handle.stop()
 
 
 async def test_the_lab_rig_profile_policy_none_on_loopback_still_connects() -> None:
-    image, opcua_map = ProcessImage(), lab_map()
-    assert opcua_map.security.policy == "None" and not opcua_map.security.allow_insecure
-    handle = await serve_opcua(image, opcua_map)
-    try:
-        await connected_round_trip(Server(image, handle, opcua_map), opcua_map)
-    finally:
-        await handle.stop()
+    security = lab_map().security
+    assert security.policy == "None" and not security.allow_insecure
+    async with serve() as server:
+        await connected_round_trip(server, server.map)

@@ -8,8 +8,6 @@ address spaces are moved out of the garbage collector's reach (see test_opcua_li
 from __future__ import annotations
 
 import asyncio
-import gc
-import socket
 from collections.abc import AsyncIterator
 from pathlib import Path
 
@@ -32,8 +30,9 @@ from sim_plant.opcua_security import (
     ServerSecurity,
     generate_certificates,
 )
-from sim_plant.opcua_server import SoftPlcOpcUaServer, serve_opcua
+from sim_plant.opcua_server import SoftPlcOpcUaServer
 from sim_plant.process_image import ProcessImage
+from tests.sim_support import opcua_server
 
 pytestmark = [pytest.mark.protocol, pytest.mark.asyncio(loop_scope="module")]
 
@@ -51,15 +50,10 @@ CONTROL = ControlConfig(
 USER, PASSWORD, PASSWORD_ENV = "gateway", "correct horse battery", "CRANE_TEST_OPCUA_PASSWORD"
 
 
-def free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
-
-
 def lab_map() -> OpcUaMap:
     opcua = load_profile(PROFILE).plc.opcua
-    return opcua.model_copy(update={"endpoint": f"opc.tcp://127.0.0.1:{free_port()}/crane"})
+    assert opcua is not None
+    return opcua
 
 
 class Plant:
@@ -69,12 +63,9 @@ class Plant:
 
 @pytest_asyncio.fixture(scope="module", loop_scope="module")
 async def plant() -> AsyncIterator[Plant]:
-    image, opcua_map = ProcessImage(), lab_map()
-    server = await serve_opcua(image, opcua_map)
-    gc.freeze()
-    yield Plant(image, server, opcua_map)
-    await server.stop()
-    gc.unfreeze()
+    image = ProcessImage()
+    async with opcua_server(image, lab_map()) as served:
+        yield Plant(image, served.server, served.map)
 
 
 @pytest.fixture(scope="module")
@@ -84,18 +75,15 @@ def certs(tmp_path_factory: pytest.TempPathFactory) -> CertificateSet:
 
 @pytest_asyncio.fixture(scope="module", loop_scope="module")
 async def secure(certs: CertificateSet) -> AsyncIterator[Plant]:
-    image, opcua_map = ProcessImage(), lab_map()
+    image = ProcessImage()
     security = ServerSecurity(
         certificate=certs.server_certificate,
         private_key=certs.server_private_key,
         users={USER: PASSWORD},
         trusted_client_certificates=(certs.client_certificate,),
     )
-    server = await serve_opcua(image, opcua_map, security=security)
-    gc.freeze()
-    yield Plant(image, server, opcua_map)
-    await server.stop()
-    gc.unfreeze()
+    async with opcua_server(image, lab_map(), security) as served:
+        yield Plant(image, served.server, served.map)
 
 
 @pytest_asyncio.fixture(loop_scope="module")
