@@ -25,10 +25,10 @@ from gateway.control.channel import Stop
 from gateway.control.cycle_host import CycleHost, CycleUnavailable, RestartPolicy
 from gateway.control.realtime import RealtimeConfig
 from gateway.control.telemetry import TelemetryBuffer
-from gateway.demo.simulator import free_port
 from gateway.profiles import load_profile
 from gateway.service import GatewayService
 from tests.api_support import profile_copy
+from tests.sim_support import port_nobody_serves
 
 pytestmark = [pytest.mark.slow]
 
@@ -51,8 +51,9 @@ def process_gone(pid: int) -> bool:
 
 
 @pytest.fixture
-def profile(tmp_path: Path) -> Path:
-    return profile_copy(tmp_path, free_port())  # nobody listens there
+def profile(tmp_path: Path) -> Iterator[Path]:
+    with port_nobody_serves() as port:
+        yield profile_copy(tmp_path, port)
 
 
 @pytest.fixture

@@ -20,7 +20,7 @@ Every case adds a row to the table printed at the end of the session (``tests/co
 from __future__ import annotations
 
 import asyncio
-import gc
+import contextlib
 import itertools
 import logging
 import math
@@ -35,14 +35,14 @@ from asyncua import ua
 
 from gateway.codes import FaultCode, GatewayState
 from gateway.control.telemetry import Sample
-from gateway.demo.simulator import free_port
 from gateway.plc.signals import PlcOutputs
 from gateway.profiles import Profile, load_profile
 from gateway.service import GatewayService
-from sim_plant.opcua_server import SoftPlcOpcUaServer, serve_opcua
+from sim_plant.opcua_server import SoftPlcOpcUaServer
 from sim_plant.process_image import ProcessImage
 from tests.broken_plc import HEALTHY, BrokenPlc, Misbehaviour, PlcInputsTicker
 from tests.fault_matrix_table import ROWS_KEY, Row
+from tests.sim_support import endpoint_port, opcua_server
 
 pytestmark = [pytest.mark.hil, pytest.mark.asyncio(loop_scope="module")]
 
@@ -92,11 +92,12 @@ class OpcUaPlc:
 
     def __init__(self) -> None:
         assert OPCUA.plc is not None and OPCUA.plc.opcua is not None
-        endpoint = f"opc.tcp://127.0.0.1:{free_port()}/crane"
-        self.map = OPCUA.plc.opcua.model_copy(update={"endpoint": endpoint})
+        self.map = OPCUA.plc.opcua  # pointed at the port the server binds, once it serves
+        self.port = 0  # the first start binds a free one; a restart binds it again
         self.image = ProcessImage(inputs=HEALTHY)
         self.ticker = PlcInputsTicker(self.image, self._publish)
         self.server: SoftPlcOpcUaServer | None = None
+        self._serving = contextlib.AsyncExitStack()
         self.restarting: asyncio.Task[None] | None = None
 
     async def _publish(self) -> None:
@@ -104,16 +105,15 @@ class OpcUaPlc:
             await self.server.publish()
 
     async def start(self) -> None:
-        self.server = await serve_opcua(self.image, self.map)
-        # Building the address space makes a full collection take 50-100 ms, which would
-        # stall the gateway's thread as well: move it out of the collector's reach.
-        gc.freeze()
+        serving = opcua_server(self.image, self.map, port=self.port)
+        served = await self._serving.enter_async_context(serving)
+        self.server, self.map = served.server, served.map
+        self.port = endpoint_port(served.map.endpoint)
         self.ticker.start()
 
     async def stop(self) -> None:
-        server, self.server = self.server, None
-        if server is not None:
-            await server.stop()
+        self.server = None
+        await self._serving.aclose()
 
     def misbehave(self, mode: Misbehaviour) -> None:
         raise AssertionError(f"{mode}: not an OPC UA failure")
@@ -244,7 +244,6 @@ async def opcua_plcs() -> AsyncIterator[list[OpcUaPlc]]:
     for plc in built:
         await plc.ticker.stop()
         await plc.stop()
-        gc.unfreeze()
 
 
 @pytest.fixture

@@ -15,11 +15,8 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import gc
-import socket
 from collections.abc import AsyncIterator, Callable
 from pathlib import Path
-from typing import Any
 
 import pytest
 import pytest_asyncio
@@ -29,8 +26,9 @@ from gateway.plc.maps import OpcUaMap
 from gateway.plc.opcua_link import OpcUaLink
 from gateway.plc.signals import PlcInputs, PlcOutputs
 from gateway.profiles import ControlConfig, load_profile
-from sim_plant.opcua_server import SoftPlcOpcUaServer, serve_opcua
+from sim_plant.opcua_server import SoftPlcOpcUaServer
 from sim_plant.process_image import ProcessImage
+from tests.sim_support import endpoint_port, opcua_server
 
 pytestmark = [pytest.mark.protocol, pytest.mark.asyncio(loop_scope="module")]
 
@@ -47,29 +45,9 @@ CONTROL = ControlConfig(
 )
 
 
-def free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
-
-
 def lab_map(port: int) -> OpcUaMap:
     opcua = load_profile(PROFILE).plc.opcua
     return opcua.model_copy(update={"endpoint": f"opc.tcp://127.0.0.1:{port}/crane"})
-
-
-async def start_server(
-    image: ProcessImage, opcua_map: OpcUaMap, **options: Any
-) -> SoftPlcOpcUaServer:
-    server = await serve_opcua(image, opcua_map, **options)
-    gc.freeze()
-    return server
-
-
-@pytest_asyncio.fixture(scope="module", loop_scope="module", autouse=True)
-async def _unfreeze_at_end() -> AsyncIterator[None]:
-    yield
-    gc.unfreeze()
 
 
 async def until(condition: Callable[[], bool], within: float = 3.0) -> None:
@@ -98,10 +76,8 @@ class Plant:
 @pytest_asyncio.fixture(scope="module", loop_scope="module")
 async def plant() -> AsyncIterator[Plant]:
     image = ProcessImage()
-    opcua_map = lab_map(free_port())
-    server = await start_server(image, opcua_map)
-    yield Plant(image, server, opcua_map)
-    await server.stop()
+    async with opcua_server(image, lab_map(0)) as served:
+        yield Plant(image, served.server, served.map)
 
 
 @pytest_asyncio.fixture(scope="module", loop_scope="module")
@@ -140,20 +116,21 @@ async def test_a_restarted_server_that_renumbered_its_namespace_is_resolved_agai
     """A PLC may renumber namespaces after a program download: the link resolves the URI
     again on every connection, so the same node names reach the same variables."""
     image = ProcessImage()
-    opcua_map = lab_map(free_port())
-    server = await start_server(image, opcua_map)
-    try:
-        async with running(OpcUaLink(opcua_map, CONTROL)) as link:
-            assert link.namespace_index == server.namespace_index == 2
-            await server.stop()
+    async with contextlib.AsyncExitStack() as first_server:
+        first = await first_server.enter_async_context(opcua_server(image, lab_map(0)))
+        async with running(OpcUaLink(first.map, CONTROL)) as link:
+            assert link.namespace_index == first.server.namespace_index == 2
+            await first_server.aclose()  # stopped, under the running link
             await until(lambda: not link.connected)
-            server = await start_server(image, opcua_map, extra_namespaces=["urn:vendor:plc"])
-            await until(lambda: link.connected, within=CONTROL.reconnect_max_s + 1.0)
-            assert link.namespace_index == server.namespace_index == 3
-            image.inputs = PlcInputs(trolley_speed_mps=-0.1, plc_heartbeat=65535)
-            await server.publish()
-            assert await link.read_inputs() == image.inputs
-            await link.write_outputs(PlcOutputs(heartbeat=2))
-            assert image.outputs.heartbeat == 2
-    finally:
-        await server.stop()
+            port = endpoint_port(first.map.endpoint)
+            renumbered = ["urn:vendor:plc"]
+            async with opcua_server(
+                image, first.map, port=port, extra_namespaces=renumbered
+            ) as second:
+                await until(lambda: link.connected, within=CONTROL.reconnect_max_s + 1.0)
+                assert link.namespace_index == second.server.namespace_index == 3
+                image.inputs = PlcInputs(trolley_speed_mps=-0.1, plc_heartbeat=65535)
+                await second.server.publish()
+                assert await link.read_inputs() == image.inputs
+                await link.write_outputs(PlcOutputs(heartbeat=2))
+                assert image.outputs.heartbeat == 2

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import gc
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass
 
@@ -23,7 +22,6 @@ import pytest_asyncio
 import tomlkit
 
 from gateway.control.scaling import drive_command
-from gateway.demo.simulator import free_port
 from gateway.plc.link import LinkError, PlcLink
 from gateway.plc.modbus_link import ModbusLink
 from gateway.plc.opcua_link import OpcUaLink
@@ -31,11 +29,10 @@ from gateway.plc.signals import PlcOutputs
 from gateway.profiles import ControlConfig, Profile, parse_profile
 from sim_plant.config import sim_config_from_profile
 from sim_plant.modbus_server import serve_modbus
-from sim_plant.opcua_server import serve_opcua
 from sim_plant.plc_logic import signed_setpoint
 from sim_plant.process_image import ProcessImage
 from sim_plant.softplc import SoftPlc
-from tests.sim_support import CYCLE_S, LAB_RIG_MODBUS, LAB_RIG_OPCUA
+from tests.sim_support import CYCLE_S, LAB_RIG_MODBUS, LAB_RIG_OPCUA, opcua_server
 
 pytestmark = [pytest.mark.protocol]
 
@@ -108,16 +105,12 @@ class Servers:
         link: PlcLink
         if profile.plc.modbus is not None:
             server = await serve_modbus(image, profile.plc.modbus, port=0)
+            self._stack.push_async_callback(server.stop)
             link = ModbusLink(profile.plc.modbus.model_copy(update={"port": server.port}), CONTROL)
         else:
             assert profile.plc.opcua is not None
-            endpoint = f"opc.tcp://127.0.0.1:{free_port()}/crane"
-            opcua_map = profile.plc.opcua.model_copy(update={"endpoint": endpoint})
-            server = await serve_opcua(image, opcua_map)
-            gc.freeze()  # see test_opcua_link
-            self._stack.callback(gc.unfreeze)
-            link = OpcUaLink(opcua_map, CONTROL)
-        self._stack.push_async_callback(server.stop)
+            served = await self._stack.enter_async_context(opcua_server(image, profile.plc.opcua))
+            link = OpcUaLink(served.map, CONTROL)
         await link.start()
         self._stack.push_async_callback(link.close)
         await until(lambda: link.connected)

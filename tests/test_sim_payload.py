@@ -8,9 +8,7 @@ are read back with the gateway's own links over real loopback sockets.
 from __future__ import annotations
 
 import asyncio
-import gc
 import math
-import socket
 from collections.abc import Callable
 from pathlib import Path
 
@@ -26,7 +24,6 @@ from gateway.profiles import ControlConfig, Profile, load_profile
 from sim_plant.commands import PayloadCommand
 from sim_plant.config import SimConfig, SimConfigError, sim_config_from_profile
 from sim_plant.modbus_server import serve_modbus
-from sim_plant.opcua_server import serve_opcua
 from sim_plant.operator_api import create_app
 from sim_plant.scenario import ScenarioError, parse_scenario
 from sim_plant.softplc import SoftPlc
@@ -35,6 +32,7 @@ from tests.sim_support import (
     LAB_RIG_OPCUA,
     ScriptedGateway,
     lab_rig,
+    opcua_server,
     two_payload_profile,
 )
 
@@ -312,31 +310,19 @@ async def test_the_carried_payload_is_served_over_opcua(tmp_path: Path) -> None:
     profile = load_profile(two_payload_profile(tmp_path, payload_id=1))
     sim = SoftPlc.from_profile(profile, sim_config_from_profile(profile))
     opcua_map = load_profile(LAB_RIG_OPCUA).plc.opcua
-    opcua_map = opcua_map.model_copy(
-        update={"endpoint": f"opc.tcp://127.0.0.1:{free_port()}/crane"}
-    )
-    server = await serve_opcua(sim.image, opcua_map)
-    gc.freeze()  # see test_opcua_link: a collection over the address space stalls the loop
-    link = OpcUaLink(opcua_map, CONTROL)
-    try:
-        await link.start()
-        await until(lambda: link.connected)
-        inputs = await link.read_inputs()
-        assert inputs.payload_id == 1 and inputs.estop_ok
-        sim.apply(PayloadCommand(do="change_payload", id=0))
-        sim.step(0.001)
-        await server.publish()
-        assert (await link.read_inputs()).payload_id == 0
-    finally:
-        await link.close()
-        await server.stop()
-        gc.unfreeze()
-
-
-def free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
+    async with opcua_server(sim.image, opcua_map) as served:
+        link = OpcUaLink(served.map, CONTROL)
+        try:
+            await link.start()
+            await until(lambda: link.connected)
+            inputs = await link.read_inputs()
+            assert inputs.payload_id == 1 and inputs.estop_ok
+            sim.apply(PayloadCommand(do="change_payload", id=0))
+            sim.step(0.001)
+            await served.server.publish()
+            assert (await link.read_inputs()).payload_id == 0
+        finally:
+            await link.close()
 
 
 async def until(condition: Callable[[], bool], within: float = 3.0) -> None:

@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import gc
-import socket
 from collections.abc import AsyncIterator, Callable
 from pathlib import Path
 
@@ -28,9 +26,9 @@ from gateway.profiles import ControlConfig, Profile, load_profile
 from sim_plant.commands import BridgeTargetCommand, SimpleCommand
 from sim_plant.config import sim_config_from_profile
 from sim_plant.modbus_server import serve_modbus
-from sim_plant.opcua_server import SoftPlcOpcUaServer, serve_opcua
+from sim_plant.opcua_server import SoftPlcOpcUaServer
 from sim_plant.softplc import SoftPlc
-from tests.sim_support import CYCLE_S, LAB_RIG_MODBUS, REPO
+from tests.sim_support import CYCLE_S, LAB_RIG_MODBUS, REPO, opcua_server
 
 pytestmark = [pytest.mark.protocol]
 
@@ -47,12 +45,6 @@ CONTROL = ControlConfig(
     reconnect_min_s=0.05,
     reconnect_max_s=0.2,
 )
-
-
-def free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
 
 
 def two_axis_profile(tmp_path: Path, transport: str, direction: str) -> Profile:
@@ -106,16 +98,11 @@ async def served(
                 yield link, None
         return
     assert profile.plc.opcua is not None
-    endpoint = f"opc.tcp://127.0.0.1:{free_port()}/crane"
-    opcua_map = profile.plc.opcua.model_copy(update={"endpoint": endpoint})
-    server = await serve_opcua(sim.image, opcua_map)
-    gc.freeze()  # as crane-sim does: asyncua's objects out of the collector's way
-    try:
-        async with connected(OpcUaLink(opcua_map, CONTROL)) as link:
-            yield link, server
-    finally:
-        await server.stop()
-        gc.unfreeze()
+    async with (
+        opcua_server(sim.image, profile.plc.opcua) as served,
+        connected(OpcUaLink(served.map, CONTROL)) as link,
+    ):
+        yield link, served.server
 
 
 @pytest.mark.parametrize("transport", ["modbus", "opcua"])
