@@ -1,6 +1,6 @@
-"""Session-wide hooks and fixtures: the tiers' scheduling across xdist workers, the fault
-matrix's table at the end of a run that measured it, profiles solved once a session for
-the tests that only read them."""
+"""Session-wide hooks and fixtures: the xdist groups of the tiers (tests/tiers.py), the
+fault matrix's table at the end of a run that measured it (from every xdist worker),
+profiles solved once a session for the tests that only read them."""
 
 from __future__ import annotations
 
@@ -12,17 +12,7 @@ import pytest
 
 from tests.fault_matrix_table import ROWS_KEY, Row, format_table
 from tests.solved_profiles import INDUSTRIAL, SolvedProfile, solve_as_the_readme_says
-
-WALL_CLOCK = "wall-clock"
-"""The xdist group of every test whose verdict depends on wall-clock timing: the ``hil``
-tier and the timing tests that carry ``xdist_group(WALL_CLOCK)`` themselves. One worker
-runs them one after another (``--dist loadgroup``), so no two of them compete for the
-two cores; the other worker runs the CPU-only tests beside them at normal priority, which
-the gateway's cycle and the soft-PLC (SCHED_FIFO) preempt."""
-
-INDUSTRIAL_SOLVE = "industrial-solve"
-"""The tests of the session's one industrial solve (``industrial_solved``): on one worker,
-so that the solve runs once, not once per worker."""
+from tests.tiers import SHARED_SOLVE, WALL_CLOCK
 
 _WORKER_ROWS = "fault_matrix_rows"
 
@@ -32,9 +22,9 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
         if item.get_closest_marker("xdist_group"):
             continue
         if item.get_closest_marker("hil"):
-            item.add_marker(pytest.mark.xdist_group(WALL_CLOCK))
+            item.add_marker(WALL_CLOCK)
         elif "industrial_solved" in getattr(item, "fixturenames", ()):
-            item.add_marker(pytest.mark.xdist_group(INDUSTRIAL_SOLVE))
+            item.add_marker(SHARED_SOLVE)
 
 
 def pytest_sessionfinish(session: pytest.Session) -> None:

@@ -36,6 +36,8 @@ async def offline(tmp_path: Path) -> AsyncIterator[httpx.AsyncClient]:
         yield client
 
 
+@pytest.mark.hil
+@pytest.mark.slow
 async def test_solve_job_reports_progress_and_its_table_is_applied(gw: Rig) -> None:
     client = gw.client
     first_seq = gw.service.telemetry.next_seq()

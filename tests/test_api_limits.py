@@ -37,8 +37,9 @@ from gateway.planning.solve_tables import MAX_GRID_POINTS
 from tests import loopback_http
 from tests.api_support import AUTH, TOKEN, offline_service, serving
 from tests.cycle_probe import TickProbe
+from tests.tiers import WALL_CLOCK
 
-pytestmark = [pytest.mark.protocol]
+pytestmark = [pytest.mark.protocol, WALL_CLOCK]
 
 BIG = 10 * 1024 * 1024
 WORST_GAP_S = 0.060

@@ -80,6 +80,7 @@ def plc() -> Iterator[SoftPlcProcess]:
     plc.stop()
 
 
+@pytest.mark.hil
 async def test_run_serves_until_sigterm_then_stops_in_order(
     tmp_path: Path, plc: SoftPlcProcess
 ) -> None:

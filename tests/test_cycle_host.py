@@ -29,8 +29,9 @@ from gateway.profiles import load_profile
 from gateway.service import GatewayService
 from tests.api_support import profile_copy
 from tests.sim_support import port_nobody_serves
+from tests.tiers import WALL_CLOCK
 
-pytestmark = [pytest.mark.slow]
+pytestmark = [pytest.mark.slow, WALL_CLOCK]
 
 
 def wait_until(condition: Callable[[], bool], timeout_s: float, what: str) -> None:

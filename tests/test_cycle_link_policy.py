@@ -24,6 +24,9 @@ from gateway.control.telemetry import TelemetryBuffer
 from gateway.plc.link import LinkError
 from gateway.plc.signals import PlcInputs, PlcOutputs
 from tests.test_cycle_schedule import PROFILE, InMemoryPlc
+from tests.tiers import WALL_CLOCK
+
+pytestmark = [WALL_CLOCK]
 
 LOSS_S = PROFILE.control.link_loss_s
 PRESS_AT = 5  # the read from which forward is held (released before: a fresh press)

@@ -19,6 +19,9 @@ from gateway.control.telemetry import TelemetryBuffer
 from gateway.plc.link import PlcLink
 from gateway.plc.signals import PlantSensors, PlcInputs, PlcOutputs
 from gateway.profiles import load_profile
+from tests.tiers import WALL_CLOCK
+
+pytestmark = [WALL_CLOCK]
 
 PROFILE = load_profile(Path(__file__).resolve().parents[1] / "plc_profiles" / "lab-rig-modbus.toml")
 

@@ -39,6 +39,7 @@ def test_pso_finds_the_minimum_of_a_known_bowl() -> None:
     assert np.all(np.diff(result.history, axis=0) <= 0)  # best-so-far never worsens
 
 
+@pytest.mark.slow
 def test_erl_at_one_metre_lands_on_the_first_mode_equivalent_length(solved) -> None:
     table = solved
     point = table.lookup(1.0)
@@ -50,6 +51,7 @@ def test_erl_at_one_metre_lands_on_the_first_mode_equivalent_length(solved) -> N
     assert point.t_alpha / period2 == pytest.approx(round(point.t_alpha / period2), abs=0.02)
 
 
+@pytest.mark.slow
 def test_pso_is_reproducible_with_a_seed(solved) -> None:
     table = solved
     assert solve_table(CRANE, GRID, ErlSolveSettings()) == table

@@ -155,6 +155,7 @@ def test_cli_json_carries_the_same_table(capsys) -> None:
     assert data.payload_id == 1 and data.plants[0].label == "nominal"
 
 
+@pytest.mark.slow
 def test_cli_on_the_industrial_crane_with_tables_solved_here(
     capsys, industrial_solved: SolvedProfile
 ) -> None:

@@ -87,6 +87,7 @@ def test_vanishing_payload_swings_with_the_exact_large_amplitude_period() -> Non
     assert period / (2 * math.pi * math.sqrt(l1 / crane.g)) > 1.017  # really nonlinear
 
 
+@pytest.mark.slow
 def test_free_motion_conserves_energy_to_integrator_accuracy() -> None:
     """Energy drift over 20 s is tiny and shrinks like h^4 (RK4's order): integrator error."""
     model = DmpModel.for_lengths(LAB_RIG, [0.31, 1.0, 1.3])
@@ -102,6 +103,7 @@ def test_free_motion_conserves_energy_to_integrator_accuracy() -> None:
     assert np.all(coarse[:2] / fine[:2] > 4**4 / 2)  # fourth order, with margin
 
 
+@pytest.mark.slow
 def test_derivative_matches_a_finite_difference_of_energy_free_flow() -> None:
     """The model's state derivative keeps dE/dt = 0 exactly at random states."""
     rng = np.random.default_rng(7)

@@ -64,6 +64,7 @@ def test_a_changed_payload_recipe_names_its_own_table(
     assert code == 2 and "payloads.0.erl: crane or payload changed: m2 was 3 " in err
 
 
+@pytest.mark.slow
 def test_a_solve_clears_the_refusal(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     profile = edited(tmp_path, "m1 = 0.4", "m1 = 0.5")  # the hook: both payloads' tables
     assert run(capsys, "plan", "--profile", str(profile), "--l1", "1.0")[0] == 2
@@ -98,6 +99,7 @@ def test_a_table_without_provenance_or_of_another_payload_is_refused(tmp_path: P
         check_tables_current(swapped)
 
 
+@pytest.mark.slow
 def test_an_unchanged_profile_passes_and_erl_solve_takes_a_stale_one(tmp_path: Path) -> None:
     check_tables_current(load_profile(LAB_RIG))
     stale = edited(tmp_path, "m2 = 5.5", "m2 = 6.0")

@@ -172,16 +172,19 @@ def check_profile(crane, spec, l1, profile, h, seed) -> tuple[float, float]:
     return nominal, worst
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("l1", [0.31, 1.3])
 def test_lab_rig_profile_meets_the_tolerance_on_random_plants(lab_profiles, l1) -> None:
     check_profile(LAB, LAB_SPEC, l1, lab_profiles[l1], 0.005, seed=int(100 * l1))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("l1", [2.0, 8.0])
 def test_industrial_profile_meets_the_tolerance_on_random_plants(industrial_profiles, l1) -> None:
     check_profile(INDUSTRIAL, INDUSTRIAL_SPEC, l1, industrial_profiles[l1], 0.01, seed=int(l1))
 
 
+@pytest.mark.slow
 def test_lab_rig_profile_beats_the_smoother_and_is_near_the_sets_own_limit(lab_profiles) -> None:
     """At equal or smaller worst residual: the smoother (2 first-mode periods) leaves more
     than 0.01 deg on this set itself. The set's own limit is bounded from below by the
@@ -193,6 +196,7 @@ def test_lab_rig_profile_beats_the_smoother_and_is_near_the_sets_own_limit(lab_p
     assert profile.duration_s <= 1.1 * bound.duration_s
 
 
+@pytest.mark.slow
 def test_industrial_profile_beats_the_smoother_at_its_own_worst_residual(
     industrial_profiles,
 ) -> None:
@@ -210,6 +214,7 @@ def test_industrial_profile_beats_the_smoother_at_its_own_worst_residual(
 # --- infeasible specs -----------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_infeasible_specs_name_the_part_that_is_too_wide() -> None:
     wide_mass = RobustSpec(vary="one_at_a_time", m2_factor=(0.25, 4.0), max_duration_periods=1.2)
     with pytest.raises(RobustInfeasible, match="too wide in m2_factor"):
@@ -268,6 +273,7 @@ def hoisting_residual_deg(
     return math.degrees(float(np.abs(after.dmp_angle).max()))
 
 
+@pytest.mark.slow
 def test_hoisting_during_the_transition_stays_within_the_tolerance() -> None:
     spec = RobustSpec(vary="one_at_a_time", hoist_speed_mps=0.05)
     profile = solve_robust(LAB, 1.0, spec)
@@ -292,6 +298,7 @@ def industrial_table() -> RobustTable:
     return solve_robust_table(INDUSTRIAL, (7.5, 8.0), INDUSTRIAL_SPEC)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("which", ["lab", "industrial"])
 def test_table_blend_between_grid_points_meets_the_tolerance(
     which, lab_table, industrial_table

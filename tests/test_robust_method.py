@@ -46,6 +46,7 @@ def profile_of(path: Path) -> Profile:
     return load_profile(path)
 
 
+@pytest.mark.slow
 def test_erl_solve_writes_a_checked_robust_table_with_its_provenance(robust_profile) -> None:
     profile = profile_of(robust_profile)
     assert profile.robust is not None and profile.robust.provenance is not None
@@ -71,6 +72,7 @@ def test_a_changed_uncertainty_set_makes_the_robust_table_stale(robust_profile) 
         check_tables_current(changed)
 
 
+@pytest.mark.slow
 @settings(
     max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
 )
@@ -114,6 +116,7 @@ def test_the_supervisor_moves_with_the_robust_method(robust_profile) -> None:
     assert speeds[-1] == 0.0 and not sup.moving
 
 
+@pytest.mark.slow
 def test_an_infeasible_set_is_refused_naming_what_is_too_wide(
     robust_profile, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

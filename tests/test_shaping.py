@@ -179,6 +179,7 @@ segments_strategy = st.lists(
 )
 
 
+@pytest.mark.slow
 @settings(max_examples=80, deadline=None)
 @given(raw=segments_strategy, jump=st.floats(0.0, 3.0), jump_share=st.floats(0.0, 0.5))
 def test_shape_evaluation_matches_the_sum_of_its_segments(raw, jump, jump_share) -> None:

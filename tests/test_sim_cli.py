@@ -27,6 +27,7 @@ from gateway.plc.signals import PlcOutputs
 from gateway.profiles import load_profile
 from sim_plant.cli import main
 from tests.sim_support import CRUISE_HZ, LAB_RIG_MODBUS, LAB_RIG_OPCUA, two_payload_profile
+from tests.tiers import WALL_CLOCK
 
 MODBUS_MAP = load_profile(LAB_RIG_MODBUS).plc.modbus
 
@@ -101,6 +102,8 @@ async def _port(process: asyncio.subprocess.Process, listener: str) -> int:
     return port
 
 
+@pytest.mark.protocol
+@WALL_CLOCK
 async def test_modbus_hil_move_watchdog_and_clean_sigterm(tmp_path: Path) -> None:
     record = tmp_path / "run.csv"
     args = ("--profile", str(LAB_RIG_MODBUS), "--modbus", "127.0.0.1:0")
@@ -143,6 +146,8 @@ async def test_modbus_hil_move_watchdog_and_clean_sigterm(tmp_path: Path) -> Non
     assert rows[-1]["watchdog_tripped"] == "1"
 
 
+@pytest.mark.protocol
+@WALL_CLOCK
 async def test_both_servers_at_once_with_a_scenario(tmp_path: Path) -> None:
     scenario = tmp_path / "hoist.toml"
     scenario.write_text('[[action]]\nt = 0\ndo = "hoist"\nlength_m = 0.8\n')
@@ -180,6 +185,8 @@ async def test_both_servers_at_once_with_a_scenario(tmp_path: Path) -> None:
         assert await asyncio.wait_for(process.wait(), 10) == 130  # 128 + SIGINT
 
 
+@pytest.mark.protocol
+@WALL_CLOCK
 async def test_the_payload_flag_is_served_and_the_operator_api_changes_it(
     tmp_path: Path,
 ) -> None:

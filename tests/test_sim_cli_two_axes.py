@@ -23,6 +23,7 @@ SCENARIO = (
 )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("transport", ["modbus", "opcua"])
 def test_crane_sim_serves_and_records_a_two_axis_profile(
     tmp_path: Path, transport: str, capsys: pytest.CaptureFixture[str]

@@ -286,6 +286,7 @@ async def test_put_payload_refuses_a_payload_the_crane_lacks(
 # --- the id on the wire, read by the gateway's own links ----------------------------------
 
 
+@pytest.mark.protocol
 async def test_the_carried_payload_is_served_over_modbus(tmp_path: Path) -> None:
     profile = load_profile(two_payload_profile(tmp_path, payload_id=1))
     sim = SoftPlc.from_profile(profile, sim_config_from_profile(profile))
@@ -306,6 +307,7 @@ async def test_the_carried_payload_is_served_over_modbus(tmp_path: Path) -> None
         await server.stop()
 
 
+@pytest.mark.protocol
 async def test_the_carried_payload_is_served_over_opcua(tmp_path: Path) -> None:
     profile = load_profile(two_payload_profile(tmp_path, payload_id=1))
     sim = SoftPlc.from_profile(profile, sim_config_from_profile(profile))

@@ -20,6 +20,7 @@ from tests.sim_support import lab_rig
 H = 0.001
 
 
+@pytest.mark.slow
 def test_scalar_equations_match_the_model_on_random_states() -> None:
     """With the rope at rest (l1' = l1'' = 0) the plant's equations are the gateway's."""
     crane = lab_rig()
@@ -47,6 +48,7 @@ def _numpy_rk4(model: DmpModel, state: np.ndarray, accel: float) -> np.ndarray:
     return state + H / 6.0 * (k1 + 2.0 * (k2 + k3) + k4)
 
 
+@pytest.mark.slow
 def test_plant_step_is_rk4_of_the_model_with_the_mean_acceleration() -> None:
     crane = lab_rig()
     plant, model = Plant(crane, 0.8), DmpModel.for_lengths(crane, 0.8)
@@ -82,6 +84,7 @@ def test_without_input_and_damping_the_plant_keeps_its_energy() -> None:
     assert abs(_energy(plant) - start) < 1e-7 * (start - at_rest)
 
 
+@pytest.mark.slow
 def test_sensor_geometry_is_the_models_geometry() -> None:
     """Under a constant trolley acceleration a, the energy in the trolley's frame plus the
     potential of the inertial force, a * (m1 x_hook + m2 x_dmp) relative to the trolley, is

@@ -27,6 +27,8 @@ from sim_plant.recorder import Recorder
 from sim_plant.softplc import SoftPlc
 from tests.sim_support import CYCLE_S, LAB_RIG_MODBUS
 
+pytestmark = [pytest.mark.slow]
+
 L1 = 1.0
 # After the planned deceleration ends, the drive's dead time and lag still move the trolley
 # (10 ms + a 30 ms time constant): the residual window starts once that tail is < 1e-6.

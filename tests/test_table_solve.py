@@ -19,6 +19,9 @@ from gateway.planning.table_solve import TableCheckFailed, TableSolveSettings, s
 from gateway.profiles import load_profile
 from gateway.shaping.methods import ErlShaper
 from tests.solved_profiles import SolvedProfile
+from tests.tiers import SHARED_SOLVE
+
+pytestmark = [pytest.mark.slow, SHARED_SOLVE]
 
 STEP_RATIO = TARGET_RATIO / 2  # a press and its release together stay within the target
 PROFILES = Path(__file__).resolve().parents[1] / "plc_profiles"
