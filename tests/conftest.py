@@ -1,6 +1,7 @@
 """Session-wide hooks and fixtures: the xdist groups of the tiers (tests/tiers.py), the
-fault matrix's table at the end of a run that measured it (from every xdist worker),
-profiles solved once a session for the tests that only read them."""
+fault matrix's table at the end of a run that measured it (from every xdist worker), the
+guard against ports picked for another process (tests/port_guard.py), profiles solved once
+a session for the tests that only read them."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from typing import Any
 import pytest
 
 from tests.fault_matrix_table import ROWS_KEY, Row, format_table
+from tests.port_guard import PortGuard
 from tests.solved_profiles import INDUSTRIAL, SolvedProfile, solve_as_the_readme_says
 from tests.tiers import SHARED_SOLVE, WALL_CLOCK
 
@@ -49,6 +51,14 @@ def pytest_terminal_summary(
         terminalreporter.write_sep("=", "fault matrix (measured)")
         for line in format_table(rows):
             terminalreporter.write_line(line)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def port_guard() -> Iterator[PortGuard]:
+    """Every process the suite starts is checked for a port picked for it in advance
+    (tests/port_guard.py)."""
+    with PortGuard() as guard:
+        yield guard
 
 
 @pytest.fixture(scope="session")

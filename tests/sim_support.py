@@ -1,5 +1,6 @@
 """Shared helpers for the soft-PLC tests: the lab rig, a scripted stand-in for the gateway,
-the soft-PLC's OPC UA server on a loopback port of its own, and a port nobody serves."""
+the control timing of the loopback link tests, the soft-PLC's OPC UA server on a loopback
+port of its own, and a port nobody serves."""
 
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ from urllib.parse import urlsplit
 from gateway.physics.params import CraneParams
 from gateway.plc.maps import OpcUaMap
 from gateway.plc.signals import PlcOutputs
-from gateway.profiles import load_profile
+from gateway.profiles import ControlConfig, load_profile
 from sim_plant.config import SimConfig
 from sim_plant.opcua_security import ServerSecurity
 from sim_plant.opcua_server import SoftPlcOpcUaServer, serve_opcua
@@ -29,6 +30,18 @@ LAB_RIG_OPCUA = REPO / "plc_profiles" / "lab-rig-opcua.toml"
 CYCLE_S = 0.020
 # 0.176 m/s (the lab rig's v_max) in Hz at 50 Hz = 0.30 m/s.
 CRUISE_HZ = 0.176 * 50.0 / 0.30
+# A slow cycle for the loopback link tests (a loaded host must not fail them); the
+# supervision times that must span cycles follow it. A test that needs other timing derives
+# it from this one (``model_copy``) and says why.
+LOOPBACK_CONTROL = ControlConfig(
+    cycle_s=0.2,
+    request_timeout_s=0.1,
+    plc_heartbeat_timeout_s=0.5,
+    link_loss_s=0.4,
+    plc_watchdog_s=1.0,
+    reconnect_min_s=0.05,
+    reconnect_max_s=0.2,
+)
 
 
 # docs/DESIGN.md section 4.7's second lab-rig payload, until the shipped profiles carry recipes.

@@ -39,13 +39,14 @@ from gateway.plc.maps import ModbusMap, OpcUaMap, OpcUaSecurity
 from gateway.plc.modbus_link import ModbusLink
 from gateway.plc.opcua_link import OpcUaLink
 from gateway.plc.signals import PlantSensors, PlcInputs, PlcOutputs
-from gateway.profiles import ControlConfig, Profile, load_profile
+from gateway.profiles import Profile, load_profile
 from sim_plant.modbus_server import serve_modbus
 from sim_plant.opcua_security import ServerSecurity, generate_certificates
 from sim_plant.process_image import ProcessImage
 from tests.sim_support import (
     LAB_RIG_MODBUS,
     LAB_RIG_OPCUA,
+    LOOPBACK_CONTROL,
     endpoint_port,
     opcua_server,
     port_nobody_serves,
@@ -54,15 +55,8 @@ from tests.tcp_relay import TcpRelay
 
 pytestmark = [pytest.mark.protocol, pytest.mark.asyncio(loop_scope="module")]
 
-CONTROL = ControlConfig(
-    cycle_s=0.2,
-    request_timeout_s=0.1,
-    plc_heartbeat_timeout_s=0.5,
-    link_loss_s=0.4,
-    plc_watchdog_s=1.0,
-    reconnect_min_s=0.05,
-    reconnect_max_s=0.4,
-)
+# Up to 400 ms between reconnects: the backoff test sees it double three times.
+CONTROL = LOOPBACK_CONTROL.model_copy(update={"reconnect_max_s": 0.4})
 USER, PASSWORD, PASSWORD_ENV = "gateway", "correct horse battery", "CRANE_TEST_CONTRACT_PASSWORD"
 LinkMap = ModbusMap | OpcUaMap
 

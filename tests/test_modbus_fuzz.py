@@ -26,20 +26,20 @@ from gateway.plc.link import LinkError, LinkState, PlcAnswerError
 from gateway.plc.maps import ModbusMap
 from gateway.plc.modbus_link import ModbusLink
 from gateway.plc.signals import PlcInputs, PlcOutputs
-from gateway.profiles import ControlConfig, load_profile
+from gateway.profiles import load_profile
 from sim_plant.modbus_server import serve_modbus
 from sim_plant.process_image import ProcessImage
 from tests.broken_plc import HEALTHY, BrokenPlc, Misbehaviour
+from tests.sim_support import LOOPBACK_CONTROL
 
 pytestmark = [pytest.mark.protocol]
 
 LAB_RIG = Path(__file__).resolve().parents[1] / "plc_profiles" / "lab-rig-modbus.toml"
-CONTROL = ControlConfig(
-    cycle_s=0.05,
-    request_timeout_s=0.02,
-    link_loss_s=0.1,
-    reconnect_min_s=0.01,
-    reconnect_max_s=0.02,
+# Fast: hundreds of broken answers, each to be done with within a few cycles.
+CONTROL = LOOPBACK_CONTROL.model_copy(
+    update={"cycle_s": 0.05, "request_timeout_s": 0.02, "link_loss_s": 0.1}
+    | {"plc_heartbeat_timeout_s": 0.2, "plc_watchdog_s": 0.2}
+    | {"reconnect_min_s": 0.01, "reconnect_max_s": 0.02}
 )
 ANSWERS = 300
 REQUESTS = 400

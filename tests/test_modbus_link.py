@@ -21,22 +21,19 @@ from gateway.plc.link import LinkError, LinkState
 from gateway.plc.maps import ModbusMap
 from gateway.plc.modbus_link import ModbusLink
 from gateway.plc.signals import PlcInputs, PlcOutputs
-from gateway.profiles import ControlConfig, load_profile
+from gateway.profiles import load_profile
 from sim_plant.modbus_server import ModbusServerHandle, serve_modbus
 from sim_plant.process_image import ProcessImage
 from tests.broken_plc import BrokenPlc, Misbehaviour
+from tests.sim_support import LOOPBACK_CONTROL
 
 pytestmark = [pytest.mark.protocol]
 
 LAB_RIG = Path(__file__).resolve().parents[1] / "plc_profiles" / "lab-rig-modbus.toml"
-# A slow cycle for loopback tests; the link-loss time that must span two cycles follows it.
-CONTROL = ControlConfig(
-    cycle_s=0.1,
-    request_timeout_s=0.05,
-    link_loss_s=0.2,
-    plc_watchdog_s=0.5,
-    reconnect_min_s=0.05,
-    reconnect_max_s=0.4,
+# Faster than the loopback default: these tests wait for timeouts and losses many times.
+CONTROL = LOOPBACK_CONTROL.model_copy(
+    update={"cycle_s": 0.1, "request_timeout_s": 0.05, "link_loss_s": 0.2}
+    | {"plc_heartbeat_timeout_s": 0.2, "plc_watchdog_s": 0.5, "reconnect_max_s": 0.4}
 )
 INPUT_BITS = (
     "forward",

@@ -25,24 +25,15 @@ from gateway.plc.link import LinkError
 from gateway.plc.maps import OpcUaMap
 from gateway.plc.opcua_link import OpcUaLink
 from gateway.plc.signals import PlcInputs, PlcOutputs
-from gateway.profiles import ControlConfig, load_profile
+from gateway.profiles import load_profile
 from sim_plant.opcua_server import SoftPlcOpcUaServer
 from sim_plant.process_image import ProcessImage
-from tests.sim_support import endpoint_port, opcua_server
+from tests.sim_support import LOOPBACK_CONTROL, endpoint_port, opcua_server
 
 pytestmark = [pytest.mark.protocol, pytest.mark.asyncio(loop_scope="module")]
 
 PROFILE = Path(__file__).resolve().parents[1] / "plc_profiles" / "lab-rig-opcua.toml"
-# A slow cycle for loopback tests; the supervision times that must span cycles follow it.
-CONTROL = ControlConfig(
-    cycle_s=0.2,
-    request_timeout_s=0.1,
-    plc_heartbeat_timeout_s=0.5,
-    link_loss_s=0.4,
-    plc_watchdog_s=1.0,
-    reconnect_min_s=0.05,
-    reconnect_max_s=0.2,
-)
+CONTROL = LOOPBACK_CONTROL
 
 
 def lab_map(port: int) -> OpcUaMap:

@@ -35,7 +35,7 @@ from gateway.plc.maps import OpcUaMap, OpcUaSecurity
 from gateway.plc.opcua_link import OpcUaLink
 from gateway.plc.opcua_trust import fingerprint
 from gateway.plc.signals import PlcInputs
-from gateway.profiles import ControlConfig, load_profile
+from gateway.profiles import load_profile
 from sim_plant.opcua_security import (
     CLIENT_APPLICATION_URI,
     SERVER_APPLICATION_URI,
@@ -45,20 +45,12 @@ from sim_plant.opcua_security import (
 )
 from sim_plant.opcua_server import SoftPlcOpcUaServer
 from sim_plant.process_image import ProcessImage
-from tests.sim_support import opcua_server
+from tests.sim_support import LOOPBACK_CONTROL, opcua_server
 
 pytestmark = [pytest.mark.protocol, pytest.mark.asyncio(loop_scope="module")]
 
 PROFILE = Path(__file__).resolve().parents[1] / "plc_profiles" / "lab-rig-opcua.toml"
-CONTROL = ControlConfig(
-    cycle_s=0.2,
-    request_timeout_s=0.1,
-    plc_heartbeat_timeout_s=0.5,
-    link_loss_s=0.4,
-    plc_watchdog_s=1.0,
-    reconnect_min_s=0.05,
-    reconnect_max_s=0.2,
-)
+CONTROL = LOOPBACK_CONTROL
 USER, PASSWORD, PASSWORD_ENV = "gateway", "correct horse battery", "CRANE_TEST_OPCUA_PASSWORD"
 
 

@@ -26,25 +26,20 @@ from gateway.plc.link import LinkError, PlcLink
 from gateway.plc.modbus_link import ModbusLink
 from gateway.plc.opcua_link import OpcUaLink
 from gateway.plc.signals import PlcOutputs
-from gateway.profiles import ControlConfig, Profile, parse_profile
+from gateway.profiles import Profile, parse_profile
 from sim_plant.config import sim_config_from_profile
 from sim_plant.modbus_server import serve_modbus
 from sim_plant.plc_logic import signed_setpoint
 from sim_plant.process_image import ProcessImage
 from sim_plant.softplc import SoftPlc
-from tests.sim_support import CYCLE_S, LAB_RIG_MODBUS, LAB_RIG_OPCUA, opcua_server
+from tests.sim_support import CYCLE_S, LAB_RIG_MODBUS, LAB_RIG_OPCUA, LOOPBACK_CONTROL, opcua_server
 
 pytestmark = [pytest.mark.protocol]
 
 # Timing is not what this file tests: generous for a loaded host running server and link.
-CONTROL = ControlConfig(
-    cycle_s=0.2,
-    request_timeout_s=0.15,
-    link_loss_s=1.0,
-    plc_heartbeat_timeout_s=1.5,
-    plc_watchdog_s=2.0,
-    reconnect_min_s=0.05,
-    reconnect_max_s=0.2,
+CONTROL = LOOPBACK_CONTROL.model_copy(
+    update={"request_timeout_s": 0.15, "link_loss_s": 1.0}
+    | {"plc_heartbeat_timeout_s": 1.5, "plc_watchdog_s": 2.0}
 )
 SPEED_MPS = 0.15  # below the lab rig's v_max (0.176 m/s)
 SETTLE_S = 1.5  # the lab inverter's ramp and lag are done by then (the profile's [simulator.drive])

@@ -20,7 +20,7 @@ from gateway.physics.modes import linear_modes
 from gateway.plc.link import LinkState
 from gateway.plc.modbus_link import ModbusLink
 from gateway.plc.opcua_link import OpcUaLink
-from gateway.profiles import ControlConfig, Profile, load_profile
+from gateway.profiles import Profile, load_profile
 from sim_plant.commands import PayloadCommand
 from sim_plant.config import SimConfig, SimConfigError, sim_config_from_profile
 from sim_plant.modbus_server import serve_modbus
@@ -30,22 +30,14 @@ from sim_plant.softplc import SoftPlc
 from tests.sim_support import (
     CRUISE_HZ,
     LAB_RIG_OPCUA,
+    LOOPBACK_CONTROL,
     ScriptedGateway,
     lab_rig,
     opcua_server,
     two_payload_profile,
 )
 
-# A slow cycle for loopback tests; the supervision times that must span cycles follow it.
-CONTROL = ControlConfig(
-    cycle_s=0.2,
-    request_timeout_s=0.1,
-    plc_heartbeat_timeout_s=0.5,
-    link_loss_s=0.4,
-    plc_watchdog_s=1.0,
-    reconnect_min_s=0.05,
-    reconnect_max_s=0.2,
-)
+CONTROL = LOOPBACK_CONTROL
 BEAM = PayloadCommand(do="change_payload", id=1)
 
 

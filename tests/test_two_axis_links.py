@@ -22,13 +22,13 @@ from gateway.plc.link import PlcAnswerError, PlcLink
 from gateway.plc.modbus_link import ModbusLink
 from gateway.plc.opcua_link import OpcUaLink
 from gateway.plc.signals import PlcOutputs
-from gateway.profiles import ControlConfig, Profile, load_profile
+from gateway.profiles import Profile, load_profile
 from sim_plant.commands import BridgeTargetCommand, SimpleCommand
 from sim_plant.config import sim_config_from_profile
 from sim_plant.modbus_server import serve_modbus
 from sim_plant.opcua_server import SoftPlcOpcUaServer
 from sim_plant.softplc import SoftPlc
-from tests.sim_support import CYCLE_S, LAB_RIG_MODBUS, REPO, opcua_server
+from tests.sim_support import CYCLE_S, LAB_RIG_MODBUS, LOOPBACK_CONTROL, REPO, opcua_server
 
 pytestmark = [pytest.mark.protocol]
 
@@ -36,14 +36,9 @@ PROFILES = REPO / "plc_profiles"
 # Generous timings: the cycle here is played by hand, and what is tested is what arrives,
 # not how fast (a loaded test machine stalled one OPC UA write past 100 ms): the longest
 # request timeout the profile's bounds allow.
-CONTROL = ControlConfig(
-    cycle_s=0.2,
-    request_timeout_s=0.19,
-    plc_heartbeat_timeout_s=2.0,
-    link_loss_s=1.0,
-    plc_watchdog_s=2.0,
-    reconnect_min_s=0.05,
-    reconnect_max_s=0.2,
+CONTROL = LOOPBACK_CONTROL.model_copy(
+    update={"request_timeout_s": 0.19, "link_loss_s": 1.0}
+    | {"plc_heartbeat_timeout_s": 2.0, "plc_watchdog_s": 2.0}
 )
 
 
