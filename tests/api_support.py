@@ -13,8 +13,7 @@ from __future__ import annotations
 import asyncio
 import shutil
 import tempfile
-import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,7 +30,7 @@ from gateway.demo.runner import at_rest, clear_start_up_fault
 from gateway.demo.simulator import SimulatorProcess
 from gateway.jobs.solve_jobs import ErlJob, ErlJobRunner
 from gateway.service import GatewayService
-from tests.sim_support import LAB_RIG_MODBUS, REPO
+from tests.sim_support import LAB_RIG_MODBUS, REPO, until
 
 LAB_RIG_2AXIS = REPO / "plc_profiles" / "lab-rig-2axis-modbus.toml"
 
@@ -94,14 +93,6 @@ def two_axis_profile_copy(folder: Path, port: int, bridge_method: str = "zv-zv")
     return target
 
 
-async def wait_until(condition: Callable[[], bool], timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"not within {timeout_s} s: {what}")
-        await asyncio.sleep(0.01)
-
-
 def gateway_state(service: GatewayService) -> GatewayState:
     return service.snapshot().supervisor.state
 
@@ -128,7 +119,7 @@ async def serving(app: FastAPI) -> AsyncIterator[ApiServer]:
     server = ApiServer(app, "127.0.0.1", 0)
     served = asyncio.create_task(server.serve())
     try:
-        await wait_until(lambda: server.server.started or served.done(), 5, "uvicorn to start")
+        await until(lambda: server.server.started or served.done(), 5, "uvicorn to start")
         if served.done():
             served.result()  # raises what stopped it
         yield server
@@ -172,9 +163,9 @@ async def started_service(profile: Path) -> AsyncIterator[GatewayService]:
     service = GatewayService(profile)
     await asyncio.to_thread(service.start)
     try:
-        await wait_until(lambda: at_rest(service), 10, "gateway connected and at rest")
+        await until(lambda: at_rest(service), 10, "gateway connected and at rest")
         await asyncio.to_thread(clear_start_up_fault, service)
-        await wait_until(lambda: gateway_state(service) is GatewayState.IDLE, 10, "gateway idle")
+        await until(lambda: gateway_state(service) is GatewayState.IDLE, 10, "gateway idle")
         yield service
     finally:
         await asyncio.to_thread(service.stop)

@@ -5,7 +5,6 @@ from __future__ import annotations
 import contextlib
 import math
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -14,18 +13,9 @@ from gateway.axes import AxisName
 from gateway.codes import FaultCode, GatewayState
 from gateway.demo.runner import RECORDER_FLUSH_S, DemoRig, stalls_during
 from gateway.demo.swing_report import TransitionSwing, load_recording, transition_swings
+from tests.sim_support import wait_until
 
 CALM_DEG = 0.01  # docs/DESIGN.md section 8: residual with the realistic drive
-
-
-def wait_until(condition: Callable[[], bool], timeout_s: float, what: str) -> float:
-    """Poll every 5 ms; returns the time it took."""
-    start = time.monotonic()
-    while not condition():
-        if time.monotonic() - start > timeout_s:
-            raise AssertionError(f"not within {timeout_s} s: {what}")
-        time.sleep(0.005)
-    return time.monotonic() - start
 
 
 def recorded_until(record: Path) -> float:

@@ -1,13 +1,15 @@
 """Shared helpers for the soft-PLC tests: the lab rig, a scripted stand-in for the gateway,
 the control timing of the loopback link tests, the soft-PLC's OPC UA server on a loopback
-port of its own, and a port nobody serves."""
+port of its own, a port nobody serves, and the waits of the tests that poll."""
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import gc
 import socket
-from collections.abc import AsyncIterator, Iterator
+import time
+from collections.abc import AsyncIterator, Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -190,3 +192,30 @@ def port_nobody_serves() -> Iterator[int]:
     with socket.socket() as held:
         held.bind(("127.0.0.1", 0))
         yield held.getsockname()[1]
+
+
+def wait_until(
+    condition: Callable[[], bool], timeout_s: float, what: str, poll_s: float = 0.005
+) -> float:
+    """Poll ``condition`` until it holds (a PLC link, a server or a process offers no event
+    to wait on, by design); returns the time it took, AssertionError naming ``what`` once
+    ``timeout_s`` has passed."""
+    start = time.monotonic()
+    while not condition():
+        if time.monotonic() - start > timeout_s:
+            raise AssertionError(f"not within {timeout_s} s: {what}")
+        time.sleep(poll_s)
+    return time.monotonic() - start
+
+
+async def until(
+    condition: Callable[[], bool], within: float = 3.0, what: str = "the condition"
+) -> float:
+    """``wait_until`` for a test on the event loop: it sleeps on the loop, so the servers
+    and links beside it keep running."""
+    start = time.monotonic()
+    while not condition():
+        if time.monotonic() - start > within:
+            raise AssertionError(f"not within {within} s: {what}")
+        await asyncio.sleep(0.005)
+    return time.monotonic() - start

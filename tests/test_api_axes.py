@@ -18,7 +18,8 @@ from prometheus_client.parser import text_string_to_metric_families
 
 from gateway.codes import GatewayState
 from gateway.profiles import load_profile
-from tests.api_support import AUTH, Rig, gateway_state, rig, serving, wait_until
+from tests.api_support import AUTH, Rig, gateway_state, rig, serving
+from tests.sim_support import until
 from tests.test_api_telemetry import sse_samples
 
 pytestmark = [pytest.mark.hil]
@@ -73,7 +74,7 @@ async def test_state_telemetry_and_metrics_show_both_axes(two: Rig) -> None:
     assert bridge["refusal_text"] == trolley["refusal_text"] == "no fault"
     assert state["supervisor"]["fault_axis"] is None
 
-    await wait_until(lambda: two.service.telemetry.next_seq() > 10, 5, "10 cycles")
+    await until(lambda: two.service.telemetry.next_seq() > 10, 5, "10 cycles")
     samples = (await two.client.get("/api/v1/telemetry", params={"limit": 10})).json()["samples"]
     for sample in samples:
         assert sample["bridge_state"] == int(GatewayState.IDLE)
@@ -103,8 +104,8 @@ async def test_the_live_stream_carries_the_bridge_over_a_real_server(two: Rig) -
 async def test_a_trolley_move_and_the_stop_are_seen_per_axis(two: Rig) -> None:
     two.plc.operate("press_forward")
     moving = (GatewayState.ACCELERATING, GatewayState.CRUISING)
-    await wait_until(lambda: gateway_state(two.service) in moving, 5, "the trolley to move")
-    await wait_until(lambda: two.service.snapshot().supervisor.setpoint_mps > 0.01, 5, "a setpoint")
+    await until(lambda: gateway_state(two.service) in moving, 5, "the trolley to move")
+    await until(lambda: two.service.snapshot().supervisor.setpoint_mps > 0.01, 5, "a setpoint")
     state = (await two.client.get("/api/v1/state")).json()["supervisor"]
     assert state["axes"]["trolley"]["state"] in moving and state["axes"]["trolley"]["direction"]
     assert state["axes"]["bridge"]["state"] == int(GatewayState.IDLE)
@@ -117,13 +118,13 @@ async def test_a_trolley_move_and_the_stop_are_seen_per_axis(two: Rig) -> None:
     def bridge_setpoint() -> float:
         return two.service.snapshot().supervisor.axes["bridge"].setpoint_mps
 
-    await wait_until(lambda: bridge_setpoint() > 0.01, 5, "the bridge to move")
+    await until(lambda: bridge_setpoint() > 0.01, 5, "the bridge to move")
     state = (await two.client.get("/api/v1/state")).json()["supervisor"]
     assert state["axes"]["bridge"]["state"] in moving and state["axes"]["bridge"]["direction"] == 1
     stream = (await two.client.get("/api/v1/telemetry", params={"limit": 5})).json()
     assert stream["samples"][-1]["bridge_setpoint_mps"] > 0.0
     assert (await two.client.post("/api/v1/stop", headers=AUTH)).status_code == 202
-    await wait_until(lambda: not two.service.moving(), 10, "every axis to stop")
+    await until(lambda: not two.service.moving(), 10, "every axis to stop")
     await asyncio.sleep(0.1)  # the events are derived every 50 ms
     events = (await two.client.get("/api/v1/events")).json()["events"]
     stop = next(e["seq"] for e in events if e["kind"] == "command")
@@ -141,7 +142,7 @@ async def test_a_one_axis_crane_shows_its_one_axis_and_no_bridge(one: Rig) -> No
     assert state["axes"] == ["trolley"]
     assert set(state["supervisor"]["axes"]) == {"trolley"}
     assert state["supervisor"]["axes"]["trolley"]["state"] == state["supervisor"]["state"]
-    await wait_until(lambda: one.service.telemetry.next_seq() > 5, 5, "5 cycles")
+    await until(lambda: one.service.telemetry.next_seq() > 5, 5, "5 cycles")
     sample = (await one.client.get("/api/v1/telemetry", params={"limit": 1})).json()["samples"][0]
     assert {name: sample[name] for name in BRIDGE_FIELDS} == dict.fromkeys(BRIDGE_FIELDS)
     assert sample["trolley_speed_mps"] is not None

@@ -15,7 +15,7 @@ from gateway.codes import GatewayState
 from gateway.control.payload_plans import PayloadPlan, plan_payloads
 from gateway.profiles import load_profile
 from tests.api_support import AUTH, TOKEN, Rig, gateway_state, rig, running_app, started_service
-from tests.api_support import wait_until as wait_for
+from tests.sim_support import until
 
 pytestmark = [pytest.mark.hil]
 
@@ -38,9 +38,7 @@ async def test_accepted_change_is_running_and_saved_with_the_comments(gw: Rig) -
     assert response.status_code == 200, response.text
     assert response.json()["profile"]["shaping"]["method"] == "trapezoid"
     assert response.json()["restart_required"] is False
-    await wait_for(
-        lambda: gw.service.snapshot().supervisor.method == "trapezoid", 1, "the next cycle"
-    )
+    await until(lambda: gw.service.snapshot().supervisor.method == "trapezoid", 1, "the next cycle")
     text = gw.profile.read_text(encoding="utf-8")
     assert load_profile(gw.profile).shaping.method == "trapezoid"
     assert text.startswith("# Lab rig of the paper")
@@ -106,7 +104,7 @@ async def test_a_timing_change_waits_for_a_restart_and_says_so(gw: Rig) -> None:
 async def test_change_during_a_move_is_409(gw: Rig) -> None:
     before = gw.profile.read_bytes()
     gw.plc.operate("press_forward")
-    await wait_for(
+    await until(
         lambda: gateway_state(gw.service) in (GatewayState.ACCELERATING, GatewayState.CRUISING),
         5,
         "the trolley to move",
@@ -122,7 +120,7 @@ async def test_change_during_a_move_is_409(gw: Rig) -> None:
     # The software stop brings it to rest, where the same change is accepted.
     gw.plc.operate("release_forward")
     assert (await gw.client.post("/api/v1/stop", headers=AUTH)).status_code == 202
-    await wait_for(lambda: not gw.service.moving(), 10, "the trolley to stop")
+    await until(lambda: not gw.service.moving(), 10, "the trolley to stop")
     response = await gw.client.put("/api/v1/config/shaping", json={"method": "zv-zv"}, headers=AUTH)
     assert response.status_code == 200, response.text
 
@@ -171,10 +169,10 @@ async def test_a_crane_change_solved_and_applied_by_a_job_reaches_the_cycle(gw: 
         # The solve's worker loads the 2 cores; a stalled PLC link during it latches a
         # fault, which has nothing to do with the table: reset it as an operator would.
         gw.service.request_reset()
-        await wait_for(lambda: gateway_state(gw.service) is GatewayState.IDLE, 5, "reset")
+        await until(lambda: gateway_state(gw.service) is GatewayState.IDLE, 5, "reset")
     seq = gw.service.telemetry.next_seq()
     gw.plc.operate("press_forward")
-    await wait_for(lambda: gw.service.moving(), 5, "the trolley to move")
+    await until(lambda: gw.service.moving(), 5, "the trolley to move")
     await asyncio.sleep(0.5)
     samples = gw.service.telemetry.since(seq)
     accelerating = [s for s in samples if s.state == GatewayState.ACCELERATING]

@@ -17,8 +17,8 @@ import pytest
 
 from gateway.cli import main
 from gateway.cli_commands.run_command import TOKEN_ENV, TOKEN_FILE_ENV, resolve_token
-from tests.api_support import AUTH, TOKEN, SoftPlcProcess, profile_copy, wait_until
-from tests.sim_support import LAB_RIG_MODBUS
+from tests.api_support import AUTH, TOKEN, SoftPlcProcess, profile_copy
+from tests.sim_support import LAB_RIG_MODBUS, until
 
 
 @pytest.fixture(autouse=True)
@@ -121,4 +121,4 @@ async def test_run_serves_until_sigterm_then_stops_in_order(
     assert {("link", "gateway"), ("state", "gateway"), ("config", "admin")} <= events, lines
     assert all({"time", "level", "logger", "message"} <= line.keys() for line in lines)
     # The gateway's heartbeat stopped with it: the soft-PLC's watchdog noticed.
-    await wait_until(lambda: not plc.state()["gateway_live"], 2, "the PLC to see the gateway gone")
+    await until(lambda: not plc.state()["gateway_live"], 2, "the PLC to see the gateway gone")

@@ -21,7 +21,8 @@ from starlette.requests import ClientDisconnect
 from gateway.api.app import create_app
 from gateway.api.server import ApiServer
 from gateway.api.stream import MAX_CLIENTS, TelemetryStreams
-from tests.api_support import TOKEN, offline_service, serving, wait_until
+from tests.api_support import TOKEN, offline_service, serving
+from tests.sim_support import until
 
 pytestmark = [pytest.mark.protocol]
 
@@ -57,7 +58,7 @@ class Burst:
     async def run(self) -> list[tuple[int, bytes]]:
         asks = [asyncio.create_task(self.ask()) for _ in range(BURST)]
         try:
-            await wait_until(lambda: self.answered == BURST, 60, "every request answered")
+            await until(lambda: self.answered == BURST, 60, "every request answered")
         finally:
             self.release.set()
         return await asyncio.wait_for(asyncio.gather(*asks), 30)
@@ -108,9 +109,9 @@ async def test_a_burst_of_streams_admits_the_limit_and_leaks_no_slot(
         assert admitted == MAX_CLIENTS and refused_by_app == BURST - MAX_CLIENTS
         details = {json.loads(body)["detail"] for status, body in answers if status == 503}
         assert details == {f"at most {MAX_CLIENTS} telemetry streams at a time"}
-    await wait_until(lambda: streams.active == 0, 5, "every slot released on disconnect")
+    await until(lambda: streams.active == 0, 5, "every slot released on disconnect")
     assert await admitted_again(server) == (MAX_CLIENTS, 503)
-    await wait_until(lambda: streams.active == 0, 5, "every slot released again")
+    await until(lambda: streams.active == 0, 5, "every slot released again")
 
 
 async def test_a_stream_that_fails_before_its_first_event_gives_its_slot_back(

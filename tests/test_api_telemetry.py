@@ -14,7 +14,8 @@ import pytest
 from gateway.api.server import ApiServer
 from gateway.api.stream import TelemetryStreams
 from gateway.control.telemetry import RING_CAPACITY
-from tests.api_support import Rig, rig, wait_until
+from tests.api_support import Rig, rig
+from tests.sim_support import until
 
 pytestmark = [pytest.mark.hil]
 
@@ -40,13 +41,13 @@ async def sse_samples(response: httpx.Response, count: int) -> list[dict]:
 
 
 async def test_recent_samples_page_by_sequence_number(gw: Rig) -> None:
-    await wait_until(lambda: gw.service.telemetry.next_seq() > 20, 5, "20 cycles")
+    await until(lambda: gw.service.telemetry.next_seq() > 20, 5, "20 cycles")
     first = (await gw.client.get("/api/v1/telemetry", params={"limit": 5})).json()
     assert len(first["samples"]) == 5
     seqs = [s["seq"] for s in first["samples"]]
     assert seqs == list(range(seqs[0], seqs[0] + 5))
     assert first["next_seq"] == seqs[-1] + 1
-    await wait_until(lambda: gw.service.telemetry.next_seq() > first["next_seq"], 2, "a cycle")
+    await until(lambda: gw.service.telemetry.next_seq() > first["next_seq"], 2, "a cycle")
     after = (await gw.client.get("/api/v1/telemetry", params={"since": first["next_seq"]})).json()
     assert after["samples"][0]["seq"] == first["next_seq"] and after["missed"] == 0
     assert after["samples"][0]["rope_length_m"] == pytest.approx(1.0)
@@ -70,7 +71,7 @@ async def test_stream_metrics_and_health_over_a_real_server(gw: Rig) -> None:
     serving = asyncio.create_task(server.serve())
     streams: TelemetryStreams = gw.app.state.api.streams
     try:
-        await wait_until(lambda: server.server.started, 5, "uvicorn to start")
+        await until(lambda: server.server.started, 5, "uvicorn to start")
         async with httpx.AsyncClient(base_url=server.url, timeout=5) as client:
             health = await client.get("/api/v1/health")
             assert health.status_code == 200 and health.json()["status"] == "ok"
@@ -82,7 +83,7 @@ async def test_stream_metrics_and_health_over_a_real_server(gw: Rig) -> None:
             assert seqs == list(range(seqs[0], seqs[0] + 25)), "live, in order, none lost"
             times = [s["t"] for s in samples]
             assert times == sorted(times) and times[-1] - times[0] == pytest.approx(0.48, abs=0.1)
-            await wait_until(lambda: streams.active == 0, 3, "the stream to end on disconnect")
+            await until(lambda: streams.active == 0, 3, "the stream to end on disconnect")
 
             metrics = await client.get("/metrics")
             assert metrics.status_code == 200

@@ -13,7 +13,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -28,18 +28,10 @@ from gateway.control.telemetry import TelemetryBuffer
 from gateway.profiles import load_profile
 from gateway.service import GatewayService
 from tests.api_support import profile_copy
-from tests.sim_support import port_nobody_serves
+from tests.sim_support import port_nobody_serves, wait_until
 from tests.tiers import WALL_CLOCK
 
 pytestmark = [pytest.mark.slow, WALL_CLOCK]
-
-
-def wait_until(condition: Callable[[], bool], timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"not within {timeout_s} s: {what}")
-        time.sleep(0.01)
 
 
 def process_gone(pid: int) -> bool:

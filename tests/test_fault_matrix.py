@@ -42,7 +42,7 @@ from sim_plant.opcua_server import SoftPlcOpcUaServer
 from sim_plant.process_image import ProcessImage
 from tests.broken_plc import HEALTHY, BrokenPlc, Misbehaviour, PlcInputsTicker
 from tests.fault_matrix_table import ROWS_KEY, Row
-from tests.sim_support import endpoint_port, opcua_server
+from tests.sim_support import endpoint_port, opcua_server, until
 
 pytestmark = [pytest.mark.hil, pytest.mark.asyncio(loop_scope="module")]
 
@@ -268,14 +268,6 @@ async def plc(transport: str, opcua_plcs: list[OpcUaPlc]) -> AsyncIterator[Plc]:
     yield modbus
     await back_up(modbus)
     await modbus.stop()
-
-
-async def until(condition: Callable[[], bool], within: float, what: str) -> None:
-    deadline = time.monotonic() + within
-    while not condition():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"not within {within} s: {what}")
-        await asyncio.sleep(0.005)
 
 
 @dataclass

@@ -50,6 +50,7 @@ from tests.sim_support import (
     endpoint_port,
     opcua_server,
     port_nobody_serves,
+    until,
 )
 from tests.tcp_relay import TcpRelay
 
@@ -181,13 +182,6 @@ async def plc(
             os.environ.pop(PASSWORD_ENV, None)
         else:
             os.environ[PASSWORD_ENV] = previous
-
-
-async def until(condition: Callable[[], bool], within: float) -> None:
-    """Poll like the control cycle does: PlcLink has no events to wait on, by design."""
-    async with asyncio.timeout(within):
-        while not condition():  # noqa: ASYNC110
-            await asyncio.sleep(0.002)
 
 
 @contextlib.asynccontextmanager

@@ -10,7 +10,7 @@ import asyncio
 import logging
 import struct
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator
 from pathlib import Path
 
 import httpx
@@ -25,7 +25,7 @@ from sim_plant.modbus_server import ModbusServerHandle, serve_modbus
 from sim_plant.operator_api import create_app
 from sim_plant.process_image import ProcessImage
 from sim_plant.softplc import SoftPlc
-from tests.sim_support import lab_rig
+from tests.sim_support import lab_rig, until
 from tests.test_modbus_server import (
     RawClient,
     exception_of,
@@ -94,12 +94,6 @@ async def connect_many(port: int, count: int) -> list[RawClient]:
     """One after the other: 300 SYNs at once overflow the listen backlog (100), and the
     kernel's SYN cookies then leave idle clients "connected" to nothing the server sees."""
     return [await RawClient.connect(port) for _ in range(count)]
-
-
-async def until(condition: Callable[[], bool], within: float = 2.0) -> None:
-    async with asyncio.timeout(within):
-        while not condition():  # noqa: ASYNC110 - the server's state is polled
-            await asyncio.sleep(0.005)
 
 
 # --- connection limit -------------------------------------------------------------------

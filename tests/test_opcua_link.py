@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator
 from pathlib import Path
 
 import pytest
@@ -28,7 +28,7 @@ from gateway.plc.signals import PlcInputs, PlcOutputs
 from gateway.profiles import load_profile
 from sim_plant.opcua_server import SoftPlcOpcUaServer
 from sim_plant.process_image import ProcessImage
-from tests.sim_support import LOOPBACK_CONTROL, endpoint_port, opcua_server
+from tests.sim_support import LOOPBACK_CONTROL, endpoint_port, opcua_server, until
 
 pytestmark = [pytest.mark.protocol, pytest.mark.asyncio(loop_scope="module")]
 
@@ -39,13 +39,6 @@ CONTROL = LOOPBACK_CONTROL
 def lab_map(port: int) -> OpcUaMap:
     opcua = load_profile(PROFILE).plc.opcua
     return opcua.model_copy(update={"endpoint": f"opc.tcp://127.0.0.1:{port}/crane"})
-
-
-async def until(condition: Callable[[], bool], within: float = 3.0) -> None:
-    """Poll like the control cycle does: PlcLink has no events to wait on, by design."""
-    async with asyncio.timeout(within):
-        while not condition():  # noqa: ASYNC110
-            await asyncio.sleep(0.005)
 
 
 @contextlib.asynccontextmanager

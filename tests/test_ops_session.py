@@ -33,8 +33,8 @@ from tests.api_support import (
     profile_copy,
     running_app,
     started_service,
-    wait_until,
 )
+from tests.sim_support import until
 
 pytestmark = [pytest.mark.hil]
 
@@ -114,24 +114,24 @@ async def test_a_scripted_session_is_logged_audited_and_served_as_events(
             )
             assert shaping.status_code == 200, shaping.text
             assert (await client.put("/api/v1/payload", json={"id": 1}, headers=ann)).is_success
-            await wait_until(lambda: ("payload", "ann") in kinds(), 5, "payload 1 taken")
+            await until(lambda: ("payload", "ann") in kinds(), 5, "payload 1 taken")
             assert (await client.post("/api/v1/stop", headers=vic)).status_code == 403
             assert (await client.post("/api/v1/stop", headers=ann)).status_code == 202
             await idle(service)
             await asyncio.to_thread(plc.operate, "drive_fault")
-            await wait_until(drive_fault_told, 5, "the drive fault's event")
+            await until(drive_fault_told, 5, "the drive fault's event")
             await asyncio.to_thread(plc.operate, "drive_fault_clear")
             # The reset's pulse acknowledges the drive at the PLC; the gateway's latch
             # clears once the drive reports no fault (a second press if the first came early).
             for _press in range(5):
                 assert (await client.post("/api/v1/reset", headers=ann)).status_code == 202
                 with contextlib.suppress(AssertionError):
-                    await wait_until(lambda: gateway_state(service) is GatewayState.IDLE, 2, "")
+                    await until(lambda: gateway_state(service) is GatewayState.IDLE, 2, "")
                     break
             assert gateway_state(service) is GatewayState.IDLE
             # The reset's event is derived from the cycle's snapshots (polled every 50 ms):
             # wait for it, so that the script's order is the order the events must show.
-            await wait_until(lambda: ("reset", "ann") in kinds(), 5, "the reset's event")
+            await until(lambda: ("reset", "ann") in kinds(), 5, "the reset's event")
             # m2 is what payload 0's ERL table was solved for: a stale table is refused.
             crane = {**(await client.get("/api/v1/config")).json()["crane"], "m2": 6.0}
             stale = await client.put("/api/v1/config/crane", json=crane, headers=eve)

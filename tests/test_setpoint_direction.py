@@ -12,9 +12,8 @@ at the commanded speed in the commanded direction.
 
 from __future__ import annotations
 
-import asyncio
 import contextlib
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator
 from dataclasses import dataclass
 
 import pytest
@@ -32,7 +31,14 @@ from sim_plant.modbus_server import serve_modbus
 from sim_plant.plc_logic import signed_setpoint
 from sim_plant.process_image import ProcessImage
 from sim_plant.softplc import SoftPlc
-from tests.sim_support import CYCLE_S, LAB_RIG_MODBUS, LAB_RIG_OPCUA, LOOPBACK_CONTROL, opcua_server
+from tests.sim_support import (
+    CYCLE_S,
+    LAB_RIG_MODBUS,
+    LAB_RIG_OPCUA,
+    LOOPBACK_CONTROL,
+    opcua_server,
+    until,
+)
 
 pytestmark = [pytest.mark.protocol]
 
@@ -54,12 +60,6 @@ def profile_for(transport: str, mode: str) -> Profile:
             if entry["signal"] == "frequency_setpoint_hz":
                 entry["type"] = "int16"
     return parse_profile(document.unwrap(), f"{transport}-{mode}")
-
-
-async def until(condition: Callable[[], bool], within: float = 3.0) -> None:
-    async with asyncio.timeout(within):
-        while not condition():  # noqa: ASYNC110 - PlcLink is polled by design
-            await asyncio.sleep(0.005)
 
 
 async def written(link: PlcLink, outputs: PlcOutputs) -> None:

@@ -7,9 +7,7 @@ are read back with the gateway's own links over real loopback sockets.
 
 from __future__ import annotations
 
-import asyncio
 import math
-from collections.abc import Callable
 from pathlib import Path
 
 import httpx
@@ -35,6 +33,7 @@ from tests.sim_support import (
     lab_rig,
     opcua_server,
     two_payload_profile,
+    until,
 )
 
 CONTROL = LOOPBACK_CONTROL
@@ -317,10 +316,3 @@ async def test_the_carried_payload_is_served_over_opcua(tmp_path: Path) -> None:
             assert (await link.read_inputs()).payload_id == 0
         finally:
             await link.close()
-
-
-async def until(condition: Callable[[], bool], within: float = 3.0) -> None:
-    """Poll like the control cycle does: the links have no events to wait on, by design."""
-    async with asyncio.timeout(within):
-        while not condition():  # noqa: ASYNC110
-            await asyncio.sleep(0.005)

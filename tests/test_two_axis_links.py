@@ -10,9 +10,8 @@ bridge's own ``[bridge.inverter] direction``, as the gateway's cycle writes them
 
 from __future__ import annotations
 
-import asyncio
 import contextlib
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator
 from pathlib import Path
 
 import pytest
@@ -28,7 +27,7 @@ from sim_plant.config import sim_config_from_profile
 from sim_plant.modbus_server import serve_modbus
 from sim_plant.opcua_server import SoftPlcOpcUaServer
 from sim_plant.softplc import SoftPlc
-from tests.sim_support import CYCLE_S, LAB_RIG_MODBUS, LOOPBACK_CONTROL, REPO, opcua_server
+from tests.sim_support import CYCLE_S, LAB_RIG_MODBUS, LOOPBACK_CONTROL, REPO, opcua_server, until
 
 pytestmark = [pytest.mark.protocol]
 
@@ -63,17 +62,11 @@ def two_axis_profile(tmp_path: Path, transport: str, direction: str) -> Profile:
     return profile
 
 
-async def until(condition: Callable[[], bool], within: float = 5.0) -> None:
-    async with asyncio.timeout(within):
-        while not condition():  # noqa: ASYNC110 - the link offers no event to await
-            await asyncio.sleep(0.005)
-
-
 @contextlib.asynccontextmanager
 async def connected(link: PlcLink) -> AsyncIterator[PlcLink]:
     await link.start()
     try:
-        await until(lambda: link.connected)
+        await until(lambda: link.connected, within=5.0)
         yield link
     finally:
         await link.close()
