@@ -110,6 +110,7 @@ async def api(tmp_path: Path) -> AsyncIterator[tuple[httpx.AsyncClient, list[tup
         yield client, [(method.upper(), path) for path, ops in paths for method in ops]
 
 
+@pytest.mark.slow
 @given(data=st.data())
 @settings(
     max_examples=EXAMPLES,

@@ -116,6 +116,7 @@ def zero_crossing_omega(t: np.ndarray, x: np.ndarray) -> float:
     return math.pi / half_period
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", [0, 1])
 def test_the_soft_plcs_free_bridge_swing_oscillates_at_the_modes(tmp_path: Path, mode: int) -> None:
     sim, path = free_swing(tmp_path, mode)
@@ -135,6 +136,7 @@ def test_the_soft_plcs_free_bridge_swing_oscillates_at_the_modes(tmp_path: Path,
     assert sim.plant.theta1 == sim.plant.theta2 == 0.0
 
 
+@pytest.mark.slow
 def test_the_free_bridge_swing_keeps_its_energy(tmp_path: Path) -> None:
     """Energy from the model's own energy function (written from positions, not from the
     equations of motion), at rope length l1, over 30 s of a mixed, larger swing."""

@@ -44,6 +44,7 @@ def test_plan_json_has_the_same_samples(capsys) -> None:
     assert data["v"] == pytest.approx(csv_v, abs=1e-6)
 
 
+@pytest.mark.slow
 def test_compare_prints_every_method_and_writes_the_figure(capsys, tmp_path) -> None:
     figure = tmp_path / "fig7.png"
     code, out, _ = run(
@@ -102,6 +103,7 @@ def test_malformed_profiles_are_refused_naming_the_field(capsys, tmp_path, edit,
     assert field in err
 
 
+@pytest.mark.slow
 def test_erl_solve_writes_the_table_and_keeps_the_comments(capsys, tmp_path) -> None:
     profile = tmp_path / "rig.toml"
     shutil.copy(LAB_RIG, profile)

@@ -60,6 +60,7 @@ def test_pso_is_reproducible_with_a_seed(solved) -> None:
     assert other.l_v == pytest.approx(table.l_v, abs=0.01)
 
 
+@pytest.mark.slow
 def test_solution_respects_the_drive_limit_and_the_search_box(solved) -> None:
     table = solved
     lower, upper = search_box(CRANE, np.array(GRID))

@@ -96,6 +96,7 @@ def test_lab_rig_at_one_metre_leaves_designs_figures_and_the_smoother_stays_smal
     assert all(residual(table, "smoother", plant) < 0.01 for plant in singles)
 
 
+@pytest.mark.slow
 def test_designs_figures_are_the_worst_over_the_rope_lengths() -> None:
     """At 1.0 m the mass and rigging errors cost erl less than the figures of docs/DESIGN.md
     section 4.8: those figures are its worst over the range, at the short rope (0.31 m).

@@ -321,6 +321,7 @@ def test_table_blend_between_grid_points_meets_the_tolerance(
         assert worst <= spec.tolerance_deg
 
 
+@pytest.mark.slow
 def test_table_lookup_refuses_outside_and_hits_the_grid_exactly(lab_table) -> None:
     with pytest.raises(RopeLengthOutOfRange):
         lab_table.lookup(1.05)
@@ -331,6 +332,7 @@ def test_table_lookup_refuses_outside_and_hits_the_grid_exactly(lab_table) -> No
     assert at.accel == pytest.approx(np.array(lab_table.accel[-1]), rel=1e-6)
 
 
+@pytest.mark.slow
 def test_table_round_trips_through_toml_compactly(lab_table) -> None:
     text = tomlkit.dumps({"robust": lab_table.model_dump(exclude_none=True)})
     again = RobustTable.model_validate(tomlkit.loads(text).unwrap()["robust"])
@@ -340,6 +342,7 @@ def test_table_round_trips_through_toml_compactly(lab_table) -> None:
         RobustTable.model_validate({**lab_table.model_dump(), "provenance": "x"})
 
 
+@pytest.mark.slow
 def test_robust_shaper_online_equals_offline_and_rises_to_one(lab_table) -> None:
     shaper = RobustShaper(LAB, lab_table)
     assert shaper.name == "robust"

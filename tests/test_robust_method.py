@@ -62,6 +62,7 @@ def test_erl_solve_writes_a_checked_robust_table_with_its_provenance(robust_prof
         assert shape.value(shape.duration + 1e-9) == pytest.approx(1.0, abs=1e-9)
 
 
+@pytest.mark.slow
 def test_a_changed_uncertainty_set_makes_the_robust_table_stale(robust_profile) -> None:
     profile = profile_of(robust_profile)
     tighter = profile.shaping.robust.model_copy(update={"tolerance_deg": 0.005})
@@ -104,6 +105,7 @@ def test_the_online_shaper_serves_robust_like_any_method(robust_profile, times, 
     assert plan.v[-1] == pytest.approx(0.0, abs=1e-12)
 
 
+@pytest.mark.slow
 def test_the_supervisor_moves_with_the_robust_method(robust_profile) -> None:
     sup = Supervisor(profile_of(robust_profile))
     healthy = dict(estop_ok=True, drive_ready=True, remote_enable=True, rope_length_m=1.0)
