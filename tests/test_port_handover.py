@@ -34,7 +34,11 @@ def test_a_process_told_a_port_found_free_is_not_started(port_guard: PortGuard) 
 
 @pytest.mark.parametrize(
     "option",
-    ["--modbus 127.0.0.1:{port}", "--api {port}", "--opcua opc.tcp://127.0.0.1:{port}/crane"],
+    [
+        "--modbus 127.0.0.1:{port}",
+        "--modbus 127.0.0.1:0 --api {port}",
+        "--opcua opc.tcp://127.0.0.1:{port}/crane",
+    ],
 )
 def test_every_listening_option_is_checked(option: str) -> None:
     port = found_free()
