@@ -5,6 +5,8 @@ a session for the tests that only read them."""
 
 from __future__ import annotations
 
+import contextlib
+import os
 from collections.abc import Iterator
 from dataclasses import asdict
 from typing import Any
@@ -27,6 +29,27 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
             item.add_marker(WALL_CLOCK)
         elif "industrial_solved" in getattr(item, "fixturenames", ()):
             item.add_marker(SHARED_SOLVE)
+
+
+WALL_CLOCK_NICE = -10
+"""The niceness a wall-clock test runs at (and the processes it starts, which inherit it),
+against the CPU-bound tests that other xdist workers run beside it: the test's own process
+plays a PLC or reads the cycle's records, and at equal niceness it got a third of a core."""
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_protocol(item: pytest.Item) -> Iterator[object]:
+    group = item.get_closest_marker("xdist_group")
+    if group is None or group.args != WALL_CLOCK.args:
+        return (yield)
+    before = os.getpriority(os.PRIO_PROCESS, 0)
+    with contextlib.suppress(PermissionError):  # without the right: as it is
+        os.setpriority(os.PRIO_PROCESS, 0, WALL_CLOCK_NICE)
+    try:
+        return (yield)
+    finally:
+        with contextlib.suppress(PermissionError):
+            os.setpriority(os.PRIO_PROCESS, 0, before)
 
 
 def pytest_sessionfinish(session: pytest.Session) -> None:
