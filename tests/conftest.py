@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+from collections import Counter
 from collections.abc import Iterator
 from dataclasses import asdict
 from typing import Any
@@ -22,6 +23,7 @@ _WORKER_ROWS = "fault_matrix_rows"
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    _unique_ids(items)
     for item in items:
         if item.get_closest_marker("xdist_group"):
             continue
@@ -29,6 +31,16 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
             item.add_marker(WALL_CLOCK)
         elif "industrial_solved" in getattr(item, "fixturenames", ()):
             item.add_marker(SHARED_SOLVE)
+
+
+def _unique_ids(items: list[pytest.Item]) -> None:
+    """schemathesis's items (tests/test_api_schema.py, one per operation) share the
+    function's node id; xdist keys its work by node id and ran one of the 21. Each takes
+    the id its name says (``...::test_every_answer_is_documented[GET /api/v1/health]``)."""
+    counts = Counter(item.nodeid for item in items)
+    for item in items:
+        if counts[item.nodeid] > 1 and item.parent is not None:
+            item._id = item.parent.id.child(item.name)  # type: ignore[attr-defined]
 
 
 WALL_CLOCK_NICE = -10
