@@ -1,14 +1,28 @@
-"""Shared helpers for the soft-PLC tests: the lab rig and a scripted stand-in for the gateway."""
+"""Shared helpers for the soft-PLC tests: the lab rig, a scripted stand-in for the gateway,
+the control timing of the loopback link tests, the soft-PLC's OPC UA server on a loopback
+port of its own, a port nobody serves, and the waits of the tests that poll."""
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
+import gc
+import socket
+import time
+from collections.abc import AsyncIterator, Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
+from urllib.parse import urlsplit
 
 from gateway.physics.params import CraneParams
+from gateway.plc.maps import OpcUaMap
 from gateway.plc.signal_names import outputs_from_signals
-from gateway.profiles import load_profile
+from gateway.profiles import ControlConfig, load_profile
 from sim_plant.config import SimConfig
+from sim_plant.opcua_security import ServerSecurity
+from sim_plant.opcua_server import SoftPlcOpcUaServer, serve_opcua
+from sim_plant.process_image import ProcessImage
 from sim_plant.scenario import Scenario
 from sim_plant.softplc import SoftPlc
 
@@ -18,6 +32,18 @@ LAB_RIG_OPCUA = REPO / "plc_profiles" / "lab-rig-opcua.toml"
 CYCLE_S = 0.020
 # 0.176 m/s (the lab rig's v_max) in Hz at 50 Hz = 0.30 m/s.
 CRUISE_HZ = 0.176 * 50.0 / 0.30
+# A slow cycle for the loopback link tests (a loaded host must not fail them); the
+# supervision times that must span cycles follow it. A test that needs other timing derives
+# it from this one (``model_copy``) and says why.
+LOOPBACK_CONTROL = ControlConfig(
+    cycle_s=0.2,
+    request_timeout_s=0.1,
+    plc_heartbeat_timeout_s=0.5,
+    link_loss_s=0.4,
+    plc_watchdog_s=1.0,
+    reconnect_min_s=0.05,
+    reconnect_max_s=0.2,
+)
 
 
 # docs/DESIGN.md section 4.7's second lab-rig payload, until the shipped profiles carry recipes.
@@ -121,3 +147,78 @@ def moving_sim(
     gateway.run, gateway.setpoint_hz = True, CRUISE_HZ
     gateway.advance(1.5)
     return sim, gateway
+
+
+@dataclass(frozen=True)
+class ServedOpcUa:
+    """A running soft-PLC OPC UA server and its map, pointed at the port it bound."""
+
+    server: SoftPlcOpcUaServer
+    map: OpcUaMap
+
+
+@contextlib.asynccontextmanager
+async def opcua_server(
+    image: ProcessImage,
+    opcua_map: OpcUaMap,
+    security: ServerSecurity | None = None,
+    port: int = 0,
+    **options: Any,
+) -> AsyncIterator[ServedOpcUa]:
+    """The soft-PLC's OPC UA server for ``opcua_map`` on 127.0.0.1: on the free port it
+    binds (``port`` 0), or on ``port`` again (a restart). Its address space is moved out of
+    the garbage collector's reach while it serves, as crane-sim does: a full collection
+    over asyncua's objects takes 50-100 ms, which stalls the loop (and any cycle beside it).
+    ``options``: more of ``serve_opcua``'s (``extra_namespaces``)."""
+    endpoint = urlsplit(opcua_map.endpoint)._replace(netloc=f"127.0.0.1:{port}").geturl()
+    server = await serve_opcua(image, opcua_map, endpoint, security, **options)
+    gc.freeze()
+    try:
+        yield ServedOpcUa(server, opcua_map.model_copy(update={"endpoint": server.endpoint}))
+    finally:
+        await server.stop()
+        gc.unfreeze()
+
+
+def endpoint_port(endpoint: str) -> int:
+    """The port of an ``opc.tcp://host:port/...`` endpoint."""
+    port = urlsplit(endpoint).port
+    assert port is not None, endpoint
+    return port
+
+
+@contextlib.contextmanager
+def port_nobody_serves() -> Iterator[int]:
+    """A loopback port held, bound but not listening, for as long as the block runs: a
+    connection to it is refused, and no other process can start serving it meanwhile (as
+    it could a port found free and let go)."""
+    with socket.socket() as held:
+        held.bind(("127.0.0.1", 0))
+        yield held.getsockname()[1]
+
+
+def wait_until(
+    condition: Callable[[], bool], timeout_s: float, what: str, poll_s: float = 0.005
+) -> float:
+    """Poll ``condition`` until it holds (a PLC link, a server or a process offers no event
+    to wait on, by design); returns the time it took, AssertionError naming ``what`` once
+    ``timeout_s`` has passed."""
+    start = time.monotonic()
+    while not condition():
+        if time.monotonic() - start > timeout_s:
+            raise AssertionError(f"not within {timeout_s} s: {what}")
+        time.sleep(poll_s)
+    return time.monotonic() - start
+
+
+async def until(
+    condition: Callable[[], bool], within: float = 3.0, what: str = "the condition"
+) -> float:
+    """``wait_until`` for a test on the event loop: it sleeps on the loop, so the servers
+    and links beside it keep running."""
+    start = time.monotonic()
+    while not condition():
+        if time.monotonic() - start > within:
+            raise AssertionError(f"not within {within} s: {what}")
+        await asyncio.sleep(0.005)
+    return time.monotonic() - start

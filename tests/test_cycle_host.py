@@ -13,7 +13,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -26,18 +26,13 @@ from gateway.control.cycle_host import CycleHost, CycleUnavailable, RestartPolic
 from gateway.control.payload_plans import plan_profile
 from gateway.control.realtime import RealtimeConfig
 from gateway.control.telemetry import TelemetryBuffer
-from gateway.demo.simulator import free_port
 from gateway.profiles import load_profile
 from gateway.service import GatewayService
 from tests.api_support import profile_copy
+from tests.sim_support import port_nobody_serves, wait_until
+from tests.tiers import WALL_CLOCK
 
-
-def wait_until(condition: Callable[[], bool], timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"not within {timeout_s} s: {what}")
-        time.sleep(0.01)
+pytestmark = [pytest.mark.slow, WALL_CLOCK]
 
 
 def process_gone(pid: int) -> bool:
@@ -50,8 +45,9 @@ def process_gone(pid: int) -> bool:
 
 
 @pytest.fixture
-def profile(tmp_path: Path) -> Path:
-    return profile_copy(tmp_path, free_port())  # nobody listens there
+def profile(tmp_path: Path) -> Iterator[Path]:
+    with port_nobody_serves() as port:
+        yield profile_copy(tmp_path, port)
 
 
 @pytest.fixture

@@ -27,6 +27,9 @@ from gateway.plc.signal_names import Value
 from gateway.plc.signals import PlcInputs, PlcOutputs
 from tests.image_support import as_map
 from tests.test_cycle_schedule import PROFILE, InMemoryPlc
+from tests.tiers import WALL_CLOCK
+
+pytestmark = [WALL_CLOCK]
 
 LOSS_S = PROFILE.control.link_loss_s
 PRESS_AT = 5  # the read from which forward is held (released before: a fresh press)

@@ -22,6 +22,9 @@ from gateway.plc.signal_names import Value
 from gateway.plc.signals import PlantSensors, PlcInputs, PlcOutputs
 from gateway.profiles import load_profile
 from tests.image_support import as_map, inputs
+from tests.tiers import WALL_CLOCK
+
+pytestmark = [WALL_CLOCK]
 
 PROFILE = load_profile(Path(__file__).resolve().parents[1] / "plc_profiles" / "lab-rig-modbus.toml")
 

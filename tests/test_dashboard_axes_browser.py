@@ -32,6 +32,8 @@ from tests.hil_support import wait_until
 from tests.sim_support import REPO
 from tests.test_dashboard_browser import ARTIFACTS, page, relax_supervision, text_of, until
 
+pytestmark = [pytest.mark.hil, pytest.mark.browser]
+
 __all__ = ["page"]  # the one-axis module's page fixture, on this module's ``served``
 CRANES = {
     "two-axis": LAB_RIG_2AXIS,

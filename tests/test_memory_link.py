@@ -106,7 +106,9 @@ async def test_a_value_too_large_for_its_register_writes_nothing() -> None:
     assert link.connected
     writes = plc.image.output_writes
     with pytest.raises(ValueError):
-        await link.write_outputs(PlcOutputs(frequency_setpoint_hz=1e9))
+        await link.write_outputs(
+            PlcOutputs(axes={"trolley": AxisOutputs(frequency_setpoint_hz=1e9)})
+        )
     assert plc.image.output_writes == writes
     assert not link.lost  # nothing was sent: no failure of the link
     await link.close()

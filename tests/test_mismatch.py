@@ -96,6 +96,7 @@ def test_lab_rig_at_one_metre_leaves_designs_figures_and_the_smoother_stays_smal
     assert all(residual(table, "smoother", plant) < 0.01 for plant in singles)
 
 
+@pytest.mark.slow
 def test_designs_figures_are_the_worst_over_the_rope_lengths() -> None:
     """At 1.0 m the mass and rigging errors cost erl less than the figures of docs/DESIGN.md
     section 4.8: those figures are its worst over the range, at the short rope (0.31 m).
@@ -155,6 +156,7 @@ def test_cli_json_carries_the_same_table(capsys) -> None:
     assert data.payload_id == 1 and data.plants[0].label == "nominal"
 
 
+@pytest.mark.slow
 def test_cli_on_the_industrial_crane_with_tables_solved_here(
     capsys, industrial_solved: SolvedProfile
 ) -> None:

@@ -12,10 +12,8 @@ at the commanded speed in the commanded direction.
 
 from __future__ import annotations
 
-import asyncio
 import contextlib
-import gc
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator
 from dataclasses import dataclass
 
 import pytest
@@ -23,30 +21,32 @@ import pytest_asyncio
 import tomlkit
 
 from gateway.control.scaling import drive_command
-from gateway.demo.simulator import free_port
 from gateway.plc.link import LinkError, PlcLink
 from gateway.plc.modbus_link import ModbusLink
 from gateway.plc.opcua_link import OpcUaLink
 from gateway.plc.signal_names import outputs_from_signals, signals_of_outputs
 from gateway.plc.signals import PlcOutputs
-from gateway.profiles import ControlConfig, Profile, parse_profile
+from gateway.profiles import Profile, parse_profile
 from sim_plant.config import sim_config_from_profile
 from sim_plant.modbus_server import serve_modbus
-from sim_plant.opcua_server import serve_opcua
 from sim_plant.plc_logic import signed_setpoint
 from sim_plant.process_image import ProcessImage
 from sim_plant.softplc import SoftPlc
-from tests.sim_support import CYCLE_S, LAB_RIG_MODBUS, LAB_RIG_OPCUA
+from tests.sim_support import (
+    CYCLE_S,
+    LAB_RIG_MODBUS,
+    LAB_RIG_OPCUA,
+    LOOPBACK_CONTROL,
+    opcua_server,
+    until,
+)
+
+pytestmark = [pytest.mark.protocol]
 
 # Timing is not what this file tests: generous for a loaded host running server and link.
-CONTROL = ControlConfig(
-    cycle_s=0.2,
-    request_timeout_s=0.15,
-    link_loss_s=1.0,
-    plc_heartbeat_timeout_s=1.5,
-    plc_watchdog_s=2.0,
-    reconnect_min_s=0.05,
-    reconnect_max_s=0.2,
+CONTROL = LOOPBACK_CONTROL.model_copy(
+    update={"request_timeout_s": 0.15, "link_loss_s": 1.0}
+    | {"plc_heartbeat_timeout_s": 1.5, "plc_watchdog_s": 2.0}
 )
 SPEED_MPS = 0.15  # below the lab rig's v_max (0.176 m/s)
 SETTLE_S = 1.5  # the lab inverter's ramp and lag are done by then (the profile's [simulator.drive])
@@ -61,12 +61,6 @@ def profile_for(transport: str, mode: str) -> Profile:
             if entry["signal"] == "frequency_setpoint_hz":
                 entry["type"] = "int16"
     return parse_profile(document.unwrap(), f"{transport}-{mode}")
-
-
-async def until(condition: Callable[[], bool], within: float = 3.0) -> None:
-    async with asyncio.timeout(within):
-        while not condition():  # noqa: ASYNC110 - PlcLink is polled by design
-            await asyncio.sleep(0.005)
 
 
 async def written(link: PlcLink, outputs: PlcOutputs) -> None:
@@ -107,16 +101,12 @@ class Servers:
         link: PlcLink
         if profile.plc.modbus is not None:
             server = await serve_modbus(image, profile.plc.modbus, port=0)
+            self._stack.push_async_callback(server.stop)
             link = ModbusLink(profile.plc.modbus.model_copy(update={"port": server.port}), CONTROL)
         else:
             assert profile.plc.opcua is not None
-            endpoint = f"opc.tcp://127.0.0.1:{free_port()}/crane"
-            opcua_map = profile.plc.opcua.model_copy(update={"endpoint": endpoint})
-            server = await serve_opcua(image, opcua_map)
-            gc.freeze()  # see test_opcua_link
-            self._stack.callback(gc.unfreeze)
-            link = OpcUaLink(opcua_map, CONTROL)
-        self._stack.push_async_callback(server.stop)
+            served = await self._stack.enter_async_context(opcua_server(image, profile.plc.opcua))
+            link = OpcUaLink(served.map, CONTROL)
         await link.start()
         self._stack.push_async_callback(link.close)
         await until(lambda: link.connected)

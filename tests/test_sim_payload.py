@@ -7,11 +7,7 @@ are read back with the gateway's own links over real loopback sockets.
 
 from __future__ import annotations
 
-import asyncio
-import gc
 import math
-import socket
-from collections.abc import Callable
 from pathlib import Path
 
 import httpx
@@ -22,32 +18,25 @@ from gateway.physics.modes import linear_modes
 from gateway.plc.link import LinkState
 from gateway.plc.modbus_link import ModbusLink
 from gateway.plc.opcua_link import OpcUaLink
-from gateway.profiles import ControlConfig, Profile, load_profile
+from gateway.profiles import Profile, load_profile
 from sim_plant.commands import PayloadCommand
 from sim_plant.config import SimConfig, SimConfigError, sim_config_from_profile
 from sim_plant.modbus_server import serve_modbus
-from sim_plant.opcua_server import serve_opcua
 from sim_plant.operator_api import create_app
 from sim_plant.scenario import ScenarioError, parse_scenario
 from sim_plant.softplc import SoftPlc
 from tests.sim_support import (
     CRUISE_HZ,
     LAB_RIG_OPCUA,
+    LOOPBACK_CONTROL,
     ScriptedGateway,
     lab_rig,
+    opcua_server,
     two_payload_profile,
+    until,
 )
 
-# A slow cycle for loopback tests; the supervision times that must span cycles follow it.
-CONTROL = ControlConfig(
-    cycle_s=0.2,
-    request_timeout_s=0.1,
-    plc_heartbeat_timeout_s=0.5,
-    link_loss_s=0.4,
-    plc_watchdog_s=1.0,
-    reconnect_min_s=0.05,
-    reconnect_max_s=0.2,
-)
+CONTROL = LOOPBACK_CONTROL
 BEAM = PayloadCommand(do="change_payload", id=1)
 
 
@@ -291,6 +280,7 @@ async def test_put_payload_refuses_a_payload_the_crane_lacks(
 # --- the id on the wire, read by the gateway's own links ----------------------------------
 
 
+@pytest.mark.protocol
 async def test_the_carried_payload_is_served_over_modbus(tmp_path: Path) -> None:
     profile = load_profile(two_payload_profile(tmp_path, payload_id=1))
     sim = SoftPlc.from_profile(profile, sim_config_from_profile(profile))
@@ -311,39 +301,21 @@ async def test_the_carried_payload_is_served_over_modbus(tmp_path: Path) -> None
         await server.stop()
 
 
+@pytest.mark.protocol
 async def test_the_carried_payload_is_served_over_opcua(tmp_path: Path) -> None:
     profile = load_profile(two_payload_profile(tmp_path, payload_id=1))
     sim = SoftPlc.from_profile(profile, sim_config_from_profile(profile))
     opcua_map = load_profile(LAB_RIG_OPCUA).plc.opcua
-    opcua_map = opcua_map.model_copy(
-        update={"endpoint": f"opc.tcp://127.0.0.1:{free_port()}/crane"}
-    )
-    server = await serve_opcua(sim.image, opcua_map)
-    gc.freeze()  # see test_opcua_link: a collection over the address space stalls the loop
-    link = OpcUaLink(opcua_map, CONTROL)
-    try:
-        await link.start()
-        await until(lambda: link.connected)
-        inputs = await link.read_inputs()
-        assert inputs.payload_id == 1 and inputs.estop_ok
-        sim.apply(PayloadCommand(do="change_payload", id=0))
-        sim.step(0.001)
-        await server.publish()
-        assert (await link.read_inputs()).payload_id == 0
-    finally:
-        await link.close()
-        await server.stop()
-        gc.unfreeze()
-
-
-def free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
-
-
-async def until(condition: Callable[[], bool], within: float = 3.0) -> None:
-    """Poll like the control cycle does: the links have no events to wait on, by design."""
-    async with asyncio.timeout(within):
-        while not condition():  # noqa: ASYNC110
-            await asyncio.sleep(0.005)
+    async with opcua_server(sim.image, opcua_map) as served:
+        link = OpcUaLink(served.map, CONTROL)
+        try:
+            await link.start()
+            await until(lambda: link.connected)
+            inputs = await link.read_inputs()
+            assert inputs.payload_id == 1 and inputs.estop_ok
+            sim.apply(PayloadCommand(do="change_payload", id=0))
+            sim.step(0.001)
+            await served.server.publish()
+            assert (await link.read_inputs()).payload_id == 0
+        finally:
+            await link.close()

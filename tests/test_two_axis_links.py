@@ -10,11 +10,8 @@ bridge's own ``[bridge.inverter] direction``, as the gateway's cycle writes them
 
 from __future__ import annotations
 
-import asyncio
 import contextlib
-import gc
-import socket
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator
 from pathlib import Path
 
 import pytest
@@ -25,13 +22,15 @@ from gateway.plc.modbus_link import ModbusLink
 from gateway.plc.opcua_link import OpcUaLink
 from gateway.plc.signal_names import SignalValues, outputs_from_signals, spell
 from gateway.plc.signals import PlcOutputs
-from gateway.profiles import ControlConfig, Profile, load_profile
+from gateway.profiles import Profile, load_profile
 from sim_plant.commands import AxisCommand, TargetCommand
 from sim_plant.config import sim_config_from_profile
 from sim_plant.modbus_server import serve_modbus
-from sim_plant.opcua_server import SoftPlcOpcUaServer, serve_opcua
+from sim_plant.opcua_server import SoftPlcOpcUaServer
 from sim_plant.softplc import SoftPlc
-from tests.sim_support import CYCLE_S, LAB_RIG_MODBUS, REPO
+from tests.sim_support import CYCLE_S, LAB_RIG_MODBUS, LOOPBACK_CONTROL, REPO, opcua_server, until
+
+pytestmark = [pytest.mark.protocol]
 
 PROFILES = REPO / "plc_profiles"
 
@@ -45,21 +44,10 @@ def every_axis(profile: Profile, values: SignalValues) -> PlcOutputs:
 # Generous timings: the cycle here is played by hand, and what is tested is what arrives,
 # not how fast (a loaded test machine stalled one OPC UA write past 100 ms): the longest
 # request timeout the profile's bounds allow.
-CONTROL = ControlConfig(
-    cycle_s=0.2,
-    request_timeout_s=0.19,
-    plc_heartbeat_timeout_s=2.0,
-    link_loss_s=1.0,
-    plc_watchdog_s=2.0,
-    reconnect_min_s=0.05,
-    reconnect_max_s=0.2,
+CONTROL = LOOPBACK_CONTROL.model_copy(
+    update={"request_timeout_s": 0.19, "link_loss_s": 1.0}
+    | {"plc_heartbeat_timeout_s": 2.0, "plc_watchdog_s": 2.0}
 )
-
-
-def free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
 
 
 def two_axis_profile(tmp_path: Path, transport: str, direction: str) -> Profile:
@@ -83,17 +71,11 @@ def two_axis_profile(tmp_path: Path, transport: str, direction: str) -> Profile:
     return profile
 
 
-async def until(condition: Callable[[], bool], within: float = 5.0) -> None:
-    async with asyncio.timeout(within):
-        while not condition():  # noqa: ASYNC110 - the link offers no event to await
-            await asyncio.sleep(0.005)
-
-
 @contextlib.asynccontextmanager
 async def connected(link: PlcLink) -> AsyncIterator[PlcLink]:
     await link.start()
     try:
-        await until(lambda: link.connected)
+        await until(lambda: link.connected, within=5.0)
         yield link
     finally:
         await link.close()
@@ -113,16 +95,11 @@ async def served(
                 yield link, None
         return
     assert profile.plc.opcua is not None
-    endpoint = f"opc.tcp://127.0.0.1:{free_port()}/crane"
-    opcua_map = profile.plc.opcua.model_copy(update={"endpoint": endpoint})
-    server = await serve_opcua(sim.image, opcua_map)
-    gc.freeze()  # as crane-sim does: asyncua's objects out of the collector's way
-    try:
-        async with connected(OpcUaLink(opcua_map, CONTROL)) as link:
-            yield link, server
-    finally:
-        await server.stop()
-        gc.unfreeze()
+    async with (
+        opcua_server(sim.image, profile.plc.opcua) as served,
+        connected(OpcUaLink(served.map, CONTROL)) as link,
+    ):
+        yield link, served.server
 
 
 @pytest.mark.parametrize("transport", ["modbus", "opcua"])
