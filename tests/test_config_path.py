@@ -29,7 +29,6 @@ from gateway.control.cycle_host import CycleHost
 from gateway.control.payload_plans import plan_profile
 from gateway.control.realtime import RealtimeConfig
 from gateway.control.telemetry import TelemetryBuffer
-from gateway.demo.simulator import free_port
 from gateway.exit_codes import SIGTERM_STATUS
 from gateway.profiles import load_profile
 from gateway.service import GatewayService
@@ -48,6 +47,7 @@ from tests.call_counting import (
     read_cycle_counts,
     writes_of,
 )
+from tests.sim_support import port_nobody_serves
 
 pytestmark = [pytest.mark.slow]  # real cycle processes, each start several seconds here
 
@@ -73,10 +73,17 @@ def counted() -> Iterator[Counter[str]]:
 
 
 @pytest.fixture
+def no_plc() -> Iterator[int]:
+    """A port where no PLC answers (held, so that nothing starts serving it meanwhile)."""
+    with port_nobody_serves() as port:
+        yield port
+
+
+@pytest.fixture
 async def gateway(
-    tmp_path: Path, cycle_counts: Path, counted: Counter[str]
+    tmp_path: Path, cycle_counts: Path, counted: Counter[str], no_plc: int
 ) -> AsyncIterator[httpx.AsyncClient]:
-    service = GatewayService(profile_copy(tmp_path, free_port()))
+    service = GatewayService(profile_copy(tmp_path, no_plc))
     await asyncio.to_thread(service.start)
     try:
         async with running_app(service, TOKEN, tmp_path) as (_app, client):
@@ -136,10 +143,10 @@ async def test_a_restart_only_change_validates_the_saved_and_the_running_profile
     assert writes.events == ["renamed onto"]
 
 
-async def test_a_change_the_cycle_cannot_take_is_never_written(tmp_path: Path) -> None:
+async def test_a_change_the_cycle_cannot_take_is_never_written(tmp_path: Path, no_plc: int) -> None:
     """No cycle process to ask (here: stopped; in the field: restarting): 503, and the file
     was never opened for writing nor replaced, not written and then restored."""
-    profile = profile_copy(tmp_path, free_port())
+    profile = profile_copy(tmp_path, no_plc)
     service = GatewayService(profile)
     await asyncio.to_thread(service.start)
     await asyncio.to_thread(service.stop)
@@ -186,11 +193,11 @@ async def _until_method(client: httpx.AsyncClient, method: str) -> None:
 
 
 def test_going_back_when_the_process_that_took_the_change_died_restarts_on_the_saved_one(
-    tmp_path: Path,
+    tmp_path: Path, no_plc: int
 ) -> None:
     """The one way back from a taken, unsaved change that has no process to ask: the next
     process starts from the saved configuration, and is not killed for it."""
-    profile = load_profile(profile_copy(tmp_path, free_port()))
+    profile = load_profile(profile_copy(tmp_path, no_plc))
     saved = plan_profile(profile)
     shaping = profile.shaping.model_copy(update={"method": "zv-zv"})
     unsaved = plan_profile(profile.model_copy(update={"shaping": shaping}))
@@ -215,10 +222,10 @@ def test_going_back_when_the_process_that_took_the_change_died_restarts_on_the_s
 
 
 def test_a_start_validates_and_plans_once_across_both_processes(
-    tmp_path: Path, cycle_counts: Path
+    tmp_path: Path, cycle_counts: Path, no_plc: int
 ) -> None:
     """`crane-gateway run` in this process until systemd's READY=1, then SIGTERM."""
-    profile = profile_copy(tmp_path, free_port())
+    profile = profile_copy(tmp_path, no_plc)
     notify = tmp_path / "notify"
     ready = _ReadyThenTerminate(notify)
     os.environ["NOTIFY_SOCKET"] = str(notify)

@@ -24,8 +24,8 @@ import tomlkit
 from gateway.api.app import create_app
 from gateway.api.server import ApiServer
 from gateway.codes import GatewayState
-from gateway.demo.runner import clear_start_up_fault
-from gateway.demo.simulator import SimulatorProcess, free_port
+from gateway.demo.runner import clear_start_up_fault, point_at
+from gateway.demo.simulator import SimulatorProcess
 from gateway.service import GatewayService
 from tests.api_support import LAB_RIG_2AXIS, TOKEN
 from tests.hil_support import wait_until
@@ -41,11 +41,11 @@ CRANES = {
 }
 
 
-def crane_profile(crane: str, folder: Path, port: int) -> Path:
-    """The crane's profile pointed at the soft-PLC on ``port``, its bridge on zv-zv, its
-    supervision relaxed as in the one-axis module (a busy machine, not the page)."""
+def crane_profile(crane: str, folder: Path) -> Path:
+    """The crane's profile with its bridge on zv-zv and its supervision relaxed as in the
+    one-axis module (a busy machine, not the page); pointed at the soft-PLC once that has
+    bound its port."""
     document = tomlkit.parse(CRANES[crane].read_text(encoding="utf-8"))
-    document["plc"]["modbus"]["port"] = port  # type: ignore[index]
     document["bridge"]["shaping"]["method"] = "zv-zv"  # type: ignore[index]
     target = folder / f"{crane}.toml"
     target.write_text(tomlkit.dumps(document), encoding="utf-8")
@@ -59,13 +59,14 @@ def served(
 ) -> Iterator[tuple[SimpleNamespace, str]]:
     """Soft-PLC process + the gateway on the same profile + its app on 127.0.0.1:0."""
     folder = tmp_path_factory.mktemp(f"dashboard-{request.param}")
-    port = free_port()
-    profile = crane_profile(request.param, folder, port)
+    profile = crane_profile(request.param, folder)
     plc = SimulatorProcess(
-        profile, folder / "recording.csv", modbus_port=port, log=folder / "crane-sim.log"
+        profile, folder / "recording.csv", modbus_port=0, log=folder / "crane-sim.log"
     )
     plc.start()
     try:
+        assert plc.modbus_port  # the port crane-sim bound and announced
+        point_at(profile, "modbus", plc.modbus_port)
         yield from _gateway(folder, profile, plc)
     finally:
         plc.close()

@@ -40,7 +40,6 @@ from gateway.api.dashboard.routes import FILES, STATIC
 from gateway.api.server import ApiServer
 from gateway.codes import FAULT_TEXT, FaultCode, GatewayState
 from gateway.demo.runner import DemoRig
-from gateway.service import GatewayService
 from tests.api_support import TOKEN
 from tests.browser_support import CHROMIUM, CHROMIUM_FLAGS, require_chromium
 from tests.hil_support import recover, wait_until
@@ -110,8 +109,7 @@ def api(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Api]:
     """Soft-PLC process + gateway service + the app under uvicorn on 127.0.0.1:0."""
     workdir = tmp_path_factory.mktemp("dashboard")
     rig = DemoRig("modbus", workdir)
-    relax_supervision(rig.profile)
-    rig.service = GatewayService(rig.profile)  # on the relaxed profile
+    relax_supervision(rig.profile)  # the service is built from it as the rig is entered
     with rig:
         served = Api(rig, workdir)
         served.start()

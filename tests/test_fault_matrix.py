@@ -7,7 +7,12 @@ move is started, the failure injected, and then the case checks
 
 - the expected code within its bound, plus the stalls the cycle measured meanwhile (a host
   that starts a cycle late delays the verdict by as much, and only by as much), and for a
-  failure judged by time not before the link loss time either;
+  failure judged by time not before the link loss time either. The PLC's own stalls count
+  too: its server runs in the test's event loop, and a host that stalls that loop just
+  before the injection makes the gateway rightly declare the link lost before the test
+  could inject anything (the fault then precedes the injection by up to the stall);
+  ``PlcStalls`` measures them, and the case "PLC stalled, then reset mid-frame" makes
+  exactly that happen, so that a check without the measurement fails;
 - the safe outputs (run off, setpoint 0, state FAULT, the code) in the PLC's register store,
   where the link lets writes through, and not where it does not;
 - no traceback in the logs;
@@ -148,6 +153,34 @@ class Case:
     not_before_s: float = 0.0  # a failure judged by time must not be called earlier
     transports: tuple[str, ...] = ("modbus",)
     moving: bool = True  # inject during a move (else the injection starts one)
+    stall_before_s: float = 0.0  # the PLC's loop blocked this long just before the injection
+
+
+class PlcStalls:
+    """How long the test's event loop, where the PLC's server runs, stood still: a task
+    that wakes every millisecond records each gap longer than ``threshold_s``."""
+
+    threshold_s = 0.005
+
+    def __init__(self) -> None:
+        self.gaps: list[tuple[float, float]] = []  # (monotonic end, length s)
+        self._task = asyncio.get_running_loop().create_task(self._watch())
+
+    async def _watch(self) -> None:
+        last = time.monotonic()
+        while True:
+            await asyncio.sleep(0.001)
+            now = time.monotonic()
+            if now - last > self.threshold_s:
+                self.gaps.append((now, now - last))
+            last = now
+
+    def stalled_ms(self, since: float, until: float) -> float:
+        """The stalls that overlapped [since, until] (monotonic s), in ms."""
+        return 1e3 * sum(gap for end, gap in self.gaps if end >= since and end - gap <= until)
+
+    def stop(self) -> None:
+        self._task.cancel()
 
 
 def misbehave(mode: Misbehaviour, for_s: float | None = None) -> Inject:
@@ -209,6 +242,8 @@ CASES = [
     by_time("short byte count", M.SHORT_BYTE_COUNT, True),
     by_time("lying byte count", M.LYING_BYTE_COUNT, True),
     Case("reset mid-frame", misbehave(M.RESET_MID_FRAME), LOST, AT_ONCE, False),
+    Case("PLC stalled, then reset mid-frame", misbehave(M.RESET_MID_FRAME), LOST, AT_ONCE,
+         False, stall_before_s=2 * LOSS),
     Case("answers twice", misbehave(M.ANSWER_TWICE, 0.3), FaultCode.NONE, 0.0, None),
     Case("restart (down 0.3 s)", restart(0.3), LOST, AT_ONCE, True),
     Case("server stopped (0.3 s)", restart(0.3), LOST, AT_ONCE, True, transports=("opcua",)),
@@ -246,6 +281,13 @@ async def opcua_plcs() -> AsyncIterator[list[OpcUaPlc]]:
     for plc in built:
         await plc.ticker.stop()
         await plc.stop()
+
+
+@pytest_asyncio.fixture(loop_scope="module")
+async def stalls() -> AsyncIterator[PlcStalls]:
+    watch = PlcStalls()
+    yield watch
+    watch.stop()
 
 
 @pytest.fixture
@@ -351,6 +393,7 @@ async def test_fault_matrix(
     plc: Plc,
     gateway_for: Callable[[Profile], Gateway],
     rows: list[Row],
+    stalls: PlcStalls,
     caplog: pytest.LogCaptureFixture,
 ) -> None:
     caplog.set_level(logging.WARNING)
@@ -362,6 +405,9 @@ async def test_fault_matrix(
         await asyncio.sleep(0.1)
     telemetry = gateway.service.telemetry
     seq = telemetry.next_seq()
+    watched = time.monotonic()
+    if case.stall_before_s:
+        time.sleep(case.stall_before_s)  # noqa: ASYNC251  # the PLC's host stalls it, on purpose
     injected = time.monotonic()
     await case.inject(plc)
 
@@ -389,8 +435,10 @@ async def test_fault_matrix(
         assert all(s.fault_code == 0 for s in before), describe(samples)
         fault_ms = (gateway.service.epoch + first.t - injected) * 1e3  # t counts from epoch
         # A stall just before the injection moves the last good request earlier, one after
-        # it the verdict later: by as much as the cycle measured either way.
+        # it the verdict later: by as much as the cycle measured either way; a stall of the
+        # PLC's loop before the injection can latch the loss before it, by as much.
         stalled_ms = schedule_loss_ms([s for s in samples if s.seq <= first.seq])
+        stalled_ms += stalls.stalled_ms(watched, gateway.service.epoch + first.t)
         bound_ms = case.bound_s * 1e3 + stalled_ms
         assert case.not_before_s * 1e3 - stalled_ms <= fault_ms <= bound_ms, describe(samples)
 
