@@ -164,20 +164,27 @@ class PlcStalls:
 
     def __init__(self) -> None:
         self.gaps: list[tuple[float, float]] = []  # (monotonic end, length s)
+        self._last = time.monotonic()  # the watcher's last wake-up
         self._task = asyncio.get_running_loop().create_task(self._watch())
 
     async def _watch(self) -> None:
-        last = time.monotonic()
         while True:
             await asyncio.sleep(0.001)
             now = time.monotonic()
-            if now - last > self.threshold_s:
-                self.gaps.append((now, now - last))
-            last = now
+            if now - self._last > self.threshold_s:
+                self.gaps.append((now, now - self._last))
+            self._last = now
 
     def stalled_ms(self, since: float, until: float) -> float:
-        """The stalls that overlapped [since, until] (monotonic s), in ms."""
-        return 1e3 * sum(gap for end, gap in self.gaps if end >= since and end - gap <= until)
+        """The stalls that overlapped [since, until] (monotonic s), in ms, the one still
+        going on included (the loop has not turned since the watcher last woke)."""
+        now = time.monotonic()
+        gaps = [*self.gaps, (now, now - self._last)]
+        return 1e3 * sum(
+            gap
+            for end, gap in gaps
+            if gap > self.threshold_s and end >= since and end - gap <= until
+        )
 
     def stop(self) -> None:
         self._task.cancel()
