@@ -157,6 +157,7 @@ class PlcInputsTicker:
         self.publish = publish
         self.heartbeat_frozen = False
         self.rope_jumping = False
+        self.beat_at = 0.0  # the monotonic time of the last beat (the loop's clock)
         self._task: asyncio.Task[None] | None = None
 
     def start(self) -> None:
@@ -177,7 +178,7 @@ class PlcInputsTicker:
             now = loop.time()
             inputs = self.image.inputs
             if not self.heartbeat_frozen and now - last_beat >= self.HEARTBEAT_S:
-                last_beat = now
+                last_beat = self.beat_at = now
                 inputs = inputs.model_copy(
                     update={"plc_heartbeat": (inputs.plc_heartbeat + 1) % 65536}
                 )

@@ -447,7 +447,13 @@ async def test_fault_matrix(
         stalled_ms = schedule_loss_ms([s for s in samples if s.seq <= first.seq])
         stalled_ms += stalls.stalled_ms(watched, gateway.service.epoch + first.t)
         bound_ms = case.bound_s * 1e3 + stalled_ms
-        assert case.not_before_s * 1e3 - stalled_ms <= fault_ms <= bound_ms, describe(samples)
+        not_before_ms = case.not_before_s * 1e3
+        if case.expected is FaultCode.PLC_HEARTBEAT:
+            # From the last beat the PLC sent, as measured: its ticker's period runs a little
+            # over HEARTBEAT_S on a busy loop, which moves the last beat earlier by as much.
+            last_beat = plc.ticker.beat_at + CONTROL.plc_heartbeat_timeout_s - injected
+            not_before_ms = last_beat * 1e3
+        assert not_before_ms - stalled_ms <= fault_ms <= bound_ms, describe(samples)
 
     # -- the safe outputs, where writes get through -------------------------------------------
     safe: bool | None = None
