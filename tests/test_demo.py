@@ -28,8 +28,10 @@ from pathlib import Path
 
 import pytest
 
+from gateway.codes import FaultCode
 from gateway.demo.runner import DemoPlan, DemoRig, measure, play
 from tests.hil_support import calm_bound, wait_until
+from tests.host_faults import ATTEMPTS, HostStall, Mark
 
 pytestmark = [pytest.mark.hil]
 
@@ -48,6 +50,25 @@ def freeze(pid: int, seconds: float) -> threading.Timer:
     return thaw
 
 
+def stall_after_the_freezes(rig: DemoRig, thawed_at: float, mark: Mark) -> str | None:
+    """Why the move's link loss is the host's: a stall of the gateway after this test's own
+    freezes ended (``thawed_at``, monotonic), or of the soft-PLC since ``mark``, at least the
+    link-loss time less two cycles long (None: nothing measured says so)."""
+    control = rig.service.running.control
+    if rig.service.snapshot().supervisor.fault is not FaultCode.LINK_LOST:
+        return None
+    epoch = rig.service.epoch
+    samples = rig.service.telemetry.since(mark.seq, limit=1_000_000)
+    gateway_ms = max((s.output_delay_ms for s in samples if epoch + s.t > thawed_at), default=0)
+    sim_stalls = rig.sim.state()["stalls"]
+    sim_ms = max((lag for t, lag in sim_stalls if t >= mark.sim_time_s), default=0.0)
+    stall_ms = max(gateway_ms, sim_ms)
+    if stall_ms < (control.link_loss_s - 2 * control.cycle_s) * 1e3:
+        return None
+    return f"link lost after a host stall of {stall_ms:.0f} ms (soft-PLC {sim_ms:.0f} ms)"
+
+
+@pytest.mark.flaky(reruns=ATTEMPTS - 1, only_rerun=[HostStall.__name__])
 def test_a_watchdog_trip_at_start_is_reset_and_the_move_after_it_is_calm(tmp_path: Path):
     with DemoRig("modbus", tmp_path) as rig:
         wait_until(lambda: rig.sim.state()["gateway_live"], 10, "the PLC sees the gateway")
@@ -57,10 +78,11 @@ def test_a_watchdog_trip_at_start_is_reset_and_the_move_after_it_is_calm(tmp_pat
         wait_until(lambda: rig.sim.state()["watchdog_tripped"], 5, "the PLC's watchdog trip")
 
         # The second stall begins just before the first press reaches the PLC.
-        real_operate, stalls = rig.sim.operate, []
+        real_operate, stalls, thawed = rig.sim.operate, [], []
 
         def operate(do: str, **fields: float) -> dict:
             if do == "press_forward" and not stalls:
+                thawed.append(time.monotonic() + STALL_S + 0.1)  # the freeze's end, and a cycle
                 stalls.append(freeze(pid, STALL_S))
             return real_operate(do, **fields)
 
@@ -68,7 +90,18 @@ def test_a_watchdog_trip_at_start_is_reset_and_the_move_after_it_is_calm(tmp_pat
         notes: list[str] = []
         plan = DemoPlan(methods=("erl",), cruise_s=1.5, settle_s=2.0)  # cruise > STEADY_S
         seq = rig.service.telemetry.next_seq()
-        rows = measure(rig.record, play(plan, rig.sim, rig.service, notes.append), plan.settle_s)
+        mark = Mark.of(rig)
+        try:
+            played = play(plan, rig.sim, rig.service, notes.append)
+        except RuntimeError as error:  # a fault in the move itself: a host stall's, if measured
+            if not stalls:
+                raise
+            stalls[0].join()
+            why = stall_after_the_freezes(rig, thawed[0], mark)
+            if why is None:
+                raise
+            raise HostStall(why) from error
+        rows = measure(rig.record, played, plan.settle_s)
         stalls[0].join()
         assert rig.service.snapshot().process.restarts == 0  # the same cycle process, thawed
 
