@@ -13,7 +13,15 @@ import sys
 from collections.abc import Callable, Sequence
 
 from gateway import exit_codes
-from gateway.cli_commands import analysis_commands, demo_command, run_command, token_command
+from gateway.cli_commands import (
+    analysis_commands,
+    check_command,
+    config_command,
+    demo_command,
+    init_command,
+    run_command,
+    token_command,
+)
 from gateway.version import gateway_version
 
 
@@ -28,10 +36,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {gateway_version()}")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    init_command.register(commands)
+    check_command.register(commands)
     analysis_commands.register(commands)
     run_command.register(commands)
     demo_command.register(commands)
     token_command.register(commands)
+    config_command.register(commands)
     return parser
 
 

@@ -4,7 +4,7 @@ A profile holds everything the gateway needs for one crane: crane parameters, th
 ERL table, the shaping method, inverter scaling, cycle and watchdog times and the PLC map.
 Loading validates all of it up front (every number finite, strictly typed and within a
 plausible range, see ``gateway.bounds``; the values that must agree with each other
-cross-checked) and reports the first problem as one line naming the field; saving is
+cross-checked) and reports every problem at once, each naming its field; saving is
 atomic (temporary file, fsync, rename) so that an interrupted write or a crash never
 leaves a half-written profile behind, and keeps the file's mode, owner and comments.
 """
@@ -44,6 +44,7 @@ from gateway.plc.maps import ModbusMap, OpcUaMap
 from gateway.plc.signal_names import TROLLEY, AxisName, axes_of, check_axis_name, spell
 from gateway.shaping.registry import TABLE_KEYS, ShaperName
 from gateway.toml_merge import set_location
+from gateway.validation_report import problems
 
 
 class ShapingConfig(BaseModel):
@@ -521,19 +522,17 @@ class ProfileError(ValueError):
         self.errors: list[ErrorDetails] = errors or []
 
 
-def format_validation_error(error: ValidationError) -> str:
-    """First validation problem as 'field.path: message'."""
-    first = error.errors()[0]
-    location = ".".join(str(part) for part in first["loc"]) or "(profile)"
-    more = f" (+{error.error_count() - 1} more)" if error.error_count() > 1 else ""
-    return f"{location}: {first['msg']}{more}"
+def format_validation_error(error: ValidationError, model: type[BaseModel] | None = None) -> str:
+    """Every validation problem on one line, 'field.path: message; ...', unknown fields
+    first (with the closest field name of ``model``, when given: ``gateway.validation_report``)."""
+    return "; ".join(problems(error.errors(include_url=False), model))
 
 
 def parse_profile(data: dict[str, Any], origin: str = "profile") -> Profile:
     try:
         return Profile.model_validate(data)
     except ValidationError as error:
-        message = f"{origin}: {format_validation_error(error)}"
+        message = f"{origin}: {format_validation_error(error, Profile)}"
         raise ProfileError(message, error.errors(include_url=False)) from None
 
 
