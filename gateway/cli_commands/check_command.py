@@ -85,4 +85,6 @@ def run_check(args: argparse.Namespace) -> int:
     print(f"{args.profile}: valid ({profile.name}, axes {', '.join(profile.axis_names)})")
     for line in report.to_do:
         print(f"to do before run: {line}")
+    if not report.to_do:
+        print("ready to run: every axis and payload has what its method needs")
     return 0
