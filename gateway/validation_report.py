@@ -87,7 +87,7 @@ def problems(errors: Iterable[ErrorDetails], model: type[BaseModel] | None = Non
     """One line per problem, 'location: message', unknown fields first.
 
     A cross-field refusal is reported at each field involved (``gateway.bounds.Refusal``);
-    those are joined into one line, 'a, b: message', so each problem reads once.
+    those are joined into one line, 'a: message (also b)', so each problem reads once.
     """
     errors = list(errors)
     lines = [_unknown(e, model) for e in errors if e["type"] == UNKNOWN]
@@ -95,5 +95,7 @@ def problems(errors: Iterable[ErrorDetails], model: type[BaseModel] | None = Non
     for error in errors:
         if error["type"] != UNKNOWN:
             grouped.setdefault(error["msg"], []).append(dotted(error["loc"]))
-    lines += [f"{', '.join(dict.fromkeys(locs))}: {msg}" for msg, locs in grouped.items()]
+    for msg, locs in grouped.items():
+        first, *others = dict.fromkeys(locs)
+        lines.append(f"{first}: {msg}" + (f" (also {', '.join(others)})" if others else ""))
     return lines

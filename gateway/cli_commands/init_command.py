@@ -273,7 +273,7 @@ def _with_flags(lines: list[str]) -> list[str]:
     flags |= {".".join(location): flag for location, flag in OTHER_FLAGS.items()}
     named = []
     for line in lines:
-        where = line.split(":", 1)[0].split(", ")[0]
+        where = line.split(":", 1)[0]
         flag = next((f for loc, f in flags.items() if where == loc or where.startswith(loc + ".")), None)
         named.append(line.replace(where, f"{where} ({flag})", 1) if flag else line)
     return named
