@@ -88,7 +88,9 @@ def _say_what_runs(profile: Path, working: Path) -> None:
         )
         return
     if not changes:
-        log.info("working profile %s (the state directory's copy, the same as %s)", working, profile)
+        log.info(
+            "working profile %s (the state directory's copy, the same as %s)", working, profile
+        )
         return
     keys = [change.key for change in changes]
     log.warning(

@@ -71,7 +71,9 @@ def field_names_at(model: type[BaseModel], loc: Sequence[int | str]) -> set[str]
                     if element is not None:
                         following.append(element)
         current = following
-    return {name for annotation in current for m in _models_in(annotation) for name in m.model_fields}
+    return {
+        name for annotation in current for m in _models_in(annotation) for name in m.model_fields
+    }
 
 
 def _unknown(error: ErrorDetails, model: type[BaseModel] | None) -> str:

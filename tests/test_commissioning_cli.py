@@ -98,9 +98,7 @@ def test_every_map_template_gives_a_profile_that_checks(capsys, tmp_path, map_na
         assert mapped == template["plc"]["modbus"][block]
 
 
-def test_init_over_opc_ua_on_loopback_and_refused_off_it_without_security(
-    capsys, tmp_path
-) -> None:
+def test_init_over_opc_ua_on_loopback_and_refused_off_it_without_security(capsys, tmp_path) -> None:
     target = tmp_path / "ua.toml"
     argv = init_args(target, transport="opcua", address="opc.tcp://127.0.0.1:4840/crane")
     assert run(capsys, *argv, "--namespace", "urn:plant:crane")[0] == 0
@@ -108,7 +106,9 @@ def test_init_over_opc_ua_on_loopback_and_refused_off_it_without_security(
     assert profile.plc is not None and profile.plc.opcua is not None
     assert profile.plc.opcua.namespace == "urn:plant:crane"
     off = tmp_path / "ua-plant.toml"
-    code, _, err = run(capsys, *init_args(off, transport="opcua", address="opc.tcp://10.0.0.9:4840"))
+    code, _, err = run(
+        capsys, *init_args(off, transport="opcua", address="opc.tcp://10.0.0.9:4840")
+    )
     assert code == ExitCode.CONFIG and "needs security" in err and not off.exists()
     argv = init_args(off, transport="opcua", address="opc.tcp://10.0.0.9:4840")
     assert run(capsys, *argv, "--allow-insecure")[0] == 0
@@ -135,7 +135,9 @@ def test_init_names_every_missing_flag_and_writes_nothing(capsys, tmp_path) -> N
 def test_init_names_the_flags_of_a_crane_the_profile_refuses(capsys, tmp_path) -> None:
     target = tmp_path / "crane.toml"
     # 0.63 m/s at 100 Hz per m/s asks 63 Hz of a 50 Hz drive; a 1 m payload on 0.4 m slings
-    code, _, err = run(capsys, *init_args(target, hz_per_mps="100", sling="0.4", payload_length="1"))
+    code, _, err = run(
+        capsys, *init_args(target, hz_per_mps="100", sling="0.4", payload_length="1")
+    )
     assert code == ExitCode.CONFIG and not target.exists()
     assert "crane.l_2 (--sling): Value error, rigging rope l_2 = 0.4 m" in err
 
@@ -147,6 +149,7 @@ def test_init_asks_for_what_the_flags_leave_out(capsys, tmp_path, monkeypatch) -
     monkeypatch.setattr("sys.stdin", io.StringIO("\n".join(answers) + "\n"))
     code, out, err = run(capsys, *argv)
     assert code == 0, err
+    assert "longest hoist rope in service, m: " in out
     assert "'fast' is not a number" in err  # asked again
     crane = load_profile(target).crane
     assert (crane.l1_max, crane.a_max, crane.l_2) == (6.0, 0.3, 2.5)

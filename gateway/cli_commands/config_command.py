@@ -20,6 +20,7 @@ from gateway.exit_codes import ExitCode, ExitError
 from gateway.settings import env_of, load_settings
 from gateway.state_dir import WORKING_PROFILE, working_changes
 
+
 def register(commands: argparse._SubParsersAction) -> None:
     config = commands.add_parser("config", help="the gateway's working profile")
     actions = config.add_subparsers(dest="config_command", required=True, metavar="ACTION")

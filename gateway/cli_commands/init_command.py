@@ -274,7 +274,9 @@ def _with_flags(lines: list[str]) -> list[str]:
     named = []
     for line in lines:
         where = line.split(":", 1)[0]
-        flag = next((f for loc, f in flags.items() if where == loc or where.startswith(loc + ".")), None)
+        flag = next(
+            (f for loc, f in flags.items() if where == loc or where.startswith(loc + ".")), None
+        )
         named.append(line.replace(where, f"{where} ({flag})", 1) if flag else line)
     return named
 
@@ -322,4 +324,3 @@ def run_init(args: argparse.Namespace) -> int:
     print(f"wrote {target} ({data['name']}, {args.transport}, map {args.map})")
     print(f"next: crane-gateway check --profile {target}")
     return 0
-
