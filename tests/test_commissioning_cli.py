@@ -127,9 +127,26 @@ def test_init_refuses_an_existing_file_without_force(capsys, tmp_path) -> None:
 
 def test_init_names_every_missing_flag_and_writes_nothing(capsys, tmp_path) -> None:
     target = tmp_path / "crane.toml"
-    code, _, err = run(capsys, *init_args(target, v_max=None, hook_mass=None))
+    code, _, err = run(capsys, *init_args(target, v_max=None, hook_mass=None, address=None))
     assert code == ExitCode.CONFIG
-    assert "--v-max" in err and "--hook-mass" in err and not target.exists()
+    assert "missing --address, --v-max, --hook-mass" in err and not target.exists()
+
+
+@pytest.mark.parametrize(
+    ("address", "host", "port"),
+    [
+        ("plc-7", "plc-7", 502),
+        ("10.0.0.5:1502", "10.0.0.5", 1502),
+        ("[fd00::7]:1502", "fd00::7", 1502),
+        ("fd00::7", "fd00::7", 502),
+    ],
+)
+def test_init_takes_the_plc_address_as_written(capsys, tmp_path, address, host, port) -> None:
+    target = tmp_path / "crane.toml"
+    assert run(capsys, *init_args(target, address=address))[0] == 0
+    profile = load_profile(target)
+    assert profile.plc is not None and profile.plc.modbus is not None
+    assert (profile.plc.modbus.host, profile.plc.modbus.port) == (host, port)
 
 
 def test_init_names_the_flags_of_a_crane_the_profile_refuses(capsys, tmp_path) -> None:

@@ -154,11 +154,15 @@ def _ask(prompt: str, read: Callable[[str], str]) -> float:
             print(f"'{text.strip()}' is not a number", file=sys.stderr)
 
 
+def _interactive(args: argparse.Namespace) -> bool:
+    return sys.stdin.isatty() if args.prompt is None else bool(args.prompt)
+
+
 def _answers(args: argparse.Namespace, read: Callable[[str], str]) -> dict[str, float]:
     """The crane's numbers: flags, then prompts (if allowed) for the ones not given."""
-    interactive = sys.stdin.isatty() if args.prompt is None else args.prompt
+    interactive = _interactive(args)
     answers: dict[str, float] = {}
-    missing: list[str] = []
+    missing = [] if args.address is not None or interactive else ["--address"]
     for question in CRANE_QUESTIONS:
         value = getattr(args, question.dest)
         if value is None and question.dest == "sling" and args.hook_to_payload is not None:
@@ -195,10 +199,21 @@ def _is_loopback(host: str) -> bool:
         return False
 
 
+def _host_port(address: str) -> tuple[str, str]:
+    """'host', 'host:502', '[v6]:502' or a bare IPv6 address -> (host, port text)."""
+    if address.startswith("["):
+        host, _, rest = address[1:].partition("]")
+        return host, rest.removeprefix(":")
+    if address.count(":") == 1:
+        host, _, port = address.partition(":")
+        return host, port
+    return address, ""
+
+
 def _link(args: argparse.Namespace, link: dict[str, Any], read: Callable[[str], str]) -> None:
     """Point the template's map at the integrator's PLC."""
     address = args.address
-    if address is None and (sys.stdin.isatty() if args.prompt is None else args.prompt):
+    if address is None and _interactive(args):
         try:
             address = read("PLC address (HOST[:PORT], or opc.tcp://... for OPC UA): ").strip()
         except EOFError:
@@ -206,9 +221,7 @@ def _link(args: argparse.Namespace, link: dict[str, Any], read: Callable[[str], 
     if not address:
         raise ExitError("missing --address (the PLC)", ExitCode.CONFIG)
     if args.transport == "modbus":
-        host, _, port = address.rpartition(":") if ":" in address else (address, "", "")
-        if host.startswith("[") and host.endswith("]"):
-            host = host[1:-1]
+        host, port = _host_port(address)
         try:
             link["port"] = int(port) if port else MODBUS_PORT
         except ValueError:
