@@ -109,7 +109,7 @@ def test_init_over_opc_ua_on_loopback_and_refused_off_it_without_security(capsys
     code, _, err = run(
         capsys, *init_args(off, transport="opcua", address="opc.tcp://10.0.0.9:4840")
     )
-    assert code == ExitCode.CONFIG and "needs security" in err and not off.exists()
+    assert code == ExitCode.CONFIG and "(not loopback)" in err and not off.exists()
     argv = init_args(off, transport="opcua", address="opc.tcp://10.0.0.9:4840")
     assert run(capsys, *argv, "--allow-insecure")[0] == 0
     assert run(capsys, "check", "--profile", str(off))[0] == 0

@@ -18,7 +18,6 @@ from, so what `init` writes loads and passes `crane-gateway check`; it has no ta
 from __future__ import annotations
 
 import argparse
-import ipaddress
 import sys
 import tomllib
 from collections.abc import Callable
@@ -192,13 +191,6 @@ def _template_map(transport: str, map_name: str) -> tuple[dict[str, Any], dict[s
     return link, data.get("inverter", {})
 
 
-def _is_loopback(host: str) -> bool:
-    try:
-        return host == "localhost" or ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
-
-
 def _host_port(address: str) -> tuple[str, str]:
     """'host', 'host:502', '[v6]:502' or a bare IPv6 address -> (host, port text)."""
     if address.startswith("["):
@@ -233,17 +225,10 @@ def _link(args: argparse.Namespace, link: dict[str, Any], read: Callable[[str], 
     link["endpoint"] = address
     if args.namespace:
         link["namespace"] = args.namespace
-    host = urlsplit(address).hostname or ""
-    security: dict[str, Any] = {"policy": "None", "mode": "None"}
-    if not _is_loopback(host):
-        if not args.allow_insecure:
-            raise ValueError(
-                f"--address {address}: off loopback OPC UA needs security; init writes policy "
-                "None only on loopback or with --allow-insecure (an isolated network): see "
-                "docs/commissioning.md, OPC UA security"
-            )
-        security["allow_insecure"] = True
-    link["security"] = security
+    # Policy None: the map refuses it off loopback unless allow_insecure, naming why.
+    link["security"] = {"policy": "None", "mode": "None"}
+    if args.allow_insecure:
+        link["security"]["allow_insecure"] = True
 
 
 def build_profile(args: argparse.Namespace, read: Callable[[str], str] = input) -> dict[str, Any]:
@@ -275,7 +260,7 @@ def build_profile(args: argparse.Namespace, read: Callable[[str], str] = input) 
     except ValidationError as error:
         found = problems(error.errors(include_url=False), Profile)
         raise ExitError(
-            "the crane given is refused: " + "; ".join(_with_flags(found)), ExitCode.CONFIG
+            "refused, nothing written: " + "; ".join(_with_flags(found)), ExitCode.CONFIG
         ) from None
     return data
 
