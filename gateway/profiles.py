@@ -522,10 +522,13 @@ class ProfileError(ValueError):
         self.errors: list[ErrorDetails] = errors or []
 
 
-def format_validation_error(error: ValidationError, model: type[BaseModel] | None = None) -> str:
+def format_validation_error(
+    error: ValidationError, model: type[BaseModel] | None = None, at: tuple[str, ...] = ()
+) -> str:
     """Every validation problem on one line, 'field.path: message; ...', unknown fields
-    first (with the closest field name of ``model``, when given: ``gateway.validation_report``)."""
-    return "; ".join(problems(error.errors(include_url=False), model))
+    first (with the closest field name of ``model``, when given), each location under
+    ``at``: ``gateway.validation_report``."""
+    return "; ".join(problems(error.errors(include_url=False), model, at))
 
 
 def parse_profile(data: dict[str, Any], origin: str = "profile") -> Profile:

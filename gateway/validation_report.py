@@ -19,6 +19,7 @@ from pydantic import BaseModel
 from pydantic_core import ErrorDetails
 
 UNKNOWN = "extra_forbidden"
+Loc = tuple[int | str, ...]
 
 
 def dotted(loc: Sequence[int | str]) -> str:
@@ -76,27 +77,32 @@ def field_names_at(model: type[BaseModel], loc: Sequence[int | str]) -> set[str]
     }
 
 
-def _unknown(error: ErrorDetails, model: type[BaseModel] | None) -> str:
+def _unknown(error: ErrorDetails, model: type[BaseModel] | None, at: Loc) -> str:
     *parent, key = error["loc"]
-    text = f"{dotted(error['loc'])}: unknown field"
+    text = f"{dotted((*at, *error['loc']))}: unknown field"
     if model is None:
         return text
     close = difflib.get_close_matches(str(key), sorted(field_names_at(model, parent)), n=1)
     return f"{text}; did you mean {close[0]}?" if close else text
 
 
-def problems(errors: Iterable[ErrorDetails], model: type[BaseModel] | None = None) -> list[str]:
+def problems(
+    errors: Iterable[ErrorDetails], model: type[BaseModel] | None = None, at: Loc = ()
+) -> list[str]:
     """One line per problem, 'location: message', unknown fields first.
 
-    A cross-field refusal is reported at each field involved (``gateway.bounds.Refusal``);
-    those are joined into one line, 'a: message (also b)', so each problem reads once.
+    ``model`` is the model validated (its field names are the "did you mean" candidates);
+    ``at`` is where its table sits in the file (``("simulator",)``), named before every
+    location. A cross-field refusal is reported at each field involved
+    (``gateway.bounds.Refusal``); those are joined into one line, 'a: message (also b)',
+    so each problem reads once.
     """
     errors = list(errors)
-    lines = [_unknown(e, model) for e in errors if e["type"] == UNKNOWN]
+    lines = [_unknown(e, model, at) for e in errors if e["type"] == UNKNOWN]
     grouped: dict[str, list[str]] = {}
     for error in errors:
         if error["type"] != UNKNOWN:
-            grouped.setdefault(error["msg"], []).append(dotted(error["loc"]))
+            grouped.setdefault(error["msg"], []).append(dotted((*at, *error["loc"])))
     for msg, locs in grouped.items():
         first, *others = dict.fromkeys(locs)
         lines.append(f"{first}: {msg}" + (f" (also {', '.join(others)})" if others else ""))

@@ -240,7 +240,8 @@ def sim_config_from_profile(profile: Profile, origin: str = "profile") -> SimCon
     try:
         config = SimConfig.model_validate(data)
     except ValidationError as error:
-        raise SimConfigError(f"{origin}: simulator.{format_validation_error(error)}") from None
+        found = format_validation_error(error, SimConfig, ("simulator",))
+        raise SimConfigError(f"{origin}: {found}") from None
     try:
         profile.crane.check_rope_length(config.initial_rope_length_m)
     except ValueError as error:
