@@ -273,3 +273,13 @@ def test_from_an_empty_folder_init_check_and_solve_make_a_crane_ready_to_run(
     profile = load_profile(tmp_path / "crane.toml")
     assert profile.erl is not None and profile.erl.range == (1.0, 6.0)
     assert [p.name for p in tmp_path.iterdir()] == ["crane.toml"]
+
+
+@pytest.mark.parametrize("name", ["sinamics-stw1-template.toml", "delta-vfd-template.toml"])
+def test_a_drive_template_solves_one_payload_and_sends_the_integrator_to_init(name) -> None:
+    path = REPO / "plc_profiles" / name
+    profile = load_profile(path)
+    assert profile.payload_ids == (0,) and profile.axis_names == ("trolley",)
+    text = path.read_text(encoding="utf-8")
+    assert "lab rig" not in text.lower()
+    assert "crane-gateway init --map" in text
