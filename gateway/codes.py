@@ -56,6 +56,9 @@ class FaultCode(IntEnum):
     TARGET_OUT_OF_TRAVEL = 19  # go_to_target with a target outside the travel (or none set)
     SPEED_REFERENCE_INVALID = 20  # speed reference above 1, negative or not a number
     POSITION_IMPLAUSIBLE = 21  # go_to_target while the trolley position is not a number
+    # the gateway's processes (latched)
+    CYCLE_STALLED = 40  # the cycle was not scheduled for longer than the PLC's watchdog time
+    API_LOST = 41  # the API process died: the cycle stopped the axes (shaped), then ended
 
     @property
     def latched(self) -> bool:
@@ -93,4 +96,8 @@ FAULT_TEXT: dict[FaultCode, str] = {
     FaultCode.SPEED_REFERENCE_INVALID: "speed reference not within 0..1 of v_max (or not a "
     "number): start refused, a move keeps the last valid reference",
     FaultCode.POSITION_IMPLAUSIBLE: "trolley position not a number: positioning refused",
+    FaultCode.CYCLE_STALLED: "control cycle stalled (not scheduled) for longer than the PLC's "
+    "watchdog time",
+    FaultCode.API_LOST: "the gateway's API process died: the axes were stopped with the "
+    "anti-sway profile and the control cycle ended",
 }

@@ -7,7 +7,9 @@ cycles and 10 000 plant ticks cost to compute, and every run gives the same resu
 driver of the rig acts between two cycles, at a known simulated time: it plays the operator
 on the soft-PLC (``operate``, ``press``), the gateway's own REST actions on the supervisor
 (``request_reset``, ``reconfigure``), and the faults a wire has (``link.unplug``) or a
-cycle process has (``freeze_gateway``: no further cycle, nothing more written).
+cycle process has (``freeze_gateway``: no further cycle, nothing more written;
+``thaw_gateway``: the cycle goes on from where it stood, as after SIGSTOP and SIGCONT) or
+the API process has (``lose_api``: what the cycle does when its command pipe closes).
 
 Timing over sockets and the protocols themselves are not what this rig is for: it has no
 wire, no second process and no host to stall it. The HIL tests keep those.
@@ -128,22 +130,39 @@ class VirtualRig:
         return self.clock.now() - start
 
     async def _run_to(self, t: float) -> None:
-        if self._frozen:
-            self.clock.step_to(t)
-            return
         task = self._task
         assert task is not None, "use the rig inside 'async with'"
+        if self._frozen or self.cycle_ended:
+            self.clock.step_to(t)
+            return
         parked = asyncio.ensure_future(self.clock.run_to(t))
         await asyncio.wait({parked, task}, return_when=asyncio.FIRST_COMPLETED)
         if not parked.done():
             parked.cancel()
             task.result()  # the cycle's own exception, if it raised one
-            raise RuntimeError("the cycle ended")
+            if not self.supervisor.ended:
+                raise RuntimeError("the cycle ended")
+            self.clock.step_to(t)  # the cycle ended as it should: the plant runs on alone
+
+    @property
+    def cycle_ended(self) -> bool:
+        """The cycle ended of its own accord (``lose_api``: every axis at rest)."""
+        task = self._task
+        return task is not None and task.done() and self.supervisor.ended
 
     def freeze_gateway(self) -> None:
         """The cycle process killed: no further cycle runs and nothing more is written;
         ``run_for`` then steps the plant alone."""
         self._frozen = True
+
+    def thaw_gateway(self) -> None:
+        """The frozen cycle runs again, from the wait it was in: late, by the time frozen."""
+        self._frozen = False
+
+    def lose_api(self) -> None:
+        """The API process died, as the cycle process's command thread reports it."""
+        with self.lock:
+            self.supervisor.lose_api()
 
     # -- the gateway's side -----------------------------------------------------------------
 

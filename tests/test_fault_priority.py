@@ -93,7 +93,12 @@ def trolley_waiting(profile) -> Crane:
 def test_the_list_is_every_latched_cause_a_reading_can_show() -> None:
     assert len(set(FAULT_PRIORITY)) == len(FAULT_PRIORITY)
     assert all(cause.latched for cause in FAULT_PRIORITY)
-    from_outside = {FaultCode.CYCLE_RESTARTED, FaultCode.INTERNAL}
+    from_outside = {
+        FaultCode.CYCLE_RESTARTED,
+        FaultCode.INTERNAL,
+        FaultCode.CYCLE_STALLED,
+        FaultCode.API_LOST,
+    }
     assert set(FAULT_PRIORITY) == {c for c in FaultCode if c.latched} - from_outside
 
 

@@ -19,6 +19,16 @@ measured every cycle, never assumed. Time is read from the ``clock`` given (the 
 unless a test passes a virtual one), so the same loop runs against a simulated plant in
 virtual time. The cycle runs in a process of its own (``cycle_process``), so its spin costs
 nobody else a cycle.
+
+A cycle that was not scheduled (a host stall, SIGSTOP) for longer than the PLC's watchdog
+time (``plc_watchdog_s``) has let the gateway's heartbeat stand still long enough for the
+PLC to trip, and the PLC reports that trip as a drive fault. So the gap since the last
+write is checked after every read and before every write, and one longer than the
+watchdog latches CYCLE_STALLED before the reading that shows the trip is decided on: the
+first cause of the cascade is the one latched. The gap is measured from the last write
+attempted, delivered or not: it is the cycle's scheduling that is judged here, the link's
+health is the link's (``link_loss_s``). The loop ends when the supervisor has ``ended``
+(the API process died and every axis is at rest).
 """
 
 from __future__ import annotations
@@ -77,6 +87,7 @@ class ControlLoop:
         self._last_inputs: PlcInputs | None = None
         self._codes: dict[str, FaultCode] = {}  # per axis, the code last written (log once)
         self._reconnects = 0  # the link's count at the last cycle (metrics count on from it)
+        self._written_at: float | None = None  # when the last write was attempted
         self._warnings = RateLimitedLog(log)
 
     async def run(self, stop: threading.Event) -> None:
@@ -96,7 +107,7 @@ class ControlLoop:
         start = clock.now()
         self.started_at = start
         slot = 0
-        while not stop.is_set():
+        while not (stop.is_set() or self._supervisor.ended):
             deadline = start + slot * self.cycle_s
             await clock.sleep_until(deadline)
             woke = clock.now()
@@ -171,9 +182,27 @@ class ControlLoop:
             level = logging.WARNING if code.severe else logging.INFO
             log.log(level, "code %d%s: %s", code, where, FAULT_TEXT[code])
 
+    def _stalled(self) -> bool:
+        """Latch CYCLE_STALLED if no write was attempted for longer than the PLC's
+        watchdog time; True if it latched now."""
+        written = self._written_at
+        if written is None:
+            return False
+        gap = self.clock.now() - written
+        limit = self._supervisor.profile.control.plc_watchdog_s
+        if gap <= limit:
+            return False
+        self._written_at = None  # one stall, one latch
+        detail = f"no output for {gap * 1e3:.0f} ms, the PLC's watchdog is {limit * 1e3:.0f} ms"
+        log.warning("control cycle stalled: %s", detail)
+        with self._lock:
+            self._supervisor.latch(FaultCode.CYCLE_STALLED, detail)
+        return True
+
     async def _cycle(self, start: float, deadline: float, lateness_ms: float, slot: int) -> None:
         link = self.link
         inputs = await self._read()
+        self._stalled()
         # The supervisor plans for the moment the drive will get the setpoint (now), not for
         # the slot: a cycle the OS started late then still samples the profile correctly.
         now = self.clock.now() - start
@@ -185,8 +214,12 @@ class ControlLoop:
                 self._warnings.warning("supervisor", "supervisor failed", exc_info=error)
                 supervisor.fail_internal(f"{type(error).__name__}: {error}")
                 outputs = supervisor.safe_outputs()
+        if self._stalled():
+            with self._lock:
+                outputs = supervisor.safe_outputs()
         outputs = await self._write(outputs)
         written = self.clock.now()
+        self._written_at = written
         if inputs is not None:
             if slot % SENSOR_PERIOD_CYCLES == 0:
                 try:

@@ -20,10 +20,16 @@ it, and ``gc.freeze`` once everything is built. A restarted process latches
 CYCLE_RESTARTED before its first cycle: it starts at rest with run off, and a move needs a
 reset and a fresh press (the buttons seen released first), like after any fault.
 
-The process ends on ``Shutdown``, on SIGTERM, and when the command pipe reaches end of
-file because the gateway died: a cycle that nobody supervises stops (safe outputs written,
-link closed) rather than drive the crane on. SIGINT is ignored: a Ctrl-C reaches the
-whole process group, and the gateway stops its cycle in order.
+The process ends on ``Shutdown`` and on SIGTERM (safe outputs written, link closed). When
+the gateway's API process dies (killed, crashed), the kernel closes its end of the command
+pipe and the command thread reads end of file at once, whatever the cycle is doing: a
+cycle that nobody supervises does not drive the crane on, but neither does it drop run
+with the load swinging. It stops every moving axis with the anti-sway profile it uses for a
+release (``Supervisor.lose_api``), latches API_LOST once they are at rest and then ends.
+The pipe is the sign chosen because it needs no polling and cannot be mistaken: a changed
+``getppid`` would be seen only when polled, and PR_SET_PDEATHSIG would kill the cycle
+before it could stop anything. SIGINT is ignored: a Ctrl-C reaches the whole process
+group, and the gateway stops its cycle in order.
 """
 
 from __future__ import annotations
@@ -142,7 +148,7 @@ class _Replies:
         self._lock = threading.Lock()
 
     def send(self, report: Report) -> None:
-        # OSError: the gateway is gone; the command thread sees it too and stops the cycle
+        # OSError: the gateway is gone; the command thread sees it too and stops the crane
         with self._lock, contextlib.suppress(OSError):
             self._conn.send(report)
 
@@ -169,8 +175,10 @@ def _serve_commands(
         try:
             command: Command = conn.recv()
         except (EOFError, OSError):
-            log.warning("the gateway's end of the command pipe closed: stopping the cycle")
-            break
+            log.error("the gateway's API process is gone: stopping the crane, then the cycle")
+            with lock:
+                supervisor.lose_api()
+            return
         match command:
             case Stop():
                 with lock:

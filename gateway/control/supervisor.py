@@ -19,6 +19,10 @@ write back. The rules are the ones a crane engineer expects:
   the move still needs, the stop above all, are shaped for the last good length;
 - a software stop, a released button and a lost remote enable all decelerate with the
   anti-sway profile, never with a jerk;
+- when the API process that supervises the cycle dies (``lose_api``), every moving axis
+  stops with that same profile, nothing starts, and API_LOST is latched once all are at
+  rest (or the planned stop overran by ``API_LOST_MARGIN_S``); ``ended`` then tells the
+  cycle to end;
 - the PLC's fault-reset request acts on its rising edge exactly like the REST reset;
 - the anti-sway bypass (a plain ramp at a_max) and the payload are switched only at rest:
   a change during a move waits for it;
@@ -72,6 +76,10 @@ from gateway.profiles import Profile
 from gateway.shaping.hoist_prediction import HoistSpeedEstimator
 
 RESET_PULSE_S = 0.2  # fault-reset bit held this long so a scanning PLC sees it
+# Once the API process is gone, the stop it leaves is planned: it ends when its last
+# shaped step does. This margin on top bounds a stop that does not end as planned (a
+# drive that never reports enabled, say): API_LOST is then latched, setpoint 0 at once.
+API_LOST_MARGIN_S = 2.0
 JUMP_HOLD_OFF_S = 0.5  # after an encoder jump, starts stay refused this long
 
 
@@ -200,6 +208,10 @@ class Supervisor:
         self._plc_heartbeat: int | None = None
         self._plc_heartbeat_changed = 0.0
         self._ever_connected = False
+        self._api_lost = False
+        self._api_lost_deadline: float | None = None
+        self.ended = False
+        """The API process is gone and every axis is at rest: the cycle's work is done."""
         self.status = self._status(0.0, None)
 
     def _configure(
@@ -265,6 +277,11 @@ class Supervisor:
         """Select the payload from REST (profiles whose PLC map carries no payload id)."""
         self.payload_requested = payload_id
 
+    def lose_api(self) -> None:
+        """The API process died: stop as a REST stop would, for good, then end (see the
+        module docstring)."""
+        self._api_lost = True
+
     @property
     def moving(self) -> bool:
         return any(axis.moving for axis in self.axes.values())
@@ -295,8 +312,9 @@ class Supervisor:
         if self.crane_state is CraneState.LATCHED:
             for name, axis in self.axes.items():
                 axis.idle_step(views[name])
-            return self._outputs(now, inputs)
-        self._operate(now, views, previous_views, shared)
+        else:
+            self._operate(now, views, previous_views, shared)
+        self._end_without_api(now)
         return self._outputs(now, inputs)
 
     def _note_reset(self, now: float, previous: PlcInputs | None, inputs: PlcInputs | None) -> None:
@@ -322,6 +340,7 @@ class Supervisor:
         self._plc_heartbeat = None
         self._rope.last_value = None
         self._previous_views = None
+        self._end_without_api(now)
         return self._outputs(now, None)
 
     def _take_at_rest(self, inputs: PlcInputs) -> None:
@@ -352,6 +371,21 @@ class Supervisor:
         except ValueError as error:  # e.g. a table that cannot serve this rope length
             self.fail_internal(str(error))
         self._stop_requested = False
+
+    def _end_without_api(self, now: float) -> None:
+        """After the API process died: API_LOST once every axis is at rest (the stop this
+        cycle commanded included) or the stop overran its plan; then ``ended``."""
+        if not self._api_lost or self.ended:
+            return
+        if self._api_lost_deadline is None:
+            ends = [t.end for axis in self.axes.values() for t in axis.online.transitions]
+            self._api_lost_deadline = max([now, *ends]) + API_LOST_MARGIN_S
+        overran = now > self._api_lost_deadline
+        if self.moving and not overran:
+            return
+        detail = "the planned stop overran: setpoint 0" if self.moving else "at rest"
+        self.latch(FaultCode.API_LOST, detail)
+        self.ended = True
 
     def latch(self, cause: FaultCode, detail: str = "") -> None:
         """Latch a fault found outside the cycle's inputs (a restarted cycle process): run
@@ -445,7 +479,7 @@ class Supervisor:
             rope_refusal=refusal,
             hoist_speed_mps=self._hoist_speed.speed_mps,
             remote_enable=inputs.remote_enable,
-            stop_requested=self._stop_requested,
+            stop_requested=self._stop_requested or self._api_lost,
         )
 
     # -- outputs --------------------------------------------------------------------------------
