@@ -75,6 +75,9 @@ class CycleStats(BaseModel):
     missed_slots: int
     cycle_s: float
     last_cycle_age_s: float | None = Field(description="since the newest cycle's decision")
+    stalled: bool = Field(
+        False, description="no cycle for several cycle times: reported as CYCLE_STALLED"
+    )
 
 
 class LinkStatus(BaseModel):
@@ -155,6 +158,18 @@ def _without_cycle(last: SupervisorStatus, why: str | None) -> SupervisorStatus:
     if why is not None:  # a shared cause: no axis of its own
         changes |= {"fault_text": f"control cycle process not running: {why}", "fault_axis": None}
     return last.model_copy(update=changes | {"axes": axes})
+
+
+def _stalled(last: SupervisorStatus, age_s: float) -> SupervisorStatus:
+    """The newest status while the running cycle is stalled: what it last decided stands
+    in the PLC's registers, but nothing is deciding, so the gateway reports the stall."""
+    text = f"{FAULT_TEXT[FaultCode.CYCLE_STALLED]}: no cycle for {age_s * 1e3:.0f} ms"
+    if last.fault is not FaultCode.NONE:
+        text += f" (latched before: {last.fault_text})"
+    changes: dict[str, Any] = {"state": GatewayState.FAULT, "fault": FaultCode.CYCLE_STALLED}
+    axes = {name: axis.model_copy(update=changes) for name, axis in last.axes.items()}
+    changes |= {"fault_text": text, "fault_axis": None, "axes": axes}
+    return last.model_copy(update=changes)
 
 
 class GatewayService:
@@ -250,12 +265,16 @@ class GatewayService:
                 last_error=counters.last_error,
             )
             age = time.monotonic() - self._cycle.epoch - record.sample.t
+            stalled = self._cycle.stalled(age)
+            if stalled:
+                supervisor = _stalled(supervisor, age)
             cycle = CycleStats(
                 cycles=record.counters.cycles,
                 late_cycles=record.counters.late_cycles,
                 missed_slots=record.counters.missed_slots,
                 cycle_s=cycle_s,
                 last_cycle_age_s=max(age, 0.0),
+                stalled=stalled,
             )
         return ServiceSnapshot(
             profile=self.profile.name,

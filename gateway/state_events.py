@@ -8,7 +8,8 @@ event (``gateway.events``) for each difference from the one before:
 - state: every change of the gateway state (who: "gateway");
 - fault: a latched fault appears ("alarm"); when it clears, that is a *reset*, by the
   token's name if a REST reset was asked for within ``RESET_WINDOW_S``, else by "plc"
-  (the pendant's reset, or the PLC's pulse);
+  (the pendant's reset, or the PLC's pulse); a stalled cycle (CYCLE_STALLED, reported
+  while the cycle is silent) that runs again without having latched it is "over", not reset;
 - refusal: one appears ("warning") or clears ("info");
 - link: the PLC link comes up or goes down (down is an "alarm");
 - payload: the payload the gateway plans for changes, by the token that selected it
@@ -71,6 +72,7 @@ class Observed:
     payload_id: int | None
     payload_name: str
     axes: dict[AxisName, AxisObserved]
+    stalled: bool = False
 
     @classmethod
     def of(cls, snapshot: ServiceSnapshot) -> Observed:
@@ -91,6 +93,7 @@ class Observed:
                 name: AxisObserved(axis.state, axis.refusal, axis.refusal_text)
                 for name, axis in axes.items()
             },
+            stalled=snapshot.cycle.stalled,
         )
 
     def axis(self, name: AxisName | None) -> AxisObserved:
@@ -160,6 +163,10 @@ class StateEvents:
             self._events.record(
                 "fault", "alarm", text, "gateway", now.fault_axis, code=now.fault.value
             )
+            return
+        if last.stalled:
+            text = f"fault {last.fault.value} over, the cycle runs again ({last.fault_text})"
+            self._events.record("fault", "info", text, "gateway", code=last.fault.value)
             return
         asked, self._reset_asked = self._reset_asked, None
         fresh = asked is not None and time.monotonic() - asked[1] <= RESET_WINDOW_S

@@ -2,9 +2,21 @@
 
 One thread (``cycle-watch``) waits on the process's sentinel and its end of the command
 pipe at once, and every cycle time pumps the shared record ring into the telemetry
-buffer. When the process dies (killed, crashed) or hangs (no cycle for ``HANG_S``: it is
-killed), the crane is already being made safe by the PLC, whose watchdog stops the drive
-once the gateway's heartbeat stops changing (200 ms on the lab rig), and the host starts
+buffer. The cycle's heartbeat is that ring: it writes one record per cycle, stamped with
+its time, and nothing else does. A newest record older than ``STALLED_CYCLES`` cycle
+times (100 ms on the lab rig, half the PLC's watchdog) means the cycle is stalled: the
+gateway reports CYCLE_STALLED (``stalled``) for as long as that lasts. Its age is taken
+right after reading the ring, so a stall of the API process itself (which then reads a
+fresh record) is not mistaken for one of the cycle. A cycle that runs again latches
+CYCLE_STALLED itself if the stall outlasted the PLC's watchdog (``cycle``), and otherwise
+goes on: nothing needs killing for that. Only a process that stays without a cycle for
+``HANG_S`` is taken for hung and killed: that long is no host stall, and a kill sooner
+would make every stall a restart (a new interpreter, a second or more without any cycle)
+where the stalled process, once it runs, holds the crane at rest itself.
+
+When the process dies (killed, crashed) or hangs, the crane is already being made safe by
+the PLC, whose watchdog stops the drive once the gateway's heartbeat stops changing (200
+ms on the lab rig), and the host starts
 a new process: at once the first time, then after 0.5, 1, 2, 4 s, at most
 ``RestartPolicy.max_restarts`` times within ``window_s``. After that it gives up and
 the gateway reports the cycle down (health 503): a crash loop needs a person. A new
@@ -60,6 +72,7 @@ from gateway.control.telemetry import TelemetryBuffer
 PUMP_S = 0.02  # one cycle: how stale the telemetry buffer may get between reads
 START_TIMEOUT_S = 30.0  # a fresh interpreter imports numba, pydantic, the PLC stack
 RECONFIGURE_TIMEOUT_S = 5.0
+STALLED_CYCLES = 5  # no cycle for this many cycle times: reported as CYCLE_STALLED
 HANG_S = 5.0  # no cycle for this long: the process is killed and replaced
 STOP_TIMEOUT_S = 5.0
 
@@ -138,6 +151,7 @@ class CycleHost:
         self._granted: RealtimeReport | None = None
         self._restarts = 0
         self._last_exit = ""
+        self._stalled_since: float | None = None  # (watch thread) for its log lines
 
     # -- lifecycle ------------------------------------------------------------------------------
 
@@ -181,6 +195,11 @@ class CycleHost:
 
     def newest(self) -> CycleRecord | None:
         return self._feed.newest()
+
+    def stalled(self, age_s: float) -> bool:
+        """Whether the running cycle, whose newest record is ``age_s`` old, is stalled."""
+        cycle_s = self.started_profile.control.cycle_s
+        return self._running and age_s > STALLED_CYCLES * cycle_s
 
     def status(self) -> CycleProcessStatus:
         running = self._running
@@ -348,8 +367,20 @@ class CycleHost:
             record = self._feed.newest()
             if record is not None:
                 silent_s = time.monotonic() - self.epoch - record.sample.t
+                self._log_stall(silent_s)
                 if silent_s > HANG_S:
                     self._kill(f"no cycle for {silent_s:.1f} s")
+
+    def _log_stall(self, silent_s: float) -> None:
+        """One line when the cycle stalls, one when it runs again (and for how long not)."""
+        stalled = self.stalled(silent_s)
+        if stalled and self._stalled_since is None:
+            self._stalled_since = time.monotonic() - silent_s
+            log.warning("control cycle stalled: no cycle for %.0f ms", silent_s * 1e3)
+        elif not stalled and self._stalled_since is not None:
+            lasted = time.monotonic() - silent_s - self._stalled_since
+            self._stalled_since = None
+            log.warning("control cycle runs again after %.0f ms without a cycle", lasted * 1e3)
 
     def _receive(self, process: BaseProcess, conn: Connection) -> None:
         while True:
