@@ -4,8 +4,10 @@ This machine's vCPUs are preempted by its host: now and then either process stal
 100 ms and more, even at a load of 1 (the soft-PLC records how far behind the wall clock
 it ran, the gateway how late each cycle's outputs were written). A stall longer than the
 protocol's limits rightly latches a fault: the link lost (nothing answered for
-link_loss_s), the PLC heartbeat stale, or the PLC's watchdog on the gateway's heartbeat
-tripped (seen by the gateway as a drive fault). Such a fault says nothing about the code
+link_loss_s), the PLC heartbeat stale, the cycle itself not scheduled for longer than the
+PLC's watchdog (CYCLE_STALLED, which it latches before the watchdog trip's drive fault), or
+the PLC's watchdog tripped by a stall of the soft-PLC's side (seen by the gateway as a drive
+fault). Such a fault says nothing about the code
 under test, so the test runs again, at most ``ATTEMPTS`` times in all, but only when a
 stall was *measured* that is long enough to cause the fault latched: at least its limit
 less two cycles. The gateway exchanges with the PLC only at its cycle slots, so the last
@@ -58,6 +60,7 @@ def stall_explaining_fault(rig: DemoRig, mark: Mark) -> str | None:
     limits = {
         FaultCode.LINK_LOST: control.link_loss_s,
         FaultCode.PLC_HEARTBEAT: control.plc_heartbeat_timeout_s,
+        FaultCode.CYCLE_STALLED: control.plc_watchdog_s,
     }
     if supervisor.fault is FaultCode.DRIVE_FAULT and sim["watchdog_tripped"]:
         limit = control.plc_watchdog_s

@@ -106,8 +106,8 @@ def clear_start_up_fault(service: GatewayService, note: Notes | None = None) -> 
 
     A host that stalls the gateway for longer than the PLC's 200 ms watchdog, while the
     processes start or between two moves (seen on a loaded 2-core machine, and reproduced
-    by freezing the cycle process for 0.4 s), leaves the PLC's watchdog trip latched, which
-    the gateway reports as a drive fault. Nothing moved, so an operator would press reset
+    by freezing the cycle process for 0.4 s), leaves the PLC's watchdog trip latched, and
+    the gateway's cycle, running again, latches CYCLE_STALLED. Nothing moved, so an operator would press reset
     and carry on; so does this, again if another stall trips it again, at most
     ``RESETS_AT_REST`` times (a fault whose cause stays, an open e-stop, is reported then).
     ``note`` hears about each reset before it is made.
