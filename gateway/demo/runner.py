@@ -21,6 +21,7 @@ import tomlkit
 from pydantic import BaseModel
 
 from gateway.codes import GatewayState
+from gateway.control.cycle_host import HANG_S
 from gateway.demo.simulator import LOOPBACK, SimulatorProcess
 from gateway.demo.swing_report import TransitionSwing, load_recording, transition_swings
 from gateway.profiles import load_profile
@@ -107,13 +108,20 @@ def clear_start_up_fault(service: GatewayService, note: Notes | None = None) -> 
     A host that stalls the gateway for longer than the PLC's 200 ms watchdog, while the
     processes start or between two moves (seen on a loaded 2-core machine, and reproduced
     by freezing the cycle process for 0.4 s), leaves the PLC's watchdog trip latched, and
-    the gateway's cycle, running again, latches CYCLE_STALLED. Nothing moved, so an operator would press reset
-    and carry on; so does this, again if another stall trips it again, at most
-    ``RESETS_AT_REST`` times (a fault whose cause stays, an open e-stop, is reported then).
-    ``note`` hears about each reset before it is made.
+    the gateway's cycle, running again, latches CYCLE_STALLED. Nothing moved, so an
+    operator would press reset and carry on; so does this, again if another stall trips it
+    again, at most ``RESETS_AT_REST`` times (a fault whose cause stays, an open e-stop, is
+    reported then). While the cycle is still stalled (reported as faulted) no reset could
+    act: this waits for it to run again first. ``note`` hears about each reset before it
+    is made.
     """
     reset: list[str] = []
-    while (status := service.snapshot().supervisor).state is GatewayState.FAULT:
+    while faulted(service):
+        with contextlib.suppress(TimeoutError):  # hung: its replacement's fault is reset
+            wait_for(lambda: not service.snapshot().cycle.stalled, HANG_S, "the cycle to run")
+        status = service.snapshot().supervisor
+        if status.state is not GatewayState.FAULT:
+            break
         if len(reset) == RESETS_AT_REST:
             raise RuntimeError(
                 f"the gateway stays faulted at rest after {RESETS_AT_REST} resets: "
