@@ -138,3 +138,45 @@ async def test_a_failing_poll_is_logged_and_the_next_one_taken(
         task.cancel()
     assert [e.text for e in log.since().events] == ["start -> DISABLED"]
     assert "events not derived from this snapshot" in caplog.text
+
+
+def stalled(snapshot: ServiceSnapshot, text: str) -> ServiceSnapshot:
+    """The snapshot while the running cycle is silent, as the service reports it."""
+    cycle = snapshot.cycle.model_copy(update={"stalled": True})
+    status = fault(FaultCode.CYCLE_STALLED) | {"fault_text": text}
+    return changed(snapshot, **status).model_copy(update={"cycle": cycle})
+
+
+def test_a_stall_reported_while_the_cycle_is_silent_is_over_or_latched_never_reset(
+    tmp_path: Path,
+) -> None:
+    base = offline_service(tmp_path).snapshot()
+    log = EventLog(clock=lambda: 1000.0)
+    watch = StateEvents(log, payload_from_plc=False, transport="modbus")
+    cruising = changed(base, link="connected", state=GatewayState.CRUISING)
+    latched = changed(cruising, **fault(FaultCode.CYCLE_STALLED))
+    for snapshot in [
+        cruising,
+        stalled(cruising, "stalled: no cycle for 120 ms"),
+        cruising,  # ran again within the PLC's watchdog: nothing latched
+        stalled(cruising, "stalled: no cycle for 110 ms"),
+        latched,  # ran again after the watchdog: the cycle latched it (no second alarm)
+        changed(cruising, state=GatewayState.IDLE),
+    ]:
+        watch.update(snapshot)
+    faults = [
+        (e.kind, e.severity, e.text, e.who)
+        for e in log.since().events
+        if e.kind in ("fault", "reset")
+    ]
+    assert faults == [
+        ("fault", "alarm", "fault 40: stalled: no cycle for 120 ms", "gateway"),
+        (
+            "fault",
+            "info",
+            "fault 40 over, the cycle runs again (stalled: no cycle for 120 ms)",
+            "gateway",
+        ),
+        ("fault", "alarm", "fault 40: stalled: no cycle for 110 ms", "gateway"),
+        ("reset", "info", f"fault 40 reset ({FAULT_TEXT[FaultCode.CYCLE_STALLED]})", "plc"),
+    ]
