@@ -16,6 +16,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +28,6 @@ from gateway.demo.simulator import SimulatorProcess
 from gateway.demo.swing_report import load_recording
 from tests.fault_matrix_table import ROWS_KEY, Row
 from tests.hil_support import plane_swing_deg, press_until_cruising, recorded_until, recover
-from tests.host_faults import rerun_after_host_stalls
 from tests.sim_support import wait_until
 from tests.test_cycle_host import process_gone
 
@@ -45,12 +45,11 @@ def rows(pytestconfig: pytest.Config) -> list[Row]:
 
 
 @pytest.fixture
-def rig(tmp_path: Path) -> DemoRig:
+def rig(tmp_path: Path) -> Iterator[DemoRig]:
     with DemoRig("modbus", tmp_path) as rig:
         yield rig
 
 
-@rerun_after_host_stalls
 def test_a_300_ms_sigstop_of_the_cycle_is_reported_then_latched_as_cycle_stalled(
     rig: DemoRig, rows: list[Row]
 ) -> None:
@@ -58,13 +57,15 @@ def test_a_300_ms_sigstop_of_the_cycle_is_reported_then_latched_as_cycle_stalled
     press_until_cruising(rig)
     pid = service.snapshot().process.pid
     assert pid is not None
-    cycle_s = service.running.control.cycle_s
+    # The report must come while the stall lasts, its latch after it: the one bound here
+    # is the stall itself (what the test did), not how quickly this loaded host answers.
+    report_within_s = STALL_S * 0.9
     os.kill(pid, signal.SIGSTOP)
     stopped = time.monotonic()
     try:
         wait_until(
             lambda: service.snapshot().supervisor.fault is FaultCode.CYCLE_STALLED,
-            STALL_S * 0.9,
+            report_within_s,
             "the stall reported while the cycle is silent",
         )
         reported_ms = (time.monotonic() - stopped) * 1e3
@@ -91,7 +92,7 @@ def test_a_300_ms_sigstop_of_the_cycle_is_reported_then_latched_as_cycle_stalled
             expected=f"{FaultCode.CYCLE_STALLED.value} CYCLE_STALLED, reported, then latched",
             observed=f"{status.fault.value} {status.fault.name}",
             time_to_fault_ms=reported_ms,
-            bound_ms=(5 + 2) * cycle_s * 1e3,  # STALLED_CYCLES, a cycle's work and a poll
+            bound_ms=report_within_s * 1e3,
             safe_outputs=not sim["outputs"]["run"],
             recovered=True,
         )

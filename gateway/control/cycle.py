@@ -25,10 +25,11 @@ time (``plc_watchdog_s``) has let the gateway's heartbeat stand still long enoug
 PLC to trip, and the PLC reports that trip as a drive fault. So the gap since the last
 write is checked after every read and before every write, and one longer than the
 watchdog latches CYCLE_STALLED before the reading that shows the trip is decided on: the
-first cause of the cascade is the one latched. The gap is measured from the last write
-attempted, delivered or not: it is the cycle's scheduling that is judged here, the link's
-health is the link's (``link_loss_s``). The loop ends when the supervisor has ``ended``
-(the API process died and every axis is at rest).
+first cause of the cascade is the one latched. The gap is measured from the last write,
+and only when that one got through: behind a write that failed the PLC was not fed by the
+gateway anyway, and the link's verdict (``link_loss_s``) is the cause there, so it is the
+cycle's scheduling alone that is judged here. The loop ends when the supervisor has
+``ended`` (the API process died and every axis is at rest).
 """
 
 from __future__ import annotations
@@ -87,7 +88,7 @@ class ControlLoop:
         self._last_inputs: PlcInputs | None = None
         self._codes: dict[str, FaultCode] = {}  # per axis, the code last written (log once)
         self._reconnects = 0  # the link's count at the last cycle (metrics count on from it)
-        self._written_at: float | None = None  # when the last write was attempted
+        self._written_at: float | None = None  # the last write, if it got through
         self._warnings = RateLimitedLog(log)
 
     async def run(self, stop: threading.Event) -> None:
@@ -147,7 +148,10 @@ class ControlLoop:
         except ValueError:
             raise
         except Exception as error:  # its effect on the link is the link's health to judge
+            self._written_at = None
             self._link_failed("write outputs", error)
+        else:
+            self._written_at = self.clock.now()
 
     async def _write(self, outputs: PlcOutputs) -> PlcOutputs:
         """Write this cycle's outputs; returns what was sent (or tried to be)."""
@@ -183,8 +187,8 @@ class ControlLoop:
             log.log(level, "code %d%s: %s", code, where, FAULT_TEXT[code])
 
     def _stalled(self) -> bool:
-        """Latch CYCLE_STALLED if no write was attempted for longer than the PLC's
-        watchdog time; True if it latched now."""
+        """Latch CYCLE_STALLED if the PLC, fed by the gateway until then, got no write for
+        longer than its watchdog time; True if it latched now."""
         written = self._written_at
         if written is None:
             return False
@@ -219,7 +223,6 @@ class ControlLoop:
                 outputs = supervisor.safe_outputs()
         outputs = await self._write(outputs)
         written = self.clock.now()
-        self._written_at = written
         if inputs is not None:
             if slot % SENSOR_PERIOD_CYCLES == 0:
                 try:
