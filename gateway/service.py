@@ -227,6 +227,7 @@ class GatewayService:
 
     def snapshot(self) -> ServiceSnapshot:
         """The newest cycle's status, read from shared memory: no cycle waits for it."""
+        now = time.monotonic()  # before the record: a stall of this process ages nothing
         record = self._cycle.newest()
         cycle_s = self._cycle.started_profile.control.cycle_s  # what runs, until a restart
         process = self._cycle.status()
@@ -264,7 +265,7 @@ class GatewayService:
                 reconnects=counters.reconnects,
                 last_error=counters.last_error,
             )
-            age = time.monotonic() - self._cycle.epoch - record.sample.t
+            age = now - self._cycle.epoch - record.sample.t
             stalled = self._cycle.stalled(age)
             if stalled:
                 supervisor = _stalled(supervisor, age)

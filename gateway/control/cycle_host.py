@@ -6,8 +6,9 @@ buffer. The cycle's heartbeat is that ring: it writes one record per cycle, stam
 its time, and nothing else does. A newest record older than ``STALLED_CYCLES`` cycle
 times (100 ms on the lab rig, half the PLC's watchdog) means the cycle is stalled: the
 gateway reports CYCLE_STALLED (``stalled``) for as long as that lasts. Its age is taken
-right after reading the ring, so a stall of the API process itself (which then reads a
-fresh record) is not mistaken for one of the cycle. A cycle that runs again latches
+against a time read before the ring is, so a stall of the API process itself (a thread
+that holds its GIL, a preempted core: it then reads a record newer than that time) is
+not mistaken for one of the cycle. A cycle that runs again latches
 CYCLE_STALLED itself if the stall outlasted the PLC's watchdog (``cycle``), and otherwise
 goes on: nothing needs killing for that. Only a process that stays without a cycle for
 ``HANG_S`` is taken for hung and killed: that long is no host stall, and a kill sooner
@@ -16,8 +17,8 @@ where the stalled process, once it runs, holds the crane at rest itself.
 
 When the process dies (killed, crashed) or hangs, the crane is already being made safe by
 the PLC, whose watchdog stops the drive once the gateway's heartbeat stops changing (200
-ms on the lab rig), and the host starts
-a new process: at once the first time, then after 0.5, 1, 2, 4 s, at most
+ms on the lab rig), and the host starts a new process: at once the first time, then
+after 0.5, 1, 2, 4 s, at most
 ``RestartPolicy.max_restarts`` times within ``window_s``. After that it gives up and
 the gateway reports the cycle down (health 503): a crash loop needs a person. A new
 process starts from the latest accepted configuration (the ``PlannedProfile`` as it was
@@ -364,21 +365,22 @@ class CycleHost:
                 if not self._replace(process, conn):
                     return
                 continue
+            now = time.monotonic()  # before the ring: see the module docstring
             record = self._feed.newest()
             if record is not None:
-                silent_s = time.monotonic() - self.epoch - record.sample.t
-                self._log_stall(silent_s)
+                silent_s = now - self.epoch - record.sample.t
+                self._log_stall(now, silent_s)
                 if silent_s > HANG_S:
                     self._kill(f"no cycle for {silent_s:.1f} s")
 
-    def _log_stall(self, silent_s: float) -> None:
+    def _log_stall(self, now: float, silent_s: float) -> None:
         """One line when the cycle stalls, one when it runs again (and for how long not)."""
         stalled = self.stalled(silent_s)
         if stalled and self._stalled_since is None:
-            self._stalled_since = time.monotonic() - silent_s
+            self._stalled_since = now - silent_s
             log.warning("control cycle stalled: no cycle for %.0f ms", silent_s * 1e3)
         elif not stalled and self._stalled_since is not None:
-            lasted = time.monotonic() - silent_s - self._stalled_since
+            lasted = now - silent_s - self._stalled_since
             self._stalled_since = None
             log.warning("control cycle runs again after %.0f ms without a cycle", lasted * 1e3)
 
