@@ -142,6 +142,8 @@ def test_kill_9_of_the_api_process_mid_move_leaves_the_load_calm(
         gateway.wait(5)
         wait_until(lambda: process_gone(cycle_pid), 15, "the cycle to stop the crane and end")
         wait_until(lambda: sim.state()["inputs"]["trolley_speed_mps"] == 0.0, 5, "at rest")
+        # the last line: the PLC's watchdog trips on the heartbeat the ended cycle left
+        wait_until(lambda: sim.state()["watchdog_tripped"], 2, "the PLC's watchdog trip")
         outputs = sim.state()["outputs"]
         assert not outputs["run"] and outputs["frequency_setpoint_hz"] == 0.0
         assert outputs["fault_code"] == FaultCode.API_LOST, outputs
