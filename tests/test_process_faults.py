@@ -13,6 +13,7 @@ from __future__ import annotations
 import pytest
 
 from gateway.codes import FaultCode, GatewayState
+from gateway.control import supervisor as supervisor_module
 from sim_plant.virtual_rig import VirtualRig
 from tests.fault_matrix_table import ROWS_KEY, Row
 from tests.virtual_support import (
@@ -186,3 +187,18 @@ async def test_a_fault_during_the_stop_after_the_api_loss_stays_the_one_latched(
         await rig.run_until(lambda: rig.cycle_ended, 0.2, "the cycle to end")
         assert fault(rig) is FaultCode.ESTOP
         assert rig.outputs().fault_code == FaultCode.ESTOP and not rig.outputs().run
+
+
+async def test_a_stop_after_the_api_loss_that_overruns_its_plan_is_cut_short(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The bound on the stop: past its planned end plus the margin, setpoint 0 at once.
+    A margin below zero makes a stop that is still running count as overrun."""
+    monkeypatch.setattr(supervisor_module, "API_LOST_MARGIN_S", -60.0)
+    async with VirtualRig(lab_rig("modbus")) as rig:
+        await press_until_cruising(rig)
+        rig.lose_api()
+        await rig.run_until(lambda: rig.cycle_ended, 2 * rig.cycle_s, "the cycle to end")
+        assert fault(rig) is FaultCode.API_LOST
+        assert rig.status.fault_text.endswith("the planned stop overran: setpoint 0")
+        assert not rig.outputs().run and rig.outputs().frequency_setpoint_hz == 0.0
