@@ -6,7 +6,10 @@ Routes call ``Actions`` after deciding, so every state-changing route records th
 way: ``command`` for stop/reset/payload/ERL solve (with the value before and the one
 asked for), ``config_changed`` with the old and the new value of each changed field (a
 config PUT, an ERL apply), and ``attempt`` around the deciding, which records the
-refusal an HTTP error stands for (and the value that was asked for).
+refusal an HTTP error stands for (its status, the field it names, the value that was
+asked for). The audit lines are the outcome of the request being handled
+(``gateway.audit.current_request``), whose intent ``gateway.api.audit_door`` wrote when
+its body had arrived.
 """
 
 from __future__ import annotations
@@ -19,7 +22,9 @@ from fastapi import HTTPException
 from fastapi.exceptions import RequestValidationError
 
 from gateway.api.auth import Identity
+from gateway.api.errors import field_of
 from gateway.audit import AuditLog
+from gateway.echo import clip_message
 from gateway.events import EventLog
 from gateway.service import ProfileChange
 
@@ -65,22 +70,35 @@ class Actions:
         self, who: Identity, action: str, text: str, old: Any = None, new: Any = None
     ) -> None:
         self._events.record("command", "info", text, who.name, target=action)
-        self.audit.append(who, action, action, "done", old, new)
+        self.audit.append(who, action, action, "done", old, new, status=202)
 
-    def config_changed(self, who: Identity, action: str, change: ProfileChange) -> None:
+    def config_changed(
+        self, who: Identity, action: str, change: ProfileChange, status: int | None = 200
+    ) -> None:
+        """One done line per changed field (one naming the route if none changed);
+        ``status``: what the request answers (None for a job applying itself)."""
         values = changed_values(change)
         text = f"{action}: {_describe(values)}"
         self._events.record("config", "info", text, who.name, target=action, fields=list(values))
         for field, (old, new) in values.items():
-            self.audit.append(who, action, field, "done", old, new)
+            self.audit.append(who, action, field, "done", old, new, status=status)
+        if not values:
+            self.audit.append(who, action, action, "done", detail=text, status=status)
 
     def refused(
-        self, who: Identity, kind: ActionKind, action: str, detail: str, new: Any = None
+        self,
+        who: Identity,
+        kind: ActionKind,
+        action: str,
+        detail: str,
+        new: Any = None,
+        status: int | None = None,
+        field: str = "",
     ) -> None:
         """A change the gateway did not make (403, 409, 422, 503...), with why."""
-        text = f"{action} refused: {detail}"
+        text = f"{action} refused: {clip_message(detail)}"
         self._events.record(kind, "warning", text, who.name, target=action)
-        self.audit.append(who, action, action, "refused", None, new, detail)
+        self.audit.append(who, action, action, "refused", None, new, detail, field, status)
 
     @contextmanager
     def attempt(
@@ -90,8 +108,10 @@ class Actions:
         try:
             yield
         except HTTPException as error:
-            self.refused(who, kind, action, str(error.detail), new)
+            self.refused(who, kind, action, str(error.detail), new, error.status_code)
             raise
         except RequestValidationError as error:
-            self.refused(who, kind, action, str(error.errors()[0].get("msg", "invalid")), new)
+            first = error.errors()[0]
+            detail = str(first.get("msg", "invalid"))
+            self.refused(who, kind, action, detail, new, 422, field_of(first.get("loc", ())))
             raise

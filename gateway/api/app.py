@@ -5,7 +5,8 @@ it owns what it creates itself: the telemetry streams and the ERL solve jobs, bo
 on shutdown. Routes are split by topic under ``gateway/api/routes``; everything that
 changes state depends on ``auth.require_token`` (for its OpenAPI schema and the caller's
 name), and before any route sees a request, ``guard.RequestGuard`` checks the token, its
-role and the body's size.
+role and the body's size, and ``audit_door.AuditDoor``, outside it, audits the request
+whoever answers it.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from gateway.api import dashboard
 from gateway.api.actions import Actions
+from gateway.api.audit_door import AuditDoor
 from gateway.api.auth import API_PREFIX, OPERATOR_PATHS
 from gateway.api.context import ApiContext, request_log_limit
 from gateway.api.docs import docs_router
@@ -67,17 +69,19 @@ def create_app(
     get 403). ``audit_file``: the audit log (``gateway.audit``), by default next to the
     profile.
     """
-    writer = ProfileWriter(service)
+    audit = AuditLog(audit_file or service.profile_path.with_name(AUDIT_NAME))
+    writer = ProfileWriter(service, audit)
 
     async def apply_when_passed(job: ErlJob) -> None:
-        """A job asked to apply writes its tables at once; a refusal is the job's error."""
+        """A job asked to apply writes its tables at once (a request of its own in the
+        audit log, not the solve's); a refusal is the job's error."""
         who = api.job_owners.get(job.id, UNKNOWN)
         target = f"erl/jobs/{job.id}/apply"
         try:
-            with api.actions.attempt(who, "config", target):
+            with audit.request(who, target), api.actions.attempt(who, "config", target):
                 change = await writer.update(job.changes())
-            job.applied = True
-            api.actions.config_changed(who, target, change)
+                job.applied = True
+                api.actions.config_changed(who, target, change, status=None)
         except HTTPException as refusal:
             job.error = f"solved but not applied: {refusal.detail}"
         except RequestValidationError as refusal:
@@ -94,9 +98,7 @@ def create_app(
         writer=writer,
         events=event_log,
         state_events=StateEvents(event_log, payload_from_plc(service.profile), transport),
-        actions=Actions(
-            event_log, AuditLog(audit_file or service.profile_path.with_name(AUDIT_NAME))
-        ),
+        actions=Actions(event_log, audit),
         job_owners={},
     )
 
@@ -136,6 +138,7 @@ def create_app(
             why,
         ),
     )
+    app.add_middleware(AuditDoor, audit=audit, tokens=api.tokens, prefix=API_PREFIX)  # outermost
     for module in (status, telemetry, config, profiles, erl, plan, commands, events):
         app.include_router(module.router, prefix=API_PREFIX)
     app.include_router(metrics.router)

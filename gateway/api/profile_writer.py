@@ -7,6 +7,11 @@ them, and the API is not the only caller (the demo changes the method directly).
 in a worker thread so the event loop (the telemetry streams, the other requests) never
 waits on the disk, the lock or the cycle's answer.
 
+The request's audit intent (``gateway.audit``) was written before this is called; the
+worker thread fsyncs the audit file before the profile is read, so the intent of a change
+is on the disk before the change's commit point (the rename), whatever stops the process
+or the machine between the two.
+
 A change that is valid but cannot run with what runs now (a table stale for the crane,
 live values that contradict the link and timing kept until a restart) is a conflict
 (409); an invalid one is a 422 naming the field inside the request body where it can.
@@ -20,6 +25,7 @@ from fastapi import HTTPException, status
 from starlette.concurrency import run_in_threadpool
 
 from gateway.api.errors import profile_invalid
+from gateway.audit import AuditLog
 from gateway.control.cycle_host import CycleUnavailable
 from gateway.planning.freshness import StaleTable
 from gateway.profiles import ProfileError
@@ -28,8 +34,13 @@ from gateway.service import GatewayService, MoveInProgress, ProfileChange
 
 
 class ProfileWriter:
-    def __init__(self, service: GatewayService) -> None:
+    def __init__(self, service: GatewayService, audit: AuditLog) -> None:
         self._service = service
+        self._audit = audit
+
+    def _save(self, tables: dict[str, Any]) -> ProfileChange:
+        self._audit.sync()
+        return self._service.update_profile(tables)
 
     async def update(self, tables: dict[str, Any]) -> ProfileChange:
         """Apply profile tables: 409 while moving, if a table would be left stale or if the
@@ -37,7 +48,7 @@ class ProfileWriter:
         no control cycle process runs."""
         service = self._service
         try:
-            return await run_in_threadpool(service.update_profile, tables)
+            return await run_in_threadpool(self._save, tables)
         except MoveInProgress as error:
             raise HTTPException(status.HTTP_409_CONFLICT, str(error)) from None
         except CycleUnavailable as error:  # restarting: the file is as it was
