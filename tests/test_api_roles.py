@@ -54,22 +54,37 @@ async def test_each_role_may_do_its_own_and_no_more(tmp_path: Path) -> None:
         # Unknown tokens stay 401.
         assert await status("x" * 43, "POST", "/api/v1/stop") == 401
     records = read_audit(audit)
-    summary = [(r.who, r.role, r.action, r.outcome) for r in records]
+    summary = [(r.who, r.role, r.action, r.outcome, r.status) for r in records]
     assert summary == [
-        ("vic", "viewer", "stop", "refused"),
-        ("vic", "viewer", "config/shaping", "refused"),
-        ("ann", "operator", "stop", "refused"),  # 503: no cycle runs
-        ("ann", "operator", "reset", "refused"),
-        ("ann", "operator", "payload", "refused"),  # 409: the PLC selects the payload
-        ("ann", "operator", "config/shaping", "refused"),
-        ("ann", "operator", "erl/solve", "refused"),
-        ("eve", "engineer", "config/shaping", "done"),
-        ("admin", "engineer", "config/shaping", "done"),  # back to the default method
+        ("vic", "viewer", "stop", "refused", 403),  # at the door: no intent, never read
+        ("vic", "viewer", "config/shaping", "refused", 403),
+        ("ann", "operator", "stop", "intent", None),
+        ("ann", "operator", "stop", "refused", 503),  # no cycle runs
+        ("ann", "operator", "reset", "intent", None),
+        ("ann", "operator", "reset", "refused", 503),
+        ("ann", "operator", "payload", "intent", None),
+        ("ann", "operator", "payload", "refused", 409),  # the PLC selects the payload
+        ("ann", "operator", "config/shaping", "refused", 403),
+        ("ann", "operator", "erl/solve", "refused", 403),
+        ("eve", "engineer", "config/shaping", "intent", None),
+        ("eve", "engineer", "config/shaping", "done", 200),
+        ("admin", "engineer", "config/shaping", "intent", None),
+        ("admin", "engineer", "config/shaping", "done", 200),  # back to the default method
+        ("anonymous", "none", "stop", "refused", 401),  # a token that names nobody
     ]
+    # An intent and its outcome share the request's id; each request has its own.
+    pairs = [(records[i], records[i + 1]) for i in (2, 4, 6, 10, 12)]
+    assert all(intent.request == outcome.request for intent, outcome in pairs)
+    assert len({r.request for r in records}) == len(records) - len(pairs)
     assert records[0].detail.startswith("the token 'vic' has the role viewer")
-    assert records[4].new == 1 and "PLC selects the payload" in records[4].detail
-    assert (records[7].target, records[7].old, records[7].new) == ("shaping.method", "erl", "zv-zv")
-    assert (records[8].old, records[8].new) == ("zv-zv", "erl")
+    assert records[6].new == '{"id":1}', "the intent: the body as sent"
+    assert records[7].new == 1 and "PLC selects the payload" in records[7].detail
+    assert (records[11].target, records[11].old, records[11].new) == (
+        "shaping.method",
+        "erl",
+        "zv-zv",
+    )
+    assert (records[13].old, records[13].new) == ("zv-zv", "erl")
     assert all(json.loads(line) for line in audit.read_text(encoding="utf-8").splitlines())
 
 

@@ -136,6 +136,7 @@ def create_app(
             "command" if path in OPERATOR_PATHS else "config",
             path.removeprefix(f"{API_PREFIX}/"),
             why,
+            status=403,
         ),
     )
     app.add_middleware(AuditDoor, audit=audit, tokens=api.tokens, prefix=API_PREFIX)  # outermost
