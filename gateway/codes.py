@@ -51,7 +51,7 @@ class FaultCode(IntEnum):
     PAYLOAD_UNKNOWN = 16  # the selected payload id is not in the profile
     PAYLOAD_NO_TABLE = 17  # the selected payload has no table for the profile's method
     # reported while moving, nothing latched: the move goes on with the last good length
-    ROPE_IMPLAUSIBLE_MOVING = 18  # encoder reads 0, full scale, not a number, or jumps
+    ROPE_IMPLAUSIBLE_MOVING = 18  # encoder reads 0, full scale, NaN, jumps, or leaves the table
     # PLC-side controls: nothing latched
     TARGET_OUT_OF_TRAVEL = 19  # go_to_target with a target outside the travel (or none set)
     SPEED_REFERENCE_INVALID = 20  # speed reference above 1, negative or not a number
@@ -87,7 +87,8 @@ FAULT_TEXT: dict[FaultCode, str] = {
     FaultCode.PAYLOAD_UNKNOWN: "selected payload is not in the profile: start refused",
     FaultCode.PAYLOAD_NO_TABLE: "selected payload has no solved table: start refused",
     FaultCode.ROPE_IMPLAUSIBLE_MOVING: "rope length implausible during a move "
-    "(0, full scale, NaN or jumping): the move goes on with the last good length",
+    "(0, full scale, NaN, jumping or outside the table): the move goes on with the last good "
+    "length",
     FaultCode.TARGET_OUT_OF_TRAVEL: "target position outside the profile's travel limits "
     "(or the profile has no [positioning] limits): positioning refused",
     FaultCode.SPEED_REFERENCE_INVALID: "speed reference not within 0..1 of v_max (or not a "

@@ -10,10 +10,11 @@ import numpy as np
 import pytest
 
 from gateway.codes import FaultCode, GatewayState
-from gateway.control.supervisor import RESET_PULSE_S, Supervisor
+from gateway.control.supervisor import JUMP_HOLD_OFF_S, RESET_PULSE_S, Supervisor
 from gateway.profiles import load_profile
 from gateway.shaping.plan import Command, plan_commands
 from gateway.shaping.registry import make_shaper
+from tests.fault_matrix_table import ROWS_KEY, Row
 from tests.image_support import as_map, inputs
 from tests.supervisor_bench import DT, SupervisorBench
 
@@ -318,6 +319,33 @@ def test_a_stop_during_an_implausible_rope_is_shaped_for_the_last_good_length(ba
     t = np.array([t for t, _ in bench.outputs])
     v = np.array([o.planned_speed_mps for _, o in bench.outputs])
     assert np.max(np.abs(v - np.interp(t, plan.t, plan.v))) < 1e-9
+
+
+def test_a_rope_reading_that_steps_out_of_the_table_is_reported_for_as_long_as_it_stays(
+    pytestconfig: pytest.Config,
+) -> None:
+    """+2 m and staying there: a jump first, then a reading outside the table (the jump's
+    hold-off over); the move goes on with the last good length and keeps saying so."""
+    bench = Bench()
+    cruise(bench)
+    stepped = 1.0 + 2.0
+    assert stepped > PROFILE.crane.l1_max
+    out = implausible(bench, stepped, 5 * JUMP_HOLD_OFF_S)
+    assert out.planned_speed_mps == PROFILE.crane.v_max
+    out = bench.run(JUMP_HOLD_OFF_S + 0.1, rope_length_m=1.0)  # back: a jump, then trusted
+    assert out.fault_code == FaultCode.NONE and bench.state is GatewayState.CRUISING
+    pytestconfig.stash.setdefault(ROWS_KEY, []).append(
+        Row(
+            case="7: rope +2 m above l1_max during a move, held",
+            transport="virtual",
+            expected=FaultCode.ROPE_IMPLAUSIBLE_MOVING.name,
+            observed=f"{FaultCode.ROPE_IMPLAUSIBLE_MOVING.name} every cycle of 2.5 s, move on",
+            time_to_fault_ms=None,
+            bound_ms=None,
+            safe_outputs=None,
+            recovered=True,
+        )
+    )
 
 
 def test_a_rope_reading_that_comes_back_elsewhere_is_a_jump() -> None:

@@ -32,6 +32,12 @@ ActionKind = Literal["command", "config"]
 TEXT_VALUES = 6  # fields whose values an event's text spells out; the rest are named
 
 
+def failed_or_refused(status: int | None) -> Literal["failed", "refused"]:
+    """503 (no cycle to take it, restarting) is a refusal: nothing was tried; another 5xx
+    means the gateway tried and could not."""
+    return "failed" if status is not None and status >= 500 and status != 503 else "refused"
+
+
 def changed_values(change: ProfileChange) -> dict[str, tuple[Any, Any]]:
     """Per changed field (dotted path), its old and its new value, as JSON data."""
     old = change.previous.model_dump(mode="json")
@@ -95,10 +101,12 @@ class Actions:
         status: int | None = None,
         field: str = "",
     ) -> None:
-        """A change the gateway did not make (403, 409, 422, 503...), with why."""
-        text = f"{action} refused: {clip_message(detail)}"
+        """A change the gateway did not make (403, 409, 422, 503...), with why; one it
+        could not make (a 5xx other than 503: not saved) is ``failed``."""
+        outcome = failed_or_refused(status)
+        text = f"{action} {outcome}: {clip_message(detail)}"
         self._events.record(kind, "warning", text, who.name, target=action)
-        self.audit.append(who, action, action, "refused", None, new, detail, field, status)
+        self.audit.append(who, action, action, outcome, None, new, detail, field, status)
 
     @contextmanager
     def attempt(

@@ -12,8 +12,8 @@ them, so none can be left out:
 - it writes the intent line the moment the body has been received whole (the guard reads
   it through the door), before the app sees it, so before any change can land;
 - after the answer, a request whose outcome nobody wrote gets one from its status:
-  ``refused`` for 4xx, ``failed`` for 5xx or an exception, ``done`` otherwise, with the
-  answer's ``detail`` (clipped) as the reason.
+  ``refused`` for 4xx and 503, ``failed`` for another 5xx or an exception, ``done``
+  otherwise, with the answer's ``detail`` (clipped) as the reason.
 
 A client that leaves before its body is complete was never answered and gets no line:
 nothing was read, nothing decided.
@@ -25,6 +25,7 @@ import json
 from starlette.datastructures import Headers
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from gateway.api.actions import failed_or_refused
 from gateway.api.auth import bearer_token
 from gateway.api.guard import CHANGES
 from gateway.audit import AuditLog, AuditRequest, Outcome, handling
@@ -116,9 +117,7 @@ class _Answer:
 
     def verdict(self) -> Outcome:
         assert self.status is not None
-        if self.status >= 500:
-            return "failed"
-        return "refused" if self.status >= 400 else "done"
+        return failed_or_refused(self.status) if self.status >= 400 else "done"
 
     def detail(self) -> str:
         """The answer's ``detail`` when it is a JSON problem, else the start of its text

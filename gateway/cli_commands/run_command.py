@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import ipaddress
 import os
 import signal
 from collections.abc import Iterator, Mapping
@@ -30,6 +29,7 @@ from typing import TYPE_CHECKING
 
 from gateway import logs
 from gateway.exit_codes import AddressInUse, RuntimeFailure, for_signal, is_address_in_use
+from gateway.loopback import is_loopback
 from gateway.settings import DEFAULT_API, env_of, load_settings
 from gateway.settings import parse_listen as _parse_listen
 
@@ -106,15 +106,6 @@ def parse_listen(text: str) -> tuple[str, int]:
         return _parse_listen(text)
     except ValueError as error:
         raise ValueError(f"--api {error}") from None
-
-
-def is_loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False  # a host name: it may resolve to anything
 
 
 def _read_token_file(path: str) -> str:

@@ -47,7 +47,10 @@ from gateway.shaping.methods import Shaper, TrapezoidShaper
 from gateway.shaping.online import OnlineShaper
 from gateway.shaping.positioning import lag, plan_point_to_point
 
-IMPLAUSIBLE = (FaultCode.ROPE_IMPLAUSIBLE, FaultCode.ROPE_JUMP)  # the encoder, not the rope
+# Rope readings a moving axis reports (ROPE_IMPLAUSIBLE_MOVING) for as long as they last: the
+# encoder's (implausible, jumping) and one outside the axis's table, where a reading that
+# stepped stays once its jump's hold-off is over (no hoist takes the rope there mid-move).
+IMPLAUSIBLE = (FaultCode.ROPE_IMPLAUSIBLE, FaultCode.ROPE_JUMP, FaultCode.ROPE_OUT_OF_TABLE)
 
 
 @dataclass

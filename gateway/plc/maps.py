@@ -11,7 +11,6 @@ refused when the profile is loaded, not found every cycle while the crane runs.
 
 from __future__ import annotations
 
-import ipaddress
 import itertools
 from typing import Literal, Self
 from urllib.parse import urlsplit
@@ -19,6 +18,7 @@ from urllib.parse import urlsplit
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from gateway.bounds import Bound, Count, Flag, Loc, Real
+from gateway.loopback import is_loopback
 from gateway.plc.raw_values import scaled, scaled_integer
 from gateway.plc.signal_names import Kind, check_axis_name, parse
 
@@ -329,7 +329,8 @@ class OpcUaSecurity(BaseModel):
     otherwise any server with any certificate would get the user name and password. Policy
     None sends everything in the clear, so it never carries a user name or password, and
     it is for a loopback endpoint unless ``allow_insecure`` says the network is trusted
-    (``OpcUaMap`` checks the endpoint).
+    (``OpcUaMap`` checks the endpoint; a host name counts as loopback only if every address
+    it resolves to is, ``gateway.loopback``).
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -377,15 +378,6 @@ class OpcUaSecurity(BaseModel):
         return self.policy != "None"
 
 
-def _is_loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False  # a host name: it may resolve to anything
-
-
 class OpcUaMap(BaseModel):
     """OPC UA endpoint and node map of one PLC."""
 
@@ -416,9 +408,10 @@ class OpcUaMap(BaseModel):
                     raise ValueError(f"{what}: node '{entry.node}' is mapped twice")
                 seen.add(entry.node)
         host = urlsplit(self.endpoint).hostname or ""
-        if not self.security.secure and not self.security.allow_insecure and not _is_loopback(host):
+        if not self.security.secure and not self.security.allow_insecure and not is_loopback(host):
             raise ValueError(
-                f"security.policy None is refused for endpoint host {host} (not loopback): "
+                f"security.policy None is refused for endpoint host {host} (not loopback, "
+                "or a name not every address of which is): "
                 "use a secure policy, or set security.allow_insecure = true on an isolated network"
             )
         return self
