@@ -43,11 +43,13 @@ from tests.api_support import AUTH, TOKEN, profile_copy
 from tests.fault_matrix_table import ROWS_KEY, Row
 from tests.sim_support import port_nobody_serves
 
-pytestmark = [pytest.mark.slow]  # 30 starts of a real gateway and its cycle process
+# 30 starts of a real gateway and its cycle process: 3.5 min on a quiet 2-core host, 6 under
+# a load of 7; the whole test is bounded by its timeout, each round by ROUND_LIMIT_S.
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
 
 KILLS = 30
 KILL_WITHIN_S = 0.4  # the kill comes this long at most after the first saved change
-ROUND_LIMIT_S = 40.0  # one start, its saves and its kill (a start takes seconds here)
+ROUND_LIMIT_S = 60.0  # one start, its saves and its kill (a start took 7-14 s here)
 FIELD = "hoist_speed_max_mps"
 ID_HEADER = REQUEST_ID_HEADER.decode()
 
