@@ -162,9 +162,12 @@ async def test_30_kills_during_saves_leave_no_change_and_no_refusal_unaudited(
     with port_nobody_serves() as port:
         profile = profile_copy(tmp_path, port)
         for _ in range(KILLS):
-            async with asyncio.timeout(ROUND_LIMIT_S), gateway(profile, token_file, audit) as (
-                pid,
-                url,
+            async with (
+                asyncio.timeout(ROUND_LIMIT_S),
+                gateway(profile, token_file, audit) as (
+                    pid,
+                    url,
+                ),
             ):
                 await save_until_killed(url, pid, tally, rng)
             on_file = saved_value(profile)

@@ -88,8 +88,8 @@ async def test_a_4000_digit_number_is_echoed_as_a_prefix_and_its_length(
     assert len(answer.content) < 300, len(answer.content)
     intent, refusal = lines_of(audit, answer)
     assert refusal.new == error["input"]
-    assert intent.new == f'{body[:ECHO_CHARS].decode()}…({len(body)} bytes)'
-    assert max(len(line) for line in audit.read_text(encoding="utf-8").splitlines()) < 500
+    assert intent.new == f"{body[:ECHO_CHARS].decode()}…({len(body)} bytes)"
+    assert max(len(r.model_dump_json()) for r in read_audit(audit)) < 500
 
 
 async def test_refusals_at_the_door_are_one_line_each(

@@ -22,6 +22,7 @@ nothing was read, nothing decided.
 from __future__ import annotations
 
 import json
+
 from starlette.datastructures import Headers
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 

@@ -14,9 +14,10 @@ write back. The rules are the ones a crane engineer expects:
   jumping faster than the hoist can move) refuses a start and is reported; a transition
   uses the rope length at its own start, or, where the profile lets the hoist move during
   transitions, the length predicted for its middle from the measured hoist speed;
-- an implausible reading during a move (0, full scale, not a number, jumping) does not stop
-  it: it is reported (ROPE_IMPLAUSIBLE_MOVING, for as long as it lasts) and the transitions
-  the move still needs, the stop above all, are shaped for the last good length;
+- an implausible reading during a move (0, full scale, not a number, jumping, or outside
+  the table, as a reading that stepped there stays) does not stop it: it is reported
+  (ROPE_IMPLAUSIBLE_MOVING, for as long as it lasts) and the transitions the move still
+  needs, the stop above all, are shaped for the last good length;
 - a software stop, a released button and a lost remote enable all decelerate with the
   anti-sway profile, never with a jerk;
 - the PLC's fault-reset request acts on its rising edge exactly like the REST reset;
