@@ -3,9 +3,11 @@
 Each round starts the gateway (its PLC link points at a loopback port nobody serves: the
 cycle runs with its link down, enough to take a change at rest), sends it one profile
 change after another, each with a value of its own (``control.hoist_speed_max_mps``, first
-in the body, so the intent's clipped prefix holds it), and kills the API process with
-SIGKILL at a random moment among them. Then it counts, from the files alone and the answers
-that arrived:
+in the body, so the intent's clipped prefix holds it), refused ones among them (422 in the
+body, 401 at the door), and kills the API process with SIGKILL at a random moment among
+them. Three gateways, each with its own folder, go through their rounds side by side:
+a start mostly waits (for the cycle process), and 30 in a row took 7 minutes here. Then it
+counts, from the files alone and the answers that arrived:
 
 - a *landed change* is a value the profile file held: each answered 200, and the one the
   file holds after the kill (the request in flight may have been saved unanswered);
@@ -22,6 +24,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import itertools
 import os
 import random
 import signal
@@ -43,11 +46,12 @@ from tests.api_support import AUTH, TOKEN, profile_copy
 from tests.fault_matrix_table import ROWS_KEY, Row
 from tests.sim_support import port_nobody_serves
 
-# 30 starts of a real gateway and its cycle process: 3.5 min on a quiet 2-core host, 6 under
-# a load of 7; the whole test is bounded by its timeout, each round by ROUND_LIMIT_S.
+# 30 starts of a real gateway and its cycle process; the whole test is bounded by its
+# timeout, each round by ROUND_LIMIT_S.
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
 
 KILLS = 30
+LANES = 3  # gateways started and killed side by side (a start mostly waits)
 KILL_WITHIN_S = 0.4  # the kill comes this long at most after the first saved change
 ROUND_LIMIT_S = 60.0  # one start, its saves and its kill (a start took 7-14 s here)
 FIELD = "hoist_speed_max_mps"
@@ -111,20 +115,27 @@ async def _reap_group(pgid: int) -> None:
 
 
 async def save_until_killed(url: str, pid: int, tally: Tally, rng: random.Random) -> None:
-    """Profile changes back to back; SIGKILL to the API process at a random moment after
-    the first one is saved. Returns once the connection is gone."""
+    """Profile changes back to back, every third one refused in the body (a value out of
+    bounds: 422) and every third at the door (a wrong token: 401); SIGKILL to the API
+    process at a random moment after the first change is saved. Returns once the
+    connection is gone."""
     killed = False
+    wrong = {"Authorization": "Bearer " + "w" * 40}
     async with httpx.AsyncClient(base_url=url, timeout=10) as client:
         control = (await client.get("/api/v1/config")).json()["control"]
-        while True:
-            value = tally.next_value()
+        for attempt in itertools.count():
+            kind = ("save", "invalid", "door")[attempt % 3] if killed else "save"
+            value = tally.next_value() + (100.0 if kind == "invalid" else 0.0)
             body = {FIELD: value, **{k: v for k, v in control.items() if k != FIELD}}
+            headers = wrong if kind == "door" else AUTH
             try:
-                answer = await client.put("/api/v1/config/control", json=body, headers=AUTH)
+                answer = await client.put("/api/v1/config/control", json=body, headers=headers)
             except httpx.TransportError:
                 assert killed, "the gateway went away before it was killed"
                 return
             tally.answered.append((answer.headers[ID_HEADER], answer.status_code))
+            expected = {"save": (200, 503), "invalid": (422,), "door": (401,)}[kind]
+            assert answer.status_code in expected, answer.text
             if answer.status_code == 200:
                 tally.landed.add(value)
                 if not killed:
@@ -133,8 +144,6 @@ async def save_until_killed(url: str, pid: int, tally: Tally, rng: random.Random
                     asyncio.get_running_loop().call_later(delay, os.kill, pid, signal.SIGKILL)
             elif answer.status_code == 503:  # the cycle process is still starting
                 await asyncio.sleep(0.05)
-            else:
-                raise AssertionError(f"{answer.status_code}: {answer.text}")
 
 
 def intents_by_value(records: list[AuditRecord]) -> set[float]:
@@ -149,58 +158,83 @@ def intents_by_value(records: list[AuditRecord]) -> set[float]:
     return values
 
 
+@dataclass
+class Lane:
+    """One gateway's folder (profile, token, audit file), started and killed in turn."""
+
+    folder: Path
+    port: int
+    tally: Tally = field(default_factory=Tally)
+    unanswered_saved: int = 0
+
+    @property
+    def audit(self) -> Path:
+        return self.folder / "audit.jsonl"
+
+    async def run(self, rounds: int, rng: random.Random) -> None:
+        self.folder.mkdir()
+        token_file = self.folder / "token"
+        token_file.write_text(TOKEN, encoding="utf-8")
+        profile = profile_copy(self.folder, self.port)
+        for _ in range(rounds):
+            async with (
+                asyncio.timeout(ROUND_LIMIT_S),
+                gateway(profile, token_file, self.audit) as (pid, url),
+            ):
+                await save_until_killed(url, pid, self.tally, rng)
+            on_file = saved_value(profile)
+            if on_file not in self.tally.landed:
+                self.unanswered_saved += 1  # the request in flight was saved, unanswered
+                self.tally.landed.add(on_file)
+
+
 async def test_30_kills_during_saves_leave_no_change_and_no_refusal_unaudited(
     tmp_path: Path, pytestconfig: pytest.Config
 ) -> None:
-    token_file = tmp_path / "token"
-    token_file.write_text(TOKEN, encoding="utf-8")
-    audit = tmp_path / "audit.jsonl"
-    rng = random.Random(17)
-    tally = Tally()
-    unanswered_saved = 0
     started = time.monotonic()
     with port_nobody_serves() as port:
-        profile = profile_copy(tmp_path, port)
-        for _ in range(KILLS):
-            async with (
-                asyncio.timeout(ROUND_LIMIT_S),
-                gateway(profile, token_file, audit) as (
-                    pid,
-                    url,
-                ),
-            ):
-                await save_until_killed(url, pid, tally, rng)
-            on_file = saved_value(profile)
-            if on_file not in tally.landed:
-                unanswered_saved += 1  # the request in flight was saved, its answer lost
-                tally.landed.add(on_file)
+        lanes = [Lane(tmp_path / f"lane{n}", port) for n in range(LANES)]
+        for n, lane in enumerate(lanes):
+            lane.tally.value = 0.3 + n  # each lane's values its own
+        await asyncio.gather(
+            *(lane.run(KILLS // LANES, random.Random(17 + n)) for n, lane in enumerate(lanes))
+        )
     took = time.monotonic() - started
-    records = read_audit(audit)
-    unaudited_changes = tally.landed - intents_by_value(records)
-    outcomes = {(r.request, r.status) for r in records if r.outcome != "intent"}
-    unaudited_answers = [a for a in tally.answered if a not in outcomes]
-    refusals = [a for a in tally.answered if a[1] != 200]
-    intents = {r.request for r in records if r.outcome == "intent"}
-    concluded = {r.request for r in records if r.outcome != "intent"}
+    landed = unaudited_changes = answered = unaudited_answers = refusals = open_intents = 0
+    unanswered_saved = 0
+    for lane in lanes:
+        records = read_audit(lane.audit)
+        missing = lane.tally.landed - intents_by_value(records)
+        outcomes = {(r.request, r.status) for r in records if r.outcome != "intent"}
+        lost = [a for a in lane.tally.answered if a not in outcomes]
+        intents = {r.request for r in records if r.outcome == "intent"}
+        concluded = {r.request for r in records if r.outcome == "done"}
+        assert concluded <= intents, "a change's outcome always follows its intent"
+        assert all(value < 100 for value in lane.tally.landed), "a refused change never lands"
+        landed += len(lane.tally.landed)
+        unaudited_changes += len(missing)
+        answered += len(lane.tally.answered)
+        unaudited_answers += len(lost)
+        refusals += sum(1 for _, status in lane.tally.answered if status != 200)
+        open_intents += len(intents - {r.request for r in records if r.outcome != "intent"})
+        unanswered_saved += lane.unanswered_saved
     print(
-        f"\n{KILLS} kills in {took:.0f} s: {len(tally.landed)} changes landed "
-        f"({unanswered_saved} saved but unanswered), {len(unaudited_changes)} unaudited; "
-        f"{len(refusals)} refusals answered, {len(unaudited_answers)} unaudited; "
-        f"{len(intents - concluded)} intents without an outcome"
+        f"\n{KILLS} kills ({LANES} gateways at a time) in {took:.0f} s: {landed} changes "
+        f"landed ({unanswered_saved} saved but unanswered), {unaudited_changes} unaudited; "
+        f"{refusals} refusals answered, {unaudited_answers} of {answered} answers unaudited; "
+        f"{open_intents} intents without an outcome"
     )
-    assert not unaudited_changes, sorted(unaudited_changes)
-    assert not unaudited_answers, unaudited_answers
-    assert concluded <= intents, "an outcome of a change always follows its intent"
-    assert len(intents - concluded) <= KILLS, "only a request in flight at a kill is open"
-    assert len(tally.landed) > KILLS, "at least one saved change per round"
+    assert unaudited_changes == 0 and unaudited_answers == 0
+    assert open_intents <= KILLS, "only a request in flight at a kill is left open"
+    assert landed >= KILLS and refusals >= KILLS, "each round saved and refused"
     pytestconfig.stash.setdefault(ROWS_KEY, []).append(
         Row(
             case=f"6: kill -9 of the API during saves x{KILLS}",
             transport="http",
             expected="0 changes, 0 refusals unaudited",
             observed=(
-                f"{len(tally.landed)} landed, {len(unaudited_changes)} unaudited; "
-                f"{len(refusals)} refused, {len(unaudited_answers)} unaudited"
+                f"{landed} landed, {unaudited_changes} unaudited; "
+                f"{refusals} refused, {unaudited_answers} unaudited"
             ),
             time_to_fault_ms=None,
             bound_ms=None,

@@ -178,10 +178,13 @@ async def test_a_scripted_session_is_logged_audited_and_served_as_events(
             == {"info": "INFO", "warning": "WARNING", "alarm": "ERROR"}[event["severity"]]
         )
 
-    # The audit file: who, role, what, old and new.
-    records = [
-        (r.who, r.role, r.action, r.target, r.outcome, r.old, r.new) for r in read_audit(audit)
-    ]
+    # The audit file: who, role, what, old and new; each outcome after its request's intent
+    # (but vic's, refused at the door, unread).
+    lines = read_audit(audit)
+    intents = [r.request for r in lines if r.outcome == "intent"]
+    outcomes = [r for r in lines if r.outcome != "intent"]
+    assert [r.request for r in outcomes if r.who != "vic"] == intents
+    records = [(r.who, r.role, r.action, r.target, r.outcome, r.old, r.new) for r in outcomes]
     assert records[:5] == [
         ("eve", "engineer", "config/shaping", "shaping.method", "done", "erl", "zv-zv"),
         ("ann", "operator", "payload", "payload", "done", 0, 1),
