@@ -74,7 +74,7 @@ def profile_invalid(
     )
 
 
-def echoed(value: object) -> object:
+def _echoed(value: object) -> object:
     """What of an input the answer repeats: a scalar, clipped; not NaN or infinity
     (Python's JSON parser takes them, but the answer's encoder, rightly, refuses to write
     them: that was a 500), nor an object or a list (``loc`` names where it was)."""
@@ -89,7 +89,7 @@ def _answered(error: dict[str, Any]) -> dict[str, Any]:
     shown: dict[str, Any] = {}
     for key, value in error.items():
         if key == "input":
-            value = echoed(value)
+            value = _echoed(value)
             if value is NOT_ECHOED:
                 continue
         elif key == "msg":
