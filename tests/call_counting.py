@@ -113,9 +113,10 @@ sys.addaudithook(_audit)  # audit hooks cannot be removed: it watches only what 
 
 
 @contextmanager
-def writes_of(path: Path) -> Iterator[FileWrites]:
-    """The writes of ``path`` in this process meanwhile, in every thread."""
-    watched = FileWrites(path)
+def writes_of(path: Path, watched: FileWrites | None = None) -> Iterator[FileWrites]:
+    """The writes of ``path`` in this process meanwhile, in every thread (``watched``: a
+    ``FileWrites`` of its own kind, for ``path``, that does more with each)."""
+    watched = watched or FileWrites(path)
     _WATCHED.append(watched)
     try:
         yield watched

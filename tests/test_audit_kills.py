@@ -42,7 +42,9 @@ import tomlkit
 from gateway.api.audit_door import REQUEST_ID_HEADER
 from gateway.audit import AuditRecord, read_audit
 from gateway.cli_commands.run_command import TOKEN_ENV, TOKEN_FILE_ENV
-from tests.api_support import AUTH, TOKEN, profile_copy
+from gateway.service import GatewayService
+from tests.api_support import AUTH, TOKEN, profile_copy, running_app
+from tests.call_counting import FileWrites, writes_of
 from tests.fault_matrix_table import ROWS_KEY, Row
 from tests.sim_support import port_nobody_serves
 
@@ -242,3 +244,44 @@ async def test_30_kills_during_saves_leave_no_change_and_no_refusal_unaudited(
             recovered=True,
         )
     )
+
+
+class AuditAtRename(FileWrites):
+    """The audit file as it was at each rename onto the profile (its commit point)."""
+
+    def __init__(self, profile: Path, audit: Path) -> None:
+        super().__init__(profile)
+        self.audit = audit
+        self.at_rename: list[str] = []
+
+    def seen(self, event: str, args: tuple[Any, ...]) -> None:
+        super().seen(event, args)
+        if event == "os.rename" and str(args[1]) == self.path:
+            exists = self.audit.exists()
+            self.at_rename.append(self.audit.read_text(encoding="utf-8") if exists else "")
+
+
+async def test_the_intent_is_in_the_audit_file_when_the_profile_is_renamed(
+    tmp_path: Path,
+) -> None:
+    """The order the kills rely on, seen at the one instant it matters: the kills land in
+    the window between the rename and the answer rarely (1 in 30 here)."""
+    audit = tmp_path / "audit.jsonl"
+    with port_nobody_serves() as port:
+        service = GatewayService(profile_copy(tmp_path, port))
+        await asyncio.to_thread(service.start)
+        try:
+            async with running_app(service, TOKEN, tmp_path, audit_file=audit) as (_, client):
+                watched = AuditAtRename(service.profile_path, audit)
+                with writes_of(service.profile_path, watched):
+                    answer = await client.put(
+                        "/api/v1/config/shaping", json={"method": "zv-zv"}, headers=AUTH
+                    )
+        finally:
+            await asyncio.to_thread(service.stop)
+    assert answer.status_code == 200, answer.text
+    [at_rename] = watched.at_rename
+    request = answer.headers[ID_HEADER]
+    lines = [AuditRecord.model_validate_json(line) for line in at_rename.splitlines()]
+    assert [(r.request, r.outcome) for r in lines] == [(request, "intent")]
+    assert [r.outcome for r in read_audit(audit)] == ["intent", "done"]
