@@ -158,7 +158,11 @@ class TokenStore:
 
     def identify(self, token: str) -> Identity | None:
         """Who ``token`` is, or None. Every entry is compared in constant time."""
-        wanted = digest(token)
+        return self.identify_digest(digest(token))
+
+    def identify_digest(self, wanted: str) -> Identity | None:
+        """Who the token with SHA-256 ``wanted`` (hex) is, or None: a dashboard session
+        keeps the digest of the token it was opened with, never the token."""
         if self._admin is not None and hmac.compare_digest(wanted, self._admin):
             return Identity(ADMIN_NAME, Role.ENGINEER)
         found: Identity | None = None

@@ -27,6 +27,7 @@ from gateway.api.context import ApiContext, request_log_limit
 from gateway.api.docs import docs_router
 from gateway.api.errors import body_not_json, validation_failed
 from gateway.api.guard import RequestGuard
+from gateway.api.login_limit import LoginLimit
 from gateway.api.profile_writer import ProfileWriter
 from gateway.api.routes import (
     commands,
@@ -36,9 +37,11 @@ from gateway.api.routes import (
     metrics,
     plan,
     profiles,
+    session,
     status,
     telemetry,
 )
+from gateway.api.sessions import SessionStore
 from gateway.api.stream import TelemetryStreams
 from gateway.audit import DEFAULT_NAME as AUDIT_NAME
 from gateway.audit import AuditLog
@@ -98,6 +101,8 @@ def create_app(
             event_log, AuditLog(audit_file or service.profile_path.with_name(AUDIT_NAME))
         ),
         job_owners={},
+        sessions=SessionStore(),
+        login_limit=LoginLimit(),
     )
 
     @asynccontextmanager
@@ -128,6 +133,7 @@ def create_app(
     app.add_middleware(
         RequestGuard,
         tokens=api.tokens,
+        sessions=api.sessions,
         prefix=API_PREFIX,
         on_forbidden=lambda who, _method, path, why: api.actions.refused(
             who,
@@ -136,7 +142,7 @@ def create_app(
             why,
         ),
     )
-    for module in (status, telemetry, config, profiles, erl, plan, commands, events):
+    for module in (status, telemetry, config, profiles, erl, plan, commands, events, session):
         app.include_router(module.router, prefix=API_PREFIX)
     app.include_router(metrics.router)
     app.include_router(dashboard.router)  # `/` and `/dashboard/*`: the operator page

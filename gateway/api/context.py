@@ -11,7 +11,9 @@ from fastapi import Depends, Request
 
 from gateway.api.actions import Actions
 from gateway.api.auth import Identity
+from gateway.api.login_limit import LoginLimit
 from gateway.api.profile_writer import ProfileWriter
+from gateway.api.sessions import SessionStore
 from gateway.api.stream import TelemetryStreams
 from gateway.events import EventLog
 from gateway.jobs.solve_jobs import ErlJobRunner
@@ -38,6 +40,8 @@ class ApiContext:
     state_events: StateEvents
     actions: Actions
     job_owners: dict[str, Identity]  # who started each ERL job (its apply is theirs)
+    sessions: SessionStore  # the dashboard's logins (gateway.api.sessions)
+    login_limit: LoginLimit
 
 
 def get_api(request: Request) -> ApiContext:

@@ -6,8 +6,9 @@ refused, holding the GIL that the control thread needs for 434 ms (the PLC's 200
 watchdog tripped), and one with the token took 7 s to be answered 422. This guard answers
 every state-changing request (``CHANGES`` under the API prefix) from its headers first:
 
-1. the token and its role, by ``auth.check``: 401 or 403, the body left unread (a 403
-   for a known token's role is also reported to ``on_forbidden``, for the audit log);
+1. the token or the dashboard session, and its role, by ``auth.authorize``: 401 or 403,
+   the body left unread (a 403 for a known caller, a role too low or a session's request
+   without its CSRF token, is also reported to ``on_forbidden``, for the audit log);
 2. a ``Content-Length`` above ``max_body``: 413, the body left unread;
 3. then it reads the body itself, counting as it comes, so that one sent without a
    length (chunked) is cut off with 413 as soon as it passes ``max_body``; a body within
@@ -34,8 +35,9 @@ from starlette.datastructures import Headers
 from starlette.responses import JSONResponse
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from gateway.api.auth import bearer_token, check
+from gateway.api.auth import authorize
 from gateway.api.context import request_log
+from gateway.api.sessions import SessionStore
 from gateway.tokens import Identity, TokenStore
 
 Forbidden = Callable[[Identity, str, str, str], None]  # who, method, path, why
@@ -56,12 +58,14 @@ class RequestGuard:
         self,
         app: ASGIApp,
         tokens: TokenStore,
+        sessions: SessionStore,
         prefix: str,
         max_body: int = MAX_BODY_BYTES,
         on_forbidden: Forbidden | None = None,
     ) -> None:
         self.app = app
         self._tokens = tokens
+        self._sessions = sessions
         self._prefix = prefix
         self._max_body = max_body
         self._on_forbidden = on_forbidden
@@ -77,13 +81,12 @@ class RequestGuard:
             await self.app(scope, receive, send)
             return
         headers = Headers(scope=scope)
-        token = bearer_token(headers.get("authorization"))
-        outcome = check(self._tokens, token, scope["path"])
-        if isinstance(outcome, HTTPException):
-            identity = self._tokens.identify(token) if token is not None else None
-            if identity is not None and self._on_forbidden is not None:
-                self._on_forbidden(identity, scope["method"], scope["path"], str(outcome.detail))
-            await _refuse(outcome, scope, receive, send)
+        method, path = scope["method"], scope["path"]
+        verdict = authorize(self._tokens, self._sessions, headers, scope["scheme"], method, path)
+        if verdict.refusal is not None:
+            if verdict.identity is not None and self._on_forbidden is not None:
+                self._on_forbidden(verdict.identity, method, path, str(verdict.refusal.detail))
+            await _refuse(verdict.refusal, scope, receive, send)
             return
         problem = self._too_large() if _length(headers) > self._max_body else None
         if problem is not None:

@@ -23,7 +23,7 @@ def problem(description: str) -> dict[str, Any]:
 
 CHANGES: Responses = {
     401: {
-        **problem("no token, or a wrong one"),
+        **problem("no token or session, a wrong token, or a session expired or logged out"),
         "headers": {
             "WWW-Authenticate": {
                 "description": 'the scheme, with error="invalid_token" for a wrong one',
@@ -32,8 +32,9 @@ CHANGES: Responses = {
         },
     },
     403: problem(
-        "the token's role does not allow this call, or the gateway was started without an "
-        "API token (read-only)"
+        "the token's role does not allow this call, the gateway was started without an "
+        "API token (read-only), or a session's request came from another origin or "
+        "without its X-CSRF-Token"
     ),
     413: problem(f"a body over {MAX_BODY_BYTES} bytes, refused before it was read"),
 }
