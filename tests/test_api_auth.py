@@ -28,7 +28,11 @@ CHANGES = [
     ("POST", "/api/v1/stop", None),
     ("POST", "/api/v1/reset", None),
     ("PUT", "/api/v1/payload", {"id": 1}),
+    ("DELETE", "/api/v1/session", None),
 ]
+# The login takes the token in its body: the one state-changing route without a credential
+# (tests/test_api_session.py).
+LOGIN = ("POST", "/api/v1/session")
 WRONG = [
     pytest.param({}, 'Bearer realm="crane-gateway"', id="no-token"),
     pytest.param({"Authorization": "Basic dXNlcjpwYXNz"}, "Bearer", id="not-bearer"),
@@ -61,7 +65,7 @@ async def test_every_put_and_post_route_is_in_the_list(
             if method in ("put", "post", "delete", "patch")
         }
     listed = {(method, path.replace("nope", "{job_id}")) for method, path, _ in CHANGES}
-    assert routes == listed
+    assert routes == listed | {LOGIN}
 
 
 async def test_every_state_changing_route_is_guarded_and_says_so(
@@ -74,7 +78,9 @@ async def test_every_state_changing_route_is_guarded_and_says_so(
                 if method.upper() in guard.CHANGES:
                     assert path.startswith(f"{API_PREFIX}/"), path
                     assert {"401", "403", "413"} <= set(operation["responses"]), (method, path)
-                    assert operation["security"] == [{"HTTPBearer": []}], (method, path)
+                    if (method.upper(), path) != LOGIN:
+                        security = [{"HTTPBearer": []}, {"APIKeyCookie": []}]
+                        assert operation["security"] == security, (method, path)
 
 
 @pytest.mark.parametrize(("method", "path", "body"), CHANGES)

@@ -138,7 +138,8 @@ def authorize(
     """May this state-changing request go on: by its bearer token, else its session."""
     token = bearer_token(headers.get("authorization"))
     session_id = session_cookie(headers)
-    if token is not None or (session_id is None and path.rstrip("/") != SESSION_PATH):
+    login = method == "POST" and path.rstrip("/") == SESSION_PATH
+    if token is not None or (session_id is None and not login):
         outcome = check(tokens, token, path)
         if isinstance(outcome, HTTPException):
             known = tokens.identify(token) if token is not None else None
@@ -147,7 +148,7 @@ def authorize(
     reason = cross_site_reason(headers, scheme)
     if reason is not None:
         return Verdict(None, HTTPException(status.HTTP_403_FORBIDDEN, reason))
-    if method == "POST" and path.rstrip("/") == SESSION_PATH:
+    if login:
         return Verdict(None)  # the login: the route checks the token it is given
     return _by_session(tokens, sessions, headers, session_id, path)
 
