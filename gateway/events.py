@@ -60,6 +60,12 @@ class Event(BaseModel):
         description="the travel axis it concerns, on a crane of several axes; null: all of "
         "them, or a one-axis crane",
     )
+    data: dict[str, Any] = Field(
+        default_factory=dict,
+        description="for programs, which should not parse ``text``: the event's own fields, "
+        "as its JSON log record has them (state and previous_state, direction, code, target, "
+        "payload_id, ...)",
+    )
 
 
 class EventList(BaseModel):
@@ -85,9 +91,9 @@ class EventLog:
         axis: AxisName | None = None,
         **fields: Any,
     ) -> Event:
-        """Keep the event and log it; ``fields`` (JSON-able) go into the log record only,
-        ``axis`` into both (and only where it is not None, so one-axis records stay as
-        they were)."""
+        """Keep the event and log it; ``fields`` (JSON-able) go into the event's ``data``
+        and the log record, ``axis`` into both (into the log record only where it is not
+        None, so one-axis records stay as they were)."""
         with self._lock:
             event = Event(
                 seq=self._next_seq,
@@ -97,6 +103,7 @@ class EventLog:
                 text=text,
                 who=who,
                 axis=axis,
+                data=fields,
             )
             self._next_seq += 1
             self._events.append(event)

@@ -14,10 +14,13 @@ event (``gateway.events``) for each difference from the one before:
 - payload: the payload the gateway plans for changes, by the token that selected it
   over REST, else "plc" where the PLC's map selects it, else "gateway".
 
-On a crane of several axes, state changes and refusals are each axis's, every event naming its
-axis (``axis`` and the text, "bridge: IDLE -> ACCELERATING"); a fault and its reset name
-the axis the fault came from (none for a shared cause). A one-axis crane's events are
-those of its only axis, worded as ever, without an axis.
+The texts are the operator's sentences ("trolley accelerating forward", "trolley stopped:
+PLC link lost"), worded in ``gateway.event_words``; the machine-readable fields (state and
+previous_state, direction, code) are each event's ``data``. On a crane of several axes,
+state changes and refusals are each axis's, every event naming its axis (``axis`` and the
+text, "bridge accelerating forward"); a fault and its reset name the axis the fault came
+from (none for a shared cause). A one-axis crane's events are those of its only axis, the
+trolley, without an axis field.
 
 A condition shorter than ``POLL_S`` (2.5 cycles of the lab rig) can be missed; a latched
 fault cannot (it stays until reset) and a refusal lasts as long as its cause.
@@ -31,6 +34,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from gateway import event_words as words
 from gateway.codes import FaultCode, GatewayState
 from gateway.events import EventLog, Severity
 from gateway.logs import rate_limit
@@ -45,14 +49,15 @@ RESET_WINDOW_S = 5.0  # a REST reset clears a fault within a cycle or two; 5 s o
 
 @dataclass(frozen=True)
 class AxisObserved:
-    """One axis's part: its state and refusal."""
+    """One axis's part: its state, direction and refusal."""
 
     state: GatewayState | None
+    direction: int
     refusal: FaultCode
     refusal_text: str
 
 
-NO_AXIS = AxisObserved(state=None, refusal=FaultCode.NONE, refusal_text="")
+NO_AXIS = AxisObserved(state=None, direction=0, refusal=FaultCode.NONE, refusal_text="")
 
 
 @dataclass(frozen=True)
@@ -61,6 +66,7 @@ class Observed:
     refusal on a crane of several axes (keyed by axis); a one-axis crane's are the top level's."""
 
     state: GatewayState | None
+    direction: int
     fault: FaultCode
     fault_text: str
     fault_axis: AxisName | None
@@ -78,6 +84,7 @@ class Observed:
         axes = status.axes if len(status.axes) > 1 else {}
         return cls(
             state=status.state,
+            direction=status.direction,
             fault=status.fault,
             fault_text=status.fault_text,
             fault_axis=status.fault_axis if axes else None,
@@ -88,7 +95,7 @@ class Observed:
             payload_id=status.payload_id,
             payload_name=status.payload_name,
             axes={
-                name: AxisObserved(axis.state, axis.refusal, axis.refusal_text)
+                name: AxisObserved(axis.state, axis.direction, axis.refusal, axis.refusal_text)
                 for name, axis in axes.items()
             },
         )
@@ -96,12 +103,13 @@ class Observed:
     def axis(self, name: AxisName | None) -> AxisObserved:
         """An axis's part; ``None``: the one axis of a one-axis crane (the top level)."""
         if name is None:
-            return AxisObserved(self.state, self.refusal, self.refusal_text)
+            return AxisObserved(self.state, self.direction, self.refusal, self.refusal_text)
         return self.axes.get(name, NO_AXIS)
 
 
 NOTHING_YET = Observed(
     state=None,
+    direction=0,
     fault=FaultCode.NONE,
     fault_text="",
     fault_axis=None,
@@ -142,21 +150,22 @@ class StateEvents:
             self._fault(last, now)
         names: tuple[AxisName | None, ...] = tuple(now.axes) or (None,)
         for name in names:
-            self._axis(name, last.axis(name), now.axis(name))
+            self._axis(name, last.axis(name), now.axis(name), now.fault_text)
         if now.payload_id != last.payload_id and last.payload_id is not None:
             self._payload(last, now)
 
     def _link(self, now: Observed) -> None:
         if now.link_up:
-            self._events.record("link", "info", f"PLC link up ({self._transport})", "gateway")
+            text = words.link_up(self._transport, now.fault)
+            self._events.record("link", "info", text, "gateway", connected=True)
         else:
-            why = f": {now.last_error}" if now.last_error else ""
-            self._events.record("link", "alarm", f"PLC link down{why}", "gateway")
+            text = words.link_down(now.last_error)
+            self._events.record("link", "alarm", text, "gateway", connected=False)
 
     def _fault(self, last: Observed, now: Observed) -> None:
         """The fault text already names its axis on a crane of several axes (" (bridge)")."""
         if now.fault is not FaultCode.NONE:
-            text = f"fault {now.fault.value}: {now.fault_text}"
+            text = words.fault_latched(now.fault, now.fault_text)
             self._events.record(
                 "fault", "alarm", text, "gateway", now.fault_axis, code=now.fault.value
             )
@@ -164,32 +173,41 @@ class StateEvents:
         asked, self._reset_asked = self._reset_asked, None
         fresh = asked is not None and time.monotonic() - asked[1] <= RESET_WINDOW_S
         who = asked[0] if asked is not None and fresh else "plc"
-        text = f"fault {last.fault.value} reset ({last.fault_text})"
+        text = words.fault_reset(last.fault, last.fault_text)
         self._events.record("reset", "info", text, who, last.fault_axis, code=last.fault.value)
 
-    def _axis(self, name: AxisName | None, last: AxisObserved, now: AxisObserved) -> None:
+    def _axis(
+        self, name: AxisName | None, last: AxisObserved, now: AxisObserved, fault_text: str
+    ) -> None:
         """One axis's refusal and state changes (``name`` None: a one-axis crane's)."""
-        where = f"{name}: " if name is not None else ""
         if now.refusal != last.refusal:
             severity: Severity
             if now.refusal is not FaultCode.NONE:
-                text = f"{where}refusal {now.refusal.value}: {now.refusal_text}"
+                text = words.refusal_began(name, now.refusal, now.refusal_text)
                 code, severity = now.refusal.value, "warning"
             else:
-                text = f"{where}refusal {last.refusal.value} over ({last.refusal_text})"
+                text = words.refusal_over(name, last.refusal, last.refusal_text)
                 code, severity = last.refusal.value, "info"
             self._events.record("refusal", severity, text, "gateway", name, code=code)
         if now.state != last.state and now.state is not None:
-            before = last.state.name if last.state is not None else "start"
-            text = f"{where}{before} -> {now.state.name}"
-            self._events.record("state", "info", text, "gateway", name, state=now.state.name)
+            text = words.state_change(name, last.state, now.state, now.direction, fault_text)
+            self._events.record(
+                "state",
+                "info",
+                text,
+                "gateway",
+                name,
+                state=now.state.name,
+                previous_state=last.state.name if last.state is not None else None,
+                direction=now.direction,
+            )
 
     def _payload(self, last: Observed, now: Observed) -> None:
         assert now.payload_id is not None
         who = self._payload_asked.pop(now.payload_id, None)
         if who is None:
             who = "plc" if self._payload_from_plc else "gateway"
-        text = f"payload {now.payload_id} '{now.payload_name}' (was {last.payload_id})"
+        text = words.payload_changed(now.payload_id, now.payload_name, last.payload_id)
         self._events.record("payload", "info", text, who, payload_id=now.payload_id)
 
     async def watch(self, read: Callable[[], ServiceSnapshot], period_s: float = POLL_S) -> None:

@@ -131,10 +131,13 @@ async def test_a_trolley_move_and_the_stop_are_seen_per_axis(two: Rig) -> None:
     events = (await two.client.get("/api/v1/events")).json()["events"]
     stop = next(e["seq"] for e in events if e["kind"] == "command")
     for axis in ("trolley", "bridge"):
-        texts = [e["text"] for e in events if e["kind"] == "state" and e["axis"] == axis]
-        assert f"{axis}: IDLE -> ACCELERATING" in texts, texts
+        states = [e for e in events if e["kind"] == "state" and e["axis"] == axis]
+        changes = [(e["data"]["previous_state"], e["data"]["state"]) for e in states]
+        assert ("IDLE", "ACCELERATING") in changes, states
+        assert any(e["text"].startswith(f"{axis} accelerating") for e in states), states
         after_stop = [e for e in events if e["seq"] > stop and e["axis"] == axis]
-        assert after_stop[0]["text"].endswith("-> STOPPING"), after_stop
+        assert after_stop[0]["data"]["state"] == "STOPPING", after_stop
+        assert after_stop[0]["text"] == f"{axis} stopping", after_stop
     for do in ("release_forward", "release_bridge_forward"):
         two.plc.operate(do)
 

@@ -55,21 +55,26 @@ def test_each_change_of_the_snapshot_is_one_event_with_who_did_it(tmp_path: Path
     watch.update(changed(idle, payload_id=1, payload_name="long beam"))
     got = [(e.kind, e.severity, e.text, e.who) for e in log.since().events]
     assert got == [
-        ("state", "info", "start -> DISABLED", "gateway"),
-        ("link", "info", "PLC link up (modbus)", "gateway"),
-        ("state", "info", "DISABLED -> IDLE", "gateway"),
-        ("link", "alarm", "PLC link down", "gateway"),
+        ("state", "info", "trolley not ready: remote enable off or e-stop open", "gateway"),
+        ("link", "info", "PLC link connected (modbus)", "gateway"),
+        ("state", "info", "trolley ready, at rest", "gateway"),
+        ("link", "alarm", "PLC link lost", "gateway"),
         ("fault", "alarm", "fault 1: PLC link lost", "gateway"),
-        ("state", "info", "IDLE -> FAULT", "gateway"),
-        ("link", "info", "PLC link up (modbus)", "gateway"),
+        ("state", "info", "trolley stopped: PLC link lost", "gateway"),
+        (
+            "link",
+            "info",
+            "PLC link connected (modbus); the fault 'PLC link lost' stays until a reset",
+            "gateway",
+        ),
         ("reset", "info", "fault 1 reset (PLC link lost)", "plc"),
-        ("state", "info", "FAULT -> IDLE", "gateway"),
+        ("state", "info", "trolley ready again, at rest", "gateway"),
         ("refusal", "warning", "refusal 13: remote enable off", "gateway"),
         ("refusal", "info", "refusal 13 over (remote enable off)", "gateway"),
         ("fault", "alarm", "fault 3: e-stop opened", "gateway"),
-        ("state", "info", "IDLE -> FAULT", "gateway"),
+        ("state", "info", "trolley stopped: e-stop opened", "gateway"),
         ("reset", "info", "fault 3 reset (e-stop opened)", "alice"),
-        ("state", "info", "FAULT -> IDLE", "gateway"),
+        ("state", "info", "trolley ready again, at rest", "gateway"),
         ("payload", "info", "payload 1 'long beam' (was 0)", "alice"),
     ]
     assert [e.seq for e in log.since().events] == list(range(1, len(got) + 1))
@@ -136,5 +141,7 @@ async def test_a_failing_poll_is_logged_and_the_next_one_taken(
         await asyncio.sleep(0.05)
     finally:
         task.cancel()
-    assert [e.text for e in log.since().events] == ["start -> DISABLED"]
+    assert [e.data for e in log.since().events] == [
+        {"state": "DISABLED", "previous_state": None, "direction": 0}
+    ]
     assert "events not derived from this snapshot" in caplog.text

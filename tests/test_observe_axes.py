@@ -76,11 +76,20 @@ def test_state_changes_and_refusals_are_each_axis_s_and_a_fault_names_its_axis(
         for axis in ("trolley", "bridge")
     }
     for axis, seen in by_axis.items():
-        assert all(text.startswith(f"{axis}: ") for _kind, text in seen), seen
-    assert ("state", "bridge: IDLE -> ACCELERATING") in by_axis["bridge"]
-    assert ("state", "bridge: CRUISING -> DECELERATING") in by_axis["bridge"]
-    assert ("state", "trolley: IDLE -> ACCELERATING") in by_axis["trolley"]
-    assert not any("CRUISING" in text for _kind, text in by_axis["trolley"])  # only 1 s
+        assert all(text.startswith(axis) for _kind, text in seen), seen
+    changes = {
+        axis: [
+            (e.data["previous_state"], e.data["state"])
+            for e in events
+            if e.axis == axis and e.kind == "state"
+        ]
+        for axis in ("trolley", "bridge")
+    }
+    assert ("IDLE", "ACCELERATING") in changes["bridge"]
+    assert ("CRUISING", "DECELERATING") in changes["bridge"]
+    assert ("state", "bridge slowing down to rest") in by_axis["bridge"]
+    assert ("IDLE", "ACCELERATING") in changes["trolley"]
+    assert not any(now == "CRUISING" for _before, now in changes["trolley"])  # only 1 s
     refusals = [e for e in events if e.kind == "refusal"]
     assert [(e.severity, e.axis) for e in refusals] == [("warning", "bridge"), ("info", "bridge")]
     assert f"refusal {FaultCode.ROPE_IMPLAUSIBLE.value}: " in refusals[0].text

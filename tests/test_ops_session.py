@@ -157,8 +157,8 @@ async def test_a_scripted_session_is_logged_audited_and_served_as_events(
     assert events.index(expected[-1]) < next(
         i for i, e in enumerate(events) if e[3].startswith("config/crane refused: ")
     )
-    assert ("link", "info", "gateway", "PLC link up (modbus)") in events
-    assert ("state", "info", "gateway", "IDLE -> FAULT") in events
+    assert ("link", "info", "gateway", "PLC link connected (modbus)") in events
+    assert ("state", "info", "gateway", "trolley stopped: drive fault") in events
     seqs = [e["seq"] for e in served["events"]]
     assert seqs == list(range(seqs[0], seqs[0] + len(seqs))) and served["next_seq"] == seqs[-1] + 1
 
