@@ -96,8 +96,11 @@ def test_state_changes_and_refusals_are_each_axis_s_and_a_fault_names_its_axis(
     [fault] = [e for e in events if e.kind == "fault"]
     assert fault.axis == "bridge" and fault.severity == "alarm"
     assert fault.text == f"fault {FaultCode.DRIVE_FAULT.value}: drive fault (bridge)"
-    after = [e.text for e in events if e.seq > fault.seq]
-    assert sorted(after) == ["bridge: DECELERATING -> FAULT", "trolley: ACCELERATING -> FAULT"]
+    after = [(e.text, e.data["previous_state"]) for e in events if e.seq > fault.seq]
+    assert sorted(after) == [
+        ("bridge stopped: drive fault (bridge)", "DECELERATING"),
+        ("trolley stopped: drive fault (bridge)", "ACCELERATING"),
+    ]
     assert all(e.axis is None for e in events if e.kind == "link")
 
 
