@@ -37,6 +37,7 @@ from dataclasses import dataclass
 from gateway import event_words as words
 from gateway.codes import FaultCode, GatewayState
 from gateway.events import EventLog, Severity
+from gateway.link_view import LinkTracker
 from gateway.logs import rate_limit
 from gateway.plc.signal_names import AxisName
 from gateway.service import ServiceSnapshot
@@ -133,6 +134,7 @@ class StateEvents:
         self._last = NOTHING_YET
         self._reset_asked: tuple[str, float] | None = None
         self._payload_asked: dict[int, str] = {}
+        self.link = LinkTracker()  # the link as it is, and since when (GET state's link_view)
 
     def reset_asked(self, who: str) -> None:
         """A REST reset was sent: the next fault to clear was cleared by ``who``."""
@@ -144,6 +146,7 @@ class StateEvents:
     def update(self, snapshot: ServiceSnapshot) -> None:
         now, last = Observed.of(snapshot), self._last
         self._last = now
+        self.link.observe(snapshot)
         if now.link_up != last.link_up:
             self._link(now)
         if now.fault != last.fault:

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 from fastapi import APIRouter, Response, status
+from pydantic import Field
 
 from gateway.api.context import Api
 from gateway.api.models import Health, Ready
 from gateway.health import cycle_alive, readiness
+from gateway.link_view import LinkView
 from gateway.service import ServiceSnapshot
 
 router = APIRouter(tags=["status"])
@@ -68,7 +70,16 @@ def _state(snapshot: ServiceSnapshot) -> str | None:
     return snapshot.supervisor.state.name if snapshot.cycle.last_cycle_age_s is not None else None
 
 
-@router.get("/state", response_model=ServiceSnapshot)
-async def state(api: Api) -> ServiceSnapshot:
+class StateView(ServiceSnapshot):
+    link_view: LinkView = Field(
+        description="the PLC link as it is (connection, latched link fault, failing "
+        "requests) and since when: what the dashboard shows (gateway.link_view)"
+    )
+
+
+@router.get("/state", response_model=StateView)
+async def state(api: Api) -> StateView:
     """Supervisor status, PLC link counters and cycle statistics."""
-    return api.service.snapshot()
+    snapshot = api.service.snapshot()
+    view = api.state_events.link.observe(snapshot)
+    return StateView(**dict(snapshot), link_view=view)
