@@ -115,7 +115,8 @@ async def test_a_login_gives_a_strict_http_only_cookie_and_lets_the_operator_sto
     )
     # The dashboard asks who is logged in after a reload: the same CSRF token.
     current = await gateway.client.get("/api/v1/session", headers=login.headers(csrf=None))
-    assert current.status_code == 200 and current.json()["csrf_token"] == login.csrf
+    assert current.status_code == 200 and current.json()["session"]["csrf_token"] == login.csrf
+    assert (await gateway.client.get("/api/v1/session")).json() == {"session": None}
     records = [(r.who, r.action, r.target, r.outcome) for r in read_audit(gateway.audit)]
     assert records[0] == ("ann", "session", "login", "done")
 
@@ -207,7 +208,8 @@ async def test_logout_ends_the_session(gateway: Gateway) -> None:
     assert f'{COOKIE}=""' in out.headers["set-cookie"] and "Max-Age=0" in out.headers["set-cookie"]
     after = await stop(gateway, login.headers())
     assert after.status_code == 401 and "log in again" in after.json()["detail"]
-    assert (await gateway.client.get("/api/v1/session", headers=login.headers())).status_code == 401
+    after_logout = await gateway.client.get("/api/v1/session", headers=login.headers())
+    assert after_logout.json() == {"session": None}
     last = read_audit(gateway.audit)[-1]
     assert (last.who, last.action, last.target, last.outcome) == (
         "ann",
@@ -230,7 +232,7 @@ async def test_a_session_ends_after_its_idle_time_and_its_lifetime(gateway: Gate
     while gateway.clock.t + IDLE_S / 2 < opened + LIFETIME_S:
         gateway.clock.t += IDLE_S / 2
         current = await gateway.client.get("/api/v1/session", headers=used.headers(csrf=None))
-        assert current.status_code == 200
+        assert current.json()["session"]["name"] == "ann"
     gateway.clock.t = opened + LIFETIME_S
     assert (await stop(gateway, used.headers())).status_code == 401
     assert len(gateway.app.state.api.sessions) == 0

@@ -6,8 +6,9 @@ import, never from a path the client chose, so nothing outside ``static/`` can b
 
 Every response carries a Content-Security-Policy that allows only this origin: plants are
 offline, and a page that controls a crane must not load or send anything elsewhere, nor
-run script that a response could inject. The token the operator types stays in the
-browser's sessionStorage and travels only in the Authorization header of the POSTs.
+run script that a response could inject. The token the operator types travels once, in
+the body of the login (``gateway.api.sessions``); Stop and Reset then go with the session's
+HttpOnly cookie and its CSRF token, which the page keeps in memory only.
 """
 
 from __future__ import annotations

@@ -120,21 +120,22 @@ async def login(api: Api, request: Request, response: Response, body: Login) -> 
     return _info(api, identity, session)
 
 
-@router.get(
-    "/session",
-    response_model=SessionInfo,
-    responses={401: problem("no open session: log in")},
-)
-async def current(api: Api, request: Request) -> SessionInfo:
-    """The session of this browser's cookie (the dashboard asks on load); asking counts as
-    use, so an open dashboard keeps its session until its lifetime ends."""
+class SessionState(BaseModel):
+    session: SessionInfo | None = Field(description="null: this browser is not logged in")
+
+
+@router.get("/session", response_model=SessionState)
+async def current(api: Api, request: Request) -> SessionState:
+    """The session of this browser's cookie, if any (the dashboard asks on load, and then
+    each minute); asking counts as use, so an open dashboard keeps its session until its
+    lifetime ends. No session is an answer (``null``), not an error: it is a read."""
     session_id = session_cookie(request.headers)
     session = api.sessions.find(session_id) if session_id is not None else None
     identity = api.tokens.identify_digest(session.token_digest) if session is not None else None
     if session_id is None or session is None or identity is None:
-        raise HTTPException(status.HTTP_401_UNAUTHORIZED, "no open session: log in")
+        return SessionState(session=None)
     api.sessions.used(session_id)
-    return _info(api, identity, session)
+    return SessionState(session=_info(api, identity, session))
 
 
 @router.delete(

@@ -16,7 +16,7 @@
 // The main view speaks the operator's words (wording.js); the engineer view adds codes,
 // l_v and t_alpha, swing angles and cycle timing (view.js).
 
-import { command, getJson, token } from "./api.js";
+import { command, currentSession, getJson, logIn, logOut } from "./api.js";
 import { AxisBlocks, furtherAxes } from "./axes.js";
 import { SampleWindow, axisKey } from "./buffers.js";
 import { timeOfDay } from "./clock.js";
@@ -176,7 +176,7 @@ function showState(snapshot) {
   const used = s.rope_length_used_m == null ? "" : ` (move planned at ${fmt(s.rope_length_used_m, 3)} m)`;
   $("st-rope").textContent = `${fmt(s.rope_length_m, 3, "m")}${used}`;
   const link = snapshot.link;
-  show($("st-link"), linkLine(link));
+  show($("st-link"), linkLine(link, snapshot.link_view));
   const linkText = `${link.transport} ${link.state} · ${link.errors} errors, ${link.timeouts} timeouts, ${link.reconnects} reconnects`;
   $("st-link-detail").textContent = link.last_error ? `${linkText} · last: ${link.last_error}` : linkText;
   const limit = config?.control?.plc_heartbeat_timeout_s;
@@ -353,10 +353,28 @@ function pollConfig() {
 
 // -- commands -----------------------------------------------------------------------------
 
-function showTokenStatus() {
-  $("token-status").textContent = token.get()
-    ? "Token kept for this browser tab only (sessionStorage)."
-    : "No token: Stop and Fault reset need it.";
+const SESSION_POLL_MS = 60000; // shows the session's end, and keeps an open page's session in use
+
+/** Logged in (`session` from the gateway) or not: the form or the name and Log out. */
+function showSession(session, note) {
+  const loggedIn = session != null;
+  $("login-form").hidden = loggedIn;
+  $("session-bar").hidden = !loggedIn;
+  $("session-who").textContent = loggedIn ? `Logged in as ${session.name} (${session.role})` : "";
+  const ends = loggedIn
+    ? `Session ends after ${Math.round(session.idle_s / 60)} min with this page closed, ` +
+      `${Math.round(session.lifetime_s / 3600)} h after the login at the latest.`
+    : "Not logged in: Stop and Fault reset need a login.";
+  $("session-status").textContent = note ? `${note} ${ends}` : ends;
+}
+
+async function pollSession() {
+  try {
+    showSession(await currentSession());
+  } catch {
+    // unreachable: the API badge says so; the session shown stays until the next answer
+  }
+  setTimeout(pollSession, SESSION_POLL_MS);
 }
 
 async function send(name) {
@@ -365,7 +383,8 @@ async function send(name) {
   const answer = await command(name);
   result.textContent = answer.text;
   result.dataset.level = answer.ok ? "ok" : "bad";
-  if (!token.get()) {
+  if (answer.loggedOut) {
+    showSession(null);
     $("token-input").focus();
   }
 }
@@ -373,20 +392,21 @@ async function send(name) {
 function wireCommands() {
   $("btn-stop").addEventListener("click", () => send("stop"));
   $("btn-reset").addEventListener("click", () => send("reset"));
-  $("token-form").addEventListener("submit", (event) => {
+  $("login-form").addEventListener("submit", async (event) => {
     event.preventDefault(); // the CSP forbids form submission; this form never navigates
     const value = $("token-input").value.trim();
-    if (value) {
-      token.set(value);
+    $("token-input").value = ""; // not left in the DOM
+    if (!value) {
+      return;
     }
-    $("token-input").value = ""; // not left in the DOM once stored
-    showTokenStatus();
+    const answer = await logIn(value);
+    showSession(answer.ok ? answer.session : null, answer.ok ? "" : answer.text);
   });
-  $("btn-forget").addEventListener("click", () => {
-    token.forget();
-    showTokenStatus();
+  $("btn-logout").addEventListener("click", async () => {
+    await logOut().catch(() => undefined);
+    showSession(null, "Logged out.");
   });
-  showTokenStatus();
+  showSession(null);
 }
 
 // -- start --------------------------------------------------------------------------------
@@ -453,6 +473,7 @@ async function start() {
   feed.start();
   new EventList($("events-body"), $("events-note")).start();
   pollConfig();
+  pollSession();
   setInterval(redraw, REDRAW_MS);
 }
 

@@ -6,6 +6,8 @@
 // The newer status fields (bypass, speed reference, positioning and its target) may be
 // missing on an older gateway: those lines then show "—" rather than a guess.
 
+import { timeOfDay } from "./clock.js";
+
 const MOVING = new Set(["ACCELERATING", "CRUISING", "DECELERATING"]);
 const START_REFUSED = ": start refused";
 const STOP = ": stop";
@@ -86,10 +88,29 @@ export function bypassLine(status) {
     : { text: "on", level: "ok" };
 }
 
-/** The PLC link in a few words; the counters are for the engineer view. */
-export function linkLine(link) {
-  if (link.state === "connected") {
-    return { text: "connected", level: "ok" };
+const LINK_WORDS = {
+  connected: () => "connected",
+  connected_fault_latched: (since) =>
+    `connected again${since} — the fault "PLC link lost" stays until a reset`,
+  failing: (since, error) => `connected, but requests fail${since}${error}`,
+  lost: (since, error) => `lost${since}, reconnecting${error}`,
+  connecting: () => "connecting…",
+  no_cycle: () => "not connected: the control cycle does not run",
+};
+
+/**
+ * The PLC link as it is (GET state's `link_view`: its condition, since when, and the
+ * colour that fits the fault), "lost since 14:02:07"; the counters are for the engineer
+ * view. An older gateway without `link_view`: the connection state alone.
+ */
+export function linkLine(link, view) {
+  if (!view || !(view.condition in LINK_WORDS)) {
+    if (link.state === "connected") {
+      return { text: "connected", level: "ok" };
+    }
+    return { text: `${link.state}: the crane cannot be moved from here`, level: "bad" };
   }
-  return { text: `${link.state}: the crane cannot be moved from here`, level: "bad" };
+  const since = view.since == null ? "" : ` since ${timeOfDay(view.since)}`;
+  const error = view.last_error && view.condition !== "connected_fault_latched" ? ` (${view.last_error})` : "";
+  return { text: LINK_WORDS[view.condition](since, error), level: view.level };
 }
