@@ -370,12 +370,23 @@ def test_dashboard_shows_a_move_and_its_buttons_stop_and_reset(
         rig.sim.operate("remote_enable")
     until(page, log, f"{text_of('#st-state')} === 'Ready, at rest'")
 
-    # The token goes into sessionStorage, not into the page or any URL.
+    # Before a login, Stop is refused by the page itself: nothing is sent.
+    assert page.inner_text("#session-status").startswith("Not logged in")
+    page.click("#btn-stop")
+    until(page, log, f"{text_of('#cmd-result')} === 'Log in first.'")
+    # Log in once: the token is sent in the login's body and kept nowhere; the session's
+    # cookie is HttpOnly (no script sees it), and the CSRF token lives in the page's memory.
     page.fill("#token-input", TOKEN)
-    page.click("#btn-token")
-    assert page.evaluate("sessionStorage.getItem('crane-gateway.token')") == TOKEN
-    assert page.input_value("#token-input") == ""
-    assert TOKEN not in page.content()
+    page.click("#btn-login")
+    until(page, log, f"{text_of('#session-who')} === 'Logged in as admin (engineer)'")
+    assert page.is_hidden("#login-form") and page.input_value("#token-input") == ""
+    assert page.evaluate("document.cookie") == ""
+    stored = "() => JSON.stringify([{...sessionStorage}, {...localStorage}])"
+    assert TOKEN not in page.evaluate(stored) and TOKEN not in page.content()
+    cookies = page.context.cookies()
+    assert [(c["name"], c["httpOnly"], c["sameSite"]) for c in cookies] == [
+        ("crane_session", True, "Strict")
+    ]
 
     # A move: the operator presses forward on the soft-PLC; the velocity plot follows.
     assert abs(number(page, "#now-setpoint")) < 1e-9
@@ -415,6 +426,8 @@ def test_dashboard_shows_a_move_and_its_buttons_stop_and_reset(
 
     stop_posts = [u for u in log.urls if u.endswith("/api/v1/stop")]
     assert len(stop_posts) == 1 and all(TOKEN not in u for u in log.urls)
+    # The page holds no token, so its Stop went with the session, accepted by a gateway that
+    # refuses a session's POST without its CSRF header and this page's Origin.
     until(page, log, "Number(document.querySelector('#now-speed').textContent) === 0")
 
     # A drive fault latches; once its cause is gone, Fault reset from the page clears it
@@ -452,13 +465,22 @@ def test_dashboard_shows_a_move_and_its_buttons_stop_and_reset(
         assert cells[0] == time_of_day(event["time"]), (cells, event)
         assert cells[1].endswith(severity) and cells[2] == event["kind"], cells
         assert cells[3] == event["text"] and cells[4] == (event["who"] or "—"), cells
-    assert reset["who"] == "admin"  # the page's reset, with the token named admin
+    assert reset["who"] == "admin"  # the page's reset, by the session of the token "admin"
     newest_first = page.eval_on_selector_all(
         "#events-body tr", "rows => rows.map(r => Number(r.dataset.seq))"
     )
     assert newest_first == sorted(newest_first, reverse=True), newest_first
     ARTIFACTS.mkdir(exist_ok=True)
     page.screenshot(path=ARTIFACTS / "dashboard.png", full_page=True)
+
+    # A reload keeps the session (the cookie), and Log out ends it on the gateway too.
+    page.reload(wait_until="commit")
+    until(page, log, f"{text_of('#session-who')} === 'Logged in as admin (engineer)'")
+    page.click("#btn-logout")
+    until(page, log, f"{text_of('#session-status')}.startsWith('Logged out.')")
+    assert page.is_visible("#login-form")
+    session = page.evaluate("() => fetch('api/v1/session').then(r => r.json())")
+    assert session == {"session": None}
     log.check()
     # 9 s measured at a load average of 8 on 2 cores, 21 s at 12, 52 s at 16.
     assert time.monotonic() - started < 90

@@ -13,7 +13,7 @@ from typing import Any
 import pytest
 
 from gateway.codes import FAULT_TEXT, FaultCode, GatewayState
-from gateway.link_view import FAILING_S, LinkTracker
+from gateway.link_view import LinkTracker
 from gateway.service import ServiceSnapshot
 from tests.api_support import offline_service, running_app
 
@@ -24,11 +24,14 @@ LOST = {
 }
 
 
-def running(base: ServiceSnapshot, link: str, errors: int = 0, **status: Any) -> ServiceSnapshot:
+def running(
+    base: ServiceSnapshot, link: str, requests: int = 0, errors: int = 0, **status: Any
+) -> ServiceSnapshot:
+    counters = {"state": link, "requests": requests, "errors": errors}
     return base.model_copy(
         update={
             "process": base.process.model_copy(update={"running": True}),
-            "link": base.link.model_copy(update={"state": link, "errors": errors}),
+            "link": base.link.model_copy(update=counters),
             "supervisor": base.supervisor.model_copy(update=status),
         }
     )
@@ -66,16 +69,20 @@ def test_a_link_back_under_a_latched_fault_is_not_shown_as_plainly_connected(
     ]
 
 
-def test_a_connection_whose_requests_fail_is_failing(base: ServiceSnapshot) -> None:
+def test_a_connection_whose_requests_all_fail_is_failing(base: ServiceSnapshot) -> None:
     clock = [0.0]
     tracker = LinkTracker(clock=lambda: clock[0])
-    assert tracker.observe(running(base, "connected", errors=3)).condition == "connected"
+    assert tracker.observe(running(base, "connected", 100, 3)).condition == "connected"
+    # One late answer among good ones: a busy host, not a failing link.
+    assert tracker.observe(running(base, "connected", 106, 4)).condition == "connected"
     clock[0] = 1.0
-    failing = tracker.observe(running(base, "connected", errors=9, **LOST))
+    failing = tracker.observe(running(base, "connected", 112, 10, **LOST))
     assert (failing.condition, failing.since, failing.level) == ("failing", 1.0, "bad")
-    clock[0] = 1.0 + FAILING_S + 0.1  # no further error: the requests get through again
-    after = tracker.observe(running(base, "connected", errors=9, **LOST))
-    assert after.condition == "connected_fault_latched"
+    # No request between two observations (a GET state right after a poll): as it was.
+    assert tracker.observe(running(base, "connected", 112, 10, **LOST)).condition == "failing"
+    clock[0] = 2.0
+    after = tracker.observe(running(base, "connected", 118, 11, **LOST))
+    assert (after.condition, after.since) == ("connected_fault_latched", 2.0)
 
 
 def test_no_cycle_is_no_link(base: ServiceSnapshot) -> None:

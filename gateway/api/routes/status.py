@@ -81,5 +81,5 @@ class StateView(ServiceSnapshot):
 async def state(api: Api) -> StateView:
     """Supervisor status, PLC link counters and cycle statistics."""
     snapshot = api.service.snapshot()
-    view = api.state_events.link.observe(snapshot)
+    view = api.state_events.link.latest(snapshot)
     return StateView(**dict(snapshot), link_view=view)
