@@ -97,11 +97,6 @@ class LinkTracker:
                 self._failing = True
             elif sent > failed:
                 self._failing = False
-        self._latest: LinkView | None = None
-
-    def latest(self, snapshot: ServiceSnapshot) -> LinkView:
-        """The newest view; ``snapshot``'s own before the first observation."""
-        return self._latest if self._latest is not None else self.observe(snapshot)
         self._counted = (requests, errors)
 
     def _condition_of(self, snapshot: ServiceSnapshot, connected: bool, latched: bool) -> Condition:
