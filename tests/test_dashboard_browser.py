@@ -475,7 +475,8 @@ def test_dashboard_shows_a_move_and_its_buttons_stop_and_reset(
 
     # A reload keeps the session (the cookie), and Log out ends it on the gateway too.
     page.reload(wait_until="commit")
-    until(page, log, f"{text_of('#session-who')} === 'Logged in as admin (engineer)'")
+    who = "document.querySelector('#session-who')?.textContent"  # null until parsed
+    until(page, log, f"{who} === 'Logged in as admin (engineer)'")
     page.click("#btn-logout")
     until(page, log, f"{text_of('#session-status')}.startsWith('Logged out.')")
     assert page.is_visible("#login-form")
