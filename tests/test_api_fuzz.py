@@ -22,13 +22,14 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from gateway.api import guard
+from gateway.api import auth, guard
 from gateway.api.app import API_PREFIX
 from tests.api_support import AUTH, TOKEN, UnsolvedJobs, offline_service, running_app
 
 EXAMPLES = 300
 STREAM = f"{API_PREFIX}/telemetry/stream"
-ANSWERS = {200, 202, 307, 401, 403, 404, 405, 409, 413, 422, 503}  # 307: a trailing slash
+# 307: a trailing slash; 204: a logout; 429: failed logins in a row
+ANSWERS = {200, 202, 204, 307, 401, 403, 404, 405, 409, 413, 422, 429, 503}
 FIELDS = ["method", "id", "m2", "l_p", "l_h", "grid", "crane", "cycle_s", "apply", "payload_id"]
 
 json_values = st.recursive(
@@ -125,7 +126,8 @@ async def test_no_request_gets_a_server_error(
     request = data.draw(requests(documented))
     response = await client.request(**request)
     assert response.status_code in ANSWERS, (request, response.status_code, response.text)
-    token = guard.bearer_token(request["headers"].get("Authorization"))
+    token = auth.bearer_token(request["headers"].get("Authorization"))
     changes = request["method"] in guard.CHANGES and request["url"].startswith(f"{API_PREFIX}/")
-    if changes and token != TOKEN:
+    login = request["method"] == "POST" and request["url"].rstrip("/") == auth.SESSION_PATH
+    if changes and token != TOKEN and not login:
         assert response.status_code == 401, (request, response.text)
