@@ -161,4 +161,5 @@ async def test_a_one_axis_crane_shows_its_one_axis_and_no_bridge(one: Rig) -> No
     assert per_axis == {frozenset({"crane": crane, "axis": "trolley"}.items())}
     events = (await one.client.get("/api/v1/events")).json()["events"]
     assert {e["axis"] for e in events} == {None}
-    assert any(e["text"].endswith("-> IDLE") and ":" not in e["text"] for e in events)
+    idle = [e for e in events if e["kind"] == "state" and e["data"]["state"] == "IDLE"]
+    assert idle and all(e["text"].startswith("trolley ") for e in idle), idle
