@@ -29,6 +29,7 @@ from gateway.api.context import ApiContext, request_log_limit
 from gateway.api.docs import docs_router
 from gateway.api.errors import body_not_json, validation_failed
 from gateway.api.guard import RequestGuard
+from gateway.api.login_limit import LoginLimit
 from gateway.api.profile_writer import ProfileWriter
 from gateway.api.routes import (
     commands,
@@ -38,9 +39,11 @@ from gateway.api.routes import (
     metrics,
     plan,
     profiles,
+    session,
     status,
     telemetry,
 )
+from gateway.api.sessions import SessionStore
 from gateway.api.stream import TelemetryStreams
 from gateway.audit import DEFAULT_NAME as AUDIT_NAME
 from gateway.audit import AuditLog
@@ -100,6 +103,8 @@ def create_app(
         state_events=StateEvents(event_log, payload_from_plc(service.profile), transport),
         actions=Actions(event_log, audit),
         job_owners={},
+        sessions=SessionStore(),
+        login_limit=LoginLimit(),
     )
 
     @asynccontextmanager
@@ -130,6 +135,7 @@ def create_app(
     app.add_middleware(
         RequestGuard,
         tokens=api.tokens,
+        sessions=api.sessions,
         prefix=API_PREFIX,
         on_forbidden=lambda who, _method, path, why: api.actions.refused(
             who,
@@ -139,8 +145,10 @@ def create_app(
             status=403,
         ),
     )
-    app.add_middleware(AuditDoor, audit=audit, tokens=api.tokens, prefix=API_PREFIX)  # outermost
-    for module in (status, telemetry, config, profiles, erl, plan, commands, events):
+    app.add_middleware(  # outermost
+        AuditDoor, audit=audit, tokens=api.tokens, sessions=api.sessions, prefix=API_PREFIX
+    )
+    for module in (status, telemetry, config, profiles, erl, plan, commands, events, session):
         app.include_router(module.router, prefix=API_PREFIX)
     app.include_router(metrics.router)
     app.include_router(dashboard.router)  # `/` and `/dashboard/*`: the operator page

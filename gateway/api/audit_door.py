@@ -27,21 +27,31 @@ from starlette.datastructures import Headers
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from gateway.api.actions import failed_or_refused
-from gateway.api.auth import bearer_token
+from gateway.api.auth import caller
 from gateway.api.guard import CHANGES
+from gateway.api.sessions import SessionStore
 from gateway.audit import AuditLog, AuditRequest, Outcome, handling
 from gateway.echo import ECHO_CHARS, clip_text
 from gateway.tokens import TokenStore
 
 REQUEST_ID_HEADER = b"x-request-id"  # the audit id, answered, so a client can quote it
+UNECHOED = ("session",)  # actions whose body is a credential (the dashboard's login token)
 DETAIL_BYTES = 1024  # of an answer's body kept to name the reason of a refusal
 
 
 class AuditDoor:
-    def __init__(self, app: ASGIApp, audit: AuditLog, tokens: TokenStore, prefix: str) -> None:
+    def __init__(
+        self,
+        app: ASGIApp,
+        audit: AuditLog,
+        tokens: TokenStore,
+        sessions: SessionStore,
+        prefix: str,
+    ) -> None:
         self.app = app
         self._audit = audit
         self._tokens = tokens
+        self._sessions = sessions
         self._prefix = prefix
 
     def _audits(self, scope: Scope) -> bool:
@@ -54,14 +64,14 @@ class AuditDoor:
         if not self._audits(scope):
             await self.app(scope, receive, send)
             return
-        token = bearer_token(Headers(scope=scope).get("authorization"))
-        who = self._tokens.identify(token) if token is not None else None
+        who = caller(self._tokens, self._sessions, Headers(scope=scope))
         action = scope["path"].removeprefix(self._prefix).strip("/")
         request = self._audit.begin(who, action)
         answer = _Answer()
         with handling(request):
             try:
-                await self.app(scope, _intent_on_body(request, receive), answer.wrap(send, request))
+                receive = _intent_on_body(request, receive, echo=action not in UNECHOED)
+                await self.app(scope, receive, answer.wrap(send, request))
             except BaseException as error:
                 if not request.concluded:
                     request.outcome("failed", status=500, detail=f"{type(error).__name__}")
@@ -70,8 +80,9 @@ class AuditDoor:
             request.outcome(answer.verdict(), status=answer.status, detail=answer.detail())
 
 
-def _intent_on_body(request: AuditRequest, receive: Receive) -> Receive:
-    """``receive``, writing the intent with the body's clipped prefix once it is whole."""
+def _intent_on_body(request: AuditRequest, receive: Receive, echo: bool) -> Receive:
+    """``receive``, writing the intent with the body's clipped prefix once it is whole
+    (only its size where the body is a credential, ``echo`` False)."""
     prefix = bytearray()
     size = 0
 
@@ -84,7 +95,12 @@ def _intent_on_body(request: AuditRequest, receive: Receive) -> Receive:
             if len(prefix) <= 4 * ECHO_CHARS:  # enough bytes for ECHO_CHARS characters
                 prefix.extend(part[: 4 * ECHO_CHARS + 1 - len(prefix)])
             if not message.get("more_body", False):
-                request.intent(_body_text(bytes(prefix), size) if size else None)
+                if not size:
+                    request.intent(None)
+                elif echo:
+                    request.intent(_body_text(bytes(prefix), size))
+                else:
+                    request.intent(f"({size} bytes, a credential: not recorded)")
         return message
 
     return received
