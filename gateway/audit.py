@@ -167,8 +167,12 @@ class AuditLog:
         field: str = "",
         status: int | None = None,
     ) -> None:
-        """An outcome line of the current request (or of a request of its own outside one)."""
+        """An outcome line of the current request (or of a request of its own outside one).
+        A request that came without a credential (the dashboard's login) is named by the
+        ``who`` its route found."""
         request = current_request() or self.begin(who, action)
+        if request.who is None:
+            request.who = who
         request.outcome(
             outcome, target, old=old, new=new, detail=detail, field=field, status=status
         )

@@ -222,13 +222,10 @@ async def test_logout_ends_the_session(gateway: Gateway) -> None:
     assert after.status_code == 401 and "log in again" in after.json()["detail"]
     after_logout = await gateway.client.get("/api/v1/session", headers=login.headers())
     assert after_logout.json() == {"session": None}
-    last = read_audit(gateway.audit)[-1]
-    assert (last.who, last.action, last.target, last.outcome) == (
-        "ann",
-        "session",
-        "logout",
-        "done",
-    )
+    lines = read_audit(gateway.audit)
+    logout = next(r for r in lines if r.target == "logout")
+    assert (logout.who, logout.action, logout.outcome) == ("ann", "session", "done")
+    assert (lines[-1].who, lines[-1].action, lines[-1].status) == ("anonymous", "stop", 401)
 
 
 async def test_a_session_ends_after_its_idle_time_and_its_lifetime(gateway: Gateway) -> None:
@@ -271,10 +268,16 @@ async def test_failed_logins_are_audited_and_rate_limited(gateway: Gateway) -> N
     gateway.clock.t += 10
     assert (await attempt("guess")).status_code == 429
     records = read_audit(gateway.audit)
-    assert [(r.who, r.role, r.target, r.outcome) for r in records] == [
+    outcomes = [r for r in records if r.outcome != "intent"]
+    assert len(records) == 2 * len(outcomes), "every attempt: its intent and its outcome"
+    assert [(r.who, r.role, r.target, r.outcome) for r in outcomes[:FAILURES]] == [
         ("unknown", "viewer", "login", "refused")
-    ] * FAILURES, "a lockout's further attempts are not a line each"
-    assert "wait a minute" in records[-1].detail and "127.0.0.1" in records[-1].detail
+    ] * FAILURES
+    assert "wait a minute" in outcomes[FAILURES - 1].detail
+    assert "127.0.0.1" in outcomes[FAILURES - 1].detail
+    assert [(r.outcome, r.status) for r in outcomes[FAILURES:]] == [("refused", 429)] * 2, (
+        "an attempt during the lockout is a refusal, audited like any"
+    )
     gateway.clock.t += WINDOW_S
     assert (await attempt(gateway.tokens["ann"])).status_code == 200
 
