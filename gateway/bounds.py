@@ -57,10 +57,15 @@ PAYLOAD_MASS = Bound(0, 500_000, "kg", low_open=True)
 GRAVITY = Bound(9.7, 9.9, "m/s^2")  # 9.78 at the equator to 9.83 at the poles
 ROPE_LENGTH = Bound(0.05, 200, "m")
 TROLLEY_SPEED = Bound(0.01, 5, "m/s")
-TROLLEY_ACCELERATION = Bound(0.01, 2, "m/s^2")  # wheel adhesion ends near 1.5 m/s^2
+# A travel drive accelerates through its driven wheels' adhesion: steel on a dry steel rail
+# transmits at most about 0.2 g of the load on the driven wheels, and a crane drives half of
+# its wheels as a rule, so beyond 0.2 * 0.5 * 9.81 = 0.98 m/s^2 the wheels slip and the
+# trolley no longer follows the plan (crane drives are sized for 0.1-0.6 m/s^2).
+TROLLEY_ACCELERATION = Bound(0.01, 1.0, "m/s^2")
 HOIST_SPEED = Bound(0.01, 5, "m/s")
 HZ_PER_MPS = Bound(5, 1000, "Hz per m/s")  # 50 Hz = 10 m/s .. 50 Hz = 0.05 m/s
 DRIVE_FREQUENCY = Bound(5, 650, "Hz")  # trolley drives top out at 599-650 Hz
+RAMP_TIME = Bound(0, 600, "s")  # a drive's ramp time; drives set 0-3600 s, cranes a few s
 
 
 class Refusal:

@@ -11,6 +11,7 @@ leaves a half-written profile behind, and keeps the file's mode, owner and comme
 
 from __future__ import annotations
 
+import math
 import os
 import tomllib
 from dataclasses import dataclass
@@ -27,6 +28,7 @@ from gateway.bounds import (
     HOIST_SPEED,
     HZ_PER_MPS,
     PAYLOAD_LENGTH,
+    RAMP_TIME,
     TROLLEY_ACCELERATION,
     TROLLEY_SPEED,
     Bound,
@@ -57,11 +59,16 @@ class ShapingConfig(BaseModel):
 
 
 class InverterConfig(BaseModel):
-    """Trolley speed to drive frequency; register units come from the map's scale.
+    """Trolley speed to drive frequency, and the drive's own limits; register units come
+    from the map's scale.
 
-    Bounded to what trolley drives do; the profile checks that v_max * hz_per_mps stays
-    within max_frequency_hz for every payload, because drive_command clamps at
-    max_frequency_hz and a clamped cruise silently distorts the anti-sway profile.
+    The scaling (``hz_per_mps``, ``max_frequency_hz``, ``direction``) is what the gateway
+    writes; the drive's limits (``rated_frequency_hz``, ``drive_max_frequency_hz``,
+    ``ramp_time_s``) are what the drive is set up to do, copied from its parameters, so
+    that the profile can check the gateway never asks for more than the drive delivers.
+    A scaling that does not match the drive is otherwise obeyed silently: the drive clamps
+    at its own maximum and runs the trolley at a speed the gateway did not plan. The
+    profile cross-checks them with every payload's v_max and a_max (``Profile``).
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -69,11 +76,33 @@ class InverterConfig(BaseModel):
     hz_per_mps: Real = HZ_PER_MPS.field(
         "drive frequency per trolley speed (lab rig: 50 Hz = 0.30 m/s)", 50.0 / 0.30
     )
-    max_frequency_hz: Real = DRIVE_FREQUENCY.field("highest setpoint the drive may get", 50.0)
+    max_frequency_hz: Real = DRIVE_FREQUENCY.field(
+        "highest setpoint the gateway writes, at most drive_max_frequency_hz", 50.0
+    )
     direction: Literal["reverse_bit", "signed"] = Field(
         default="reverse_bit",
         description="reverse_bit: magnitude + reverse bit; signed: negative setpoint for reverse",
     )
+    rated_frequency_hz: Real = DRIVE_FREQUENCY.field(
+        "the motor's rated frequency (nameplate; SINAMICS p0310, Delta 05-01)", 50.0
+    )
+    drive_max_frequency_hz: Real = DRIVE_FREQUENCY.field(
+        "the drive's own maximum output frequency (SINAMICS p1082, Delta 01-00), at most "
+        "2 * rated_frequency_hz",
+        50.0,
+    )
+    ramp_time_s: Real = RAMP_TIME.field(
+        "the drive's ramp time from 0 to drive_max_frequency_hz, the longer of up and down "
+        "(SINAMICS p1120/p1121, Delta 01-12/01-13); 0: the drive follows its setpoint at once",
+        1.0,
+    )
+
+    @property
+    def ramp_hz_per_s(self) -> float:
+        """The drive's ramp rate (infinite for a drive without a ramp)."""
+        if self.ramp_time_s == 0.0:
+            return math.inf
+        return self.drive_max_frequency_hz / self.ramp_time_s
 
 
 class ControlConfig(BaseModel):
@@ -370,7 +399,7 @@ class Profile(BaseModel):
         for axis in self.axis_names:
             settings = self.axis(axis)
             inverter, at = settings.inverter, _loc(settings.location)
-            for where, v_max in self._cruise_speeds(axis):
+            for where, v_max in self._payload_values(axis, "v_max"):
                 hz = v_max * inverter.hz_per_mps
                 if hz > inverter.max_frequency_hz * (1 + 1e-9):
                     refusal.add(
@@ -380,6 +409,51 @@ class Profile(BaseModel):
                         (where, v_max),
                         ((*at, "inverter", "hz_per_mps"), inverter.hz_per_mps),
                         ((*at, "inverter", "max_frequency_hz"), inverter.max_frequency_hz),
+                    )
+        refusal.raise_any()
+        return self
+
+    @model_validator(mode="after")
+    def _plan_within_the_drive_limits(self) -> Self:
+        """The gateway's setpoints and accelerations within what the drive is set up to do.
+
+        A setpoint above the drive's own maximum is clamped by the drive, which then runs
+        the trolley at a speed the gateway did not plan (1000 Hz per m/s against the lab
+        rig's 167: 176 Hz asked, 50 Hz run, 0.30 m/s against a planned 0.176); a ramp
+        slower than a_max smooths every shaped pulse, and the swing it leaves no longer
+        cancels; beyond twice its rated frequency a motor is so deep in field weakening
+        that its torque (under half the rated) cannot hold the trolley to a plan.
+        """
+        refusal = Refusal("Profile")
+        for axis in self.axis_names:
+            settings = self.axis(axis)
+            inverter, at = settings.inverter, _loc(settings.location)
+            here = (*at, "inverter")
+            drive_max = ((*here, "drive_max_frequency_hz"), inverter.drive_max_frequency_hz)
+            if inverter.max_frequency_hz > inverter.drive_max_frequency_hz:
+                refusal.add(
+                    f"max_frequency_hz = {inverter.max_frequency_hz:g} Hz is above the "
+                    f"drive's drive_max_frequency_hz = {inverter.drive_max_frequency_hz:g} Hz",
+                    ((*here, "max_frequency_hz"), inverter.max_frequency_hz),
+                    drive_max,
+                )
+            if inverter.drive_max_frequency_hz > 2 * inverter.rated_frequency_hz:
+                refusal.add(
+                    f"drive_max_frequency_hz = {inverter.drive_max_frequency_hz:g} Hz is above "
+                    f"2 * rated_frequency_hz = {2 * inverter.rated_frequency_hz:g} Hz",
+                    drive_max,
+                    ((*here, "rated_frequency_hz"), inverter.rated_frequency_hz),
+                )
+            for where, a_max in self._payload_values(axis, "a_max"):
+                asked = a_max * inverter.hz_per_mps
+                if asked > inverter.ramp_hz_per_s * (1 + 1e-9):
+                    refusal.add(
+                        f"a_max = {a_max} m/s^2 at hz_per_mps = {inverter.hz_per_mps:g} asks "
+                        f"{asked:.4g} Hz/s of the drive, whose ramp (drive_max_frequency_hz / "
+                        f"ramp_time_s) gives {inverter.ramp_hz_per_s:.4g} Hz/s",
+                        (where, a_max),
+                        ((*here, "hz_per_mps"), inverter.hz_per_mps),
+                        ((*here, "ramp_time_s"), inverter.ramp_time_s),
                     )
         refusal.raise_any()
         return self
@@ -396,7 +470,7 @@ class Profile(BaseModel):
         for axis in self.axis_names:
             settings = self.axis(axis)
             inverter = settings.inverter
-            speed_at, fastest = max(self._cruise_speeds(axis), key=lambda where: where[1])
+            speed_at, fastest = max(self._payload_values(axis, "v_max"), key=lambda where: where[1])
             limits += [
                 (
                     spell(axis, "frequency_setpoint_hz"),
@@ -432,22 +506,23 @@ class Profile(BaseModel):
         refusal.raise_any()
         return self
 
-    def _cruise_speeds(self, axis: AxisName = TROLLEY) -> list[tuple[Loc, float]]:
-        """Payload 0's v_max on ``axis`` and each recipe's own, where set in the profile."""
-        speeds: list[tuple[Loc, float]]
+    def _payload_values(self, axis: AxisName, key: Literal["v_max", "a_max"]) -> list[tuple[Loc, float]]:
+        """Payload 0's ``key`` (v_max or a_max) on ``axis`` and each recipe's own, where
+        set in the profile, with their locations."""
+        values: list[tuple[Loc, float]]
         if axis == TROLLEY:
-            speeds = [(("crane", "v_max"), self.crane.v_max)]
+            values = [(("crane", key), getattr(self.crane, key))]
             for index, recipe in enumerate(self.payloads):
-                if recipe.v_max is not None:
-                    speeds.append((("payloads", index, "v_max"), recipe.v_max))
-            return speeds
+                if getattr(recipe, key) is not None:
+                    values.append((("payloads", index, key), getattr(recipe, key)))
+            return values
         travel, location = self.travel_axes()[axis]
-        speeds = [((*_loc(location), "v_max"), travel.v_max)]
+        values = [((*_loc(location), key), getattr(travel, key))]
         for index, recipe in enumerate(self.payloads):
             own, at = recipe.axis_plane(axis)
-            if own is not None and own.v_max is not None:
-                speeds.append((("payloads", index, *_loc(at), "v_max"), own.v_max))
-        return speeds
+            if own is not None and getattr(own, key) is not None:
+                values.append((("payloads", index, *_loc(at), key), getattr(own, key)))
+        return values
 
     def travel_axes(self) -> dict[AxisName, tuple[TravelAxisConfig, str]]:
         """Every axis besides the trolley, in the profile's order, with the location of its

@@ -357,7 +357,8 @@ def test_a_payload_whose_own_cruise_the_drive_cannot_reach_is_refused_by_name() 
 def test_a_frequency_setpoint_beyond_its_register_is_refused_by_name() -> None:
     """SINAMICS HSW: int16 at 50/16384 Hz holds at most 99.997 Hz."""
     data = tomllib.loads(SINAMICS.read_text(encoding="utf-8"))
-    data["inverter"] = {**data["inverter"], "max_frequency_hz": 120.0}
+    drive = {"rated_frequency_hz": 60.0, "drive_max_frequency_hz": 120.0}  # a 120 Hz drive
+    data["inverter"] = {**data["inverter"], **drive, "max_frequency_hz": 120.0}
     assert _refused_at(data) == [
         ("inverter", "max_frequency_hz"),
         ("plc", "modbus", "outputs", "entries", 10),
@@ -404,6 +405,10 @@ def test_a_profile_that_validates_writes_every_setpoint_of_its_range_unclamped(
         "hz_per_mps": hz_per_mps,
         "max_frequency_hz": max_hz,
         "direction": direction,
+        # a drive set up for the range asked: the setpoint registers are the subject here
+        "rated_frequency_hz": max_hz,
+        "drive_max_frequency_hz": max_hz,
+        "ramp_time_s": 0.0,
     }
     try:
         profile = Profile.model_validate(data)

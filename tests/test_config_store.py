@@ -46,7 +46,7 @@ async def test_concurrent_changes_of_different_sections_are_all_kept(
     without one lock around all of that, a later write would drop an earlier change."""
     service, client = store
     for round_, (method, heartbeat_s, max_hz) in enumerate(
-        [("zv-zv", 0.3, 55.0), ("smoother", 0.35, 60.0), ("trapezoid", 0.25, 52.5)]
+        [("zv-zv", 0.3, 45.0), ("smoother", 0.35, 48.0), ("trapezoid", 0.25, 42.5)]
     ):
         bodies = {
             "shaping": {"method": method},
