@@ -6,11 +6,13 @@ and its text are defined once. States go to register 13 / ``Gateway.State``; fau
 refusals to register 15 / ``Gateway.FaultCode`` (and to each axis's own registers on a
 two-axis profile).
 
-Faults (1-9) are latched: setpoint 0 at once, and motion needs a reset and a fresh
-button press. Refusals (10-21) are not latched: the gateway stays at rest and reports
-why it will not start for as long as the reason lasts; 18 is reported during a move
-instead, which goes on, and 20 at rest and during a move alike (the move keeps the last
-valid speed reference). The README lists them.
+Faults (1-9 and 30-59) are latched: setpoint 0 at once, and motion needs a reset and a
+fresh button press. Refusals (10-29) are not latched: the gateway stays at rest and
+reports why it will not start for as long as the reason lasts; 18 is reported during a
+move instead, which goes on, and 20 at rest and during a move alike (the move keeps the
+last valid speed reference). A PLC tells them apart by the range and by the state
+register: a latched code always comes with state FAULT (5), an informational one never.
+Numbers, once given, never change: PLC programs decode them. The README lists them.
 """
 
 from __future__ import annotations
@@ -56,10 +58,16 @@ class FaultCode(IntEnum):
     TARGET_OUT_OF_TRAVEL = 19  # go_to_target with a target outside the travel (or none set)
     SPEED_REFERENCE_INVALID = 20  # speed reference above 1, negative or not a number
     POSITION_IMPLAUSIBLE = 21  # go_to_target while the trolley position is not a number
+    # the drive against the plan (``gateway.control.drive_watch``): latched
+    OVERSPEED = 30  # the axis ran faster than planned, beyond the band, for the band's time
+    SETPOINT_CLAMPED = 31  # the computed frequency was above max_frequency_hz
+    WRONG_DIRECTION = 32  # the axis moved against the planned direction
+    STALL = 33  # no motion while the plan drove the axis
 
     @property
     def latched(self) -> bool:
-        return 0 < self.value < 10
+        """Latched faults are 1-9 and 30-59; 10-29 are informational (refusals, reports)."""
+        return 0 < self.value < 10 or 30 <= self.value <= 59
 
     @property
     def severe(self) -> bool:
@@ -93,4 +101,8 @@ FAULT_TEXT: dict[FaultCode, str] = {
     FaultCode.SPEED_REFERENCE_INVALID: "speed reference not within 0..1 of v_max (or not a "
     "number): start refused, a move keeps the last valid reference",
     FaultCode.POSITION_IMPLAUSIBLE: "trolley position not a number: positioning refused",
+    FaultCode.OVERSPEED: "axis faster than planned (beyond the band for its time): stopped",
+    FaultCode.SETPOINT_CLAMPED: "computed drive frequency above max_frequency_hz: stopped",
+    FaultCode.WRONG_DIRECTION: "axis moving against the planned direction: stopped",
+    FaultCode.STALL: "axis not moving although the plan drives it: stopped",
 }

@@ -13,6 +13,7 @@ from typing import TypeVar
 from gateway.plc.signal_names import (
     TROLLEY,
     Value,
+    spell,
     inputs_from_signals,
     outputs_from_signals,
     sensors_from_signals,
@@ -63,3 +64,14 @@ def as_map(image: PlcInputs | PlcOutputs | PlantSensors) -> SimpleNamespace:
     if isinstance(image, PlcOutputs):
         return SimpleNamespace(**signals_of_outputs(image))
     return SimpleNamespace(**signals_of_sensors(image))
+
+
+def followed(axes: tuple[str, ...], written: PlcOutputs | None) -> dict[str, Value]:
+    """Each axis's speed as an ideal drive reads it back one cycle after ``written``: the
+    planned speed (0 before anything was written). The gateway compares what it reads with
+    its plan (``gateway.control.drive_watch``), so a bench whose trolley never moved would
+    be a stalled drive."""
+    return {
+        spell(axis, "speed_mps"): written.axes[axis].planned_speed_mps if written else 0.0
+        for axis in axes
+    }

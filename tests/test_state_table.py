@@ -173,7 +173,9 @@ class Crane:
             taken = "+".join(f"{s.mode.name}.{s.event.name}" for s in axis.transitions)
             if taken:
                 self._note(self.history[name], taken)
-            self.axes[name]["position_m"] += words(out, name).planned_speed_mps * DT  # type: ignore[operator]
+            planned = words(out, name).planned_speed_mps
+            self.axes[name]["speed_mps"] = planned  # read back a cycle late
+            self.axes[name]["position_m"] += planned * DT  # type: ignore[operator]
         self.t += DT
         return out
 

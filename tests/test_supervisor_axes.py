@@ -17,8 +17,9 @@ import pytest
 from gateway.codes import FaultCode, GatewayState
 from gateway.control.supervisor import Supervisor
 from gateway.plc.signal_names import axis_fields, spell
+from gateway.plc.signals import PlcOutputs
 from gateway.profiles import Profile, load_profile
-from tests.image_support import as_map, inputs
+from tests.image_support import as_map, followed, inputs
 from tests.supervisor_bench import DT, HEALTHY
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -45,14 +46,17 @@ class Bench:
         self.heartbeat = 0
         self.inputs: dict[str, Any] = HEALTHY | BRIDGE_HEALTHY
         self.outputs: list[SimpleNamespace] = []
+        self.written: PlcOutputs | None = None
         self.run(0.04)
 
     def run(self, seconds: float, **changes: object) -> SimpleNamespace:
         self.inputs |= changes
         for _ in range(round(seconds / DT)):
             self.heartbeat += 1
-            image = inputs(self.axes, plc_heartbeat=self.heartbeat, **self.inputs)
-            self.outputs.append(as_map(self.sup.step(self.t, image)))
+            fields = followed(self.axes, self.written) | self.inputs
+            image = inputs(self.axes, plc_heartbeat=self.heartbeat, **fields)
+            self.written = self.sup.step(self.t, image)
+            self.outputs.append(as_map(self.written))
             self.t += DT
         return self.outputs[-1]
 
@@ -157,11 +161,14 @@ def test_a_one_axis_profile_leaves_the_bridge_signals_at_their_defaults() -> Non
     profile = load_profile(ROOT / "plc_profiles" / "lab-rig-modbus.toml")
     assert profile.axis_names == ("trolley",)
     sup = Supervisor(profile)
+    out = None
     for k in range(100):
         # a PLC that delivers the bridge's buttons all the same
         both = ("trolley", "bridge")
-        image = inputs(both, plc_heartbeat=k, forward=k > 2, bridge_forward=True, **HEALTHY)
+        speed = followed(("trolley",), out)
+        image = inputs(both, plc_heartbeat=k, forward=k > 2, bridge_forward=True, **speed, **HEALTHY)
         out = sup.step(k * DT, image)
+    assert out is not None
     assert out.axes["trolley"].run
     assert list(out.axes) == ["trolley"]  # no bridge signals written at all
     written = vars(as_map(out))

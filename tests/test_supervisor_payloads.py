@@ -6,9 +6,10 @@ import pytest
 
 from gateway.codes import FaultCode
 from gateway.control.supervisor import Supervisor
+from gateway.plc.signals import PlcOutputs
 from gateway.profiles import Profile
 from gateway.shaping.registry import make_shaper
-from tests.image_support import as_map, inputs
+from tests.image_support import as_map, followed, inputs
 from tests.test_supervisor import DT, PROFILE
 
 HEALTHY = dict(estop_ok=True, drive_ready=True, remote_enable=True, rope_length_m=1.0)
@@ -20,6 +21,7 @@ class Cycles:
         self.t = 0.0
         self.count = 0
         self.inputs: dict[str, object] = dict(HEALTHY)
+        self.written: PlcOutputs | None = None
         self.run(0.1)
 
     def run(self, seconds: float, **changes: object):
@@ -27,8 +29,11 @@ class Cycles:
         out = None
         for _ in range(round(seconds / DT)):
             self.count += 1
-            image = inputs(self.sup.profile.axis_names, plc_heartbeat=self.count, **self.inputs)
-            out = as_map(self.sup.step(self.t, image))
+            axes = self.sup.profile.axis_names
+            fields = followed(axes, self.written) | self.inputs
+            image = inputs(axes, plc_heartbeat=self.count, **fields)
+            self.written = self.sup.step(self.t, image)
+            out = as_map(self.written)
             self.t += DT
         return out
 

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 
 from gateway.codes import FaultCode, GatewayState
 from gateway.control.drive_enable import DriveEnableGate
+from gateway.control.drive_watch import DriveWatch
 from gateway.control.payload_plans import PayloadPlan
 from gateway.control.scaling import drive_command
 from gateway.control.state_table import (
@@ -111,6 +112,7 @@ class AxisController:
         control: ControlConfig,
         plans: dict[int, PayloadPlan],
         drive_gate: DriveEnableGate,
+        watch: DriveWatch,
         payload_id: int,
         bypass: bool = False,
     ) -> None:
@@ -119,6 +121,7 @@ class AxisController:
         self.control = control
         self.plans = plans
         self.drive_gate = drive_gate
+        self.watch = watch
         self.bypass = bypass
         self.mode = AxisMode.REST
         # the rows taken since the supervisor's cycle began (it clears them): why the axis
@@ -132,6 +135,7 @@ class AxisController:
         self.last_good: float | None = None  # the last rope length this axis could plan for
         self.refusal = FaultCode.NONE
         self.speed_mps = 0.0  # this cycle's setpoint magnitude
+        self.clamped = False  # the last setpoint written had to be clamped
         self.select_payload(payload_id)
 
     # -- configuration, at rest only -------------------------------------------------------
@@ -170,13 +174,27 @@ class AxisController:
 
     # -- faults (their order: ``gateway.control.fault_priority``) ---------------------------
 
-    def fault_causes(self, now: float, inputs: AxisInputs) -> list[FaultCode]:
-        """Every latching cause this axis's drive shows now."""
+    def fault_causes(self, now: float, inputs: AxisInputs, driven: bool) -> list[FaultCode]:
+        """Every latching cause this axis's drive shows now; ``driven``: the PLC lets the
+        gateway drive it (remote enable on), so its motion is compared with the plan."""
         causes = [FaultCode.DRIVE_FAULT] if inputs.drive_fault else []
         if self.moving and not inputs.drive_ready:
             causes.append(FaultCode.DRIVE_NOT_READY)
         gate = self.drive_gate.fault(now, self.moving, inputs.drive_enabled)
-        return causes if gate is FaultCode.NONE else [*causes, gate]
+        if gate is not FaultCode.NONE:
+            causes.append(gate)
+        if self.moving and self.clamped:
+            causes.append(FaultCode.SETPOINT_CLAMPED)
+        if self.moving and driven:
+            causes += self.watch.check(now, self.direction, self._v_max(), inputs)
+        else:
+            self.watch.clear()
+        return causes
+
+    def _v_max(self) -> float:
+        """The cruise speed the watch's bands scale with: the payload's on this axis."""
+        plan = self.active_plan
+        return (plan if plan is not None else self.plans[0]).v_max
 
     def halt(self) -> None:
         """The crane latched a fault: the table's FAULT row, from whatever mode (no
@@ -229,13 +247,15 @@ class AxisController:
         while self._take(self._event(cycle), cycle):
             pass  # a completion: the next mode's rules read the same cycle
         self.speed_mps = self.online.setpoint(now)
+        self.watch.planned(now, self.speed_mps)
 
-    def idle_step(self, inputs: AxisInputs | None) -> None:
+    def idle_step(self, now: float, inputs: AxisInputs | None) -> None:
         """A cycle in which nothing may move (a fault, or no reading): only the buttons'
         release is noted, so that a start after the reset needs a fresh press."""
         if inputs is not None and not (inputs.forward or inputs.reverse):
             self.armed = True
         self.speed_mps = 0.0
+        self.watch.planned(now, 0.0)
 
     def _take(self, event: AxisEvent, cycle: Cycle) -> bool:
         """Take ``event``'s row: its action, then its mode. True: the cycle goes on."""
@@ -390,6 +410,7 @@ class AxisController:
         self.rope_used = None
         self.positioning = None
         self.speed_mps = 0.0
+        self.clamped = False
 
     def _end_move(self, _: Cycle) -> None:
         self.direction, self.rope_used, self.positioning = 0, None, None
@@ -523,6 +544,7 @@ class AxisController:
         """This axis's drive words: the one place its setpoint's sign is applied
         (``drive_command``)."""
         command = drive_command(self.speed_mps, self.direction, self.settings.inverter)
+        self.clamped = command.clamped
         return AxisOutputs(
             frequency_setpoint_hz=command.frequency_hz,
             run=self.moving and not faulted,

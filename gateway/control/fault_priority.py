@@ -5,7 +5,11 @@ latches the one highest in ``FAULT_PRIORITY``; two axes with the same cause go i
 profile's axis order. The order reads from the widest cause to the narrowest: without a
 reading nothing else is known; an open e-stop chain stops the crane whatever else is
 wrong; a drive that reports a fault outranks a PLC that stopped counting (whose readings
-may be stale); the causes that only a moving or starting drive can have come last.
+may be stale); the causes that only a moving or starting drive can have come last, and
+of those the drive against the plan last of all (``gateway.control.drive_watch``): the
+gateway's own clamped setpoint first (a cause it knows), a wrong direction before an
+overspeed (a reversed drive may run fast too), a stall last (a drive that tripped stalls
+as well, and its own fault says more).
 
 Causes found outside a reading (CYCLE_RESTARTED from a restarted cycle process, INTERNAL
 from a computation that failed) are latched when they happen. Whatever latched first
@@ -30,6 +34,10 @@ FAULT_PRIORITY: tuple[FaultCode, ...] = (
     FaultCode.DRIVE_NOT_READY,
     FaultCode.DRIVE_ENABLE_TIMEOUT,
     FaultCode.DRIVE_DISABLED,
+    FaultCode.SETPOINT_CLAMPED,
+    FaultCode.WRONG_DIRECTION,
+    FaultCode.OVERSPEED,
+    FaultCode.STALL,
 )
 
 _RANK = {cause: rank for rank, cause in enumerate(FAULT_PRIORITY)}

@@ -11,11 +11,14 @@ from dataclasses import dataclass
 
 from gateway.profiles import InverterConfig
 
+CLAMP_TOLERANCE = 1e-6  # relative: a shaper's rounding at exactly v_max is no clamp
+
 
 @dataclass(frozen=True)
 class DriveCommand:
     frequency_hz: float  # what goes into frequency_setpoint_hz
     reverse: bool
+    clamped: bool = False  # the speed asked more than max_frequency_hz (SETPOINT_CLAMPED)
 
 
 def drive_command(speed_mps: float, direction: int, inverter: InverterConfig) -> DriveCommand:
@@ -26,10 +29,13 @@ def drive_command(speed_mps: float, direction: int, inverter: InverterConfig) ->
     bit left off (``signed``). A PLC that got a negative setpoint and the bit would reverse
     twice and drive the trolley the wrong way. The magnitude is clamped to
     [0, max_frequency_hz]: a shaper never asks for more, and a drive must never be sent
-    more even if one did.
+    more even if one did; ``clamped`` says it had to (beyond a rounding error), so that
+    the axis latches SETPOINT_CLAMPED instead of driving a distorted profile.
     """
-    hz = min(max(speed_mps, 0.0) * inverter.hz_per_mps, inverter.max_frequency_hz)
+    asked = max(speed_mps, 0.0) * inverter.hz_per_mps
+    hz = min(asked, inverter.max_frequency_hz)
+    clamped = asked > inverter.max_frequency_hz * (1 + CLAMP_TOLERANCE)
     reverse = direction < 0
     if inverter.direction == "signed":
-        return DriveCommand(frequency_hz=-hz if reverse else hz, reverse=False)
-    return DriveCommand(frequency_hz=hz, reverse=reverse)
+        return DriveCommand(frequency_hz=-hz if reverse else hz, reverse=False, clamped=clamped)
+    return DriveCommand(frequency_hz=hz, reverse=reverse, clamped=clamped)

@@ -57,6 +57,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from gateway.codes import FAULT_TEXT, FaultCode, GatewayState
 from gateway.control.axis_control import AxisController, Shared
 from gateway.control.drive_enable import DriveEnableGate
+from gateway.control.drive_watch import DriveWatch
 from gateway.control.fault_priority import winning_cause
 from gateway.control.payload_plans import CranePlans, PayloadPlan, plan_profile
 from gateway.control.state_table import (
@@ -216,6 +217,7 @@ class Supervisor:
                 profile.control,
                 plans[axis],
                 DriveEnableGate(profile, axis),
+                DriveWatch(profile, axis, profile.axis(axis).inverter),
                 self.payload_id,
                 previous[axis].bypass if axis in previous else False,
             )
@@ -294,7 +296,7 @@ class Supervisor:
         self._take(event, cause, where)
         if self.crane_state is CraneState.LATCHED:
             for name, axis in self.axes.items():
-                axis.idle_step(views[name])
+                axis.idle_step(now, views[name])
             return self._outputs(now, inputs)
         self._operate(now, views, previous_views, shared)
         return self._outputs(now, inputs)
@@ -318,7 +320,7 @@ class Supervisor:
         event = CraneEvent.CAUSE if self._ever_connected else CraneEvent.NO_LINK_YET
         self._take(event, FaultCode.LINK_LOST, None)
         for axis in self.axes.values():
-            axis.idle_step(None)
+            axis.idle_step(now, None)
         self._plc_heartbeat = None
         self._rope.last_value = None
         self._previous_views = None
@@ -390,7 +392,8 @@ class Supervisor:
         if now - self._plc_heartbeat_changed > self.profile.control.plc_heartbeat_timeout_s:
             causes.append((FaultCode.PLC_HEARTBEAT, None))
         for name, axis in self.axes.items():
-            causes += [(cause, name) for cause in axis.fault_causes(now, views[name])]
+            found = axis.fault_causes(now, views[name], inputs.remote_enable)
+            causes += [(cause, name) for cause in found]
         winner = winning_cause(causes)
         if winner is not None:
             return CraneEvent.CAUSE, *winner
