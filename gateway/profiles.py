@@ -506,7 +506,9 @@ class Profile(BaseModel):
         refusal.raise_any()
         return self
 
-    def _payload_values(self, axis: AxisName, key: Literal["v_max", "a_max"]) -> list[tuple[Loc, float]]:
+    def _payload_values(
+        self, axis: AxisName, key: Literal["v_max", "a_max"]
+    ) -> list[tuple[Loc, float]]:
         """Payload 0's ``key`` (v_max or a_max) on ``axis`` and each recipe's own, where
         set in the profile, with their locations."""
         values: list[tuple[Loc, float]]

@@ -2,8 +2,9 @@
 
 A command is what a person at the crane does (press a button, hit the e-stop, turn the
 remote selector, hoist, have another payload hooked on) or what a test injects (a drive
-fault). Scenario entries are the same commands with a time attached, so a scenario step
-and a REST call cannot mean different things.
+fault; a drive that runs faster than commanded, the other way or not at all:
+``drive_speed_gain``). Scenario entries are the same commands with a time attached, so a
+scenario step and a REST call cannot mean different things.
 
 A travel axis's buttons, pendant values and drive fault are one command each with an
 ``axis`` field (default ``"trolley"``): ``{"do": "press_forward", "axis": "bridge"}``.
@@ -150,6 +151,17 @@ class SpeedReferenceCommand(BaseModel):
     axis: AxisField
 
 
+class DriveGainCommand(BaseModel):
+    """Make an axis's drive run at ``gain`` times what it is commanded (and reports): a fault
+    injected for the gateway's comparison of speed and plan (``sim_plant.inverter``)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    do: Literal["drive_speed_gain"]
+    gain: float = Field(ge=-2, le=2, description="1: as commanded; 1.2: 20 % fast; -1: reversed")
+    axis: AxisField
+
+
 class TargetCommand(BaseModel):
     """Set the target position go_to_target drives the axis to."""
 
@@ -167,8 +179,10 @@ Command = (
     | PayloadCommand
     | SpeedReferenceCommand
     | TargetCommand
+    | DriveGainCommand
 )
-AXIS_BOUND = (AxisCommand, SpeedReferenceCommand, TargetCommand)  # commands with an axis
+# commands with an axis
+AXIS_BOUND = (AxisCommand, SpeedReferenceCommand, TargetCommand, DriveGainCommand)
 
 # An axis's action with the axis in its name: press_<axis>_forward, <axis>_drive_fault_clear,
 # <axis>_speed_reference, <axis>_target. The trolley's name never appears in one.
@@ -254,13 +268,18 @@ class TimedTargetCommand(TargetCommand, _Timed):
     pass
 
 
+class TimedDriveGainCommand(DriveGainCommand, _Timed):
+    pass
+
+
 TimedCommand = Annotated[
     TimedSimpleCommand
     | TimedAxisCommand
     | TimedHoistCommand
     | TimedPayloadCommand
     | TimedSpeedReferenceCommand
-    | TimedTargetCommand,
+    | TimedTargetCommand
+    | TimedDriveGainCommand,
     Field(discriminator="do"),
     BeforeValidator(canonical),
 ]

@@ -11,6 +11,12 @@ Signal path, each stage a separate effect a real drive shows:
    ``speed_lag_s`` (slip and inertia), discretised exactly for the ramp generator's output,
    which is linear within each step: the step response matches the analytic one.
 
+A test injects a drive that does not do what it reports with ``speed_gain`` (1: as
+commanded): the motor follows ``speed_gain`` times the output frequency. 1.2 is a drive
+20 % faster than commanded (a gearbox or wheel that is not the profile's), -1 one wired
+the wrong way round, 0 a trolley that does not move (a brake that did not open) while the
+drive reports its frequency.
+
 The output frequency is signed (sign = direction, as the drive reports it); the setpoint
 is clamped to ``max_frequency_hz``. With the output at 0 Hz the lag's exponential tail is
 cut off below ``STANDSTILL_HZ``: the holding brake closes and the trolley is at rest, so
@@ -47,6 +53,7 @@ class Inverter:
         self.motor_hz = 0.0
         self.fault = False
         self.fault_cause = False
+        self.speed_gain = 1.0
 
     @property
     def speed_mps(self) -> float:
@@ -85,8 +92,9 @@ class Inverter:
         previous = self.output_hz
         delta = target - previous
         self.output_hz = target if abs(delta) <= rate else previous + math.copysign(rate, delta)
-        # Exact solution of tau y' = u - y for u linear from `previous` to `output_hz`.
-        drift = (self.output_hz - previous) * self._lag_over_step
-        self.motor_hz = self.output_hz - drift + (self.motor_hz - previous + drift) * self._decay
+        # Exact solution of tau y' = u - y for u linear from `before` to `after`.
+        before, after = previous * self.speed_gain, self.output_hz * self.speed_gain
+        drift = (after - before) * self._lag_over_step
+        self.motor_hz = after - drift + (self.motor_hz - before + drift) * self._decay
         if self.output_hz == 0.0 and abs(self.motor_hz) < STANDSTILL_HZ:
             self.motor_hz = 0.0

@@ -49,6 +49,7 @@ from sim_plant.commands import (
     PANEL_SWITCHES,
     AxisCommand,
     Command,
+    DriveGainCommand,
     HoistCommand,
     PayloadCommand,
     SimpleCommand,
@@ -321,6 +322,8 @@ class SoftPlc:
             self.axes[command.axis].panel.speed_reference = command.fraction
         elif isinstance(command, TargetCommand):
             self.axes[command.axis].panel.target_position_m = command.position_m
+        elif isinstance(command, DriveGainCommand):
+            self.axes[command.axis].unit.inverter.speed_gain = command.gain
         elif isinstance(command, AxisCommand):
             axis = self.axes[command.axis]
             if command.do in AXIS_BUTTONS:

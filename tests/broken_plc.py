@@ -24,6 +24,7 @@ from pymodbus.constants import ExcCodes
 from pymodbus.pdu import ExceptionResponse
 
 from gateway.plc.maps import ModbusMap
+from gateway.plc.signals import PlcInputs, PlcOutputs
 from sim_plant.modbus_server import ClientConnection, ModbusServerHandle, serve_modbus
 from sim_plant.process_image import ProcessImage
 from tests.image_support import inputs
@@ -144,7 +145,10 @@ class BrokenPlc:
 
 
 class PlcInputsTicker:
-    """The PLC heartbeat every 50 ms (unless frozen) and, if asked, a jumping rope encoder."""
+    """The PLC heartbeat every 50 ms (unless frozen), each axis's speed as an ideal drive
+    reads it (the planned speed the gateway last wrote: the gateway compares the two, and a
+    trolley that never moved would be a stalled drive) and, if asked, a jumping rope
+    encoder."""
 
     HEARTBEAT_S = 0.05
     JUMP_S = 0.013  # not a divisor of the gateway's 20 ms: consecutive reads differ
@@ -186,7 +190,18 @@ class PlcInputsTicker:
                 last_jump, jumped = now, not jumped
                 offset = self.JUMP_M if jumped else -self.JUMP_M
                 inputs = inputs.model_copy(update={"rope_length_m": inputs.rope_length_m + offset})
+            inputs = _followed(inputs, self.image.outputs)
             self.image.inputs = inputs
             if self.publish is not None:
                 await self.publish()
             await asyncio.sleep(0.005)
+
+
+def _followed(inputs: PlcInputs, written: PlcOutputs) -> PlcInputs:
+    """``inputs`` with each axis's speed at the planned speed ``written`` holds for it."""
+    axes = {
+        name: axis.model_copy(update={"speed_mps": written.axes[name].planned_speed_mps})
+        for name, axis in inputs.axes.items()
+        if name in written.axes
+    }
+    return inputs.model_copy(update={"axes": inputs.axes | axes})

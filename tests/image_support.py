@@ -13,13 +13,13 @@ from typing import TypeVar
 from gateway.plc.signal_names import (
     TROLLEY,
     Value,
-    spell,
     inputs_from_signals,
     outputs_from_signals,
     sensors_from_signals,
     signals_of_inputs,
     signals_of_outputs,
     signals_of_sensors,
+    spell,
 )
 from gateway.plc.signals import (
     AxisInputs,

@@ -21,6 +21,7 @@ from gateway.control.telemetry import AxisSample, Sample, make_sample
 from gateway.plc.link import LinkState
 from gateway.plc.signal_names import AxisName
 from gateway.profiles import load_profile
+from tests.image_support import followed
 from tests.image_support import inputs as image
 from tests.test_cycle_record import COUNTERS, LINK, SAMPLE, TROLLEY_SAMPLE, ring
 from tests.test_supervisor_axes import BRIDGE_HEALTHY, DT, HEALTHY, ROOT, two_axis
@@ -60,16 +61,19 @@ def round_trip(status: SupervisorStatus, sample: Sample | None = None) -> tuple[
 
 
 def drive(sup: Supervisor, steps: list[tuple[float, dict[str, object]]]) -> list[SupervisorStatus]:
-    """Run ``sup`` through ``steps`` (seconds, input changes), every status on the way."""
+    """Run ``sup`` through ``steps`` (seconds, input changes), every status on the way;
+    the drives follow the plan (``followed``)."""
     axes = sup.profile.axis_names
     inputs: dict[str, Any] = dict(HEALTHY) | BRIDGE_HEALTHY
     inputs |= {f"{axis}_drive_ready": True for axis in axes if axis != "trolley"}
     statuses, t, heartbeat = [], 0.0, 0
+    written = None
     for seconds, changes in steps:
         inputs |= changes
         for _ in range(round(seconds / DT)):
             heartbeat += 1
-            sup.step(t, image(axes, plc_heartbeat=heartbeat, **inputs))
+            fields = followed(axes, written) | inputs
+            written = sup.step(t, image(axes, plc_heartbeat=heartbeat, **fields))
             statuses.append(sup.status)
             t += DT
     return statuses

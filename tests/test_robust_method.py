@@ -19,7 +19,7 @@ from gateway.profiles import Profile, load_profile
 from gateway.shaping.online import OnlineShaper
 from gateway.shaping.plan import Command, plan_commands
 from gateway.shaping.registry import make_shaper
-from tests.image_support import as_map, inputs
+from tests.image_support import as_map, followed, inputs
 
 LAB_RIG = Path(__file__).resolve().parents[1] / "plc_profiles" / "lab-rig-modbus.toml"
 # A narrow rope range keeps the LP solve of this test short (two grid points).
@@ -110,9 +110,12 @@ def test_the_supervisor_moves_with_the_robust_method(robust_profile) -> None:
     sup = Supervisor(profile_of(robust_profile))
     healthy = dict(estop_ok=True, drive_ready=True, remote_enable=True, rope_length_m=1.0)
     speeds = []
+    written = None
     for k in range(600):  # press at 0.1 s, release at 6 s, 6 s to come to rest
         pressed = 5 <= k < 300
-        out = as_map(sup.step(k * 0.02, inputs(plc_heartbeat=k, forward=pressed, **healthy)))
+        speed = followed(("trolley",), written)  # an ideal drive
+        written = sup.step(k * 0.02, inputs(plc_heartbeat=k, forward=pressed, **speed, **healthy))
+        out = as_map(written)
         speeds.append(out.planned_speed_mps)
     assert sup.status.method == "robust" and max(speeds) == pytest.approx(0.176, abs=1e-9)
     assert speeds[-1] == 0.0 and not sup.moving

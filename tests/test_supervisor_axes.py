@@ -166,7 +166,9 @@ def test_a_one_axis_profile_leaves_the_bridge_signals_at_their_defaults() -> Non
         # a PLC that delivers the bridge's buttons all the same
         both = ("trolley", "bridge")
         speed = followed(("trolley",), out)
-        image = inputs(both, plc_heartbeat=k, forward=k > 2, bridge_forward=True, **speed, **HEALTHY)
+        image = inputs(
+            both, plc_heartbeat=k, forward=k > 2, bridge_forward=True, **speed, **HEALTHY
+        )
         out = sup.step(k * DT, image)
     assert out is not None
     assert out.axes["trolley"].run
