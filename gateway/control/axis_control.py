@@ -13,7 +13,10 @@ trolley follow the same rules by construction:
 - go_to_target's rising edge starts a shaped point-to-point move; releasing it stops;
 - where the map carries the drive's "operation enabled", a start holds its time zero
   until the drive reports it (``drive_enable``);
-- the anti-sway bypass and a new payload are taken only at rest.
+- the anti-sway bypass and a new payload are taken only at rest;
+- while it moves, its speed and drive frequency are compared with its plan
+  (``drive_watch``: OVERSPEED, WRONG_DIRECTION, STALL), and a setpoint that had to be
+  clamped latches SETPOINT_CLAMPED.
 
 Each cycle the axis's mode and what it read make one event (the ``_*_event`` classifiers),
 and ``gateway.control.state_table.AXIS_TABLE`` gives the next mode and the action (the

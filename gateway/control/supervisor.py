@@ -32,6 +32,9 @@ write back. The rules are the ones a crane engineer expects:
   readings: the first reading after start-up or a lost link never starts anything;
 - where the map carries the drive's "operation enabled", a start sets run with setpoint 0
   and the profile begins only once the drive reports it (`drive_enable`);
+- while an axis moves under remote enable, the speed it reads (and the drive frequency,
+  where mapped) is compared with its plan: overspeed, a clamped setpoint, the wrong
+  direction and a stall latch their own faults (30-33, ``gateway.control.drive_watch``);
 - on a crane of several axes (trolley, bridge ...) each axis runs these rules on its own buttons,
   drive and tables (``gateway.control.axis_control``), and both may move at once; the
   e-stop, remote enable, both heartbeats, the link, the reset, the rope length and the
