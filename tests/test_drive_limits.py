@@ -19,6 +19,7 @@ import pytest
 from gateway.profiles import ProfileError, parse_profile
 from gateway.service import GatewayService
 from tests.api_support import AUTH, TOKEN, offline_service, running_app
+from tests.fault_matrix_table import ROWS_KEY, Row
 from tests.sim_support import LAB_RIG_MODBUS
 
 REPO = Path(__file__).resolve().parents[1]
@@ -43,7 +44,7 @@ async def store(tmp_path: Path) -> AsyncIterator[tuple[GatewayService, httpx.Asy
 
 
 async def test_the_overspeed_scaling_of_the_issue_is_refused_naming_its_fields(
-    store: tuple[GatewayService, httpx.AsyncClient],
+    store: tuple[GatewayService, httpx.AsyncClient], pytestconfig: pytest.Config
 ) -> None:
     """1000 Hz per m/s up to 650 Hz passed every check: the lab rig's 50 Hz drive got 176 Hz
     and ran the trolley at 0.300 m/s against a planned 0.176. Nothing of it is applied."""
@@ -51,8 +52,15 @@ async def test_the_overspeed_scaling_of_the_issue_is_refused_naming_its_fields(
     file_before, running_before = service.profile_path.read_bytes(), service.profile
     body = {"hz_per_mps": 1000, "max_frequency_hz": 650}
     response = await client.put("/api/v1/config/inverter", json=body, headers=AUTH)
-    assert response.status_code == 422, response.text
     named = {tuple(error["loc"]) for error in response.json()["detail"]}
+    unchanged = service.profile_path.read_bytes() == file_before
+    pytestconfig.stash.setdefault(ROWS_KEY, []).append(
+        Row("item 3: PUT config/inverter 1000 Hz per m/s up to 650 Hz", "REST",
+            "422 naming the fields, nothing applied",
+            f"{response.status_code} naming {', '.join(sorted(loc[-1] for loc in named))}",
+            None, None, None, unchanged and service.profile is running_before)
+    )  # fmt: skip
+    assert response.status_code == 422, response.text
     assert named == {
         ("body", "max_frequency_hz"),
         ("body", "drive_max_frequency_hz"),

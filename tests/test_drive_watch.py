@@ -128,14 +128,16 @@ async def test_the_issue_scaling_on_the_50_hz_drive_latches_overspeed(rows: list
         observed = fault(rig)
         fastest = rig.inputs().speed_mps
         safe = await _safe_stop(rig, observed)
+        rig.reconfigure(LAB)  # the scaling corrected, at rest
+        recovered = await _recovers(rig)
     rows.append(
         Row("item 3: 1000 Hz per m/s on the 50 Hz drive (unvalidated)", "virtual",
             "30 OVERSPEED", f"{int(observed)} {observed.name}", after_s * 1000, None, safe,
-            True)
+            recovered)
     )  # fmt: skip
     assert observed is FaultCode.OVERSPEED
     assert fastest < 0.3  # stopped before the drive reached its clamp's 0.30 m/s
-    assert safe
+    assert safe and recovered
 
 
 def test_a_setpoint_the_inverter_would_clamp_latches_31() -> None:
