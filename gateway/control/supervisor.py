@@ -37,6 +37,9 @@ write back. The rules are the ones a crane engineer expects:
   readings: the first reading after start-up or a lost link never starts anything;
 - where the map carries the drive's "operation enabled", a start sets run with setpoint 0
   and the profile begins only once the drive reports it (`drive_enable`);
+- while an axis moves under remote enable, the speed it reads (and the drive frequency,
+  where mapped) is compared with its plan: overspeed, a clamped setpoint, the wrong
+  direction and a stall latch their own faults (30-33, ``gateway.control.drive_watch``);
 - on a crane of several axes (trolley, bridge ...) each axis runs these rules on its own buttons,
   drive and tables (``gateway.control.axis_control``), and both may move at once; the
   e-stop, remote enable, both heartbeats, the link, the reset, the rope length and the
@@ -62,6 +65,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from gateway.codes import FAULT_TEXT, FaultCode, GatewayState
 from gateway.control.axis_control import AxisController, Shared
 from gateway.control.drive_enable import DriveEnableGate
+from gateway.control.drive_watch import DriveWatch
 from gateway.control.fault_priority import winning_cause
 from gateway.control.payload_plans import CranePlans, PayloadPlan, plan_profile
 from gateway.control.state_table import (
@@ -229,6 +233,7 @@ class Supervisor:
                 profile.control,
                 plans[axis],
                 DriveEnableGate(profile, axis),
+                DriveWatch(profile, axis, profile.axis(axis).inverter),
                 self.payload_id,
                 previous[axis].bypass if axis in previous else False,
             )
@@ -312,7 +317,7 @@ class Supervisor:
         self._take(event, cause, where)
         if self.crane_state is CraneState.LATCHED:
             for name, axis in self.axes.items():
-                axis.idle_step(views[name])
+                axis.idle_step(now, views[name])
         else:
             self._operate(now, views, previous_views, shared)
         self._end_without_api(now)
@@ -337,7 +342,7 @@ class Supervisor:
         event = CraneEvent.CAUSE if self._ever_connected else CraneEvent.NO_LINK_YET
         self._take(event, FaultCode.LINK_LOST, None)
         for axis in self.axes.values():
-            axis.idle_step(None)
+            axis.idle_step(now, None)
         self._plc_heartbeat = None
         self._rope.last_value = None
         self._previous_views = None
@@ -425,7 +430,8 @@ class Supervisor:
         if now - self._plc_heartbeat_changed > self.profile.control.plc_heartbeat_timeout_s:
             causes.append((FaultCode.PLC_HEARTBEAT, None))
         for name, axis in self.axes.items():
-            causes += [(cause, name) for cause in axis.fault_causes(now, views[name])]
+            found = axis.fault_causes(now, views[name], inputs.remote_enable)
+            causes += [(cause, name) for cause in found]
         winner = winning_cause(causes)
         if winner is not None:
             return CraneEvent.CAUSE, *winner
