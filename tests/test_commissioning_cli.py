@@ -38,6 +38,8 @@ WAREHOUSE = {
     "--hook-mass": "150",
     "--sling": "2.5",
     "--hz-per-mps": "79",
+    "--drive-max-frequency-hz": "60",
+    "--ramp-time-s": "2.0",
 }
 
 
@@ -65,6 +67,12 @@ def test_init_writes_the_crane_given_and_nothing_of_another(capsys, tmp_path) ->
     assert (crane.l1_min, crane.l1_max, crane.v_max, crane.a_max) == (1.0, 6.0, 0.63, 0.3)
     assert (crane.l_p, crane.m2, crane.m1, crane.l_2) == (4.0, 1200.0, 150.0, 2.5)
     assert profile.inverter.hz_per_mps == 79.0
+    limits = profile.inverter
+    assert (limits.rated_frequency_hz, limits.drive_max_frequency_hz, limits.ramp_time_s) == (
+        50.0,
+        60.0,
+        2.0,
+    )
     assert profile.name == "warehouse" and profile.payloads == ()
     assert profile.erl is None and profile.robust is None and profile.simulator == {}
     assert profile.plc is not None and profile.plc.modbus is not None
@@ -109,7 +117,7 @@ def test_init_over_opc_ua_on_loopback_and_refused_off_it_without_security(capsys
     code, _, err = run(
         capsys, *init_args(off, transport="opcua", address="opc.tcp://10.0.0.9:4840")
     )
-    assert code == ExitCode.CONFIG and "(not loopback)" in err and not off.exists()
+    assert code == ExitCode.CONFIG and "(not loopback" in err and not off.exists()
     argv = init_args(off, transport="opcua", address="opc.tcp://10.0.0.9:4840")
     assert run(capsys, *argv, "--allow-insecure")[0] == 0
     assert run(capsys, "check", "--profile", str(off))[0] == 0
@@ -157,6 +165,14 @@ def test_init_names_the_flags_of_a_crane_the_profile_refuses(capsys, tmp_path) -
     )
     assert code == ExitCode.CONFIG and not target.exists()
     assert "crane.l_2 (--sling): Value error, rigging rope l_2 = 0.4 m" in err
+
+
+def test_init_refuses_a_drive_whose_ramp_is_slower_than_a_max(capsys, tmp_path) -> None:
+    target = tmp_path / "crane.toml"
+    # 0.3 m/s2 at 79 Hz per m/s needs 23.7 Hz/s; 60 Hz in 5 s ramps 12 Hz/s
+    code, _, err = run(capsys, *init_args(target, ramp_time_s="5"))
+    assert code == ExitCode.CONFIG and not target.exists()
+    assert "crane.a_max (--a-max)" in err and "inverter.ramp_time_s" in err
 
 
 def test_init_asks_for_what_the_flags_leave_out(capsys, tmp_path, monkeypatch) -> None:

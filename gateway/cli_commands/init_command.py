@@ -83,6 +83,9 @@ OTHER_FLAGS = {
     ("crane", "l_h"): "--hook-to-payload",
     ("crane", "g"): "--g",
     ("inverter", "max_frequency_hz"): "--max-frequency-hz",
+    ("inverter", "rated_frequency_hz"): "--rated-frequency-hz",
+    ("inverter", "drive_max_frequency_hz"): "--drive-max-frequency-hz",
+    ("inverter", "ramp_time_s"): "--ramp-time-s",
     ("name",): "--name",
     ("plc",): "--address",
 }
@@ -135,6 +138,25 @@ def register(commands: argparse._SubParsersAction) -> None:
         type=float,
         default=50.0,
         help="highest setpoint the drive may get (default 50 Hz)",
+    )
+    init.add_argument(
+        "--rated-frequency-hz",
+        type=float,
+        default=50.0,
+        help="the motor's rated frequency, from the drive's parameters (default 50 Hz)",
+    )
+    init.add_argument(
+        "--drive-max-frequency-hz",
+        type=float,
+        default=50.0,
+        help="the drive's own maximum frequency parameter (default 50 Hz)",
+    )
+    init.add_argument(
+        "--ramp-time-s",
+        type=float,
+        default=1.0,
+        help="the drive's ramp time from 0 to its maximum frequency, the longer of up and "
+        "down (default 1 s)",
     )
     init.add_argument("--payload-name", default="payload 0", help="what payload 0 is called")
     init.set_defaults(handler=run_init)
@@ -250,6 +272,9 @@ def build_profile(args: argparse.Namespace, read: Callable[[str], str] = input) 
         "inverter": {
             "hz_per_mps": answers["hz_per_mps"],
             "max_frequency_hz": args.max_frequency_hz,
+            "rated_frequency_hz": args.rated_frequency_hz,
+            "drive_max_frequency_hz": args.drive_max_frequency_hz,
+            "ramp_time_s": args.ramp_time_s,
             "direction": template_inverter.get("direction", "reverse_bit"),
         },
         "control": ControlConfig().model_dump(),
