@@ -1,78 +1,44 @@
-"""Who may write the soft-PLC's outputs over Modbus: the connection that wrote them first.
+"""Who is writing over Modbus, and what a write the ownership rule refuses answers.
 
-A real PLC does not let every client on the network set its drive's setpoint: its access
-rules allow writes to the gateway's output blocks from the gateway only. The soft-PLC's
-rule needs no configuration: the first connection that writes to the output registers owns
-them until it disconnects (or is closed for being idle); a write to them from any other
-connection is refused with Modbus exception 1, illegal function, which the Modbus
-application protocol also gives for "the server is in the wrong state to process a request
-of this type". Not exception 4 (server device failure): the PLC is not broken, and a
-gateway rightly treats a device failure as a fault of its PLC. Reads stay open to
-everyone, as an HMI's are. Refusals are counted in the process image's ``access`` for the
-operator API; the owner's peer is shown there too.
+The rule itself is `sim_plant.output_owner`'s, and the same for every transport; over Modbus
+the owner is a TCP connection. The server sets ``CURRENT_WRITER`` for each request it hands
+to pymodbus, and the register space (`sim_plant.modbus_datastore`), which decodes the
+write and so knows whether it changes the heartbeat, asks the rule with it. A context
+variable, because pymodbus's datastore hook has no parameter for the connection; each
+connection is served by a task of its own, so each sees its own value.
+
+A refused output write is **exception 6, server device busy**: the Modbus application
+protocol's answer when the server cannot take the request now and the client should send
+it again later, which is exactly the case: the outputs are held by another connection,
+and a retry that beats (changes the heartbeat) succeeds once that owner's watchdog time has
+passed without its heartbeat moving or its connection has closed. A restarted gateway does
+just that. No other answer of the soft-PLC is exception 6, so a client (and the gateway's
+link, which names it) can tell this refusal from a wrong address (2), a value the PLC
+refuses (3) or a function it lacks (1); and not exception 4 (server device failure): the
+PLC is not broken, and a gateway rightly treats a device failure as a fault of its PLC.
+Reads stay open to everyone, as an HMI's are.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from contextvars import ContextVar
+from dataclasses import dataclass
 
-from pymodbus.pdu import ModbusPDU
-from pymodbus.pdu.register_message import (
-    MaskWriteRegisterRequest,
-    ReadWriteMultipleRegistersRequest,
-    WriteMultipleRegistersRequest,
-    WriteSingleRegisterRequest,
-)
+from pymodbus.constants import ExcCodes
 
-from sim_plant.process_image import OutputAccess
+from sim_plant.output_owner import Refusal
+
+REFUSED = ExcCodes.DEVICE_BUSY
 
 
-def written_registers(request: ModbusPDU) -> range | None:
-    """The holding registers ``request`` writes; None for a request that only reads."""
-    if isinstance(request, WriteSingleRegisterRequest | MaskWriteRegisterRequest):
-        return range(request.address, request.address + 1)
-    if isinstance(request, WriteMultipleRegistersRequest):
-        return range(request.address, request.address + request.count)
-    if isinstance(request, ReadWriteMultipleRegistersRequest):
-        return range(request.write_address, request.write_address + request.write_count)
-    return None
+@dataclass(eq=False)
+class Writer:
+    """The connection a request came on (``connection``), as its peer (host:port), and
+    why the rule refused its write (None: not refused)."""
+
+    connection: object
+    peer: str
+    refusal: Refusal | None = None
 
 
-class OutputOwnership:
-    """The output blocks' owner (any object standing for a connection) and the refusals.
-
-    A two-axis map has an outputs block per axis; one gateway writes them all, so one
-    owner holds them all: a second client may no more set the bridge's setpoint than the
-    trolley's."""
-
-    def __init__(self, outputs: Sequence[range], access: OutputAccess) -> None:
-        self._outputs = outputs
-        self._access = access
-        self._owner: object | None = None
-
-    def owns(self, connection: object) -> bool:
-        return connection is self._owner
-
-    def admits(self, connection: object, peer: str, request: ModbusPDU) -> bool:
-        """Whether ``connection`` may carry out ``request``; the first output write claims."""
-        written = written_registers(request)
-        if written is None or not any(_overlap(written, block) for block in self._outputs):
-            return True
-        if self._owner is None:
-            self._owner = connection
-            self._access.owner = peer
-        if self._owner is connection:
-            return True
-        self._access.refused_writes += 1
-        self._access.last_refused_writer = peer
-        return False
-
-    def release(self, connection: object) -> None:
-        """``connection`` has gone: the next connection to write the outputs owns them."""
-        if connection is self._owner:
-            self._owner = None
-            self._access.owner = None
-
-
-def _overlap(a: range, b: range) -> bool:
-    return a.start < b.stop and b.start < a.stop
+CURRENT_WRITER: ContextVar[Writer] = ContextVar("modbus_writer")

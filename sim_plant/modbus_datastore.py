@@ -29,6 +29,14 @@ plant value the map cannot encode (out of its register range) is exception 4 (se
 device failure), never a crash.
 A drive's whole status words (``image.input_words``, a SINAMICS ZSW1) are served over what
 the map encodes at their address.
+
+The outputs have one owner (`sim_plant.output_owner`): a write to an outputs block from a
+connection that does not own them, or that does not claim them by changing the heartbeat
+while nobody does, is refused (``modbus_access.REFUSED``) and leaves the registers
+unchanged. When the PLC program has made the outputs safe (``image.safe_outs`` moved on),
+the hook first rewrites every outputs block with the image's safe values, before it serves
+any request: only the signals' own bits change (a SINAMICS STW1's constant bits stay), and a
+reader sees run off and setpoint 0, what the PLC acts on.
 """
 
 from __future__ import annotations
@@ -44,6 +52,7 @@ from gateway.plc.register_codec import decode_block, encode_block
 from gateway.plc.signal_names import Kind, axes_of, outputs_from_signals
 from gateway.plc.signals import PlantSensors, PlcInputs, PlcOutputs
 from sim_plant.log_limit import RateLimitedLog
+from sim_plant.modbus_access import CURRENT_WRITER, REFUSED
 from sim_plant.process_image import ProcessImage, map_values
 
 log = logging.getLogger(__name__)
@@ -87,6 +96,7 @@ class ImageRegisters:
         ]
         self.device = SimDevice(id=modbus_map.unit_id, simdata=simdata, action=self._action)
         self.context = SimCore(self.device)
+        self._safe_outs = image.safe_outs
 
     def _values(self, kind: Kind) -> dict[str, float | int | bool]:
         """The image's ``kind`` by map name, every axis the map carries included."""
@@ -112,6 +122,8 @@ class ImageRegisters:
     ) -> ExcCodes | None:
         """pymodbus's hook: runs after the address checks, before the registers are used."""
         del function_code  # the server passes holding-register function codes only
+        if self._image.safe_outs != self._safe_outs:
+            self._write_safe(registers, start_address)
         if set_values is None:
             return self._refresh(address, count, registers, start_address)
         return self._accept(address, [int(v) for v in set_values], registers, start_address)
@@ -134,6 +146,24 @@ class ImageRegisters:
             registers[offset : offset + block.count] = words
         return None
 
+    def _write_safe(self, registers: list[int], origin: int) -> None:
+        """Every outputs block's registers with the image's (safe) outputs, bit for bit over
+        the signals only: a word's other bits as written (``registers``: all of them)."""
+        self._safe_outs = self._image.safe_outs
+        safe = self._values("outputs")
+        words = dict(self._image.output_words)
+        for block in self._outputs:
+            offset = block.start - origin
+            written = registers[offset : offset + block.count]
+            held = encode_block(
+                block, decode_block(block, written, self._high_first), self._high_first
+            )
+            wanted = encode_block(block, safe, self._high_first)
+            block_words = [w ^ h ^ s for w, h, s in zip(written, held, wanted, strict=True)]
+            registers[offset : offset + block.count] = block_words
+            words.update(enumerate(block_words, start=block.start))
+        self._image.output_words = words
+
     def _accept(
         self, address: int, values: list[int], registers: list[int], origin: int
     ) -> ExcCodes | None:
@@ -152,6 +182,11 @@ class ImageRegisters:
         except ValueError as error:
             self.log.warning("refused a write to the outputs block at %d: %s", block.start, error)
             return ExcCodes.ILLEGAL_VALUE
+        writer = CURRENT_WRITER.get()  # set by the server for every request
+        beats = outputs.heartbeat != self._image.outputs.heartbeat
+        writer.refusal = self._image.ownership.admit(writer.connection, writer.peer, beats)
+        if writer.refusal is not None:
+            return REFUSED
         all_words = dict(self._image.output_words) if len(self._outputs) > 1 else {}
         all_words.update(enumerate(words, start=block.start))
         self._image.accept_outputs(outputs, all_words)

@@ -40,9 +40,12 @@ Bounds a PLC has too (``ModbusServerConfig``, ``[simulator.modbus]``):
   least recently used one, so idle connections cannot lock a client out; the connection
   that owns the outputs is never the one closed, and with nothing else to close the new
   connection is closed at once;
-- **output owner**: the first connection to write the output registers (any outputs block,
-  the bridge's too) owns them all until it goes; writes to them from others are exception 1
-  (``sim_plant.modbus_access``).
+- **output owner**: one connection owns the output registers (every outputs block, the
+  bridge's too) while its heartbeat moves; it claims them with a write that changes the
+  heartbeat while nobody owns them, and loses them when it closes or its heartbeat stays
+  still for the PLC's watchdog time, and the outputs then go safe
+  (`sim_plant.output_owner`). Output writes the rule refuses are exception 6, server device
+  busy (``sim_plant.modbus_access`` says why that code).
 
 Every warning about a client (closed, refused) goes through a ``RateLimitedLog``: one line,
 then a count, however fast a client misbehaves.
@@ -64,7 +67,7 @@ from pymodbus.pdu import DecodePDU, ExceptionResponse, ModbusPDU
 from gateway.plc.maps import ModbusMap
 from sim_plant.config import ModbusServerConfig
 from sim_plant.log_limit import RateLimitedLog
-from sim_plant.modbus_access import OutputOwnership
+from sim_plant.modbus_access import CURRENT_WRITER, Writer
 from sim_plant.modbus_datastore import ImageRegisters
 from sim_plant.process_image import ProcessImage
 from sim_plant.server_handle import StopOnExit
@@ -97,12 +100,12 @@ class ModbusServerHandle(StopOnExit):
         self,
         registers: ImageRegisters,
         unit_id: int,
-        ownership: OutputOwnership,
+        image: ProcessImage,
         config: ModbusServerConfig,
     ) -> None:
         self._registers = registers
         self._unit_id = unit_id
-        self._ownership = ownership
+        self._image = image
         self._config = config
         self._decoder = DecodePDU(is_server=True)
         self._framer = FramerSocket(self._decoder)
@@ -149,7 +152,7 @@ class ModbusServerHandle(StopOnExit):
         finally:
             self._tasks.discard(task)
             self._clients.pop(writer, None)
-            self._ownership.release(client)
+            self._image.release_owner(client)
             writer.close()
 
     def _make_room(self, newcomer: ClientConnection) -> bool:
@@ -157,7 +160,7 @@ class ModbusServerHandle(StopOnExit):
         limit = self._config.max_connections
         if len(self._clients) < limit:
             return True
-        others = [c for c in self._clients.values() if not self._ownership.owns(c)]
+        others = [c for c in self._clients.values() if not self._image.ownership.owns(c)]
         if not others:
             self._log.warning(
                 "connection limit %d reached: closing the new connection from %s at once",
@@ -232,19 +235,18 @@ class ModbusServerHandle(StopOnExit):
             request = None
         if request is None:
             return ExceptionResponse(function_code, ExcCodes.ILLEGAL_VALUE)
-        if not self._ownership.admits(client, client.peer, request):
-            self._log.warning(
-                "refused an output write from %s: another connection owns the outputs",
-                client.peer,
-            )
-            return ExceptionResponse(function_code, ExcCodes.ILLEGAL_FUNCTION)
+        writer = Writer(client, client.peer)
+        CURRENT_WRITER.set(writer)  # this connection's task's own (see modbus_access)
         try:
             # pymodbus 3.16's own server passes its SimCore here too (server/base.py): the
             # annotation predates the SimDevice datastore
-            return await request.datastore_update(self._registers.context, unit_id)  # type: ignore[arg-type]
+            response = await request.datastore_update(self._registers.context, unit_id)  # type: ignore[arg-type]
         except Exception:
             log.exception("request %s failed in the datastore", request)
             return ExceptionResponse(function_code, ExcCodes.DEVICE_FAILURE)
+        if writer.refusal is not None:
+            self._log.warning("refused an output write from %s: %s", client.peer, writer.refusal)
+        return response
 
     async def stop(self) -> None:
         """Stop listening and drop every client connection (clients see the PLC go away)."""
@@ -297,11 +299,10 @@ async def serve_modbus(
 ) -> ModbusServerHandle:
     """Start serving ``image``; ``port`` defaults to the map's, 0 picks a free one.
     ``handle_type`` may be a subclass that answers differently (see ``_answer``)."""
-    outputs = [range(b.start, b.start + b.count) for _, b in modbus_map.output_blocks()]
     handle = handle_type(
         ImageRegisters(image, modbus_map),
         modbus_map.unit_id,
-        OutputOwnership(outputs, image.access),
+        image,
         config or ModbusServerConfig(),
     )
     await handle._listen(host, modbus_map.port if port is None else port)

@@ -11,6 +11,9 @@ Rules (the gateway's supervisor relies on them; the README's simulator section r
   the PLC withdraws run, so the drive stops with its *normal* ramp, and the trip is latched
   until a rising edge of the gateway's fault-reset bit (or the operator's reset). Before the
   first heartbeat change (no gateway yet) the drive simply does not follow the gateway.
+  The same count ends the outputs' ownership (`sim_plant.output_owner`): the silent
+  owner loses them and they go safe; an owner's closed connection trips the watchdog at
+  once (``lose_gateway``), without waiting out the 200 ms.
 - **Drive fault.** The drive stops with its emergency ramp and latches the fault; a reset
   edge clears it once its cause is gone.
 - **Collective status.** ``drive_fault`` (status bit 4) is the PLC's collective trolley fault:
@@ -179,6 +182,17 @@ class PlcLogic:
     @property
     def gateway_live(self) -> bool:
         return self._armed and self._stale_steps < self._watchdog_steps
+
+    @property
+    def heartbeat_stale(self) -> bool:
+        """The gateway's heartbeat has not changed for the watchdog time (armed or not)."""
+        return self._stale_steps >= self._watchdog_steps
+
+    def lose_gateway(self) -> None:
+        """The outputs' owner has gone: a live gateway's loss trips the watchdog now."""
+        if self.gateway_live:
+            self.watchdog_tripped = True
+        self._armed = False
 
     def drive_ready(self, drive: DriveStatus) -> bool:
         """Status bit 3: the drive would run if commanded."""

@@ -19,7 +19,7 @@ from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
 from typing import TypeVar
 
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel
 
 from gateway.plc.signal_names import (
     AxisName,
@@ -36,16 +36,9 @@ from gateway.plc.signals import (
     PlcInputs,
     PlcOutputs,
 )
+from sim_plant.output_owner import OutputAccess, OutputOwnership
 
-
-class OutputAccess(BaseModel):
-    """Who may write the outputs, and who tried to without being allowed."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    owner: str | None = None  # peer (host:port) of the connection that owns the outputs
-    refused_writes: int = 0  # output writes refused because another connection owns them
-    last_refused_writer: str | None = None  # peer of the latest refused write
+__all__ = ["OutputAccess", "ProcessImage", "map_values", "safe_outputs"]
 
 
 @dataclass
@@ -57,6 +50,11 @@ class ProcessImage:
     access: OutputAccess = field(default_factory=OutputAccess)
     output_words: Mapping[int, int] = field(default_factory=dict)
     input_words: Mapping[int, int] = field(default_factory=dict)
+    safe_outs: int = 0
+    ownership: OutputOwnership = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.ownership = OutputOwnership(self.access)
 
     def accept_outputs(self, outputs: PlcOutputs, words: Mapping[int, int] | None = None) -> None:
         """Called by a protocol server when the gateway wrote its outputs (an output block,
@@ -66,6 +64,24 @@ class ProcessImage:
         if words is not None:
             self.output_words = words
         self.output_writes += 1
+
+    def release_owner(self, writer: object) -> None:
+        """``writer``'s connection has closed: if it owned the outputs, they go safe."""
+        if self.ownership.release(writer):
+            self.go_safe()
+
+    def go_safe(self) -> None:
+        """The PLC program's own write on losing the outputs' owner (see the module)."""
+        self.outputs = safe_outputs(self.outputs)
+        self.safe_outs += 1
+
+
+def safe_outputs(outputs: PlcOutputs) -> PlcOutputs:
+    """``outputs`` with every axis's run and fault reset off and its setpoint 0; the rest
+    (the heartbeat a new owner must change, the hoist inhibit, the reported state) kept."""
+    safe = {"run": False, "fault_reset": False, "frequency_setpoint_hz": 0.0}
+    axes = {axis: own.model_copy(update=safe) for axis, own in outputs.axes.items()}
+    return outputs.model_copy(update={"axes": axes})
 
 
 def map_values(

@@ -1,7 +1,9 @@
 """The soft-PLC: plant, inverter, PLC program, operator and recorder around one process image.
 
-Each tick (``config.step_s``, 1 ms) runs, in this order: the scenario's due actions, one PLC
-scan over the gateway's latest outputs (limited as the PLC and drive would, and reported:
+Each tick (``config.step_s``, 1 ms) runs, in this order: the scenario's due actions,
+the outputs' owner supervised (an owner silent for the watchdog time loses them and they go
+safe, a lost owner trips the watchdog: ``sim_plant.output_owner``), one PLC scan over the
+gateway's latest outputs (limited as the PLC and drive would, and reported:
 ``sim_plant.output_limits``), one drive step, the hoist drive's rope speed for the
 step, one plant step (trolley and rope together, so the swing sees the rope's motion), a
 waiting payload change (every 10 ms, once the crane is at rest: `sim_plant.rigging`), and
@@ -243,6 +245,7 @@ class SoftPlc:
         self._log = RateLimitedLog(_logger)  # a gateway may write nonsense every cycle
         self._written: PlcOutputs | None = None  # the written outputs last limited
         self._applied = self.image.outputs
+        self._owner_losses = self.image.ownership.losses
         self.panel = OperatorPanel(
             remote_enable=self.config.remote_enable,
             axes={name: axis.panel for name, axis in self.axes.items()},
@@ -344,6 +347,7 @@ class SoftPlc:
         if self.finished:
             return
         h = self.config.step_s
+        self._supervise_owner()
         outputs = self._limited_outputs()
         commands = self.plc.scan(outputs, self.panel, self._units)
         self.panel.reset_pressed = False
@@ -367,6 +371,17 @@ class SoftPlc:
         self._publish()
         if self.recorder is not None and self.ticks % self._record_steps == 0:
             self.recorder.add(self._row())
+
+    def _supervise_owner(self) -> None:
+        """End a silent owner's hold on the outputs (the last scan found its heartbeat stale)
+        and trip the watchdog for every lost owner, gone or silent, before the scan: the
+        scan that follows acts on the safe outputs and withholds run from every drive."""
+        ownership = self.image.ownership
+        if self.plc.heartbeat_stale and ownership.expire():
+            self.image.go_safe()
+        if ownership.losses != self._owner_losses:
+            self._owner_losses = ownership.losses
+            self.plc.lose_gateway()
 
     def _limited_outputs(self) -> PlcOutputs:
         """The gateway's outputs as the PLC acts on them, limited once per new write."""

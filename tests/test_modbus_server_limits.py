@@ -194,24 +194,28 @@ async def test_a_silent_connection_is_closed_by_the_idle_timeout(
 
 
 @pytest.mark.parametrize(
-    "foreign_write",
+    ("foreign_write", "beats"),
     [
-        struct.pack(">BHH", 6, 12, 99),  # write single register (heartbeat)
-        write_pdu(13, [99]),  # write multiple registers (state)
-        struct.pack(">BHHH", 0x16, 11, 0x0000, 0x0001),  # mask write (run bit)
-        struct.pack(">BHHHHBH", 23, 0, 8, 10, 1, 2, 65535),  # read/write (setpoint)
+        (struct.pack(">BHH", 6, 12, 99), True),  # write single register (heartbeat)
+        (write_pdu(13, [99]), False),  # write multiple registers (state)
+        (struct.pack(">BHHH", 0x16, 11, 0x0000, 0x0001), False),  # mask write (run bit)
+        (struct.pack(">BHHHHBH", 23, 0, 8, 10, 1, 2, 65535), False),  # read/write (setpoint)
     ],
     ids=["fc6", "fc16", "fc22", "fc23"],
 )
 async def test_a_second_client_s_output_write_is_refused_and_flagged(
-    server: ModbusServerHandle, image: ProcessImage, lab_map: ModbusMap, foreign_write: bytes
+    server: ModbusServerHandle,
+    image: ProcessImage,
+    lab_map: ModbusMap,
+    foreign_write: bytes,
+    beats: bool,
 ) -> None:
     gateway, other = await RawClient.connect(server.port), await RawClient.connect(server.port)
     await gateway.ask(outputs_pdu(lab_map, heartbeat=7, run=True))
     written = image.outputs
 
     answer = await other.ask(foreign_write)
-    assert exception_of(answer) == 1  # illegal function: not this client's to write
+    assert exception_of(answer) == 6  # server device busy: the outputs are another's
     assert image.outputs == written and image.output_writes == 1
     assert image.access.owner == peer_of(gateway)
     assert image.access.refused_writes == 1
@@ -220,7 +224,11 @@ async def test_a_second_client_s_output_write_is_refused_and_flagged(
 
     await gateway.close()
     await until(lambda: image.access.owner is None)
-    assert not (await other.ask(foreign_write))[0] & 0x80  # now it may: the owner has gone
+    assert not image.outputs.axes["trolley"].run  # the owner's loss made them safe
+    # now only a write that beats (changes the heartbeat) may claim them
+    assert bool((await other.ask(foreign_write))[0] & 0x80) is not beats
+    assert image.access.owner == (peer_of(other) if beats else None)
+    assert not (await other.ask(struct.pack(">BHH", 6, 12, 100)))[0] & 0x80
     assert image.access.owner == peer_of(other)
     await other.close()
 
@@ -236,7 +244,7 @@ async def test_a_flood_of_refused_writes_is_one_log_line(
     await gateway.ask(outputs_pdu(lab_map, heartbeat=1))
     await other.send(*(frame(tid, write_pdu(12, [tid])) for tid in range(500)))
     answers = [await other.answer() for _ in range(500)]
-    assert {exception_of(pdu) for _, _, pdu in answers} == {1}
+    assert {exception_of(pdu) for _, _, pdu in answers} == {6}
     assert image.access.refused_writes == 500
     assert len(server_lines(caplog, "refused an output write")) == 1
     await server.stop()  # the count is logged when the server stops
@@ -261,8 +269,10 @@ async def test_absurd_outputs_are_limited_and_reported_in_the_operator_state(
     async with await serve_modbus(sim.image, lab_map, port=0) as server, api:
         gateway, rogue = await RawClient.connect(server.port), await RawClient.connect(server.port)
         # 655.35 Hz is register value 65535: what a client that writes -1 sends
-        await gateway.ask(outputs_pdu(lab_map, frequency_setpoint_hz=655.35, state=99, run=True))
-        assert exception_of(await rogue.ask(write_pdu(10, [5000]))) == 1
+        await gateway.ask(
+            outputs_pdu(lab_map, heartbeat=1, frequency_setpoint_hz=655.35, state=99, run=True)
+        )
+        assert exception_of(await rogue.ask(write_pdu(10, [5000]))) == 6
         sim.step(0.002)
         state = (await api.get("/api/v1/state")).json()
         assert state["output_limits"] == {
