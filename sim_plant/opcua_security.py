@@ -48,13 +48,26 @@ class ServerSecurity:
 
     ``users`` maps user name to password; when it is empty only anonymous sessions are
     admitted. ``trusted_client_certificates`` pins the client certificates accepted;
-    when empty, any client certificate is accepted (as asyncua does).
+    when empty, any client certificate is accepted (as asyncua does). ``output_users``: the
+    users whose sessions may own the outputs (`sim_plant.opcua_access`), the gateway's;
+    None: every user in ``users`` (``crane-sim --opcua-user`` configures one, the
+    gateway's). Other users' sessions may read, as an HMI's do, and never write.
     """
 
     certificate: Path
     private_key: Path
     users: Mapping[str, str] = field(default_factory=dict)
     trusted_client_certificates: tuple[Path, ...] = ()
+    output_users: tuple[str, ...] | None = None
+
+    def __post_init__(self) -> None:
+        unknown = set(self.output_users or ()) - set(self.users)
+        if unknown:
+            raise ValueError(f"output_users: {', '.join(sorted(unknown))} not among the users")
+
+    def owners(self) -> tuple[str, ...]:
+        """The users whose sessions may own the outputs."""
+        return tuple(self.users) if self.output_users is None else self.output_users
 
 
 def _application_certificate(

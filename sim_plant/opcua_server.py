@@ -10,6 +10,10 @@ touches them hands the complete output set to ``ProcessImage.accept_outputs`` on
 asyncua's PostWrite server callback. That callback runs once per Write request (not per
 node), after the values are stored and before the response is sent, so the PLC watchdog
 counts gateway writes exactly and a client sees its write applied when the call returns.
+A Write to output nodes is first judged by the ownership rule (`sim_plant.opcua_access`:
+one session owns them while its heartbeat moves; others get BadUserAccessDenied). When the
+PLC has made its outputs safe, the output nodes are rewritten with the safe values at the
+next ``publish()`` or before the next output write is judged, whichever comes first.
 
 Building asyncua's standard address space takes about a second of CPU and hundreds of
 thousands of objects: start servers before the plant loop, and in a process that runs one
@@ -32,6 +36,7 @@ from gateway.plc.maps import NodeEntry, OpcUaMap
 from gateway.plc.opcua_codec import SignalValue, from_variant, node_id, to_variant
 from gateway.plc.signal_names import Kind, SignalValues, axes_of, outputs_from_signals
 from gateway.plc.signals import PlantSensors, PlcInputs, PlcOutputs
+from sim_plant.opcua_access import OutputGate, PlcInternalServer
 from sim_plant.opcua_security import SERVER_APPLICATION_URI, ServerSecurity, SoftPlcUserManager
 from sim_plant.process_image import ProcessImage, map_values
 from sim_plant.server_handle import StopOnExit
@@ -42,7 +47,14 @@ _logger = logging.getLogger(__name__)
 class SoftPlcOpcUaServer(StopOnExit):
     """A running soft-PLC OPC UA server; use ``serve_opcua`` to create one."""
 
-    def __init__(self, server: Server, image: ProcessImage, opcua_map: OpcUaMap, ns: int) -> None:
+    def __init__(
+        self,
+        server: Server,
+        image: ProcessImage,
+        opcua_map: OpcUaMap,
+        ns: int,
+        security: ServerSecurity | None = None,
+    ) -> None:
         self.server = server
         self.namespace_index = ns
         self.endpoint = server.endpoint.geturl()
@@ -56,14 +68,34 @@ class SoftPlcOpcUaServer(StopOnExit):
         self._outputs = [(entry, node_id(entry.node, ns)) for entry in opcua_map.outputs]
         self._output_ids = {nodeid for _, nodeid in self._outputs}
         self._last: dict[ua.NodeId, SignalValue] = {}
+        self._safe_outs = image.safe_outs
+        heartbeat = [nodeid for entry, nodeid in self._outputs if entry.signal == "heartbeat"]
+        if not heartbeat:
+            raise ValueError(f"map {opcua_map.namespace}: no output node for the heartbeat")
+        users = None if security is None or not security.users else security.owners()
+        # the ownership rule for the output nodes (users: None, any session may own them)
+        self.gate = OutputGate(image, self._output_ids, heartbeat[0], users, self.write_safe)
+
+    async def write_safe(self) -> None:
+        """The output nodes with the image's outputs, once after each time the PLC made them
+        safe (``ProcessImage.go_safe``); server-side, so no PostWrite and no accept."""
+        if self._image.safe_outs == self._safe_outs:
+            return
+        self._safe_outs = self._image.safe_outs
+        values = image_values(self._image, "outputs", self._axes["outputs"])
+        for entry, nodeid in self._outputs:
+            value = ua.DataValue(to_variant(entry, values[entry.signal]))
+            await self.server.write_attribute_value(nodeid, value)
 
     async def publish(self) -> None:
         """Copy the image's inputs and sensors into their nodes.
 
         Unchanged values are skipped, so a fast plant loop costs little and subscribers are
         notified of real changes only. Writes go straight to the address space, bypassing
-        the client-facing access checks and the PostWrite hook.
+        the client-facing access checks and the PostWrite hook. Safe outputs the PLC wrote
+        since the last call are written to their nodes too.
         """
+        await self.write_safe()
         now = datetime.now(UTC)
         values = {
             source: image_values(self._image, source, self._axes[source])
@@ -103,6 +135,7 @@ class SoftPlcOpcUaServer(StopOnExit):
     async def stop(self) -> None:
         """Close client connections and the listening socket."""
         await self.server.stop()
+        self.gate.log.flush()
 
 
 async def _folder(parent: Node, path: str, ns: int, folders: dict[str, Node]) -> Node:
@@ -195,7 +228,8 @@ async def serve_opcua(
     higher index, as on real PLCs that publish vendor namespaces first; clients must
     resolve the index from the URI, and this lets tests prove that they do.
     """
-    server = Server(user_manager=await _user_manager(security))
+    iserver = PlcInternalServer(user_manager=await _user_manager(security))
+    server = Server(iserver=iserver)
     await server.init()
     server.allow_remote_admin(False)
     server.set_endpoint(endpoint or opcua_map.endpoint)
@@ -206,7 +240,8 @@ async def serve_opcua(
         await server.register_namespace(uri)
     ns = await server.register_namespace(opcua_map.namespace)
     await _add_nodes(server, ns, opcua_map, image)
-    handle = SoftPlcOpcUaServer(server, image, opcua_map, ns)
+    handle = SoftPlcOpcUaServer(server, image, opcua_map, ns, security)
+    iserver.gate = handle.gate
     server.subscribe_server_callback(CallbackType.PostWrite, handle.on_write)
     await server.start()
     if server.bserver is not None:  # the port it got, when 0 was asked for
