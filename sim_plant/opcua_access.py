@@ -4,7 +4,8 @@ The rule is `sim_plant.output_owner`'s, as over Modbus; here the owner is a *ses
 survives a client's reconnect that reactivates it, as OPC UA meant sessions to). asyncua
 has no per-session write hook, so the server's sessions are a subclass of its own
 (``PlcInternalServer.create_session``) whose Write asks ``OutputGate`` first, and whose close
-releases the outputs (they go safe). A Write that touches an output node and is refused is
+releases the outputs (they go safe); its reads and writes first bring the output nodes up
+to the safe values the PLC wrote, so that no client sees a lost owner's last write. A Write that touches an output node and is refused is
 refused whole: every node of it answers **BadUserAccessDenied**, the status OPC UA gives a
 user who may not write a node (the other nodes a client may write are none: inputs and
 sensors are read-only), and nothing of it is stored or reaches the process image.
@@ -54,7 +55,7 @@ class OutputGate:
         self._outputs = frozenset(outputs)
         self._heartbeat = heartbeat
         self._users = None if users is None else frozenset(users)
-        self._write_safe = write_safe
+        self.write_safe = write_safe
         self.log = RateLimitedLog(_logger)
 
     async def refusal(self, session: InternalSession, params: ua.WriteParameters) -> Refusal | None:
@@ -62,7 +63,7 @@ class OutputGate:
         items = params.NodesToWrite
         if not any(item.NodeId in self._outputs for item in items):
             return None
-        await self._write_safe()
+        await self.write_safe()
         ownership, peer = self._image.ownership, session_peer(session)
         if self._users is not None and session.user.name not in self._users:
             refusal: Refusal | None = ownership.refuse(peer, Refusal.NOT_PERMITTED)
@@ -95,9 +96,15 @@ def session_peer(session: InternalSession) -> str:
 
 
 class PlcSession(InternalSession):
-    """A client's session whose output writes pass the gate, and whose close releases them."""
+    """A client's session whose output writes pass the gate, whose reads see the safe
+    outputs the PLC wrote, and whose close releases the outputs."""
 
     iserver: PlcInternalServer
+
+    async def read(self, params: ua.ReadParameters) -> list[ua.DataValue]:
+        if self.iserver.gate is not None:
+            await self.iserver.gate.write_safe()
+        return await super().read(params)
 
     async def write(self, params: ua.WriteParameters) -> list[ua.StatusCode]:
         gate = self.iserver.gate

@@ -1,10 +1,10 @@
 """The soft-PLC: plant, inverter, PLC program, operator and recorder around one process image.
 
-Each tick (``config.step_s``, 1 ms) runs, in this order: the scenario's due actions,
-the outputs' owner supervised (an owner silent for the watchdog time loses them and they go
-safe, a lost owner trips the watchdog: ``sim_plant.output_owner``), one PLC scan over the
-gateway's latest outputs (limited as the PLC and drive would, and reported:
-``sim_plant.output_limits``), one drive step, the hoist drive's rope speed for the
+Each tick (``config.step_s``, 1 ms) runs, in this order: the scenario's due actions, the
+watchdog tripped for an owner of the outputs lost since the last tick (its connection
+closed: ``sim_plant.output_owner``), one PLC scan over the gateway's latest outputs (limited
+as the PLC and drive would, and reported: ``sim_plant.output_limits``), the outputs made
+safe if that scan found their owner's heartbeat stale for the watchdog time, one drive step, the hoist drive's rope speed for the
 step, one plant step (trolley and rope together, so the swing sees the rope's motion), a
 waiting payload change (every 10 ms, once the crane is at rest: `sim_plant.rigging`), and
 the publication of the new inputs and sensors into the image (where the protocol servers
@@ -347,10 +347,12 @@ class SoftPlc:
         if self.finished:
             return
         h = self.config.step_s
-        self._supervise_owner()
+        self._trip_for_lost_owner()
         outputs = self._limited_outputs()
         commands = self.plc.scan(outputs, self.panel, self._units)
         self.panel.reset_pressed = False
+        if self.plc.heartbeat_stale and self.image.ownership.expire():
+            self.image.go_safe()  # the scan that found it stale has tripped the watchdog
         axes = self.axes.values()
         for axis in axes:
             axis.unit.step(commands[axis.name], self.time_s, self.image)
@@ -372,15 +374,12 @@ class SoftPlc:
         if self.recorder is not None and self.ticks % self._record_steps == 0:
             self.recorder.add(self._row())
 
-    def _supervise_owner(self) -> None:
-        """End a silent owner's hold on the outputs (the last scan found its heartbeat stale)
-        and trip the watchdog for every lost owner, gone or silent, before the scan: the
-        scan that follows acts on the safe outputs and withholds run from every drive."""
-        ownership = self.image.ownership
-        if self.plc.heartbeat_stale and ownership.expire():
-            self.image.go_safe()
-        if ownership.losses != self._owner_losses:
-            self._owner_losses = ownership.losses
+    def _trip_for_lost_owner(self) -> None:
+        """Trip the watchdog for an owner lost since the last scan (its connection closed,
+        or it fell silent), before this scan: the scan then withholds run from every drive."""
+        losses = self.image.ownership.losses
+        if losses != self._owner_losses:
+            self._owner_losses = losses
             self.plc.lose_gateway()
 
     def _limited_outputs(self) -> PlcOutputs:
