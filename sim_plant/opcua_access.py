@@ -1,14 +1,15 @@
 """Who may write the soft-PLC's output nodes over OPC UA: one session, by the ownership rule.
 
 The rule is `sim_plant.output_owner`'s, as over Modbus; here the owner is a *session* (it
-survives a client's reconnect that reactivates it, as OPC UA meant sessions to). asyncua
-has no per-session write hook, so the server's sessions are a subclass of its own
-(``PlcInternalServer.create_session``) whose Write asks ``OutputGate`` first, and whose close
-releases the outputs (they go safe); its reads and writes first bring the output nodes up
-to the safe values the PLC wrote, so that no client sees a lost owner's last write. A Write that touches an output node and is refused is
-refused whole: every node of it answers **BadUserAccessDenied**, the status OPC UA gives a
-user who may not write a node (the other nodes a client may write are none: inputs and
-sensors are read-only), and nothing of it is stored or reaches the process image.
+survives a client's reconnect that reactivates it, as OPC UA meant sessions to). asyncua has
+no per-session write hook, so the server's sessions are a subclass of its own
+(``PlcInternalServer.create_session``) whose Write asks ``OutputGate`` first, and whose
+close releases the outputs (they go safe); its reads and writes first bring the output nodes
+up to the safe values the PLC wrote, so that no client sees a lost owner's last write. A
+Write that touches an output node and is refused is refused whole: every node of it answers
+**BadUserAccessDenied**, the status OPC UA gives a user who may not write a node (the other
+nodes a client may write are none: inputs and sensors are read-only), and nothing of it is
+stored or reaches the process image.
 
 Which sessions may own at all: on a secured endpoint with users (`ServerSecurity`), the
 gateway's user(s) only (``output_users``); on policy None (the lab profile) and with
@@ -32,6 +33,8 @@ from sim_plant.output_owner import Refusal
 from sim_plant.process_image import ProcessImage
 
 _logger = logging.getLogger(__name__)
+_ANONYMOUS = User(role=UserRole.Anonymous)  # asyncua's default user of a new session
+_DENIED = ua.UInt32(ua.StatusCodes.BadUserAccessDenied)
 
 
 class OutputGate:
@@ -110,7 +113,7 @@ class PlcSession(InternalSession):
         gate = self.iserver.gate
         refusal = None if gate is None else await gate.refusal(self, params)
         if refusal is not None:
-            return [ua.StatusCode(ua.StatusCodes.BadUserAccessDenied) for _ in params.NodesToWrite]
+            return [ua.StatusCode(_DENIED) for _ in params.NodesToWrite]
         return await super().write(params)
 
     async def close_session(self, delete_subs: bool = True) -> None:
@@ -128,7 +131,7 @@ class PlcInternalServer(InternalServer):
         self.gate: OutputGate | None = None
 
     def create_session(
-        self, name: str, user: User = User(role=UserRole.Anonymous), external: bool = False
+        self, name: str, user: User = _ANONYMOUS, external: bool = False
     ) -> PlcSession:
         return PlcSession(
             self, self.aspace, self.subscription_service, name, user=user, external=external

@@ -4,11 +4,12 @@ Each tick (``config.step_s``, 1 ms) runs, in this order: the scenario's due acti
 watchdog tripped for an owner of the outputs lost since the last tick (its connection
 closed: ``sim_plant.output_owner``), one PLC scan over the gateway's latest outputs (limited
 as the PLC and drive would, and reported: ``sim_plant.output_limits``), the outputs made
-safe if that scan found their owner's heartbeat stale for the watchdog time, one drive step, the hoist drive's rope speed for the
-step, one plant step (trolley and rope together, so the swing sees the rope's motion), a
-waiting payload change (every 10 ms, once the crane is at rest: `sim_plant.rigging`), and
-the publication of the new inputs and sensors into the image (where the protocol servers
-read them). Simulated time is the tick count times the step, never a sum of floats.
+safe if that scan found their owner's heartbeat stale for the watchdog time, one drive step,
+the hoist drive's rope speed for the step, one plant step (trolley and rope together, so the
+swing sees the rope's motion), a waiting payload change (every 10 ms, once the crane is at
+rest: `sim_plant.rigging`), and the publication of the new inputs and sensors into the image
+(where the protocol servers read them). Simulated time is the tick count times the step,
+never a sum of floats.
 
 Two ways to run it:
 

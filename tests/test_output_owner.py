@@ -26,13 +26,14 @@ from gateway.plc.signal_names import outputs_from_signals, signals_of_outputs
 from gateway.profiles import load_profile
 from sim_plant.modbus_server import serve_modbus
 from sim_plant.opcua_security import CertificateSet, ServerSecurity, generate_certificates
+from sim_plant.process_image import ProcessImage
 from sim_plant.softplc import SoftPlc
 from tests.fault_matrix_table import ROWS_KEY, Row
-from tests.sim_support import LAB_RIG_MODBUS, LAB_RIG_OPCUA, opcua_server
+from tests.sim_support import LAB_RIG_MODBUS, LAB_RIG_OPCUA, ServedOpcUa, opcua_server
 from tests.test_modbus_server import RawClient, exception_of, write_pdu
 from tests.test_opcua_server import secure_client
 
-pytestmark = [pytest.mark.protocol]
+pytestmark = [pytest.mark.protocol, pytest.mark.asyncio(loop_scope="module")]
 
 BEAT_S = 0.020  # the owner's cycle
 WATCHDOG_S = 0.200  # the soft-PLC's default watchdog
@@ -113,7 +114,7 @@ class ModbusRig:
         return decode_block(block, list(answer.registers))
 
 
-@pytest_asyncio.fixture
+@pytest_asyncio.fixture(loop_scope="module")
 async def modbus() -> AsyncIterator[ModbusRig]:
     sim, lab_map = soft_plc(LAB_RIG_MODBUS), modbus_map()
     async with await serve_modbus(sim.image, lab_map, port=0) as server:
@@ -297,23 +298,36 @@ class OpcUaOwner:
             self.rig.sim.step(BEAT_S)
 
 
-@pytest_asyncio.fixture
-async def opcua() -> AsyncIterator[OpcUaRig]:
-    sim = soft_plc(LAB_RIG_OPCUA)
-    async with opcua_server(sim.image, opcua_map()) as served:
+@pytest_asyncio.fixture(scope="module", loop_scope="module")
+async def opcua_served() -> AsyncIterator[tuple[ProcessImage, ServedOpcUa]]:
+    """One server for the module (building asyncua's address space costs a second of CPU)."""
+    image = ProcessImage()
+    async with opcua_server(image, opcua_map()) as served:
         print(f"soft-PLC OPC UA server at {served.map.endpoint}")
-        rig = OpcUaRig(sim, served.map.endpoint)
-        async with Client(rig.endpoint) as probe:
-            rig.ns = await probe.get_namespace_index(served.map.namespace)
-        yield rig
+        yield image, served
+
+
+@pytest_asyncio.fixture(loop_scope="module")
+async def opcua(opcua_served: tuple[ProcessImage, ServedOpcUa]) -> OpcUaRig:
+    """A fresh soft-PLC on the module's server; the outputs as the last test's owner left
+    them (safe: its session closed)."""
+    image, served = opcua_served
+    assert image.ownership.owner is None
+    rig = OpcUaRig(
+        SoftPlc.from_profile(load_profile(LAB_RIG_OPCUA), image=image), served.map.endpoint
+    )
+    async with Client(rig.endpoint) as probe:
+        rig.ns = await probe.get_namespace_index(served.map.namespace)
+    return rig
 
 
 async def test_an_anonymous_second_session_never_writes_while_the_owner_beats(
     opcua: OpcUaRig, rows: list[Row]
 ) -> None:
     sim = opcua.sim
+    refused_before = sim.image.access.refused_writes
     async with Client(opcua.endpoint) as gateway, Client(opcua.endpoint) as rogue:
-        owner = OpcUaOwner(gateway, opcua)
+        owner = OpcUaOwner(gateway, opcua, heartbeat=sim.image.outputs.heartbeat)
         await owner.drive(0.1)
         start = position(sim)
         statuses: list[ua.StatusCode] = []
@@ -332,7 +346,7 @@ async def test_an_anonymous_second_session_never_writes_while_the_owner_beats(
         assert refused == len(statuses)
         assert moved == 0.0 and sim.plant.speed_mps == 0.0
         assert await opcua.read(rogue, "Run", "FrequencySetpoint") == [False, 0.0]
-        assert sim.image.access.refused_writes == 3 * (ROGUE_WRITES // 4)
+        assert sim.image.access.refused_writes - refused_before == 3 * (ROGUE_WRITES // 4)
         assert not sim.plc.watchdog_tripped
     rows.append(
         Row("5: rogue writer while the gateway beats", "opcua", "BadUserAccessDenied",
@@ -345,7 +359,7 @@ async def test_a_silent_or_closed_opcua_owner_loses_the_outputs(
 ) -> None:
     sim = opcua.sim
     async with Client(opcua.endpoint) as gateway, Client(opcua.endpoint) as other:
-        owner = OpcUaOwner(gateway, opcua)
+        owner = OpcUaOwner(gateway, opcua, heartbeat=sim.image.outputs.heartbeat)
         await owner.drive(0.1)
         await owner.drive(1.0, Run=flag(True), FrequencySetpoint=hz(29.33))
         assert sim.plant.speed_mps > 0.1
@@ -373,7 +387,8 @@ async def test_a_silent_or_closed_opcua_owner_loses_the_outputs(
     assert not sim.image.outputs.axes["trolley"].run
     rows.append(
         Row("5: owner silent (session open)", "opcua", "safe outputs",
-            "Run false, 0 Hz in the nodes", safe_after * 1e3, (WATCHDOG_S + TICK_S) * 1e3, True, True)
+            "Run false, 0 Hz in the nodes", safe_after * 1e3, (WATCHDOG_S + TICK_S) * 1e3,
+            True, True)
     )  # fmt: skip
 
 
