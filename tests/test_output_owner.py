@@ -407,6 +407,13 @@ async def test_under_a_security_policy_only_the_gateway_s_user_may_own_the_outpu
         users={"gateway": "gateway's password", "hmi": "hmi's password"},
         output_users=("gateway",),
     )
+    with pytest.raises(ValueError, match="output_users: plc not among the users"):
+        ServerSecurity(
+            certificate=certs.server_certificate,
+            private_key=certs.server_private_key,
+            users=security.users,
+            output_users=("plc",),
+        )
     async with opcua_server(sim.image, opcua_map(), security) as served:
         rig = OpcUaRig(sim, served.map.endpoint)
 
@@ -431,13 +438,3 @@ async def test_under_a_security_policy_only_the_gateway_s_user_may_own_the_outpu
             await OpcUaOwner(gateway, rig).drive(0.1)
             assert sim.image.access.owner is not None
             assert sim.image.access.owner.endswith("(user gateway)")
-
-
-def test_output_users_must_be_among_the_users(certs: CertificateSet) -> None:
-    with pytest.raises(ValueError, match="output_users: plc not among the users"):
-        ServerSecurity(
-            certificate=certs.server_certificate,
-            private_key=certs.server_private_key,
-            users={"gateway": "pw"},
-            output_users=("plc",),
-        )
