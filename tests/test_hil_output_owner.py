@@ -148,12 +148,17 @@ def test_a_killed_cycle_s_registers_read_safe_within_the_watchdog_time(rig: Demo
 
     pid = rig.service.snapshot().process.pid
     assert pid is not None
+    killed_at = rig.sim.state()["time_s"]
     safe_s, moving = asyncio.run(read_until_safe(pid))
+    # The kernel closes a killed process's sockets once its memory is torn down (tens of
+    # ms, more on a loaded host); the watchdog's expiry bounds it, late by the soft-PLC's
+    # own stalls.
+    stalled_s = sum(ms for t, ms in rig.sim.state()["stalls"] if t >= killed_at) / 1e3
     print(
         f"kill -9 of the cycle at run = 1, {moving['frequency_setpoint_hz']:.2f} Hz: "
-        f"registers safe after {safe_s * 1e3:.1f} ms"
+        f"registers safe after {safe_s * 1e3:.1f} ms (soft-PLC stalls {stalled_s * 1e3:.0f} ms)"
     )
-    assert safe_s < WATCHDOG_S
+    assert safe_s < WATCHDOG_S + stalled_s
     wait_until(lambda: rig.sim.state()["watchdog_tripped"], 1, "the PLC's watchdog to trip")
 
     # The restarted cycle owns the outputs again: its state reaches the registers.
