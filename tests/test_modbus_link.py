@@ -113,7 +113,7 @@ async def test_every_input_value_round_trips_with_scale_and_sign(
         outputs(frequency_setpoint_hz=29.33, heartbeat=65535, state=GatewayState.DISABLED,
                 planned_speed_mps=-0.176, fault_code=65535),
         outputs(frequency_setpoint_hz=655.35, planned_speed_mps=32.767,
-                state=GatewayState.CRUISING, fault_code=1),
+                state=GatewayState.CRUISING, fault_code=1, heartbeat=2),
         outputs(planned_speed_mps=-32.768, heartbeat=1),
     ],
     ids=["lab", "top-of-range", "bottom-of-range"],

@@ -128,7 +128,7 @@ async def test_the_gateway_link_drives_the_soft_plcs_bridge(
             if opcua is not None:
                 await opcua.publish()
 
-        for k in range(5):
+        for k in range(1, 5):  # from heartbeat 1: a write must beat to own the outputs
             await cycle(k, False, -1)
         for k in range(5, 100):  # 1.9 s of reverse: the drive is at cruise
             await cycle(k, True, -1)
@@ -190,6 +190,6 @@ async def test_only_the_owner_of_the_outputs_writes_the_bridges(tmp_path: Path) 
         await owner.write_outputs(every_axis(profile, {"heartbeat": 1, "bridge_run": True}))
         modbus_map = profile.plc.modbus.model_copy(update={"port": owner.peer.split(":")[1]})
         async with connected(ModbusLink(modbus_map, CONTROL)) as other:
-            with pytest.raises(PlcAnswerError, match="write outputs: Modbus exception code 1"):
+            with pytest.raises(PlcAnswerError, match="write outputs: Modbus exception code 6"):
                 await other.write_outputs(every_axis(profile, {"heartbeat": 2}))
         assert sim.image.outputs.axes["bridge"].run and sim.image.outputs.heartbeat == 1
