@@ -262,7 +262,7 @@ async def test_the_gantry_is_served_over_its_own_registers() -> None:
                 await asyncio.sleep(0.01)
             assert link.connected
             for k in range(100):  # 2 s of the gantry at its cruise speed
-                values: SignalValues = {"heartbeat": k}
+                values: SignalValues = {"heartbeat": k + 1}  # beats from 1
                 for axis in AXES:
                     values[spell(axis, "run")] = axis == "gantry" and k >= 5
                     values[spell(axis, "frequency_setpoint_hz")] = GANTRY_HZ
