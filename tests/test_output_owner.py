@@ -29,7 +29,7 @@ from sim_plant.opcua_security import CertificateSet, ServerSecurity, generate_ce
 from sim_plant.process_image import ProcessImage
 from sim_plant.softplc import SoftPlc
 from tests.fault_matrix_table import ROWS_KEY, Row
-from tests.sim_support import LAB_RIG_MODBUS, LAB_RIG_OPCUA, ServedOpcUa, opcua_server
+from tests.sim_support import LAB_RIG_MODBUS, LAB_RIG_OPCUA, ServedOpcUa, opcua_server, until
 from tests.test_modbus_server import RawClient, exception_of, write_pdu
 from tests.test_opcua_server import secure_client
 
@@ -239,6 +239,25 @@ async def test_a_reset_modbus_owner_connection_makes_the_outputs_safe_at_once(
         Row("5: owner's connection reset (kill -9)", "modbus", "safe outputs",
             "run 0, 0 Hz in the registers", safe_ms, WATCHDOG_S * 1e3, True, True)
     )  # fmt: skip
+    reader.close()
+
+
+async def test_safe_outputs_change_only_the_signals_bits(modbus: ModbusRig) -> None:
+    """Register 11 carries run, reverse, fault reset, hoist inhibit and anti-sway in bits
+    0-4; a bit the map does not describe (9) stays as the owner wrote it."""
+    sim, block = modbus.sim, modbus.map.outputs
+    owner, reader = await modbus.owner(), await modbus.rogue()
+    written = words(modbus.map, heartbeat=1, run=True, fault_reset=True, hoist_inhibit=True,
+                    frequency_setpoint_hz=29.33, state=2, fault_code=0)  # fmt: skip
+    written[1] |= 1 << 9
+    assert not (await owner.client.ask(write_pdu(block.start, written)))[0] & 0x80
+    owner.client.writer.transport.abort()
+    await until(lambda: sim.image.access.owner is None)
+    answer = await reader.read_holding_registers(block.start, count=block.count)
+    expected = words(modbus.map, heartbeat=1, hoist_inhibit=True, state=2)
+    expected[1] |= 1 << 9
+    assert list(answer.registers) == expected
+    assert sim.image.output_words[block.start + 1] == expected[1]  # what a drive model reads
     reader.close()
 
 
