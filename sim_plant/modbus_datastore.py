@@ -35,8 +35,8 @@ connection that does not own them, or that does not claim them by changing the h
 while nobody does, is refused (``modbus_access.REFUSED``) and leaves the registers
 unchanged. When the PLC program has made the outputs safe (``image.safe_outs`` moved on),
 the hook first rewrites every outputs block with the image's safe values, before it serves
-any request: only the signals' own bits change (a bit the map does not describe stays), and a
-reader sees run off and setpoint 0, what the PLC acts on.
+any request: only the signals' own bits change (a bit the map does not describe stays), and
+a reader sees run off and setpoint 0, what the PLC acts on.
 """
 
 from __future__ import annotations
