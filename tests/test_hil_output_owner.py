@@ -17,7 +17,6 @@ import os
 import signal
 import time
 from collections.abc import Iterator
-from pathlib import Path
 
 import pytest
 from asyncua import Client, ua
@@ -36,9 +35,13 @@ ROGUE_S, ROGUE_PERIOD_S = 1.0, 0.005
 WATCHDOG_S = 0.200  # the lab rig's soft-PLC watchdog
 
 
-@pytest.fixture(params=["modbus", "opcua"])
-def rig(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[DemoRig]:
-    with DemoRig(request.param, tmp_path) as started:
+@pytest.fixture(scope="module", params=["modbus", "opcua"])
+def rig(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[DemoRig]:
+    """One rig per transport for the module: the kill -9 test, which leaves it restarted
+    and latched, runs last on it."""
+    with DemoRig(request.param, tmp_path_factory.mktemp(request.param)) as started:
         print(f"crane-sim serves {request.param} on 127.0.0.1:{started.port}")
         yield started
 
