@@ -38,7 +38,9 @@ _DENIED = ua.UInt32(ua.StatusCodes.BadUserAccessDenied)
 
 
 class OutputGate:
-    """The ownership rule for Writes to ``outputs`` (node ids), ``heartbeat`` among them.
+    """The ownership rule for Writes to ``outputs`` (node ids), ``heartbeat`` among them,
+    of ``heartbeat_type``: only a heartbeat of its node's type beats (a mistyped one, which
+    the server refuses, claims nothing).
 
     ``users``: the user names that may own the outputs (None: any admitted session).
     ``write_safe`` brings the output nodes up to the image's safe values, if the PLC made
@@ -51,12 +53,14 @@ class OutputGate:
         image: ProcessImage,
         outputs: Collection[ua.NodeId],
         heartbeat: ua.NodeId,
+        heartbeat_type: ua.VariantType,
         users: Collection[str] | None,
         write_safe: Callable[[], Awaitable[None]],
     ) -> None:
         self._image = image
         self._outputs = frozenset(outputs)
         self._heartbeat = heartbeat
+        self._heartbeat_type = heartbeat_type
         self._users = None if users is None else frozenset(users)
         self.write_safe = write_safe
         self.log = RateLimitedLog(_logger)
@@ -73,7 +77,7 @@ class OutputGate:
         else:
             held = self._image.outputs.heartbeat
             beats = any(
-                item.NodeId == self._heartbeat and _value(item) != held
+                item.NodeId == self._heartbeat and self._beat(item, held)
                 for item in items
                 if item.AttributeId == ua.AttributeIds.Value
             )
@@ -82,13 +86,16 @@ class OutputGate:
             self.log.warning("refused an output write from %s: %s", peer, refusal)
         return refusal
 
+    def _beat(self, item: ua.WriteValue, held: int) -> bool:
+        variant = item.Value.Value
+        return (
+            variant is not None
+            and variant.VariantType == self._heartbeat_type
+            and variant.Value != held
+        )
+
     def release(self, session: InternalSession) -> None:
         self._image.release_owner(session)
-
-
-def _value(item: ua.WriteValue) -> object:
-    variant = item.Value.Value
-    return None if variant is None else variant.Value
 
 
 def session_peer(session: InternalSession) -> str:

@@ -69,12 +69,16 @@ class SoftPlcOpcUaServer(StopOnExit):
         self._output_ids = {nodeid for _, nodeid in self._outputs}
         self._last: dict[ua.NodeId, SignalValue] = {}
         self._safe_outs = image.safe_outs
-        heartbeat = [nodeid for entry, nodeid in self._outputs if entry.signal == "heartbeat"]
+        heartbeat = [
+            (nodeid, ua.VariantType[entry.type])
+            for entry, nodeid in self._outputs
+            if entry.signal == "heartbeat"
+        ]
         if not heartbeat:
             raise ValueError(f"map {opcua_map.namespace}: no output node for the heartbeat")
         users = None if security is None or not security.users else security.owners()
         # the ownership rule for the output nodes (users: None, any session may own them)
-        self.gate = OutputGate(image, self._output_ids, heartbeat[0], users, self.write_safe)
+        self.gate = OutputGate(image, self._output_ids, *heartbeat[0], users, self.write_safe)
 
     async def write_safe(self) -> None:
         """The output nodes with the image's outputs, once after each time the PLC made them

@@ -188,8 +188,12 @@ async def test_one_write_call_is_one_accept(plant: Plant, client: tuple[Client, 
 
 async def test_refused_writes_are_not_accepted(plant: Plant, client: tuple[Client, int]) -> None:
     connected, ns = client
-    writes = plant.image.output_writes
     heartbeat = connected.get_node(ua.NodeId("Gateway.Heartbeat", ns))
+    beat = (plant.image.outputs.heartbeat + 1) & 0xFFFF
+    with pytest.raises(ua.uaerrors.BadUserAccessDenied):  # a mistyped beat claims nothing
+        await heartbeat.write_value(ua.Variant(float(beat), ua.VariantType.Double))
+    await heartbeat.write_value(ua.Variant(beat, ua.VariantType.UInt16))  # owns them now
+    writes = plant.image.output_writes
     with pytest.raises(ua.uaerrors.BadTypeMismatch):
         await heartbeat.write_value(ua.Variant(3.0, ua.VariantType.Double))
     assert plant.image.output_writes == writes
