@@ -1,12 +1,15 @@
 """The soft-PLC: plant, inverter, PLC program, operator and recorder around one process image.
 
-Each tick (``config.step_s``, 1 ms) runs, in this order: the scenario's due actions, one PLC
-scan over the gateway's latest outputs (limited as the PLC and drive would, and reported:
-``sim_plant.output_limits``), one drive step, the hoist drive's rope speed for the
-step, one plant step (trolley and rope together, so the swing sees the rope's motion), a
-waiting payload change (every 10 ms, once the crane is at rest: `sim_plant.rigging`), and
-the publication of the new inputs and sensors into the image (where the protocol servers
-read them). Simulated time is the tick count times the step, never a sum of floats.
+Each tick (``config.step_s``, 1 ms) runs, in this order: the scenario's due actions, the
+watchdog tripped for an owner of the outputs lost since the last tick (its connection
+closed: ``sim_plant.output_owner``), one PLC scan over the gateway's latest outputs (limited
+as the PLC and drive would, and reported: ``sim_plant.output_limits``), the outputs made
+safe if that scan found their owner's heartbeat stale for the watchdog time, one drive step,
+the hoist drive's rope speed for the step, one plant step (trolley and rope together, so the
+swing sees the rope's motion), a waiting payload change (every 10 ms, once the crane is at
+rest: `sim_plant.rigging`), and the publication of the new inputs and sensors into the image
+(where the protocol servers read them). Simulated time is the tick count times the step,
+never a sum of floats.
 
 Two ways to run it:
 
@@ -244,6 +247,7 @@ class SoftPlc:
         self._log = RateLimitedLog(_logger)  # a gateway may write nonsense every cycle
         self._written: PlcOutputs | None = None  # the written outputs last limited
         self._applied = self.image.outputs
+        self._owner_losses = self.image.ownership.losses
         self.panel = OperatorPanel(
             remote_enable=self.config.remote_enable,
             axes={name: axis.panel for name, axis in self.axes.items()},
@@ -347,9 +351,12 @@ class SoftPlc:
         if self.finished:
             return
         h = self.config.step_s
+        self._trip_for_lost_owner()
         outputs = self._limited_outputs()
         commands = self.plc.scan(outputs, self.panel, self._units)
         self.panel.reset_pressed = False
+        if self.plc.heartbeat_stale and self.image.ownership.expire():
+            self.image.go_safe()  # the scan that found it stale has tripped the watchdog
         axes = self.axes.values()
         for axis in axes:
             axis.unit.step(commands[axis.name], self.time_s, self.image)
@@ -370,6 +377,14 @@ class SoftPlc:
         self._publish()
         if self.recorder is not None and self.ticks % self._record_steps == 0:
             self.recorder.add(self._row())
+
+    def _trip_for_lost_owner(self) -> None:
+        """Trip the watchdog for an owner lost since the last scan (its connection closed,
+        or it fell silent), before this scan: the scan then withholds run from every drive."""
+        losses = self.image.ownership.losses
+        if losses != self._owner_losses:
+            self._owner_losses = losses
+            self.plc.lose_gateway()
 
     def _limited_outputs(self) -> PlcOutputs:
         """The gateway's outputs as the PLC acts on them, limited once per new write."""
