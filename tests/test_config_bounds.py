@@ -258,13 +258,14 @@ VALID: dict[type[BaseModel], dict[str, Any]] = {
 
 
 def test_every_number_of_the_other_models_is_bounded() -> None:
-    """A register constant has no range of its own: it must fit its entry's type."""
+    """A register constant has no range of its own: it must fit its entry's type. A register
+    address is a bounded number or a "40001"-style reference string, bounded in each form."""
     unbounded = {
         (model.__name__, name)
         for model in OTHER_MODELS
         for name in numeric_fields(model) - {f.name for f in bounded_fields(model)}
     }
-    assert unbounded == {("RegisterEntry", "constant")}
+    assert unbounded == {("RegisterEntry", "constant"), ("RegisterEntry", "address")}
 
 
 @pytest.mark.parametrize(

@@ -9,9 +9,11 @@ from __future__ import annotations
 import math
 
 
-def scaled(signal: str | None, value: float | int | bool, scale: float) -> float:
-    """``value / scale``; ValueError if that is not a finite number."""
-    result = float(value) / scale
+def scaled(
+    signal: str | None, value: float | int | bool, scale: float, offset: float = 0.0
+) -> float:
+    """``(value - offset) / scale``; ValueError if that is not a finite number."""
+    result = (float(value) - offset) / scale
     if not math.isfinite(result):
         raise ValueError(f"'{signal}': value {value} is not finite")
     return result
@@ -24,9 +26,10 @@ def scaled_integer(
     kind: str,
     bounds: tuple[int, int],
     units: str,
+    offset: float = 0.0,
 ) -> int:
-    """``value / scale`` rounded; ValueError naming the signal if outside ``bounds``."""
-    raw = round(scaled(signal, value, scale))
+    """``(value - offset) / scale`` rounded; ValueError naming the signal if outside ``bounds``."""
+    raw = round(scaled(signal, value, scale, offset))
     low, high = bounds
     if not low <= raw <= high:
         raise ValueError(

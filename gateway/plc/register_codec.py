@@ -1,27 +1,42 @@
-"""Pack and unpack a register block according to its map.
+"""Pack and unpack Modbus data according to the map's entries.
 
-Pure functions over lists of 16-bit words: the gateway's Modbus client and the soft-PLC's
-Modbus server both go through these, so scaling, sign and word order cannot drift apart.
+Pure functions over lists of 16-bit words (holding and input registers) or of bits (coils and
+discrete inputs): the gateway's Modbus client, the soft-PLC's Modbus server and the in-memory
+link all go through these, so scaling, sign and byte order cannot drift apart.
+
+A 32- or 64-bit value's ``order`` names its bytes as the registers carry them, A the most
+significant: ABCD is high word first, CDAB low word first, BADC and DCBA the same with the
+two bytes of every word swapped. Both swaps are their own inverse, so one function turns a
+value's big-endian bytes into words and back.
 """
 
 from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Iterable, Sequence
 
-from gateway.plc.maps import REGISTER_RANGES, RegisterBlock, RegisterEntry
+from gateway.plc.maps import (
+    BIT_TABLES,
+    REGISTER_RANGES,
+    RegisterBlock,
+    RegisterEntry,
+    Table,
+    WordOrder,
+)
 
 SignalValues = dict[str, float | int | bool]
+_FLOATS = {"float32": ">f", "float64": ">d"}
+_HIGH_FIRST: dict[bool, WordOrder] = {True: "ABCD", False: "CDAB"}
 
 
-def _join(high_first: bool, first: int, second: int) -> int:
-    high, low = (first, second) if high_first else (second, first)
-    return (high << 16) | low
-
-
-def _split(high_first: bool, value: int) -> tuple[int, int]:
-    high, low = (value >> 16) & 0xFFFF, value & 0xFFFF
-    return (high, low) if high_first else (low, high)
+def _swapped(words: list[int], order: WordOrder) -> list[int]:
+    """Words in ``order`` from words in ABCD order, and back (each swap undoes itself)."""
+    if order in ("BADC", "DCBA"):
+        words = [((word & 0xFF) << 8) | (word >> 8) for word in words]
+    if order in ("CDAB", "DCBA"):
+        words = words[::-1]
+    return words
 
 
 def _field(entry: RegisterEntry) -> tuple[int, int]:
@@ -29,10 +44,24 @@ def _field(entry: RegisterEntry) -> tuple[int, int]:
     return entry.bit or 0, (1 << (entry.bits or 1)) - 1
 
 
-def _decode_entry(entry: RegisterEntry, words: list[int], offset: int, high_first: bool):
-    raw_word = words[offset]
+def _scaled(entry: RegisterEntry) -> bool:
+    return entry.raw is not None or entry.linear != (1.0, 0.0)
+
+
+def _order(entry: RegisterEntry, default: WordOrder) -> WordOrder:
+    return entry.order or default
+
+
+def decode_entry(
+    entry: RegisterEntry, data: Sequence[int] | Sequence[bool], offset: int, order: WordOrder
+) -> float | int | bool:
+    """The value of ``entry`` whose first register or bit is ``data[offset]``."""
+    if entry.type == "bool":
+        return bool(data[offset]) != entry.invert
+    raw_word = int(data[offset])
     if entry.type == "bit":
         return bool((raw_word >> (entry.bit or 0)) & 1) != entry.invert
+    raw: float | int
     if entry.type == "bits":
         shift, mask = _field(entry)
         raw = (raw_word >> shift) & mask
@@ -41,44 +70,64 @@ def _decode_entry(entry: RegisterEntry, words: list[int], offset: int, high_firs
     elif entry.type == "int16":
         raw = raw_word - 0x10000 if raw_word & 0x8000 else raw_word
     else:
-        joined = _join(high_first, raw_word, words[offset + 1])
-        if entry.type == "uint32":
-            raw = joined
-        elif entry.type == "int32":
-            raw = joined - 0x1_0000_0000 if joined & 0x8000_0000 else joined
+        words = _swapped([int(w) for w in data[offset : offset + entry.width]], _order(entry, order))
+        joined = b"".join(word.to_bytes(2, "big") for word in words)
+        if entry.type in _FLOATS:
+            raw = struct.unpack(_FLOATS[entry.type], joined)[0]
         else:
-            raw = struct.unpack(">f", joined.to_bytes(4, "big"))[0]
-    return raw * entry.scale if entry.scale != 1.0 else raw
+            raw = int.from_bytes(joined, "big", signed=entry.type.startswith("int"))
+    return entry.in_units(raw) if _scaled(entry) else raw
 
 
-def full_scale(entry: RegisterEntry) -> float:
-    """The largest value ``entry`` can carry, in units (inf for float32): what a sensor
-    stuck at its maximum reads."""
-    if entry.type == "bits":
-        return _field(entry)[1] * entry.scale
-    if entry.type in REGISTER_RANGES:
-        return REGISTER_RANGES[entry.type][1] * entry.scale
-    return math.inf  # float32 (and a single bit, which carries no length)
+def _encoded_words(entry: RegisterEntry, value: float | int | bool, order: WordOrder) -> list[int]:
+    if entry.type in _FLOATS:
+        joined = struct.pack(_FLOATS[entry.type], entry.raw_float(value))
+    else:
+        raw = entry.raw_integer(value)
+        joined = (raw & ((1 << (16 * entry.width)) - 1)).to_bytes(2 * entry.width, "big")
+    words = [int.from_bytes(joined[i : i + 2], "big") for i in range(0, len(joined), 2)]
+    return _swapped(words, _order(entry, order))
 
 
-def decode_block(block: RegisterBlock, words: list[int], high_first: bool = True) -> SignalValues:
-    """Values of every signal in ``block`` from its ``block.count`` words."""
-    if len(words) != block.count:
-        raise ValueError(f"expected {block.count} registers, got {len(words)}")
+def _value_of(entry: RegisterEntry, values: SignalValues) -> float | int | bool:
+    value = entry.constant if entry.signal is None else values[entry.signal]
+    assert value is not None  # RegisterEntry's check: a constant where there is no signal
+    return value
+
+
+def decode(
+    entries: Iterable[RegisterEntry],
+    start: int,
+    data: Sequence[int] | Sequence[bool],
+    order: WordOrder,
+) -> SignalValues:
+    """Values of every signal in ``entries`` from ``data``, which begins at address ``start``."""
     return {
-        entry.signal: _decode_entry(entry, words, entry.address - block.start, high_first)
-        for entry in block.entries
+        entry.signal: decode_entry(entry, data, entry.at - start, order)
+        for entry in entries
         if entry.signal is not None
     }
 
 
-def encode_block(block: RegisterBlock, values: SignalValues, high_first: bool = True) -> list[int]:
-    """The block's words for ``values``; unmapped words are 0, constants always written."""
-    words = [0] * block.count
-    for entry in block.entries:
-        offset = entry.address - block.start
-        value = entry.constant if entry.signal is None else values[entry.signal]
-        assert value is not None  # RegisterEntry's check: a constant where there is no signal
+def encode(
+    entries: Iterable[RegisterEntry],
+    table: Table,
+    start: int,
+    count: int,
+    values: SignalValues,
+    order: WordOrder,
+) -> list[int] | list[bool]:
+    """``count`` registers or bits from address ``start`` for ``values``; unmapped ones are
+    0 (False), constants always written. ValueError if a value does not fit its entry."""
+    if table in BIT_TABLES:
+        bits = [False] * count
+        for entry in entries:
+            bits[entry.at - start] = bool(_value_of(entry, values)) != entry.invert
+        return bits
+    words = [0] * count
+    for entry in entries:
+        offset = entry.at - start
+        value = _value_of(entry, values)
         if entry.type == "bit":
             if bool(value) != entry.invert:
                 words[offset] |= 1 << (entry.bit or 0)
@@ -86,13 +135,36 @@ def encode_block(block: RegisterBlock, values: SignalValues, high_first: bool = 
         if entry.type == "bits":
             words[offset] |= entry.raw_integer(value) << _field(entry)[0]
             continue
-        if entry.type == "float32":
-            joined = int.from_bytes(struct.pack(">f", float(value) / entry.scale), "big")
-        else:
-            raw = entry.raw_integer(value)
-            joined = raw & (0xFFFF if entry.width == 1 else 0xFFFF_FFFF)
-        if entry.width == 1:
-            words[offset] = joined
-        else:
-            words[offset], words[offset + 1] = _split(high_first, joined)
+        words[offset : offset + entry.width] = _encoded_words(entry, value, order)
     return words
+
+
+def full_scale(entry: RegisterEntry) -> float:
+    """The largest value ``entry`` can carry, in units: what a sensor stuck at its maximum
+    reads. inf for floating point and for a ``raw`` range, whose every raw value beyond the
+    range already decodes as implausible (NaN)."""
+    scale, offset = entry.linear
+    if entry.raw is not None or scale < 0:
+        return math.inf
+    if entry.type == "bits":
+        return _field(entry)[1] * scale + offset
+    if entry.type in REGISTER_RANGES:
+        return REGISTER_RANGES[entry.type][1] * scale + offset
+    return math.inf  # floating point (and a single bit, which carries no length)
+
+
+def decode_block(block: RegisterBlock, words: list[int], high_first: bool = True) -> SignalValues:
+    """Values of every signal in a declared block (``start``/``count``) from its words."""
+    assert block.start is not None and block.count is not None, "a block without start/count"
+    if len(words) != block.count:
+        raise ValueError(f"expected {block.count} registers, got {len(words)}")
+    return decode(block.entries, block.start, words, _HIGH_FIRST[high_first])
+
+
+def encode_block(block: RegisterBlock, values: SignalValues, high_first: bool = True) -> list[int]:
+    """A declared block's words for ``values``; unmapped words are 0, constants always written."""
+    assert block.start is not None and block.count is not None, "a block without start/count"
+    words = encode(
+        block.entries, "holding", block.start, block.count, values, _HIGH_FIRST[high_first]
+    )
+    return [int(word) for word in words]
