@@ -1,14 +1,21 @@
 """The PLC link over Modbus TCP (pymodbus ``AsyncModbusTcpClient``).
 
-Each cycle costs one block read (``read_inputs``) and one block write (``write_outputs``)
-per block of the map (docs/DESIGN.md sections 6.1 and 6.4): a two-axis map keeps the
-bridge's words in blocks of their own (``ModbusMap.bridge``), so its cycle reads two input
-blocks and writes two output blocks, in map order, and merges them into one process
-image. ``read_sensors`` reads the soft-PLC's evaluation blocks when the map has them.
-Every request is bounded by ``request_timeout_s`` through ``asyncio.timeout``. All output
-blocks are encoded before the first is sent, so a value that does not fit its register
-sends nothing at all; the blocks are not written atomically (no Modbus request spans two
-blocks), and the PLC may scan between them, as it may between any two requests.
+Each cycle costs the requests ``gateway.plc.modbus_requests`` derives from the map
+(docs/DESIGN.md sections 6.1 and 6.4): one read per declared block (``start``/``count``) and
+the fewest reads that cover every other input, each table by its own function (FC1 coils,
+FC2 discrete inputs, FC3 holding registers, FC4 input registers); then the output writes,
+FC16 / FC15, or FC6 / FC5 one register or coil at a time where the map says
+``write = "single"``. A two-axis map with declared blocks reads two input blocks and writes
+two output blocks, in map order, and merges them into one process image. ``read_sensors``
+reads the soft-PLC's evaluation entries when the map has them. The requests go one after
+the other: pymodbus 3.16's client holds a lock around each transaction
+(``TransactionManager.execute``), so requests on one connection cannot overlap, and a PLC
+that serialises needs nothing else; the profile's timing check counts them
+(``modbus_requests.requests_per_cycle``). Every request is bounded by
+``request_timeout_s`` through ``asyncio.timeout``. All outputs are encoded before the first
+request is sent, so a value that does not fit its register sends nothing at all; the
+requests are not written atomically, and the PLC may scan between them, as it may between
+any two requests.
 pymodbus gets twice that as its own timeout, so ours always fires first: pymodbus counts its
 own timeouts and closes the connection after four in a row, a policy by count that must not
 act beside the one by time in ``LinkHealth``. pymodbus uses the same timeout for connecting:
@@ -53,10 +60,9 @@ from pymodbus.exceptions import ModbusException, ModbusIOException
 from pymodbus.framer import FramerSocket
 from pymodbus.pdu import DecodePDU, ModbusPDU
 
-from gateway.bounds import Loc
 from gateway.plc.link import LinkError, PlcLink
-from gateway.plc.maps import Blocks, ModbusMap, RegisterBlock
-from gateway.plc.register_codec import decode_block, encode_block
+from gateway.plc.maps import ModbusMap, Table
+from gateway.plc.modbus_requests import Request, input_reads, output_writes, sensor_reads
 from gateway.plc.signal_names import inputs_from_signals, sensors_from_signals, signals_of_outputs
 from gateway.plc.signals import PlantSensors, PlcInputs, PlcOutputs
 from gateway.profiles import ControlConfig
@@ -74,9 +80,12 @@ def _exception_name(code: int) -> str:
         return "unknown"
 
 
-def _what(verb: str, loc: Loc) -> str:
-    """A block's request as errors name it: "read inputs", "write bridge outputs"."""
-    return " ".join((verb, *(str(part) for part in loc)))
+_READS: dict[Table, tuple[int, str]] = {
+    "coil": (1, "read_coils"),
+    "discrete": (2, "read_discrete_inputs"),
+    "holding": (3, "read_holding_registers"),
+    "input": (4, "read_input_registers"),
+}
 
 
 class ModbusLink(PlcLink):
@@ -86,7 +95,10 @@ class ModbusLink(PlcLink):
         super().__init__(control, f"{modbus_map.host}:{modbus_map.port}")
         self._map = modbus_map
         self._timeout = control.request_timeout_s
-        self._high_first = modbus_map.word_order == "high_first"
+        self._order = modbus_map.default_order
+        self._input_reads = input_reads(modbus_map)
+        self._sensor_reads = sensor_reads(modbus_map)
+        self._writes = output_writes(modbus_map)
         self._client: AsyncModbusTcpClient | None = None
         self._framer = FramerSocket(DecodePDU(is_server=False))  # screens answers
         self._undecodable = False  # an answer to the request in flight was held back
@@ -111,64 +123,101 @@ class ModbusLink(PlcLink):
             self._client.close()
 
     async def _read_inputs(self) -> PlcInputs:
-        values = await self._read_blocks("inputs", self._map.input_blocks())
+        values = await self._read_all(self._input_reads)
         return self._validated(inputs_from_signals, "read inputs", values)
 
     async def read_sensors(self) -> PlantSensors | None:
-        blocks = self._map.sensor_blocks()
-        if not blocks:
+        if not self._sensor_reads:
             return None
         if not self.connected:
             raise self._not_connected("read sensors")
-        values = await self._read_blocks("sensors", blocks)
+        values = await self._read_all(self._sensor_reads)
         return self._validated(sensors_from_signals, "read sensors", values)
 
     async def _write_outputs(self, outputs: PlcOutputs) -> None:
         values = signals_of_outputs(outputs)
-        writes = [
-            (_what("write", loc), block, encode_block(block, values, self._high_first))
-            for loc, block in self._map.output_blocks()
-        ]
-        for what, block, words in writes:
-            await self._write_block(what, block, words)
+        writes = [(request, request.encode(values, self._order)) for request in self._writes]
+        for request, data in writes:
+            if self._map.write == "single":
+                for index, item in enumerate(data):
+                    await self._write_one(request, request.start + index, item)
+            else:
+                await self._write_many(request, data)
 
-    async def _write_block(self, what: str, block: RegisterBlock, words: list[int]) -> None:
-        response = await self._exchange(
-            what,
-            lambda client: client.write_registers(block.start, words, device_id=self._map.unit_id),
-        )
+    async def _write_many(self, request: Request, data: list[int] | list[bool]) -> None:
+        """One FC16 (registers) or FC15 (coils) request and its echo checked."""
+        unit = self._map.unit_id
+        if request.bits:
+            bits = [bool(b) for b in data]
+            response = await self._exchange(
+                request.what, lambda c: c.write_coils(request.start, bits, device_id=unit)
+            )
+            expected = 15
+        else:
+            words = [int(w) for w in data]
+            response = await self._exchange(
+                request.what, lambda c: c.write_registers(request.start, words, device_id=unit)
+            )
+            expected = 16
         if (response.function_code, response.address, response.count) != (
-            16,
-            block.start,
-            len(words),
+            expected,
+            request.start,
+            len(data),
         ):
             raise self._refused(
-                f"{what}: answered {response.count} registers at {response.address} "
+                f"{request.what}: answered {response.count} at {response.address} "
                 f"(function {response.function_code}), "
-                f"asked for {len(words)} at {block.start}"
+                f"asked for {len(data)} at {request.start}"
             )
 
-    async def _read_blocks(self, kind: str, blocks: Blocks) -> dict[str, float | int | bool]:
-        """Every block of one kind, one request each, merged (their signals are disjoint)."""
+    async def _write_one(self, request: Request, address: int, item: int | bool) -> None:
+        """One FC6 (register) or FC5 (coil) request and its echo checked."""
+        unit = self._map.unit_id
+        if request.bits:
+            response = await self._exchange(
+                request.what, lambda c: c.write_coil(address, bool(item), device_id=unit)
+            )
+            expected, echoed = 5, bool(response.bits[0]) if response.bits else None
+        else:
+            response = await self._exchange(
+                request.what, lambda c: c.write_register(address, int(item), device_id=unit)
+            )
+            expected = 6
+            echoed = response.registers[0] if response.registers else None
+        if (response.function_code, response.address, echoed) != (expected, address, item):
+            raise self._refused(
+                f"{request.what}: answered {echoed} at {response.address} "
+                f"(function {response.function_code}), wrote {item} at {address}"
+            )
+
+    async def _read_all(self, requests: tuple[Request, ...]) -> dict[str, float | int | bool]:
+        """Every request of one kind, one after the other (pymodbus's client sends one
+        transaction at a time), merged (their signals are disjoint)."""
         values: dict[str, float | int | bool] = {}
-        for loc, block in blocks:
-            values.update(await self._read_block(_what("read", loc), block))
+        for request in requests:
+            values.update(await self._read(request))
         return values
 
-    async def _read_block(self, what: str, block: RegisterBlock) -> dict[str, float | int | bool]:
-        """One block in one request; ``what`` names it in errors ("read bridge inputs")."""
+    async def _read(self, request: Request) -> dict[str, float | int | bool]:
+        """One request by the function its table reads with (FC1, FC2, FC3 or FC4)."""
+        function, read = _READS[request.table]
+        unit = self._map.unit_id
         response = await self._exchange(
-            what,
-            lambda client: client.read_holding_registers(
-                block.start, count=block.count, device_id=self._map.unit_id
+            request.what,
+            lambda client: getattr(client, read)(
+                request.start, count=request.count, device_id=unit
             ),
         )
-        if response.function_code != 3 or len(response.registers) != block.count:
+        data: list[int] | list[bool] = response.bits if request.bits else response.registers
+        # a bit read answers whole bytes: up to 7 padding bits after the last one asked for
+        usable = len(data) >= request.count if request.bits else len(data) == request.count
+        if response.function_code != function or not usable:
+            unit_name = "bits" if request.bits else "registers"
             raise self._refused(
-                f"{what}: {len(response.registers)} registers in the answer "
-                f"(function {response.function_code}), expected {block.count}"
+                f"{request.what}: {len(data)} {unit_name} in the answer "
+                f"(function {response.function_code}), expected {request.count}"
             )
-        return decode_block(block, list(response.registers), self._high_first)
+        return request.decode(list(data[: request.count]), self._order)
 
     async def _exchange(
         self, what: str, request: Callable[[AsyncModbusTcpClient], Awaitable[ModbusPDU]]
