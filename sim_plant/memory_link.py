@@ -5,11 +5,13 @@ The gateway's cycle runs against it exactly as against the Modbus or OPC UA link
 cycle against the plant in virtual time (``sim_plant.virtual_rig``). Every value goes
 through the profile's map as it would through the soft-PLC's servers:
 
-- over a Modbus map the inputs are encoded into their register blocks, a drive's own status
-  words (a SINAMICS ZSW1) laid over them, and decoded again; the outputs are encoded into
-  their blocks (a value too large for its register: ValueError, nothing written) and handed
-  to the image block by block with the words as written, as ``ImageRegisters`` does, so
-  quantisation, scaling and a drive's control words behave as on the wire;
+- over a Modbus map the inputs are encoded into the registers and bits of the requests the
+  link would send (``gateway.plc.modbus_requests``: any table), a drive's own status words
+  (a SINAMICS ZSW1) laid over the holding registers, and decoded again; the outputs are
+  encoded request by request (a value too large for its register: ValueError, nothing
+  written) and handed to the image one request at a time with the holding registers as
+  written, as ``ImageRegisters`` does, so quantisation, scaling, byte order and a drive's
+  control words behave as on the wire;
 - over an OPC UA map each signal goes through its node's Variant type, and the outputs
   reach the image in one write, as ``OpcUaSoftPlc.on_write`` hands them over.
 
@@ -27,8 +29,8 @@ from pydantic import ValidationError
 
 from gateway.clock import MONOTONIC, Clock
 from gateway.plc.link import LinkError, PlcLink
-from gateway.plc.maps import Blocks, ModbusMap, NodeEntry, OpcUaMap
-from gateway.plc.register_codec import decode_block, encode_block
+from gateway.plc.maps import ModbusMap, NodeEntry, OpcUaMap
+from gateway.plc.modbus_requests import Request, input_reads, output_writes, sensor_reads
 from gateway.plc.signal_names import (
     inputs_from_signals,
     outputs_from_signals,
@@ -56,44 +58,47 @@ class _Codec(Protocol):
 
 
 class _Registers:
-    """A Modbus map: the soft-PLC's register blocks, encoded and decoded in place."""
+    """A Modbus map: the soft-PLC's tables, encoded and decoded in place, request by
+    request as the link sends them (``gateway.plc.modbus_requests``)."""
 
     def __init__(self, modbus_map: ModbusMap) -> None:
-        self._map = modbus_map
-        self._high_first = modbus_map.word_order == "high_first"
+        self._order = modbus_map.default_order
+        self._inputs = input_reads(modbus_map)
+        self._sensors = sensor_reads(modbus_map)
+        self._writes = output_writes(modbus_map)
 
     def inputs(self, image: ProcessImage) -> Values:
-        return self._read(image, self._map.input_blocks(), signals_of_inputs(image.inputs))
+        return self._read(image, self._inputs, signals_of_inputs(image.inputs))
 
     def sensors(self, image: ProcessImage) -> Values | None:
-        blocks = self._map.sensor_blocks()
-        return self._read(image, blocks, signals_of_sensors(image.sensors)) if blocks else None
+        if not self._sensors:
+            return None
+        return self._read(image, self._sensors, signals_of_sensors(image.sensors))
 
-    def _read(self, image: ProcessImage, blocks: Blocks, values: Values) -> Values:
+    def _read(self, image: ProcessImage, requests: tuple[Request, ...], values: Values) -> Values:
         decoded: Values = {}
-        for _, block in blocks:
-            words = encode_block(block, values, self._high_first)
-            for address, word in image.input_words.items():
-                if block.start <= address < block.start + block.count:
-                    words[address - block.start] = word  # a drive's own status word
-            decoded.update(decode_block(block, words, self._high_first))
+        for request in requests:
+            data = request.encode(values, self._order)
+            if request.table == "holding":
+                for address, word in image.input_words.items():
+                    if request.start <= address < request.start + request.count:
+                        data[address - request.start] = word  # a drive's own status word
+            decoded.update(request.decode(data, self._order))
         return decoded
 
     def writes(self, image: ProcessImage, outputs: PlcOutputs) -> list[Write]:
-        """Every block encoded before the first is written; each block then decoded over
-        the outputs the image holds (a map of one block: over nothing), as the server does."""
+        """Every request encoded before the first is written; each then decoded over the
+        outputs the image holds (a map of one request: over nothing), as the server does."""
         values = signals_of_outputs(outputs)
-        encoded = [
-            (block, encode_block(block, values, self._high_first))
-            for _, block in self._map.output_blocks()
-        ]
+        encoded = [(request, request.encode(values, self._order)) for request in self._writes]
         several = len(encoded) > 1
         written: Values = signals_of_outputs(image.outputs) if several else {}
         words: dict[int, int] = dict(image.output_words) if several else {}
         writes: list[Write] = []
-        for block, block_words in encoded:
-            written = written | decode_block(block, block_words, self._high_first)
-            words.update(enumerate(block_words, start=block.start))
+        for request, data in encoded:
+            written = written | request.decode(data, self._order)
+            if request.table == "holding":
+                words.update(enumerate((int(w) for w in data), start=request.start))
             writes.append((written, dict(words)))
         return writes
 
