@@ -14,10 +14,10 @@ pins; this framing stays until a change of its own replaces it by the stock serv
 
 What a client sees:
 
-- holding registers only (function codes 3, 6, 16, 22, 23); anything else is exception 1
-  (illegal function), as the process image has no coils or input registers;
-- addresses outside the mapped blocks, and writes to the read-only inputs and sensors
-  blocks: exception 2 (illegal data address);
+- the four tables (function codes 1-6, 15, 16, 22, 23); anything else is exception 1
+  (illegal function);
+- addresses the map does not serve, and writes to the read-only inputs and sensors:
+  exception 2 (illegal data address);
 - a malformed request (for example a count above the Modbus limit) or a write whose decoded
   outputs the process image refuses: exception 3 (illegal data value);
 - a plant value the map cannot encode: exception 4 (server device failure);
@@ -69,12 +69,13 @@ from sim_plant.config import ModbusServerConfig
 from sim_plant.log_limit import RateLimitedLog
 from sim_plant.modbus_access import CURRENT_WRITER, Writer
 from sim_plant.modbus_datastore import ImageRegisters
+from sim_plant.modbus_tables import FUNCTION_TABLES
 from sim_plant.process_image import ProcessImage
 from sim_plant.server_handle import StopOnExit
 
 log = logging.getLogger(__name__)
 
-HOLDING_REGISTER_FUNCTIONS = frozenset({3, 6, 16, 22, 23})
+SERVED_FUNCTIONS = frozenset(FUNCTION_TABLES)
 _MBAP = struct.Struct(">HHHB")  # transaction id, protocol id, length, unit id
 _MAX_LENGTH = 254  # unit id + the largest PDU (253 bytes)
 _Handle = TypeVar("_Handle", bound="ModbusServerHandle")
@@ -227,7 +228,7 @@ class ModbusServerHandle(StopOnExit):
         function_code = pdu[0]
         if unit_id != self._unit_id:
             return ExceptionResponse(function_code, ExcCodes.GATEWAY_NO_RESPONSE)
-        if function_code not in HOLDING_REGISTER_FUNCTIONS:
+        if function_code not in SERVED_FUNCTIONS:
             return ExceptionResponse(function_code, ExcCodes.ILLEGAL_FUNCTION)
         try:
             request = self._decoder.decode(pdu)
@@ -238,8 +239,8 @@ class ModbusServerHandle(StopOnExit):
         writer = Writer(client, client.peer)
         CURRENT_WRITER.set(writer)  # this connection's task's own (see modbus_access)
         try:
-            # pymodbus 3.16's own server passes its SimCore here too (server/base.py): the
-            # annotation predates the SimDevice datastore
+            # the tables offer the two coroutines a request's datastore_update calls; its
+            # annotation names pymodbus's own context class
             response = await request.datastore_update(self._registers.context, unit_id)  # type: ignore[arg-type]
         except Exception:
             log.exception("request %s failed in the datastore", request)

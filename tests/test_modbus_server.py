@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 from pymodbus.server import ModbusTcpServer
+from pymodbus.simulator import DataType, SimData, SimDevice
 
 from gateway.plc.maps import ModbusMap
 from gateway.plc.register_codec import decode_block, encode_block
@@ -244,13 +245,25 @@ async def test_a_count_outside_the_modbus_limits_is_exception_3(
     assert exception_of(await client.ask(read_pdu(0, count))) == 3
 
 
-@pytest.mark.parametrize("function_code", [1, 2, 4, 5, 15, 43, 0x83])
-async def test_functions_other_than_holding_registers_are_exception_1(
+@pytest.mark.parametrize("function_code", [43, 0x83, 7, 8])
+async def test_functions_outside_the_four_tables_are_exception_1(
     client: RawClient, function_code: int
 ) -> None:
     answer = await client.ask(struct.pack(">BHH", function_code, 0, 1))
     assert answer[0] == function_code | 0x80
     assert exception_of(answer) == 1
+
+
+@pytest.mark.parametrize("function_code", [1, 2, 4, 5])
+async def test_a_table_the_map_leaves_empty_is_exception_2(
+    client: RawClient, function_code: int
+) -> None:
+    """The lab map has holding registers only: its coils, discrete inputs and input
+    registers have no address a client may use."""
+    value = 0xFF00 if function_code == 5 else 1
+    answer = await client.ask(struct.pack(">BHH", function_code, 0, value))
+    assert answer[0] == function_code | 0x80
+    assert exception_of(answer) == 2
 
 
 async def test_another_unit_id_is_exception_0x0b(client: RawClient) -> None:
@@ -352,7 +365,9 @@ async def test_stock_pymodbus_server_answers_every_request_of_a_segment(
     a change of its own replaces it by the stock server (the tests above hold either to the
     same answers); if this fails, the pin admits a release that regressed.
     """
-    stock = ModbusTcpServer(ImageRegisters(image, lab_map).device, address=("127.0.0.1", 0))
+    del image, lab_map  # the stock server gets a plain datastore of the lab map's size
+    registers = SimData(address=0, count=30, datatype=DataType.REGISTERS)
+    stock = ModbusTcpServer(SimDevice(id=1, simdata=[registers]), address=("127.0.0.1", 0))
     await stock.serve_forever(background=True)
     try:
         port = stock.transport.sockets[0].getsockname()[1]  # type: ignore[attr-defined]
