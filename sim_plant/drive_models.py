@@ -263,7 +263,11 @@ def _drive_tables(
 
 
 def _inside(block: RegisterBlock, address: int) -> bool:
-    return block.start <= address < block.start + block.count
+    """Whether ``address`` is a holding register of ``block``: within its declared span, or
+    (a block without one) a register one of its entries occupies."""
+    if block.start is not None and block.count is not None:
+        return block.start <= address < block.start + block.count
+    return any(e.table == "holding" and e.at <= address < e.at + e.width for e in block.entries)
 
 
 def register_problem(
@@ -313,6 +317,8 @@ def register_problem(
         for name, address, block in wanted:
             if not _inside(block, address):
                 kind = "outputs" if block is outputs else "inputs"
+                if block.start is None or block.count is None:
+                    return f"{where}.{name} = {address} is no holding register of the {kind}"
                 end = block.start + block.count - 1
                 return (
                     f"{where}.{name} = {address} is outside the {kind} block {block.start}..{end}"

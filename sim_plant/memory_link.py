@@ -80,9 +80,11 @@ class _Registers:
         for request in requests:
             data = request.encode(values, self._order)
             if request.table == "holding":
+                words = [int(w) for w in data]
                 for address, word in image.input_words.items():
                     if request.start <= address < request.start + request.count:
-                        data[address - request.start] = word  # a drive's own status word
+                        words[address - request.start] = word  # a drive's own status word
+                data = words
             decoded.update(request.decode(data, self._order))
         return decoded
 

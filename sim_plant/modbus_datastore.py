@@ -100,7 +100,7 @@ class ImageRegisters:
 
     def _held(self, request: Request) -> list[int] | list[bool]:
         held = self.context.values[request.table]
-        return [held[a] for a in range(request.start, request.start + request.count)]  # type: ignore[return-value]
+        return [held[a] for a in range(request.start, request.start + request.count)]
 
     def _store(self, request: Request, data: list[int] | list[bool]) -> None:
         self.context.values[request.table].update(enumerate(data, start=request.start))
@@ -135,9 +135,11 @@ class ImageRegisters:
                 self.log.warning("cannot encode the plant's values at %d: %s", request.start, error)
                 return ExcCodes.DEVICE_FAILURE
             if table == "holding":
+                words = [int(w) for w in data]
                 for at, word in self._image.input_words.items():
                     if request.start <= at < request.start + request.count:
-                        data[at - request.start] = word  # a drive's own status word
+                        words[at - request.start] = word  # a drive's own status word
+                data = words
             self._store(request, data)
         return None
 
@@ -153,11 +155,15 @@ class ImageRegisters:
                 self._store(request, wanted)
                 continue
             held = request.encode(request.decode(written, self._order), self._order)
-            words = [int(w) ^ int(h) ^ int(s) for w, h, s in zip(written, held, wanted, strict=True)]
+            words = [
+                int(w) ^ int(h) ^ int(s) for w, h, s in zip(written, held, wanted, strict=True)
+            ]
             self._store(request, words)
         self._image.output_words = self._output_words()
 
-    def _accept(self, table: Table, address: int, values: list[int] | list[bool]) -> ExcCodes | None:
+    def _accept(
+        self, table: Table, address: int, values: list[int] | list[bool]
+    ) -> ExcCodes | None:
         """A write to the outputs (the tables refused the others): the image's outputs with
         the written request's signals decoded anew, the other requests' kept as they are."""
         request = next(r for r in self._outputs if _overlaps(r, table, address, len(values)))

@@ -70,9 +70,7 @@ class ModbusTables:
                 if span.readonly:
                     self._readonly[span.table].add(address)
 
-    def _check(
-        self, func_code: int, address: int, count: int, writing: bool
-    ) -> Table | ExcCodes:
+    def _check(self, func_code: int, address: int, count: int, writing: bool) -> Table | ExcCodes:
         table = FUNCTION_TABLES.get(func_code)
         if table is None:
             return ExcCodes.ILLEGAL_FUNCTION
@@ -82,7 +80,7 @@ class ModbusTables:
                 return ExcCodes.ILLEGAL_ADDRESS
         return table
 
-    async def async_getValues(  # noqa: N802 (pymodbus's name)
+    async def async_getValues(
         self, device_id: int, func_code: int, address: int, count: int = 1
     ) -> list[int] | list[bool] | ExcCodes:
         del device_id  # the server answers other unit ids itself
@@ -92,9 +90,9 @@ class ModbusTables:
         if refused := await self._action(table, address, count, None):
             return refused
         held = self.values[table]
-        return [held[at] for at in range(address, address + count)]  # type: ignore[return-value]
+        return [held[at] for at in range(address, address + count)]
 
-    async def async_setValues(  # noqa: N802 (pymodbus's name)
+    async def async_setValues(
         self, device_id: int, func_code: int, address: int, values: list[int] | list[bool]
     ) -> ExcCodes | None:
         del device_id

@@ -27,7 +27,6 @@ from gateway.plc.signal_names import (
     signals_of_sensors,
 )
 from gateway.profiles import load_profile
-from sim_plant.modbus_datastore import ImageRegisters
 from sim_plant.modbus_server import ModbusServerHandle, serve_modbus
 from sim_plant.process_image import ProcessImage
 

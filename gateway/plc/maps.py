@@ -121,9 +121,10 @@ class RegisterEntry(BaseModel):
 
     signal: str | None = None
     table: Table = "holding"
-    address: Annotated[Count, Field(ge=0, le=ADDRESS_SPACE)] | Annotated[
-        str, Field(pattern=r"^[0134][0-9]{4,5}$")
-    ] = Field(description="in the map's numbering, or a '40001'-style reference")
+    address: (
+        Annotated[Count, Field(ge=0, le=ADDRESS_SPACE)]
+        | Annotated[str, Field(pattern=r"^[0134][0-9]{4,5}$")]
+    ) = Field(description="in the map's numbering, or a '40001'-style reference")
     address_base: Count | None = Field(
         default=None, ge=0, le=1, description="numbering of 'address'; by default [plc.modbus]'s"
     )
@@ -532,13 +533,15 @@ class ModbusMap(BaseModel):
                 continue
             for entry in block.entries:
                 for start, end, name in spans:
-                    if entry.table == "holding" and start < entry.at + entry.width and entry.at < end:
+                    if (
+                        entry.table == "holding"
+                        and start < entry.at + entry.width
+                        and entry.at < end
+                    ):
                         raise ValueError(
                             f"{_name(loc)}: '{entry.label}' at {entry.address} lies inside {name}"
                         )
-        check_overlaps(
-            (entry for _, block in self.all_blocks() for entry in block.entries), "map"
-        )
+        check_overlaps((entry for _, block in self.all_blocks() for entry in block.entries), "map")
         return self
 
     @property

@@ -52,7 +52,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
-from collections.abc import Awaitable, Callable
+from collections.abc import Awaitable, Callable, Sequence
 
 from pymodbus.client import AsyncModbusTcpClient
 from pymodbus.constants import ExcCodes
@@ -177,7 +177,8 @@ class ModbusLink(PlcLink):
             response = await self._exchange(
                 request.what, lambda c: c.write_coil(address, bool(item), device_id=unit)
             )
-            expected, echoed = 5, bool(response.bits[0]) if response.bits else None
+            expected = 5
+            echoed: int | bool | None = bool(response.bits[0]) if response.bits else None
         else:
             response = await self._exchange(
                 request.what, lambda c: c.write_register(address, int(item), device_id=unit)
@@ -208,7 +209,7 @@ class ModbusLink(PlcLink):
                 request.start, count=request.count, device_id=unit
             ),
         )
-        data: list[int] | list[bool] = response.bits if request.bits else response.registers
+        data: Sequence[int] | Sequence[bool] = response.bits if request.bits else response.registers
         # a bit read answers whole bytes: up to 7 padding bits after the last one asked for
         usable = len(data) >= request.count if request.bits else len(data) == request.count
         if response.function_code != function or not usable:

@@ -70,7 +70,9 @@ def decode_entry(
     elif entry.type == "int16":
         raw = raw_word - 0x10000 if raw_word & 0x8000 else raw_word
     else:
-        words = _swapped([int(w) for w in data[offset : offset + entry.width]], _order(entry, order))
+        words = _swapped(
+            [int(w) for w in data[offset : offset + entry.width]], _order(entry, order)
+        )
         joined = b"".join(word.to_bytes(2, "big") for word in words)
         if entry.type in _FLOATS:
             raw = struct.unpack(_FLOATS[entry.type], joined)[0]
