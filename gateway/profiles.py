@@ -41,6 +41,7 @@ from gateway.physics.params import CraneParams
 from gateway.physics.robust_spec import RobustSpec
 from gateway.physics.robust_table import RobustTable
 from gateway.plc.maps import ModbusMap, OpcUaMap
+from gateway.plc.modbus_requests import requests_per_cycle
 from gateway.plc.signal_names import TROLLEY, AxisName, axes_of, check_axis_name, spell
 from gateway.shaping.registry import TABLE_KEYS, ShaperName
 from gateway.toml_merge import set_location
@@ -382,6 +383,28 @@ class Profile(BaseModel):
                         ((*at, "inverter", "max_frequency_hz"), inverter.max_frequency_hz),
                     )
         refusal.raise_any()
+        return self
+
+    @model_validator(mode="after")
+    def _requests_fit_the_link_loss(self) -> Self:
+        """A cycle sends its Modbus requests one after the other, each bounded by
+        request_timeout_s: a PLC that stops answering holds the cycle for all of them
+        before the link's verdict is asked again, so together they must end within
+        link_loss_s, or the lost link (and the gateway's stop) would come late."""
+        if self.plc is None or self.plc.transport != "modbus" or self.plc.modbus is None:
+            return self
+        requests = requests_per_cycle(self.plc.modbus)
+        timeout, loss = self.control.request_timeout_s, self.control.link_loss_s
+        if requests * timeout >= loss:
+            refusal = Refusal("Profile")
+            refusal.add(
+                f"the map costs {requests} requests a cycle; at request_timeout_s = {timeout:g} s "
+                f"they may take {requests * timeout:g} s, not below link_loss_s = {loss:g} s "
+                "(fewer requests: declared blocks, max_gap, write = 'multiple')",
+                (("control", "request_timeout_s"), timeout),
+                (("control", "link_loss_s"), loss),
+            )
+            refusal.raise_any()
         return self
 
     @model_validator(mode="after")
