@@ -276,7 +276,7 @@ class RegisterEntry(BaseModel):
             kind, bounds = self.type, REGISTER_RANGES[self.type]
         if self.raw is not None:
             low, high = bounds
-            kind = f"{kind} within raw {list(self.raw)}"
+            kind = "raw range"
             bounds = (max(low, math.ceil(self.raw[0])), min(high, math.floor(self.raw[1])))
         scale, offset = self.linear
         return scaled_integer(self.label, value, scale, kind, bounds, "register", offset)

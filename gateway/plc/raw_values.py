@@ -29,7 +29,10 @@ def scaled_integer(
     offset: float = 0.0,
 ) -> int:
     """``(value - offset) / scale`` rounded; ValueError naming the signal if outside ``bounds``."""
-    raw = round(scaled(signal, value, scale, offset))
+    if isinstance(value, int) and (scale, offset) == (1.0, 0.0):
+        raw = int(value)  # exact: a 64-bit count would lose its low bits through a float
+    else:
+        raw = round(scaled(signal, value, scale, offset))
     low, high = bounds
     if not low <= raw <= high:
         raise ValueError(
