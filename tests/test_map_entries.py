@@ -296,7 +296,7 @@ def test_the_warehouse_map_costs_its_requests() -> None:
     modbus = load_profile(WAREHOUSE).plc.modbus
     assert modbus is not None
     assert _spans(input_reads(modbus)) == [("discrete", 0, 13), ("input", 0, 10)]
-    assert _spans(output_writes(modbus)) == [("coil", 0, 5), ("holding", 0, 6)]
+    assert _spans(output_writes(modbus)) == [("holding", 0, 6), ("coil", 0, 5)]  # heartbeat first
     assert _spans(sensor_reads(modbus)) == [("input", 100, 10)]
     assert requests_per_cycle(modbus) == 2 + 5 + 6  # write = "single": FC5 / FC6 each
     multiple = modbus.model_copy(update={"write": "multiple"})

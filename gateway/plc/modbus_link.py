@@ -62,7 +62,13 @@ from pymodbus.pdu import DecodePDU, ModbusPDU
 
 from gateway.plc.link import LinkError, PlcLink
 from gateway.plc.maps import ModbusMap, Table
-from gateway.plc.modbus_requests import Request, input_reads, output_writes, sensor_reads
+from gateway.plc.modbus_requests import (
+    Request,
+    input_reads,
+    output_writes,
+    sensor_reads,
+    single_writes,
+)
 from gateway.plc.signal_names import inputs_from_signals, sensors_from_signals, signals_of_outputs
 from gateway.plc.signals import PlantSensors, PlcInputs, PlcOutputs
 from gateway.profiles import ControlConfig
@@ -139,8 +145,8 @@ class ModbusLink(PlcLink):
         writes = [(request, request.encode(values, self._order)) for request in self._writes]
         for request, data in writes:
             if self._map.write == "single":
-                for index, item in enumerate(data):
-                    await self._write_one(request, request.start + index, item)
+                for address, item in single_writes(request, data):
+                    await self._write_one(request, address, item)
             else:
                 await self._write_many(request, data)
 

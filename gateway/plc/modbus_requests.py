@@ -25,6 +25,7 @@ from gateway.plc.register_codec import SignalValues, decode, encode
 READ_LIMIT = {"registers": 125, "bits": 2000}
 WRITE_LIMIT = {"registers": 123, "bits": 1968}
 TABLE_ORDER: tuple[Table, ...] = ("discrete", "coil", "input", "holding")
+HEARTBEAT = "heartbeat"
 
 
 @dataclass(frozen=True)
@@ -42,6 +43,9 @@ class Request:
     def bits(self) -> bool:
         """Whether the request carries bits (coils, discrete inputs) rather than registers."""
         return self.table in BIT_TABLES
+
+    def carries(self, signal: str) -> bool:
+        return any(entry.signal == signal for entry in self.entries)
 
     def decode(self, data: Sequence[int] | Sequence[bool], order: WordOrder) -> SignalValues:
         return decode(self.entries, self.start, data, order)
@@ -112,8 +116,24 @@ def sensor_reads(modbus_map: ModbusMap) -> tuple[Request, ...]:
 
 
 def output_writes(modbus_map: ModbusMap) -> tuple[Request, ...]:
-    """The requests that write every output of the map (one or more per block)."""
-    return _plan(modbus_map, "outputs", "write", reading=False)
+    """The requests that write every output of the map (one or more per block), the one
+    that carries the gateway's heartbeat first: a PLC that gives its outputs to the client
+    whose heartbeat moves (the soft-PLC does) sees the claim before the commands."""
+    writes = _plan(modbus_map, "outputs", "write", reading=False)
+    return tuple(sorted(writes, key=lambda request: not request.carries(HEARTBEAT)))
+
+
+def single_writes(request: Request, data: list[int] | list[bool]) -> list[tuple[int, int | bool]]:
+    """(address, register or coil) of each FC6 / FC5 request of ``request``, the
+    heartbeat's register first (see ``output_writes``)."""
+    items = list(enumerate(data, start=request.start))
+    first = {
+        entry.at + offset
+        for entry in request.entries
+        if entry.signal == HEARTBEAT
+        for offset in range(entry.width)
+    }
+    return sorted(items, key=lambda item: item[0] not in first)
 
 
 def requests_per_cycle(modbus_map: ModbusMap) -> int:
