@@ -228,7 +228,7 @@ def test_address_base_1_numbers_every_table_from_1() -> None:
         ("input", 0),
         ("holding", 0),
     ]
-    with pytest.raises(ValidationError, match="address 0 is outside 1..65536"):
+    with pytest.raises(ValidationError, match=r"address 0 is outside 1\.\.65536"):
         _map(1, [{"signal": "plc_heartbeat", "address": 0}])
     dumped = modbus.model_dump()
     assert ModbusMap.model_validate(dumped) == modbus  # numbered the same when read back
