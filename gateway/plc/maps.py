@@ -248,11 +248,6 @@ class RegisterEntry(BaseModel):
         return self.signal or f"constant@{self.address}"
 
     @property
-    def where(self) -> str:
-        """The entry's address as the map states it, with its table ("holding register 90")."""
-        return f"{TABLE_NAMES[self.table]} {self.address}"
-
-    @property
     def linear(self) -> tuple[float, float]:
         """(scale, offset) of ``value = raw * scale + offset``, from either form of scaling."""
         if self.raw is None or self.value is None:
