@@ -11,9 +11,12 @@ refused when the profile is loaded, not found every cycle while the crane runs.
 
 from __future__ import annotations
 
+import base64
 import ipaddress
 import itertools
 import math
+import re
+import uuid
 from collections.abc import Iterable
 from typing import Annotated, Any, Literal, Self
 from urllib.parse import urlsplit
@@ -600,8 +603,44 @@ NODE_RANGES: dict[OpcUaType, tuple[int, int]] = {
 }
 
 
+NodeKind = Literal["i", "s", "g", "b"]
+_NODE = re.compile(r"^(?:nsu=(?P<uri>[^;]+);)?(?:(?P<kind>[isgb])=(?P<ident>.+)|(?P<plain>.+))$")
+
+
+def node_parts(node: str) -> tuple[str | None, NodeKind, str]:
+    """(namespace URI or None for the map's, identifier type, identifier) of a NodeId as a
+    map writes it: ``i=1001`` (numeric), ``s=Crane.Run`` or plain ``Crane.Run`` (string),
+    ``g=<uuid>``, ``b=<base64>``, each optionally after ``nsu=<namespace URI>;``. A
+    namespace index (``ns=2;``) is refused: a PLC may renumber its namespaces after a
+    program download, its URIs stay."""
+    if node.startswith("ns="):
+        raise ValueError(
+            f"node '{node}': name the namespace by its URI (nsu=<uri>;...), not its index"
+        )
+    match = _NODE.match(node)
+    if match is None:
+        raise ValueError(f"node '{node}' is not a NodeId")
+    uri, kind, ident = match["uri"], match["kind"], match["ident"]
+    if kind is None:
+        return uri, "s", match["plain"]
+    if kind == "i" and not (ident.isdigit() and int(ident) <= 0xFFFF_FFFF):
+        raise ValueError(f"node '{node}': a numeric identifier is 0..4294967295")
+    if kind == "g":
+        try:
+            uuid.UUID(ident)
+        except ValueError:
+            raise ValueError(f"node '{node}': not a GUID") from None
+    if kind == "b":
+        try:
+            base64.b64decode(ident, validate=True)
+        except ValueError:
+            raise ValueError(f"node '{node}': not base64") from None
+    return uri, kind, ident  # type: ignore[return-value]
+
+
 class NodeEntry(BaseModel):
-    """One signal as an OPC UA variable with a string NodeId in the map's namespace."""
+    """One signal as an OPC UA variable: any NodeId (``node_parts``), in the map's namespace
+    unless it names another by URI."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -609,6 +648,11 @@ class NodeEntry(BaseModel):
     node: str = Field(min_length=1)
     type: OpcUaType = "Double"
     scale: Real = SCALE.field("value_in_units = raw * scale", 1.0)
+
+    @model_validator(mode="after")
+    def _node_id(self) -> Self:
+        node_parts(self.node)
+        return self
 
     def raw_integer(self, value: float | int | bool) -> int:
         """The integer an integer node holds for ``value``; ValueError if it does not fit."""
@@ -719,9 +763,11 @@ class OpcUaMap(BaseModel):
                     parse(entry.signal, what)
                 except ValueError as error:
                     raise ValueError(f"{what}: {error}") from None
-                if entry.node in seen:
+                uri, kind, ident = node_parts(entry.node)
+                key = f"{uri or self.namespace};{kind}={ident}"
+                if key in seen:
                     raise ValueError(f"{what}: node '{entry.node}' is mapped twice")
-                seen.add(entry.node)
+                seen.add(key)
         host = urlsplit(self.endpoint).hostname or ""
         if not self.security.secure and not self.security.allow_insecure and not _is_loopback(host):
             raise ValueError(

@@ -8,11 +8,14 @@ ranges cannot drift apart between the two ends (``register_codec`` does the same
 
 from __future__ import annotations
 
+import base64
 import math
+import uuid
+from collections.abc import Mapping
 
 from asyncua import ua
 
-from gateway.plc.maps import NODE_RANGES, NodeEntry, OpcUaType
+from gateway.plc.maps import NODE_RANGES, NodeEntry, OpcUaMap, OpcUaType, node_parts
 from gateway.plc.raw_values import scaled
 
 SignalValue = float | int | bool
@@ -23,6 +26,27 @@ def node_id(identifier: str | int, namespace: int) -> ua.NodeId:
     # asyncua annotates the fields with its binary codec's marker classes (ua.String, ua.Int16
     # ...) that no plain str or int is, though its own code passes plain ones throughout.
     return ua.NodeId(identifier, namespace)  # type: ignore[arg-type]
+
+
+def entry_node_id(entry: NodeEntry, namespaces: Mapping[str, int], default: str) -> ua.NodeId:
+    """``entry``'s NodeId on a server whose namespace indexes by URI are ``namespaces``
+    (``default``: the map's namespace, for an entry that names none)."""
+    uri, kind, ident = node_parts(entry.node)
+    identifier: str | int | uuid.UUID | bytes = ident
+    if kind == "i":
+        identifier = int(ident)
+    elif kind == "g":
+        identifier = uuid.UUID(ident)
+    elif kind == "b":
+        identifier = base64.b64decode(ident)
+    return ua.NodeId(identifier, namespaces[uri or default])  # type: ignore[arg-type]
+
+
+def namespaces_of(opcua_map: OpcUaMap) -> set[str]:
+    """Every namespace URI the map's nodes are in."""
+    entries = (*opcua_map.inputs, *opcua_map.outputs, *opcua_map.sensors)
+    named = {node_parts(entry.node)[0] for entry in entries}
+    return {opcua_map.namespace} | {uri for uri in named if uri is not None}
 
 
 VARIANT_TYPES: dict[OpcUaType, ua.VariantType] = {

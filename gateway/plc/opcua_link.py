@@ -42,7 +42,13 @@ from cryptography import x509
 
 from gateway.plc.link import LinkError, PlcLink
 from gateway.plc.maps import NodeEntry, OpcUaMap
-from gateway.plc.opcua_codec import data_type_id, from_variant, node_id, to_variant
+from gateway.plc.opcua_codec import (
+    data_type_id,
+    entry_node_id,
+    from_variant,
+    namespaces_of,
+    to_variant,
+)
 from gateway.plc.opcua_trust import ServerTrust
 from gateway.plc.signal_names import inputs_from_signals, sensors_from_signals, signals_of_outputs
 from gateway.plc.signals import PlantSensors, PlcInputs, PlcOutputs
@@ -242,9 +248,15 @@ class OpcUaLink(PlcLink):
 
     async def _prepare(self, client: Client) -> _Connection:
         """Resolve the namespace and check every mapped node's data type in one Read."""
-        ns = await client.get_namespace_index(self._map.namespace)
+        namespaces: dict[str, int] = {}
+        for uri in sorted(namespaces_of(self._map)):
+            try:
+                namespaces[uri] = await client.get_namespace_index(uri)
+            except ValueError:
+                raise LinkError(f"namespace {uri} is not on the server") from None
+        ns = namespaces[self._map.namespace]
         entries = (*self._map.inputs, *self._map.outputs, *self._map.sensors)
-        node_ids = [node_id(entry.node, ns) for entry in entries]
+        node_ids = [entry_node_id(entry, namespaces, self._map.namespace) for entry in entries]
         results = await client.uaclient.read(_read_parameters(node_ids, ua.AttributeIds.DataType))
         for entry, result in zip(entries, results, strict=True):
             _check_status(entry, result)
