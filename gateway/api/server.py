@@ -8,20 +8,25 @@ bounds the rest.
 
 uvicorn's own limits, the layer below ``guard.RequestGuard`` (which bounds bodies):
 
-- ``http="h11"``: the protocol whose head limit is set here (with "auto", installing
-  httptools would silently switch to a parser that ignores it).
+- ``http=GuardedH11Protocol``: uvicorn's h11 protocol (the one whose head limit is set
+  here; with "auto", installing httptools would silently switch to a parser that ignores
+  it) with read deadlines, a bound on heads in progress, stop and liveness served past
+  the limit and TCP_NODELAY (``gateway.api.http_protocol`` says why each).
 - ``MAX_HEAD_BYTES``: h11 buffers at most this much of a request head that is not yet
   complete, and refuses it (400) past that, before the app is called. A bearer token and
   a browser's headers with a few cookies come to 2-4 KiB; 16 KiB leaves room and bounds
   what a slow or endless head can make uvicorn hold per connection.
 - ``MAX_CONNECTIONS`` (``limit_concurrency``): past this many open connections or running
-  requests uvicorn answers 503 at once, without calling the app. 8 telemetry streams, a
+  requests a request gets 503 at once, without calling the app, unless it is a stop or a
+  health check (``gateway.api.admission``); a new connection past it evicts the oldest
+  one waiting for a head, else the oldest idle one. 8 telemetry streams, a
   few dashboard tabs (a browser opens up to 6 connections each), Prometheus and a
   supervisory poller fit well under 64, and 64 bounds both the memory of requests in
   flight (a head of at most 16 KiB, a body of at most 64 KiB in the guard and about as
   much buffered by uvicorn before it pauses reading) and how much work the event loop
   takes on at once beside the control cycle.
-- ``KEEP_ALIVE_S``: an idle connection is closed after this long. Longer than the
+- ``KEEP_ALIVE_S``: an idle connection (a new one that has sent nothing, or one between
+  requests) is closed after this long. Longer than the
   dashboard's 0.5 s state poll, so its connection is reused, and short because an idle
   connection counts against ``MAX_CONNECTIONS``.
 
@@ -40,6 +45,7 @@ import uvicorn
 from fastapi import FastAPI
 
 from gateway.api.context import ApiContext
+from gateway.api.http_protocol import GuardedH11Protocol
 from gateway.logs import rate_limit
 
 GRACE_S = 5  # int: uvicorn annotates it so
@@ -75,7 +81,7 @@ class ApiServer:
         self.port: int = self.socket.getsockname()[1]
         config = uvicorn.Config(
             app,
-            http="h11",
+            http=GuardedH11Protocol,
             h11_max_incomplete_event_size=MAX_HEAD_BYTES,
             limit_concurrency=MAX_CONNECTIONS,
             timeout_keep_alive=KEEP_ALIVE_S,

@@ -1,0 +1,176 @@
+"""uvicorn's h11 protocol with the bounds a hostile neighbour needs: read deadlines, a bound
+on heads in progress, a reserved way for stop and liveness, and TCP_NODELAY.
+
+Why each, in uvicorn's h11 protocol as it is:
+
+- Its keep-alive timer is armed only after a response and cancelled by any byte, so a
+  connection that sends half a head (or one byte after a response) and then nothing is
+  held for ever. Here a connection must send its first byte within ``idle_s`` (uvicorn's
+  ``timeout_keep_alive``), a head must be complete within ``HEAD_TIMEOUT_S`` of its first
+  byte and a body within ``BODY_TIMEOUT_S`` of the head's end: deadlines, not idle timers,
+  so a byte now and then does not extend them. Past a head deadline the client gets 408.
+- Every open connection counts against ``limit_concurrency``, so 64 half-open ones made
+  every request 503, stop and liveness included. Here at most ``MAX_PENDING_HEADS``
+  connections wait for a head in progress (a new one evicts the oldest), and past
+  ``limit_concurrency`` open connections a new one evicts the oldest waiting for a head,
+  else the oldest idle kept-alive one.
+- Past the limit uvicorn answers 503 before the app, whatever the request. Here the limit
+  is applied by path (``gateway.api.admission``): stop and liveness are still served past
+  it, up to ``admission.RESERVED_SLOTS`` of them at once, on a connection closed after
+  its answer.
+- asyncio sets TCP_NODELAY only on sockets created with ``proto=IPPROTO_TCP``; a socket
+  bound with ``socket.create_server`` has proto 0 and so do the connections it accepts.
+  uvicorn writes a response's head and body in two sends, and Nagle's algorithm held the
+  second until the client's delayed ACK: 40-50 ms for every request after the first on a
+  kept-alive connection. Set here on each accepted connection, whatever bound it.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+import time
+from typing import Any
+
+from uvicorn.config import Config
+from uvicorn.protocols.http.flow_control import service_unavailable
+from uvicorn.protocols.http.h11_impl import H11Protocol, RequestResponseCycle
+from uvicorn.server import ServerState
+
+from gateway.api import admission
+
+HEAD_TIMEOUT_S = 2.0
+BODY_TIMEOUT_S = 5.0
+MAX_PENDING_HEADS = 32
+REQUEST_TIMEOUT = b"HTTP/1.1 408 Request Timeout\r\ncontent-length: 0\r\nconnection: close\r\n\r\n"
+
+
+class GuardedH11Protocol(H11Protocol):
+    """One HTTP/1.1 connection; see the module docstring for what it adds and why."""
+
+    def __init__(
+        self,
+        config: Config,
+        server_state: ServerState,
+        app_state: dict[str, Any],
+        _loop: asyncio.AbstractEventLoop | None = None,
+    ) -> None:
+        super().__init__(config, server_state, app_state, _loop)
+        # The limit is applied here, by path; uvicorn's own check would refuse everything.
+        self.max_connections = self.limit_concurrency
+        self.limit_concurrency = None
+        self.inner_app = self.app
+        self.app = self._admit
+        self.waiting_since = time.monotonic()
+        self.head_started = False  # bytes of a head in progress, or a fresh connection
+        self.served = False  # at least one response sent: an idle kept-alive connection
+        self.head_timer: asyncio.TimerHandle | None = None
+        self.body_timer: asyncio.TimerHandle | None = None
+
+    @property
+    def waiting_for_head(self) -> bool:
+        """No request in progress, and a head begun (or nothing yet on a fresh connection)."""
+        return self.cycle_done and (self.head_started or not self.served)
+
+    @property
+    def cycle_done(self) -> bool:
+        return self.cycle is None or self.cycle.response_complete
+
+    def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
+        super().connection_made(transport)
+        sock = transport.get_extra_info("socket")
+        if sock is not None and sock.family in (socket.AF_INET, socket.AF_INET6):
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        # uvicorn's keep-alive timer doubles as the deadline for a first byte.
+        self.timeout_keep_alive_task = self.loop.call_later(
+            self.timeout_keep_alive, self.timeout_keep_alive_handler
+        )
+        self._evict()
+
+    def data_received(self, data: bytes) -> None:
+        if self.cycle_done and self.head_timer is None:
+            self.head_started = True
+            self.head_timer = self.loop.call_later(HEAD_TIMEOUT_S, self._head_too_slow)
+        cycle = self.cycle
+        super().data_received(data)
+        self._after_events(cycle)
+
+    def on_response_complete(self) -> None:
+        self.served = True
+        self.head_started = False
+        self.waiting_since = time.monotonic()
+        cycle = self.cycle
+        super().on_response_complete()
+        self._after_events(cycle)
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        super().connection_lost(exc)
+        self._cancel_timers()
+
+    def _after_events(self, before: RequestResponseCycle | None) -> None:
+        """A head completed (a new request cycle): its deadline ends, the body's begins."""
+        if self.cycle is not before and self.cycle is not None:
+            if self.head_timer is not None:
+                self.head_timer.cancel()
+                self.head_timer = None
+            self.head_started = False
+            if self.cycle.more_body and self.body_timer is None:
+                self.body_timer = self.loop.call_later(BODY_TIMEOUT_S, self._body_too_slow)
+        if self.body_timer is not None and self.cycle is not None and not self.cycle.more_body:
+            self.body_timer.cancel()
+            self.body_timer = None
+
+    def _head_too_slow(self) -> None:
+        self.head_timer = None
+        if not self.transport.is_closing():
+            self.logger.warning("Request head not complete within %s s: closed.", HEAD_TIMEOUT_S)
+            self.transport.write(REQUEST_TIMEOUT)
+            self.transport.close()
+
+    def _body_too_slow(self) -> None:
+        self.body_timer = None
+        if not self.transport.is_closing():
+            self.logger.warning("Request body not complete within %s s: closed.", BODY_TIMEOUT_S)
+            if self.cycle is not None and not self.cycle.response_started:
+                self.transport.write(REQUEST_TIMEOUT)
+            self.transport.close()
+
+    def _cancel_timers(self) -> None:
+        for timer in (self.head_timer, self.body_timer):
+            if timer is not None:
+                timer.cancel()
+        self.head_timer = self.body_timer = None
+
+    def _evict(self) -> None:
+        """Make room for this connection: the oldest waiting for a head goes first, then the
+        oldest idle one; a connection busy with a request is never closed for another."""
+        others = [
+            c
+            for c in self.connections
+            if c is not self and isinstance(c, GuardedH11Protocol) and not c.transport.is_closing()
+        ]
+        waiting = sorted((c for c in others if c.waiting_for_head), key=_age)
+        idle = sorted((c for c in others if c.cycle_done and not c.waiting_for_head), key=_age)
+        victims = waiting[:1] if len(waiting) >= MAX_PENDING_HEADS else []
+        limit = self.max_connections
+        if limit is not None and len(others) + 1 - len(victims) > limit:
+            victims += [c for c in waiting + idle if c not in victims][:1]
+        for victim in victims:
+            victim.logger.warning("Too many connections waiting: the oldest closed.")
+            victim.transport.close()
+
+    async def _admit(self, scope: Any, receive: Any, send: Any) -> None:
+        """Past the limit, 503 (uvicorn's own answer) unless the request is reserved."""
+        limit = self.max_connections
+        if limit is None or (len(self.connections) <= limit and len(self.tasks) <= limit):
+            await self.inner_app(scope, receive, send)
+        elif admission.reserved(scope) and len(self.tasks) <= limit + admission.RESERVED_SLOTS:
+            self.cycle.keep_alive = False
+            await self.inner_app(scope, receive, send)
+        else:
+            self.logger.warning("Exceeded concurrency limit.")
+            await service_unavailable(scope, receive, send)
+
+
+def _age(connection: GuardedH11Protocol) -> float:
+    return connection.waiting_since
