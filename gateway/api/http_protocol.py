@@ -13,7 +13,11 @@ Why each, in uvicorn's h11 protocol as it is:
   every request 503, stop and liveness included. Here at most ``MAX_PENDING_HEADS``
   connections wait for a head in progress (a new one evicts the oldest), and past
   ``limit_concurrency`` open connections a new one evicts the oldest waiting for a head,
-  else the oldest idle kept-alive one.
+  else the oldest idle kept-alive one. Only a connection that has waited ``EVICT_AFTER_S``
+  is evicted: a real client's head follows its connect within milliseconds, so a stop
+  accepted in a burst of an attacker's reconnects is not the one closed, and an attacker
+  who reconnects at once can make the server close at most ``MAX_PENDING_HEADS`` per
+  ``EVICT_AFTER_S``.
 - Past the limit uvicorn answers 503 before the app, whatever the request. Here the limit
   is applied by path (``gateway.api.admission``): stop and liveness are still served past
   it, up to ``admission.RESERVED_SLOTS`` of them at once, on a connection closed after
@@ -42,6 +46,7 @@ from gateway.api import admission
 HEAD_TIMEOUT_S = 2.0
 BODY_TIMEOUT_S = 5.0
 MAX_PENDING_HEADS = 32
+EVICT_AFTER_S = 0.5
 REQUEST_TIMEOUT = b"HTTP/1.1 408 Request Timeout\r\ncontent-length: 0\r\nconnection: close\r\n\r\n"
 
 
@@ -149,12 +154,17 @@ class GuardedH11Protocol(H11Protocol):
             for c in self.connections
             if c is not self and isinstance(c, GuardedH11Protocol) and not c.transport.is_closing()
         ]
-        waiting = sorted((c for c in others if c.waiting_for_head), key=_age)
-        idle = sorted((c for c in others if c.cycle_done and not c.waiting_for_head), key=_age)
-        victims = waiting[:1] if len(waiting) >= MAX_PENDING_HEADS else []
+        old_enough = time.monotonic() - EVICT_AFTER_S
+        waiting = [c for c in others if c.waiting_for_head]
+        evictable = sorted(
+            (c for c in others if c.cycle_done and c.waiting_since <= old_enough),
+            key=lambda c: (not c.waiting_for_head, c.waiting_since),
+        )
+        too_many = len(waiting) >= MAX_PENDING_HEADS
+        victims = [c for c in evictable[:1] if too_many and c.waiting_for_head]
         limit = self.max_connections
         if limit is not None and len(others) + 1 - len(victims) > limit:
-            victims += [c for c in waiting + idle if c not in victims][:1]
+            victims += [c for c in evictable if c not in victims][:1]
         for victim in victims:
             victim.logger.warning("Too many connections waiting: the oldest closed.")
             victim.transport.close()
@@ -170,7 +180,3 @@ class GuardedH11Protocol(H11Protocol):
         else:
             self.logger.warning("Exceeded concurrency limit.")
             await service_unavailable(scope, receive, send)
-
-
-def _age(connection: GuardedH11Protocol) -> float:
-    return connection.waiting_since

@@ -1,0 +1,227 @@
+"""The stop button and liveness under siege: 100 half-open connections and 200 req/s.
+
+    python bench/api_siege.py [--seconds 60]
+
+One gateway against crane-sim over Modbus (its REST API served from a thread, as
+bench/cycle.py does, the soft-PLC operator pressing forward every few seconds). Three
+processes of their own on loopback, bounded in count and time:
+
+- the siege: 100 connections that each send half a request head and then nothing; one
+  the server closes is opened again at once (an attacker holding 100);
+- the other traffic: bench/api_load.py, 200 GET requests/s over the read endpoints;
+- the probe: every 0.25 s a ``POST /api/v1/stop`` with the operator's token and a
+  ``GET /api/v1/health``, each on a fresh connection (as a REST client pressing stop,
+  or a container health check, would); every 0.1 s a ``GET /api/v1/health`` on one
+  kept-alive connection, side by side with the fresh ones.
+
+A first window of ``--seconds / 6`` with the probe alone is the baseline; then the
+window with the siege and the load. Printed per window: answers and latency of stop,
+health (fresh) and health (kept-alive), missed slots and cycle lateness, what the siege
+and the load got. Targets (issue 17): under the siege, every stop 202 within 100 ms and
+every health 200, no slot missed; a request on a kept-alive connection under 5 ms.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from collections import Counter
+from pathlib import Path
+from urllib.parse import urlsplit
+
+import httpx
+import numpy as np
+from cycle import TOKEN, Operator, Window, bench_rig, serving, start_load, window
+
+from gateway.demo.runner import at_rest, clear_start_up_fault, wait_for
+
+HALF_OPEN = 100
+RATE = 200.0
+STOP_WITHIN_S = 0.100
+KEPT_WITHIN_S = 0.005
+PROBE_PERIOD_S = 0.25
+KEPT_PERIOD_S = 0.1
+HALF_HEAD = b"GET /api/v1/state HTTP/1.1\r\nHost: gateway\r\nUser-Agent: siege\r\n"
+STOP = "/api/v1/stop"
+HEALTH = "/api/v1/health"
+
+
+async def held(host: str, port: int, until: float, counts: Counter[str]) -> None:
+    """One half-open connection, opened again whenever the server closes it."""
+    while time.monotonic() < until:
+        try:
+            reader, writer = await asyncio.open_connection(host, port)
+        except OSError:
+            counts["connect_failed"] += 1
+            await asyncio.sleep(0.01)
+            continue
+        counts["opened"] += 1
+        writer.write(HALF_HEAD)
+        try:
+            answer = await asyncio.wait_for(reader.read(), max(0.0, until - time.monotonic()))
+            counts["closed_by_server"] += 1
+            if answer.startswith(b"HTTP/1.1 408"):
+                counts["answered_408"] += 1
+        except (TimeoutError, OSError):
+            pass
+        writer.close()
+
+
+async def siege(url: str, seconds: float) -> dict[str, object]:
+    parts = urlsplit(url)
+    until = time.monotonic() + seconds
+    counts: Counter[str] = Counter()
+    await asyncio.gather(
+        *(held(parts.hostname or "", parts.port or 80, until, counts) for _ in range(HALF_OPEN))
+    )
+    return dict(counts)
+
+
+async def timed(client: httpx.AsyncClient, method: str, path: str) -> tuple[int, float]:
+    start = time.perf_counter()
+    try:
+        status = (await client.request(method, path)).status_code
+    except httpx.HTTPError:
+        status = 0
+    return status, time.perf_counter() - start
+
+
+async def probe(url: str, seconds: float) -> dict[str, object]:
+    """Stop and health on fresh connections, health on a kept-alive one; answers and times."""
+    auth = {"Authorization": f"Bearer {TOKEN}"}
+    fresh_limits = httpx.Limits(max_keepalive_connections=0)
+    results: dict[str, list[tuple[int, float]]] = {"stop": [], "fresh": [], "kept": []}
+    until = time.monotonic() + seconds
+    async with (
+        httpx.AsyncClient(base_url=url, timeout=5.0, limits=fresh_limits, headers=auth) as fresh,
+        httpx.AsyncClient(base_url=url, timeout=5.0) as kept,
+    ):
+
+        async def every(
+            period: float, name: str, client: httpx.AsyncClient, method: str, path: str
+        ) -> None:
+            next_at = time.monotonic()
+            while next_at < until:
+                await asyncio.sleep(max(0.0, next_at - time.monotonic()))
+                results[name].append(await timed(client, method, path))
+                next_at += period
+
+        await kept.get(HEALTH)  # the connection's first request: not a kept-alive one
+        await asyncio.gather(
+            every(PROBE_PERIOD_S, "stop", fresh, "POST", STOP),
+            every(PROBE_PERIOD_S, "fresh", fresh, "GET", HEALTH),
+            every(KEPT_PERIOD_S, "kept", kept, "GET", HEALTH),
+        )
+    return {name: [[status, round(s, 6)] for status, s in rows] for name, rows in results.items()}
+
+
+def start_role(role: str, url: str, seconds: float) -> subprocess.Popen[str]:
+    argv = [sys.executable, __file__, "--role", role, "--url", url, "--seconds", str(seconds)]
+    return subprocess.Popen(argv, stdout=subprocess.PIPE, text=True)
+
+
+def result_of(process: subprocess.Popen[str], timeout: float) -> dict[str, object]:
+    out, _ = process.communicate(timeout=timeout)
+    result: dict[str, object] = json.loads(out)
+    return result
+
+
+def row(
+    label: str, answers: list[list[float]], ok: int, within_s: float
+) -> tuple[str, bool, float]:
+    """One table line; whether every answer was ``ok`` within ``within_s``; the median (s)."""
+    statuses = Counter(int(status) for status, _ in answers)
+    times = np.array([s for _, s in answers]) * 1e3
+    good = sum(1 for status, s in answers if status == ok and s <= within_s)
+    p50, p99 = np.percentile(times, [50, 99]) if len(times) else (0.0, 0.0)
+    text = (
+        f"  {label:<22} {len(answers):>5} {good:>7} {p50:>8.2f} {p99:>8.2f} "
+        f"{times.max(initial=0.0):>8.2f}  {dict(sorted(statuses.items()))}"
+    )
+    return text, bool(answers) and good == len(answers), p50 / 1e3
+
+
+def report(label: str, probed: dict[str, object], cycle: Window) -> tuple[bool, bool]:
+    """Prints one window; whether stop and health met their targets (every answer on time,
+    no slot missed), and the kept-alive one (its median under 5 ms, every answer 200)."""
+    answers: dict[str, list[list[float]]] = probed  # type: ignore[assignment]
+    stop, stop_met, _ = row("stop (fresh) 202", answers["stop"], 202, STOP_WITHIN_S)
+    health, health_met, _ = row("health (fresh) 200", answers["fresh"], 200, 5.0)
+    kept, _, kept_p50 = row("health (kept) 200", answers["kept"], 200, KEPT_WITHIN_S)
+    kept_met = kept_p50 < KEPT_WITHIN_S and all(status == 200 for status, _ in answers["kept"])
+    p99 = float(np.percentile(cycle.lateness, 99)) if len(cycle.lateness) else 0.0
+    print(f"{label}")
+    columns = f"{'sent':>5} {'on time':>7} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8}"
+    print(f"  {'request':<22} {columns}  answers")
+    for line in (stop, health, kept):
+        print(line)
+    print(
+        f"  cycle: {len(cycle.lateness)} cycles, lateness p99 {p99:.3f} ms, max "
+        f"{cycle.lateness.max(initial=0.0):.2f} ms, {cycle.missed_slots} missed, "
+        f"{cycle.late_cycles} late"
+    )
+    return stop_met and health_met and cycle.missed_slots == 0, kept_met
+
+
+def run(seconds: float) -> bool:
+    baseline_s = max(5.0, seconds / 6)
+    print(
+        f"api_siege: {HALF_OPEN} half-open connections held + {RATE:g} GET/s for {seconds:g} s "
+        f"(baseline: the probe alone for {baseline_s:g} s); 'on time': stop 202 within "
+        f"{STOP_WITHIN_S * 1e3:g} ms, health 200, kept-alive within {KEPT_WITHIN_S * 1e3:g} ms\n"
+    )
+    workdir = Path(tempfile.mkdtemp(prefix="bench-siege-"))
+    rig = bench_rig("modbus", workdir)
+    with rig, serving(rig.service, workdir, streams=8) as server:
+        wait_for(lambda: at_rest(rig.service), 20, "gateway idle")
+        clear_start_up_fault(rig.service)
+        operator = Operator(rig)
+        probing = start_role("probe", server.url, baseline_s)
+        idle = window(rig, operator, baseline_s)
+        probed_idle = result_of(probing, 60)
+        attack = start_role("siege", server.url, seconds + 2.0)
+        load = start_load(server.url, seconds + 2.0, "--streams", "0", "--big-mb", "0")
+        time.sleep(1.0)  # the siege's 100 connections open
+        probing = start_role("probe", server.url, seconds)
+        sieged = window(rig, operator, seconds)
+        probed = result_of(probing, 60)
+        operator.release()
+        got_siege, got_load = result_of(attack, 60), result_of(load, 60)
+    report("baseline: probe alone", probed_idle, idle)
+    met, kept_met = report("siege: 100 half-open + 200 GET/s", probed, sieged)
+    print(
+        f"\nsiege: {got_siege}\nload: {got_load.get('reads_per_s', 0):.0f} GET/s served of "
+        f"{RATE:g} offered, {got_load.get('reads_ok')} ok, {got_load.get('reads_failed')} failed"
+    )
+    print(
+        f"\ntarget under siege (stop 202 <= {STOP_WITHIN_S * 1e3:g} ms, health 200, no slot "
+        f"missed): {'MET' if met else 'NOT MET'}; kept-alive median < "
+        f"{KEPT_WITHIN_S * 1e3:g} ms: {'MET' if kept_met else 'NOT MET'}"
+    )
+    return met and kept_met
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=60.0)
+    parser.add_argument("--role", choices=("bench", "siege", "probe"), default="bench")
+    parser.add_argument("--url", help="siege, probe: the gateway's API (loopback)")
+    args = parser.parse_args()
+    seconds = min(args.seconds, 600.0)
+    if args.role == "bench":
+        return 0 if run(seconds) else 1
+    host = urlsplit(args.url or "").hostname or ""
+    if host not in ("127.0.0.1", "::1", "localhost"):
+        raise SystemExit(f"loopback only, not {host!r}")
+    role = siege if args.role == "siege" else probe
+    print(json.dumps(asyncio.run(role(args.url, seconds))), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
