@@ -1,0 +1,245 @@
+"""The API under siege, over a real uvicorn on 127.0.0.1 (issue 17, items 1 and 2).
+
+100 connections that send half a request head and then nothing made every request 503,
+the operator's stop and ``/health`` included, for as long as they were held; and every
+request after the first on a kept-alive connection waited 40-50 ms for the client's
+delayed ACK, because the accepted sockets lacked TCP_NODELAY. Here the server is the one
+``crane-gateway run`` serves (``ApiServer``), on the port the OS chose; the stop and
+health checks run against a real gateway service on the soft-PLC, as they answer 503
+without a cycle. The short version of bench/api_siege.py (which holds the siege 60 s
+beside 200 req/s and judges the 100 ms).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import socket
+import sys
+import time
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from pathlib import Path
+
+import httpx
+import pytest
+
+from gateway.api import http_protocol
+from gateway.api.app import create_app
+from gateway.api.server import ApiServer
+from tests.api_support import (
+    AUTH,
+    TOKEN,
+    SoftPlcProcess,
+    offline_service,
+    profile_copy,
+    serving,
+    started_service,
+)
+from tests.fault_matrix_table import ROWS_KEY, Row
+from tests.tiers import WALL_CLOCK
+
+pytestmark = [pytest.mark.protocol, WALL_CLOCK]
+
+BENCH = Path(__file__).resolve().parents[1] / "bench" / "api_siege.py"
+SIEGE_START_S = 2.0
+HALF_HEAD = b"GET /api/v1/state HTTP/1.1\r\nHost: 127.0.0.1\r\n"
+SIEGE_S = 3.0
+PROBE_PERIOD_S = 0.25
+STOP_BOUND_S = 1.0  # the bench judges 100 ms on a quiet host; here: answered, not starved
+
+
+@asynccontextmanager
+async def siege(url: str, seconds: float) -> AsyncIterator[dict[str, int]]:
+    """bench/api_siege.py's siege, from a process of its own (an attacker's connections are
+    not the server's work): 100 connections, each sending half a head and then
+    nothing, one the server closes opened again at once. Yields what it did, once over."""
+    process = await asyncio.create_subprocess_exec(
+        sys.executable,
+        str(BENCH),
+        "--role",
+        "siege",
+        "--url",
+        url,
+        "--seconds",
+        str(seconds),
+        stdout=asyncio.subprocess.PIPE,
+    )
+    result: dict[str, int] = {}
+    try:
+        await asyncio.sleep(SIEGE_START_S)  # started, and its connections open
+        yield result
+        out, _ = await asyncio.wait_for(process.communicate(), seconds + 10)
+        result.update(json.loads(out))
+    finally:
+        if process.returncode is None:
+            process.kill()
+            await process.wait()
+
+
+@pytest.fixture
+async def gateway(tmp_path: Path) -> AsyncIterator[ApiServer]:
+    """The API of a real gateway service (soft-PLC, cycle and all), served as in production."""
+    plc = SoftPlcProcess()
+    await asyncio.to_thread(plc.start)
+    try:
+        profile = profile_copy(tmp_path, plc.port)
+        async with (
+            started_service(profile) as service,
+            serving(create_app(service, TOKEN, tmp_path)) as server,
+        ):
+            print(f"API on 127.0.0.1:{server.port}")
+            yield server
+    finally:
+        await asyncio.to_thread(plc.stop)
+
+
+@pytest.fixture
+async def offline(tmp_path: Path) -> AsyncIterator[ApiServer]:
+    """The API of a gateway that is never started: enough for the transport's behaviour."""
+    async with serving(create_app(offline_service(tmp_path), TOKEN, tmp_path)) as server:
+        print(f"API on 127.0.0.1:{server.port}")
+        yield server
+
+
+async def timed(
+    client: httpx.AsyncClient, method: str, path: str, headers: dict[str, str] | None = None
+) -> tuple[int, float]:
+    """The status (0: no answer) and the seconds it took."""
+    start = time.perf_counter()
+    try:
+        status = (await client.request(method, path, headers=headers)).status_code
+    except httpx.HTTPError:
+        status = 0
+    return status, time.perf_counter() - start
+
+
+async def test_stop_and_health_answer_while_100_half_open_connections_are_held(
+    gateway: ApiServer, pytestconfig: pytest.Config
+) -> None:
+    fresh = httpx.Limits(max_keepalive_connections=0)  # each probe connects anew
+    stops: list[tuple[int, float]] = []
+    healths: list[tuple[int, float]] = []
+    async with httpx.AsyncClient(base_url=gateway.url, timeout=5.0, limits=fresh) as client:
+        # Once before: the first stop opens the audit log, the first request warms the app.
+        assert (await timed(client, "POST", "/api/v1/stop", AUTH))[0] == 202
+        async with siege(gateway.url, SIEGE_START_S + SIEGE_S) as attacked:
+            end = time.monotonic() + SIEGE_S
+            while time.monotonic() < end:
+                stops.append(await timed(client, "POST", "/api/v1/stop", AUTH))
+                healths.append(await timed(client, "GET", "/api/v1/health"))
+                await asyncio.sleep(PROBE_PERIOD_S)
+    worst_ms = max(s for _, s in stops + healths) * 1e3
+    print(
+        f"{len(stops)} stops {sorted({st for st, _ in stops})}, {len(healths)} health checks "
+        f"{sorted({st for st, _ in healths})}, slowest {worst_ms:.1f} ms; siege {attacked}; "
+        f"stops {[round(s * 1e3) for _, s in stops]} ms"
+    )
+    ok = all(st == 202 for st, _ in stops) and all(st == 200 for st, _ in healths)
+    pytestconfig.stash.setdefault(ROWS_KEY, []).append(
+        Row(
+            case="100 half-open connections held (issue 17.1)",
+            transport="http",
+            expected="stop 202, /health 200",
+            observed=(
+                f"{sum(st == 202 for st, _ in stops)}/{len(stops)} stops 202, "
+                f"{sum(st == 200 for st, _ in healths)}/{len(healths)} health 200, "
+                f"slowest {worst_ms:.0f} ms"
+            ),
+            time_to_fault_ms=None,
+            bound_ms=STOP_BOUND_S * 1e3,
+            safe_outputs=None,
+            recovered=ok,
+        )
+    )
+    assert ok, (stops, healths)
+    assert worst_ms < STOP_BOUND_S * 1e3
+    assert attacked["closed_by_server"] > 0, "the server bounds the connections waiting"
+
+
+async def test_a_slow_loris_head_is_closed_with_408_at_its_deadline(offline: ApiServer) -> None:
+    """One byte every 0.25 s keeps a per-read timer alive; the head's deadline is not one."""
+    reader, writer = await asyncio.open_connection("127.0.0.1", offline.port)
+    first = time.monotonic()
+    writer.write(HALF_HEAD)
+    answer = b""
+    while time.monotonic() - first < 3 * http_protocol.HEAD_TIMEOUT_S:
+        try:
+            answer = await asyncio.wait_for(reader.read(), 0.25)
+            break
+        except TimeoutError:
+            writer.write(b"X")
+    closed_after = time.monotonic() - first
+    writer.close()
+    print(f"closed after {closed_after:.2f} s: {answer[:40]!r}")
+    assert answer.startswith(b"HTTP/1.1 408 ")
+    assert http_protocol.HEAD_TIMEOUT_S <= closed_after < http_protocol.HEAD_TIMEOUT_S + 0.5
+
+
+async def test_a_body_that_stops_coming_is_closed_at_its_deadline(
+    offline: ApiServer, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(http_protocol, "BODY_TIMEOUT_S", 0.5)
+    reader, writer = await asyncio.open_connection("127.0.0.1", offline.port)
+    head = (
+        "PUT /api/v1/config/shaping HTTP/1.1\r\nHost: 127.0.0.1\r\n"
+        f"Authorization: Bearer {TOKEN}\r\nContent-Type: application/json\r\n"
+        "Content-Length: 100\r\n\r\n"
+    )
+    writer.write(head.encode() + b'{"method": ')
+    start = time.monotonic()
+    answer = await asyncio.wait_for(reader.read(), 3.0)
+    closed_after = time.monotonic() - start
+    writer.close()
+    print(f"closed after {closed_after:.2f} s: {answer[:40]!r}")
+    assert answer.startswith(b"HTTP/1.1 408 ")
+    assert 0.5 <= closed_after < 1.0
+
+
+async def test_a_connection_that_sends_nothing_is_closed_after_the_keep_alive_time(
+    offline: ApiServer,
+) -> None:
+    offline.server.config.timeout_keep_alive = 1  # read by each new connection
+    reader, writer = await asyncio.open_connection("127.0.0.1", offline.port)
+    start = time.monotonic()
+    answer = await asyncio.wait_for(reader.read(), 3.0)
+    closed_after = time.monotonic() - start
+    writer.close()
+    assert answer == b"" and 1.0 <= closed_after < 1.5
+
+
+async def test_accepted_connections_have_tcp_nodelay(
+    offline: ApiServer, pytestconfig: pytest.Config
+) -> None:
+    """Checked on the server's side of the connection, then what it is for: the second and
+    later requests on a kept-alive connection (printed beside fresh ones, not judged: the
+    bench judges the 5 ms on a quiet host)."""
+    kept: list[float] = []
+    async with httpx.AsyncClient(base_url=offline.url, timeout=5.0) as client:
+        await client.get("/api/v1/state")
+        (connection,) = offline.server.server_state.connections
+        sock = connection.transport.get_extra_info("socket")  # type: ignore[attr-defined]
+        nodelay = sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY)
+        for _ in range(20):
+            kept.append((await timed(client, "GET", "/api/v1/state"))[1])
+    fresh_limits = httpx.Limits(max_keepalive_connections=0)
+    async with httpx.AsyncClient(base_url=offline.url, limits=fresh_limits) as client:
+        fresh = [(await timed(client, "GET", "/api/v1/state"))[1] for _ in range(20)]
+    kept_ms, fresh_ms = sorted(kept)[10] * 1e3, sorted(fresh)[10] * 1e3
+    print(f"TCP_NODELAY {nodelay}; median kept-alive {kept_ms:.1f} ms, fresh {fresh_ms:.1f} ms")
+    pytestconfig.stash.setdefault(ROWS_KEY, []).append(
+        Row(
+            case="second request on a kept-alive connection (issue 17.2)",
+            transport="http",
+            expected="TCP_NODELAY on the accepted socket",
+            observed=(
+                f"TCP_NODELAY {'on' if nodelay else 'off'}; median {kept_ms:.1f} ms kept-alive, "
+                f"{fresh_ms:.1f} ms fresh"
+            ),
+            time_to_fault_ms=None,
+            bound_ms=None,
+            safe_outputs=None,
+            recovered=bool(nodelay),
+        )
+    )
+    assert nodelay
