@@ -4,7 +4,8 @@
 
 One gateway against crane-sim over Modbus (its REST API served from a thread, as
 bench/cycle.py does, the soft-PLC operator pressing forward every few seconds). Three
-processes of their own on loopback, bounded in count and time:
+processes of their own on loopback, bounded in count and time (bench/siege_clients.py
+and bench/api_load.py):
 
 - the siege: 100 connections that each send half a request head and then nothing; one
   the server closes is opened again at once (an attacker holding 100);
@@ -24,110 +25,35 @@ every health 200, no slot missed; a request on a kept-alive connection under 5 m
 from __future__ import annotations
 
 import argparse
-import asyncio
 import json
 import subprocess
 import sys
 import tempfile
-import time
 from collections import Counter
 from pathlib import Path
-from urllib.parse import urlsplit
 
-import httpx
 import numpy as np
 from cycle import TOKEN, Operator, Window, bench_rig, serving, start_load, window
+from siege_clients import HALF_OPEN
 
 from gateway.demo.runner import at_rest, clear_start_up_fault, wait_for
 
-HALF_OPEN = 100
+CLIENTS = Path(__file__).resolve().parent / "siege_clients.py"
 RATE = 200.0
 STOP_WITHIN_S = 0.100
 KEPT_WITHIN_S = 0.005
-PROBE_PERIOD_S = 0.25
-KEPT_PERIOD_S = 0.1
-HALF_HEAD = b"GET /api/v1/state HTTP/1.1\r\nHost: gateway\r\nUser-Agent: siege\r\n"
-STOP = "/api/v1/stop"
-HEALTH = "/api/v1/health"
-
-
-async def held(host: str, port: int, until: float, counts: Counter[str]) -> None:
-    """One half-open connection, opened again whenever the server closes it."""
-    while time.monotonic() < until:
-        try:
-            reader, writer = await asyncio.open_connection(host, port)
-        except OSError:
-            counts["connect_failed"] += 1
-            await asyncio.sleep(0.01)
-            continue
-        counts["opened"] += 1
-        writer.write(HALF_HEAD)
-        try:
-            answer = await asyncio.wait_for(reader.read(), max(0.0, until - time.monotonic()))
-            counts["closed_by_server"] += 1
-            if answer.startswith(b"HTTP/1.1 408"):
-                counts["answered_408"] += 1
-        except (TimeoutError, OSError):
-            pass
-        writer.close()
-
-
-async def siege(url: str, seconds: float) -> dict[str, object]:
-    parts = urlsplit(url)
-    until = time.monotonic() + seconds
-    counts: Counter[str] = Counter()
-    await asyncio.gather(
-        *(held(parts.hostname or "", parts.port or 80, until, counts) for _ in range(HALF_OPEN))
-    )
-    return dict(counts)
-
-
-async def timed(client: httpx.AsyncClient, method: str, path: str) -> tuple[int, float]:
-    start = time.perf_counter()
-    try:
-        status = (await client.request(method, path)).status_code
-    except httpx.HTTPError:
-        status = 0
-    return status, time.perf_counter() - start
-
-
-async def probe(url: str, seconds: float) -> dict[str, object]:
-    """Stop and health on fresh connections, health on a kept-alive one; answers and times."""
-    auth = {"Authorization": f"Bearer {TOKEN}"}
-    fresh_limits = httpx.Limits(max_keepalive_connections=0)
-    results: dict[str, list[tuple[int, float]]] = {"stop": [], "fresh": [], "kept": []}
-    until = time.monotonic() + seconds
-    async with (
-        httpx.AsyncClient(base_url=url, timeout=5.0, limits=fresh_limits, headers=auth) as fresh,
-        httpx.AsyncClient(base_url=url, timeout=5.0) as kept,
-    ):
-
-        async def every(
-            period: float, name: str, client: httpx.AsyncClient, method: str, path: str
-        ) -> None:
-            next_at = time.monotonic()
-            while next_at < until:
-                await asyncio.sleep(max(0.0, next_at - time.monotonic()))
-                results[name].append(await timed(client, method, path))
-                next_at += period
-
-        await kept.get(HEALTH)  # the connection's first request: not a kept-alive one
-        await asyncio.gather(
-            every(PROBE_PERIOD_S, "stop", fresh, "POST", STOP),
-            every(PROBE_PERIOD_S, "fresh", fresh, "GET", HEALTH),
-            every(KEPT_PERIOD_S, "kept", kept, "GET", HEALTH),
-        )
-    return {name: [[status, round(s, 6)] for status, s in rows] for name, rows in results.items()}
+SIEGE_EXTRA_S = 4.0  # the siege outlasts the probe's window (the load's start, the probe's)
 
 
 def start_role(role: str, url: str, seconds: float) -> subprocess.Popen[str]:
-    argv = [sys.executable, __file__, "--role", role, "--url", url, "--seconds", str(seconds)]
+    argv = [sys.executable, str(CLIENTS), role, url, "--seconds", str(seconds), "--token", TOKEN]
     return subprocess.Popen(argv, stdout=subprocess.PIPE, text=True)
 
 
 def result_of(process: subprocess.Popen[str], timeout: float) -> dict[str, object]:
+    """The JSON line a client process (or bench/api_load.py) printed last."""
     out, _ = process.communicate(timeout=timeout)
-    result: dict[str, object] = json.loads(out)
+    result: dict[str, object] = json.loads(out.splitlines()[-1])
     return result
 
 
@@ -184,9 +110,12 @@ def run(seconds: float) -> bool:
         probing = start_role("probe", server.url, baseline_s)
         idle = window(rig, operator, baseline_s)
         probed_idle = result_of(probing, 60)
-        attack = start_role("siege", server.url, seconds + 2.0)
-        load = start_load(server.url, seconds + 2.0, "--streams", "0", "--big-mb", "0")
-        time.sleep(1.0)  # the siege's 100 connections open
+        attack = start_role("siege", server.url, seconds + SIEGE_EXTRA_S)
+        assert attack.stdout is not None
+        print(attack.stdout.readline().strip(), flush=True)  # all its connections open
+        load = start_load(
+            server.url, seconds + 2.0, "--rate", str(RATE), "--streams", "0", "--big-mb", "0"
+        )
         probing = start_role("probe", server.url, seconds)
         sieged = window(rig, operator, seconds)
         probed = result_of(probing, 60)
@@ -209,18 +138,8 @@ def run(seconds: float) -> bool:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=60.0)
-    parser.add_argument("--role", choices=("bench", "siege", "probe"), default="bench")
-    parser.add_argument("--url", help="siege, probe: the gateway's API (loopback)")
     args = parser.parse_args()
-    seconds = min(args.seconds, 600.0)
-    if args.role == "bench":
-        return 0 if run(seconds) else 1
-    host = urlsplit(args.url or "").hostname or ""
-    if host not in ("127.0.0.1", "::1", "localhost"):
-        raise SystemExit(f"loopback only, not {host!r}")
-    role = siege if args.role == "siege" else probe
-    print(json.dumps(asyncio.run(role(args.url, seconds))), flush=True)
-    return 0
+    return 0 if run(min(args.seconds, 600.0)) else 1
 
 
 if __name__ == "__main__":

@@ -41,8 +41,7 @@ from tests.tiers import WALL_CLOCK
 
 pytestmark = [pytest.mark.protocol, WALL_CLOCK]
 
-BENCH = Path(__file__).resolve().parents[1] / "bench" / "api_siege.py"
-SIEGE_START_S = 2.0
+CLIENTS = Path(__file__).resolve().parents[1] / "bench" / "siege_clients.py"
 HALF_HEAD = b"GET /api/v1/state HTTP/1.1\r\nHost: 127.0.0.1\r\n"
 SIEGE_S = 3.0
 PROBE_PERIOD_S = 0.25
@@ -51,23 +50,23 @@ STOP_BOUND_S = 1.0  # the bench judges 100 ms on a quiet host; here: answered, n
 
 @asynccontextmanager
 async def siege(url: str, seconds: float) -> AsyncIterator[dict[str, int]]:
-    """bench/api_siege.py's siege, from a process of its own (an attacker's connections are
-    not the server's work): 100 connections, each sending half a head and then
-    nothing, one the server closes opened again at once. Yields what it did, once over."""
+    """bench/siege_clients.py's siege, from a process of its own (an attacker's connections
+    are not the server's work): 100 connections, each sending half a head and then
+    nothing, one the server closes opened again at once. Entered once all 100 are open;
+    yields what it did, filled in once it is over."""
     process = await asyncio.create_subprocess_exec(
         sys.executable,
-        str(BENCH),
-        "--role",
+        str(CLIENTS),
         "siege",
-        "--url",
         url,
         "--seconds",
         str(seconds),
         stdout=asyncio.subprocess.PIPE,
     )
+    assert process.stdout is not None
     result: dict[str, int] = {}
     try:
-        await asyncio.sleep(SIEGE_START_S)  # started, and its connections open
+        print((await asyncio.wait_for(process.stdout.readline(), 30)).decode().strip())
         yield result
         out, _ = await asyncio.wait_for(process.communicate(), seconds + 10)
         result.update(json.loads(out))
@@ -123,7 +122,7 @@ async def test_stop_and_health_answer_while_100_half_open_connections_are_held(
     async with httpx.AsyncClient(base_url=gateway.url, timeout=5.0, limits=fresh) as client:
         # Once before: the first stop opens the audit log, the first request warms the app.
         assert (await timed(client, "POST", "/api/v1/stop", AUTH))[0] == 202
-        async with siege(gateway.url, SIEGE_START_S + SIEGE_S) as attacked:
+        async with siege(gateway.url, SIEGE_S + 1.0) as attacked:
             end = time.monotonic() + SIEGE_S
             while time.monotonic() < end:
                 stops.append(await timed(client, "POST", "/api/v1/stop", AUTH))

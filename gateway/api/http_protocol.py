@@ -11,13 +11,12 @@ Why each, in uvicorn's h11 protocol as it is:
   so a byte now and then does not extend them. Past a head deadline the client gets 408.
 - Every open connection counts against ``limit_concurrency``, so 64 half-open ones made
   every request 503, stop and liveness included. Here at most ``MAX_PENDING_HEADS``
-  connections wait for a head in progress (a new one evicts the oldest), and past
-  ``limit_concurrency`` open connections a new one evicts the oldest waiting for a head,
-  else the oldest idle kept-alive one. Only a connection that has waited ``EVICT_AFTER_S``
-  is evicted: a real client's head follows its connect within milliseconds, so a stop
-  accepted in a burst of an attacker's reconnects is not the one closed, and an attacker
-  who reconnects at once can make the server close at most ``MAX_PENDING_HEADS`` per
-  ``EVICT_AFTER_S``.
+  connections hold a head in progress (part of a head received, not yet a whole one):
+  one more closes the oldest of them, unless the kernel holds unread bytes of it (a head
+  a busy server has not read yet). A real client's head comes whole in one read, so it
+  is never the one closed. Heads in progress do not count against the limit; a
+  connection that sends nothing is left to the first-byte deadline, so a burst of real
+  clients that a busy event loop accepts before they could write is not cut short.
 - Past the limit uvicorn answers 503 before the app, whatever the request. Here the limit
   is applied by path (``gateway.api.admission``): stop and liveness are still served past
   it, up to ``admission.RESERVED_SLOTS`` of them at once, on a connection closed after
@@ -32,7 +31,10 @@ Why each, in uvicorn's h11 protocol as it is:
 from __future__ import annotations
 
 import asyncio
+import fcntl
 import socket
+import struct
+import termios
 import time
 from typing import Any
 
@@ -46,7 +48,6 @@ from gateway.api import admission
 HEAD_TIMEOUT_S = 2.0
 BODY_TIMEOUT_S = 5.0
 MAX_PENDING_HEADS = 32
-EVICT_AFTER_S = 0.5
 REQUEST_TIMEOUT = b"HTTP/1.1 408 Request Timeout\r\ncontent-length: 0\r\nconnection: close\r\n\r\n"
 
 
@@ -67,15 +68,14 @@ class GuardedH11Protocol(H11Protocol):
         self.inner_app = self.app
         self.app = self._admit
         self.waiting_since = time.monotonic()
-        self.head_started = False  # bytes of a head in progress, or a fresh connection
-        self.served = False  # at least one response sent: an idle kept-alive connection
+        self.head_started = False  # bytes of a head received, not yet a whole head
         self.head_timer: asyncio.TimerHandle | None = None
         self.body_timer: asyncio.TimerHandle | None = None
 
     @property
     def waiting_for_head(self) -> bool:
-        """No request in progress, and a head begun (or nothing yet on a fresh connection)."""
-        return self.cycle_done and (self.head_started or not self.served)
+        """No request in progress, and part of the next head received."""
+        return self.cycle_done and self.head_started
 
     @property
     def cycle_done(self) -> bool:
@@ -90,18 +90,20 @@ class GuardedH11Protocol(H11Protocol):
         self.timeout_keep_alive_task = self.loop.call_later(
             self.timeout_keep_alive, self.timeout_keep_alive_handler
         )
-        self._evict()
 
     def data_received(self, data: bytes) -> None:
-        if self.cycle_done and self.head_timer is None:
+        starts_head = self.cycle_done and self.head_timer is None
+        if starts_head:
             self.head_started = True
+            self.waiting_since = time.monotonic()
             self.head_timer = self.loop.call_later(HEAD_TIMEOUT_S, self._head_too_slow)
         cycle = self.cycle
         super().data_received(data)
         self._after_events(cycle)
+        if starts_head and self.waiting_for_head:
+            self._evict()
 
     def on_response_complete(self) -> None:
-        self.served = True
         self.head_started = False
         self.waiting_since = time.monotonic()
         cycle = self.cycle
@@ -146,33 +148,31 @@ class GuardedH11Protocol(H11Protocol):
                 timer.cancel()
         self.head_timer = self.body_timer = None
 
-    def _evict(self) -> None:
-        """Make room for this connection: the oldest waiting for a head goes first, then the
-        oldest idle one; a connection busy with a request is never closed for another."""
-        others = [
+    def _heads_in_progress(self) -> list[GuardedH11Protocol]:
+        return [
             c
             for c in self.connections
-            if c is not self and isinstance(c, GuardedH11Protocol) and not c.transport.is_closing()
+            if isinstance(c, GuardedH11Protocol)
+            and c.waiting_for_head
+            and not c.transport.is_closing()
         ]
-        old_enough = time.monotonic() - EVICT_AFTER_S
-        waiting = [c for c in others if c.waiting_for_head]
-        evictable = sorted(
-            (c for c in others if c.cycle_done and c.waiting_since <= old_enough),
-            key=lambda c: (not c.waiting_for_head, c.waiting_since),
-        )
-        too_many = len(waiting) >= MAX_PENDING_HEADS
-        victims = [c for c in evictable[:1] if too_many and c.waiting_for_head]
-        limit = self.max_connections
-        if limit is not None and len(others) + 1 - len(victims) > limit:
-            victims += [c for c in evictable if c not in victims][:1]
-        for victim in victims:
-            victim.logger.warning("Too many connections waiting: the oldest closed.")
+
+    def _evict(self) -> None:
+        """Past ``MAX_PENDING_HEADS`` heads in progress, close the oldest of them."""
+        waiting = self._heads_in_progress()
+        if len(waiting) <= MAX_PENDING_HEADS:
+            return
+        evictable = [c for c in waiting if c is not self and not _unread(c)]
+        if evictable:
+            victim = min(evictable, key=lambda c: c.waiting_since)
+            victim.logger.warning("Too many heads in progress: the oldest closed.")
             victim.transport.close()
 
     async def _admit(self, scope: Any, receive: Any, send: Any) -> None:
         """Past the limit, 503 (uvicorn's own answer) unless the request is reserved."""
         limit = self.max_connections
-        if limit is None or (len(self.connections) <= limit and len(self.tasks) <= limit):
+        held = len(self.connections) - len(self._heads_in_progress())
+        if limit is None or (held <= limit and len(self.tasks) <= limit):
             await self.inner_app(scope, receive, send)
         elif admission.reserved(scope) and len(self.tasks) <= limit + admission.RESERVED_SLOTS:
             self.cycle.keep_alive = False
@@ -180,3 +180,16 @@ class GuardedH11Protocol(H11Protocol):
         else:
             self.logger.warning("Exceeded concurrency limit.")
             await service_unavailable(scope, receive, send)
+
+
+def _unread(connection: GuardedH11Protocol) -> int:
+    """Bytes the client sent that the kernel holds and the event loop has not read yet."""
+    sock = connection.transport.get_extra_info("socket")
+    if sock is None:
+        return 0
+    try:
+        answer = fcntl.ioctl(sock.fileno(), termios.FIONREAD, b"\0\0\0\0")
+    except OSError:
+        return 0
+    count: int = struct.unpack("i", answer)[0]
+    return count

@@ -30,6 +30,14 @@ uvicorn's own limits, the layer below ``guard.RequestGuard`` (which bounds bodie
   dashboard's 0.5 s state poll, so its connection is reused, and short because an idle
   connection counts against ``MAX_CONNECTIONS``.
 
+Why uvicorn with that protocol, measured against the others on this host (docs/
+benchmarks.md): hypercorn 0.18 and granian 2 have no connection limit at all by default
+(unbounded sockets), neither can serve some paths past a limit, and granian still held
+100 half-open heads after 10 s. Why a reserved way on the one listener rather than a
+second one for stop: a second port is no barrier to a flood from the same host, it would
+need every bound again, and on the same event loop and interpreter it shares what a
+flood can exhaust anyway; the reserved way keeps stop's auth, audit and URL as they are.
+
 uvicorn logs a warning per refused request (an invalid one, one past the limit); its
 logger is rate-limited like the API's own (``gateway.logs``).
 """
