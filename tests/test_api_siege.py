@@ -175,6 +175,32 @@ async def test_a_slow_loris_head_is_closed_with_408_at_its_deadline(offline: Api
     assert http_protocol.HEAD_TIMEOUT_S <= closed_after < http_protocol.HEAD_TIMEOUT_S + 0.5
 
 
+async def test_past_the_bound_on_heads_in_progress_the_oldest_is_closed(
+    offline: ApiServer,
+) -> None:
+    """``MAX_PENDING_HEADS`` half heads, then one more once they are old enough: the first
+    is closed (without an answer, long before its head deadline), the others stay."""
+    held: list[tuple[asyncio.StreamReader, asyncio.StreamWriter]] = []
+    for _ in range(http_protocol.MAX_PENDING_HEADS):
+        reader, writer = await asyncio.open_connection("127.0.0.1", offline.port)
+        writer.write(HALF_HEAD)
+        await writer.drain()
+        held.append((reader, writer))
+        await asyncio.sleep(0.005)  # each head begun after the one before
+    await asyncio.sleep(http_protocol.EVICT_AFTER_S + 0.1)
+    start = time.monotonic()
+    extra = await asyncio.open_connection("127.0.0.1", offline.port)
+    extra[1].write(HALF_HEAD)
+    oldest = await asyncio.wait_for(held[0][0].read(), 1.0)
+    closed_after = time.monotonic() - start
+    still_open = [not reader.at_eof() for reader, _ in held[1:]]
+    for _, writer in [*held, extra]:
+        writer.close()
+    print(f"the oldest closed {closed_after * 1e3:.0f} ms after the extra head began")
+    assert oldest == b"" and closed_after < http_protocol.HEAD_TIMEOUT_S / 2
+    assert all(still_open)
+
+
 async def test_a_body_that_stops_coming_is_closed_at_its_deadline(
     offline: ApiServer, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -10,13 +10,16 @@ Why each, in uvicorn's h11 protocol as it is:
   byte and a body within ``BODY_TIMEOUT_S`` of the head's end: deadlines, not idle timers,
   so a byte now and then does not extend them. Past a head deadline the client gets 408.
 - Every open connection counts against ``limit_concurrency``, so 64 half-open ones made
-  every request 503, stop and liveness included. Here at most ``MAX_PENDING_HEADS``
-  connections hold a head in progress (part of a head received, not yet a whole one):
-  one more closes the oldest of them, unless the kernel holds unread bytes of it (a head
-  a busy server has not read yet). A real client's head comes whole in one read, so it
-  is never the one closed. Heads in progress do not count against the limit; a
-  connection that sends nothing is left to the first-byte deadline, so a burst of real
-  clients that a busy event loop accepts before they could write is not cut short.
+  every request 503, stop and liveness included. Here heads in progress (part of a head
+  received, not yet a whole one) do not count against the limit, and past
+  ``MAX_PENDING_HEADS`` of them a new one closes the oldest, if that one has been in
+  progress for ``EVICT_AFTER_S`` and the kernel holds none of its bytes unread (a head a
+  busy server has not read yet). A real client's head comes whole in one read, so it is
+  never the one closed; the age keeps an attacker who reconnects at once from turning
+  100 held connections into a flood of accepts and closes (at most ``MAX_PENDING_HEADS``
+  closed per ``EVICT_AFTER_S``; the head deadline closes the rest). A connection that
+  sends nothing is left to the first-byte deadline, so a burst of real clients that a
+  busy event loop accepts before they could write is not cut short.
 - Past the limit uvicorn answers 503 before the app, whatever the request. Here the limit
   is applied by path (``gateway.api.admission``): stop and liveness are still served past
   it, up to ``admission.RESERVED_SLOTS`` of them at once, on a connection closed after
@@ -48,6 +51,7 @@ from gateway.api import admission
 HEAD_TIMEOUT_S = 2.0
 BODY_TIMEOUT_S = 5.0
 MAX_PENDING_HEADS = 32
+EVICT_AFTER_S = 0.5
 REQUEST_TIMEOUT = b"HTTP/1.1 408 Request Timeout\r\ncontent-length: 0\r\nconnection: close\r\n\r\n"
 
 
@@ -158,11 +162,12 @@ class GuardedH11Protocol(H11Protocol):
         ]
 
     def _evict(self) -> None:
-        """Past ``MAX_PENDING_HEADS`` heads in progress, close the oldest of them."""
+        """Past ``MAX_PENDING_HEADS`` heads in progress, close the oldest old enough."""
         waiting = self._heads_in_progress()
         if len(waiting) <= MAX_PENDING_HEADS:
             return
-        evictable = [c for c in waiting if c is not self and not _unread(c)]
+        old_enough = time.monotonic() - EVICT_AFTER_S
+        evictable = [c for c in waiting if c.waiting_since <= old_enough and not _unread(c)]
         if evictable:
             victim = min(evictable, key=lambda c: c.waiting_since)
             victim.logger.warning("Too many heads in progress: the oldest closed.")
