@@ -5,10 +5,12 @@ Why each, in uvicorn's h11 protocol as it is:
 
 - Its keep-alive timer is armed only after a response and cancelled by any byte, so a
   connection that sends half a head (or one byte after a response) and then nothing is
-  held for ever. Here a connection must send its first byte within ``idle_s`` (uvicorn's
-  ``timeout_keep_alive``), a head must be complete within ``HEAD_TIMEOUT_S`` of its first
+  held for ever. Here a connection must send its first byte within uvicorn's
+  ``timeout_keep_alive``, a head must be complete within ``HEAD_TIMEOUT_S`` of its first
   byte and a body within ``BODY_TIMEOUT_S`` of the head's end: deadlines, not idle timers,
   so a byte now and then does not extend them. Past a head deadline the client gets 408.
+  A real client's head is one segment and its body (at most 64 KiB, the guard's limit)
+  takes 5 s only below about 100 kbit/s.
 - Every open connection counts against ``limit_concurrency``, so 64 half-open ones made
   every request 503, stop and liveness included. Here heads in progress (part of a head
   received, not yet a whole one) do not count against the limit, and past

@@ -16,25 +16,24 @@ uvicorn's own limits, the layer below ``guard.RequestGuard`` (which bounds bodie
   complete, and refuses it (400) past that, before the app is called. A bearer token and
   a browser's headers with a few cookies come to 2-4 KiB; 16 KiB leaves room and bounds
   what a slow or endless head can make uvicorn hold per connection.
-- ``MAX_CONNECTIONS`` (``limit_concurrency``): past this many open connections or running
-  requests a request gets 503 at once, without calling the app, unless it is a stop or a
-  health check (``gateway.api.admission``); a new connection past it evicts the oldest
-  one waiting for a head, else the oldest idle one. 8 telemetry streams, a
-  few dashboard tabs (a browser opens up to 6 connections each), Prometheus and a
-  supervisory poller fit well under 64, and 64 bounds both the memory of requests in
-  flight (a head of at most 16 KiB, a body of at most 64 KiB in the guard and about as
-  much buffered by uvicorn before it pauses reading) and how much work the event loop
-  takes on at once beside the control cycle.
+- ``MAX_CONNECTIONS`` (``limit_concurrency``): past this many open connections (heads in
+  progress not counted: they have a bound of their own) or running requests a request gets
+  503 at once, without calling the app, unless it is a stop or a health check
+  (``gateway.api.admission``). 8 telemetry streams, a few dashboard tabs (a browser opens
+  up to 6 connections each), Prometheus and a supervisory poller fit well under 64, and 64
+  bounds both the memory of requests in flight (a head of at most 16 KiB, a body of at
+  most 64 KiB in the guard and about as much buffered by uvicorn before it pauses reading)
+  and how much work the event loop takes on at once beside the control cycle.
 - ``KEEP_ALIVE_S``: an idle connection (a new one that has sent nothing, or one between
-  requests) is closed after this long. Longer than the
-  dashboard's 0.5 s state poll, so its connection is reused, and short because an idle
-  connection counts against ``MAX_CONNECTIONS``.
+  requests) is closed after this long. Longer than the dashboard's 0.5 s state poll, so
+  its connection is reused, and short because an idle connection counts against
+  ``MAX_CONNECTIONS``.
 
 Why uvicorn with that protocol, measured against the others on this host (docs/
-benchmarks.md): hypercorn 0.18 and granian 2 have no connection limit at all by default
-(unbounded sockets), neither can serve some paths past a limit, and granian still held
-100 half-open heads after 10 s. Why a reserved way on the one listener rather than a
-second one for stop: a second port is no barrier to a flood from the same host, it would
+benchmarks.md): hypercorn 0.18 and granian 2.8 bound no connections by default, neither
+can serve some paths past a limit, and granian still held 100 half-open heads after
+10 s. Why a reserved way on the one listener rather than a second one for stop: a second
+port is no barrier to a flood from the same host, it would
 need every bound again, and on the same event loop and interpreter it shares what a
 flood can exhaust anyway; the reserved way keeps stop's auth, audit and URL as they are.
 
