@@ -201,6 +201,33 @@ async def test_past_the_bound_on_heads_in_progress_the_oldest_is_closed(
     assert all(still_open)
 
 
+async def test_past_the_connection_limit_only_stop_and_health_reach_the_app(
+    offline: ApiServer,
+) -> None:
+    """4 idle kept-alive connections fill a limit of 4; then a read gets uvicorn's own 503
+    (text), while stop and health reach the app (its JSON: this gateway never started, so
+    both answer its own 503) on a connection closed after the answer."""
+    offline.server.config.limit_concurrency = 4  # read by each new connection
+    limit = httpx.Limits(max_connections=1)
+    holders = [httpx.AsyncClient(base_url=offline.url, limits=limit) for _ in range(4)]
+    try:
+        for holder in holders:
+            assert (await holder.get("/api/v1/state")).status_code == 200
+        fresh = httpx.Limits(max_keepalive_connections=0)
+        async with httpx.AsyncClient(base_url=offline.url, limits=fresh) as client:
+            read = await client.get("/api/v1/state")
+            stop = await client.post("/api/v1/stop", headers=AUTH)
+            health = await client.get("/api/v1/health")
+    finally:
+        for holder in holders:
+            await holder.aclose()
+    print(f"read {read.status_code} {read.text!r}; stop {stop.text!r}; health {health.text!r}")
+    assert read.status_code == 503 and read.text == "Service Unavailable"
+    for answer in (stop, health):
+        assert answer.headers["content-type"] == "application/json", answer.text
+        assert answer.headers["connection"] == "close"
+
+
 async def test_a_body_that_stops_coming_is_closed_at_its_deadline(
     offline: ApiServer, monkeypatch: pytest.MonkeyPatch
 ) -> None:
