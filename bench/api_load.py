@@ -53,6 +53,8 @@ async def reads(url: str, rate: float, until: float, result: dict[str, object]) 
         result["reads_per_s"] = (sent - skipped) / (time.monotonic() - start)
         result["reads_ok"] = codes[200]
         result["reads_failed"] = sum(codes.values()) - codes[200]
+        result["reads_503"] = codes[503]
+        result["reads_skipped"] = skipped
 
 
 async def stream(client: httpx.AsyncClient, until: float, counts: Counter[str]) -> None:

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -36,6 +37,7 @@ import numpy as np
 from cycle import TOKEN, Operator, Window, bench_rig, serving, start_load, window
 from siege_clients import HALF_OPEN
 
+from gateway.api import admission
 from gateway.demo.runner import at_rest, clear_start_up_fault, wait_for
 
 CLIENTS = Path(__file__).resolve().parent / "siege_clients.py"
@@ -65,8 +67,9 @@ def row(
     times = np.array([s for _, s in answers]) * 1e3
     good = sum(1 for status, s in answers if status == ok and s <= within_s)
     p50, p99 = np.percentile(times, [50, 99]) if len(times) else (0.0, 0.0)
+    share = 100.0 * good / len(answers) if answers else 0.0
     text = (
-        f"  {label:<22} {len(answers):>5} {good:>7} {p50:>8.2f} {p99:>8.2f} "
+        f"  {label:<22} {len(answers):>5} {good:>7} {share:>6.1f}% {p50:>8.2f} {p99:>8.2f} "
         f"{times.max(initial=0.0):>8.2f}  {dict(sorted(statuses.items()))}"
     )
     return text, bool(answers) and good == len(answers), p50 / 1e3
@@ -77,12 +80,12 @@ def report(label: str, probed: dict[str, object], cycle: Window) -> tuple[bool, 
     no slot missed), and the kept-alive one (its median under 5 ms, every answer 200)."""
     answers: dict[str, list[list[float]]] = probed  # type: ignore[assignment]
     stop, stop_met, _ = row("stop (fresh) 202", answers["stop"], 202, STOP_WITHIN_S)
-    health, health_met, _ = row("health (fresh) 200", answers["fresh"], 200, 5.0)
+    health, health_met, _ = row("health (fresh) 200", answers["fresh"], 200, KEPT_WITHIN_S)
     kept, _, kept_p50 = row("health (kept) 200", answers["kept"], 200, KEPT_WITHIN_S)
     kept_met = kept_p50 < KEPT_WITHIN_S and all(status == 200 for status, _ in answers["kept"])
     p99 = float(np.percentile(cycle.lateness, 99)) if len(cycle.lateness) else 0.0
     print(f"{label}")
-    columns = f"{'sent':>5} {'on time':>7} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8}"
+    columns = f"{'sent':>5} {'on time':>7} {'share':>7} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8}"
     print(f"  {'request':<22} {columns}  answers")
     for line in (stop, health, kept):
         print(line)
@@ -91,11 +94,13 @@ def report(label: str, probed: dict[str, object], cycle: Window) -> tuple[bool, 
         f"{cycle.lateness.max(initial=0.0):.2f} ms, {cycle.missed_slots} missed, "
         f"{cycle.late_cycles} late"
     )
+    health_met = all(status == 200 for status, _ in answers["fresh"])
     return stop_met and health_met and cycle.missed_slots == 0, kept_met
 
 
 def run(seconds: float) -> bool:
     baseline_s = max(5.0, seconds / 6)
+    print(f"load average {load_average()} (a shared host: other work runs beside the bench)")
     print(
         f"api_siege: {HALF_OPEN} half-open connections held + {RATE:g} GET/s for {seconds:g} s "
         f"(baseline: the probe alone for {baseline_s:g} s); 'on time': stop 202 within "
@@ -124,8 +129,10 @@ def run(seconds: float) -> bool:
     report("baseline: probe alone", probed_idle, idle)
     met, kept_met = report("siege: 100 half-open + 200 GET/s", probed, sieged)
     print(
-        f"\nsiege: {got_siege}\nload: {got_load.get('reads_per_s', 0):.0f} GET/s served of "
-        f"{RATE:g} offered, {got_load.get('reads_ok')} ok, {got_load.get('reads_failed')} failed"
+        f"\nsiege: {got_siege}\nload: {RATE:g} GET/s offered, {got_load.get('reads_per_s', 0):.0f}"
+        f"/s sent (the client skips past 64 waiting), {got_load.get('reads_ok')} answered 200, "
+        f"{got_load.get('reads_503')} 503 (at most {admission.MAX_IN_FLIGHT} in flight), "
+        f"{got_load.get('reads_failed')} not 200 in all; load average {load_average()}"
     )
     print(
         f"\ntarget under siege (stop 202 <= {STOP_WITHIN_S * 1e3:g} ms, health 200, no slot "
@@ -135,10 +142,18 @@ def run(seconds: float) -> bool:
     return met and kept_met
 
 
+def load_average() -> str:
+    return " ".join(f"{value:.2f}" for value in os.getloadavg())
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=60.0)
+    parser.add_argument(
+        "--in-flight", type=int, default=admission.MAX_IN_FLIGHT, help="the bound to measure"
+    )
     args = parser.parse_args()
+    admission.MAX_IN_FLIGHT = args.in_flight
     return 0 if run(min(args.seconds, 600.0)) else 1
 
 

@@ -22,8 +22,6 @@ import time
 from collections import Counter
 from urllib.parse import urlsplit
 
-import httpx
-
 HALF_OPEN = 100
 PROBE_PERIOD_S = 0.25
 KEPT_PERIOD_S = 0.1
@@ -72,41 +70,79 @@ async def siege(url: str, seconds: float, _token: str) -> dict[str, object]:
     return dict(counts)
 
 
-async def timed(client: httpx.AsyncClient, method: str, path: str) -> tuple[int, float]:
+class RawConnection:
+    """HTTP/1.1 over a bare asyncio stream: a request written in one send, the answer's head
+    and its content-length body read back. No client library between the clock and the
+    socket (httpx adds about 10 ms a request here), so what is timed is the server."""
+
+    def __init__(self, host: str, port: int, token: str) -> None:
+        self.host, self.port, self.token = host, port, token
+        self.stream: tuple[asyncio.StreamReader, asyncio.StreamWriter] | None = None
+
+    async def request(self, method: str, path: str) -> int:
+        """The answer's status; the connection kept unless the server closes it."""
+        if self.stream is None:
+            self.stream = await asyncio.open_connection(self.host, self.port)
+        reader, writer = self.stream
+        auth = f"Authorization: Bearer {self.token}\r\n" if method == "POST" else ""
+        writer.write(
+            f"{method} {path} HTTP/1.1\r\nHost: {self.host}\r\n{auth}"
+            "Content-Length: 0\r\n\r\n".encode()
+        )
+        head = (await reader.readuntil(b"\r\n\r\n")).decode("latin-1").lower()
+        fields = dict(line.split(":", 1) for line in head.split("\r\n")[1:] if ":" in line)
+        await reader.readexactly(int(fields.get("content-length", "0")))
+        if fields.get("connection", "").strip() == "close":
+            self.close()
+        return int(head.split()[1])
+
+    def close(self) -> None:
+        if self.stream is not None:
+            self.stream[1].close()
+            self.stream = None
+
+
+async def timed(
+    connection: RawConnection, method: str, path: str, fresh: bool
+) -> tuple[int, float]:
+    """Status (0: no answer) and seconds, the connect included for a fresh connection."""
     start = time.perf_counter()
     try:
-        status = (await client.request(method, path)).status_code
-    except httpx.HTTPError:
+        status = await asyncio.wait_for(connection.request(method, path), 5.0)
+    except (OSError, TimeoutError, asyncio.IncompleteReadError, ValueError, IndexError):
         status = 0
-    return status, time.perf_counter() - start
+        connection.close()
+    elapsed = time.perf_counter() - start
+    if fresh:
+        connection.close()
+    return status, elapsed
 
 
 async def probe(url: str, seconds: float, token: str) -> dict[str, object]:
     """Stop and health on fresh connections, health on a kept-alive one; answers and times."""
-    auth = {"Authorization": f"Bearer {token}"}
-    fresh_limits = httpx.Limits(max_keepalive_connections=0)
+    parts = urlsplit(url)
+    host, port = parts.hostname or "", parts.port or 80
     results: dict[str, list[tuple[int, float]]] = {"stop": [], "fresh": [], "kept": []}
     until = time.monotonic() + seconds
-    async with (
-        httpx.AsyncClient(base_url=url, timeout=5.0, limits=fresh_limits, headers=auth) as fresh,
-        httpx.AsyncClient(base_url=url, timeout=5.0) as kept,
-    ):
+    kept = RawConnection(host, port, token)
 
-        async def every(
-            period: float, name: str, client: httpx.AsyncClient, method: str, path: str
-        ) -> None:
-            next_at = time.monotonic()
-            while next_at < until:
-                await asyncio.sleep(max(0.0, next_at - time.monotonic()))
-                results[name].append(await timed(client, method, path))
-                next_at += period
+    async def every(period: float, name: str, method: str, path: str) -> None:
+        connection = kept if name == "kept" else RawConnection(host, port, token)
+        next_at = time.monotonic()
+        while next_at < until:
+            await asyncio.sleep(max(0.0, next_at - time.monotonic()))
+            results[name].append(await timed(connection, method, path, name != "kept"))
+            next_at += period
 
-        await kept.get(HEALTH)  # the connection's first request: not a kept-alive one
+    await kept.request("GET", HEALTH)  # the connection's first request: not a kept-alive one
+    try:
         await asyncio.gather(
-            every(PROBE_PERIOD_S, "stop", fresh, "POST", STOP),
-            every(PROBE_PERIOD_S, "fresh", fresh, "GET", HEALTH),
-            every(KEPT_PERIOD_S, "kept", kept, "GET", HEALTH),
+            every(PROBE_PERIOD_S, "stop", "POST", STOP),
+            every(PROBE_PERIOD_S, "fresh", "GET", HEALTH),
+            every(KEPT_PERIOD_S, "kept", "GET", HEALTH),
         )
+    finally:
+        kept.close()
     return {name: [[status, round(s, 6)] for status, s in rows] for name, rows in results.items()}
 
 

@@ -57,6 +57,14 @@ EVICT_AFTER_S = 0.5
 REQUEST_TIMEOUT = b"HTTP/1.1 408 Request Timeout\r\ncontent-length: 0\r\nconnection: close\r\n\r\n"
 
 
+class GuardedState(ServerState):
+    """uvicorn's state shared by a server's connections, with its ordinary requests in flight."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.in_flight = admission.InFlight()
+
+
 class GuardedH11Protocol(H11Protocol):
     """One HTTP/1.1 connection; see the module docstring for what it adds and why."""
 
@@ -77,6 +85,7 @@ class GuardedH11Protocol(H11Protocol):
         self.head_started = False  # bytes of a head received, not yet a whole head
         self.head_timer: asyncio.TimerHandle | None = None
         self.body_timer: asyncio.TimerHandle | None = None
+        self.in_flight = server_state.in_flight if isinstance(server_state, GuardedState) else None
 
     @property
     def waiting_for_head(self) -> bool:
@@ -176,17 +185,42 @@ class GuardedH11Protocol(H11Protocol):
             victim.transport.close()
 
     async def _admit(self, scope: Any, receive: Any, send: Any) -> None:
-        """Past the limit, 503 (uvicorn's own answer) unless the request is reserved."""
+        """Stop and liveness always (past the connection limit on a connection closed after
+        the answer); any other request only within the connection limit and the bound on
+        requests in flight, else 503 at once, without calling the app."""
         limit = self.max_connections
-        held = len(self.connections) - len(self._heads_in_progress())
-        if limit is None or (held <= limit and len(self.tasks) <= limit):
+        if limit is None:  # no limits configured: the app's own bounds only
             await self.inner_app(scope, receive, send)
-        elif admission.reserved(scope) and len(self.tasks) <= limit + admission.RESERVED_SLOTS:
-            self.cycle.keep_alive = False
+            return
+        if admission.reserved(scope):
+            if len(self.tasks) > limit + admission.RESERVED_SLOTS:
+                self.logger.warning("Exceeded concurrency limit.")
+                await service_unavailable(scope, receive, send)
+                return
+            if self._held() > limit or len(self.tasks) > limit:
+                self.cycle.keep_alive = False
             await self.inner_app(scope, receive, send)
-        else:
+            return
+        if self._held() > limit or len(self.tasks) > limit:
             self.logger.warning("Exceeded concurrency limit.")
             await service_unavailable(scope, receive, send)
+            return
+        if self.in_flight is None:
+            await self.inner_app(scope, receive, send)
+            return
+        ticket = self.in_flight.admit()
+        if ticket is None:
+            self.logger.warning("Too many requests in flight.")
+            await admission.busy(send)
+            return
+        try:
+            await self.inner_app(scope, receive, ticket.watching(send))
+        finally:
+            ticket.release()
+
+    def _held(self) -> int:
+        """Open connections, heads in progress not counted (they have a bound of their own)."""
+        return len(self.connections) - len(self._heads_in_progress())
 
 
 def _unread(connection: GuardedH11Protocol) -> int:

@@ -52,7 +52,7 @@ import uvicorn
 from fastapi import FastAPI
 
 from gateway.api.context import ApiContext
-from gateway.api.http_protocol import GuardedH11Protocol
+from gateway.api.http_protocol import GuardedH11Protocol, GuardedState
 from gateway.logs import rate_limit
 
 GRACE_S = 5  # int: uvicorn annotates it so
@@ -71,6 +71,7 @@ class _Server(uvicorn.Server):
 
     def __init__(self, config: uvicorn.Config, on_exit: Callable[[], None]) -> None:
         super().__init__(config)
+        self.server_state = GuardedState()  # its connections' requests in flight
         self._on_exit = on_exit
 
     def handle_exit(self, sig: int, frame: FrameType | None) -> None:
