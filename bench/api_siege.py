@@ -13,13 +13,21 @@ and bench/api_load.py):
 - the probe: every 0.25 s a ``POST /api/v1/stop`` with the operator's token and a
   ``GET /api/v1/health``, each on a fresh connection (as a REST client pressing stop,
   or a container health check, would); every 0.1 s a ``GET /api/v1/health`` on one
-  kept-alive connection, side by side with the fresh ones.
+  kept-alive connection, side by side with the fresh ones; every 0.5 s a
+  ``GET /api/v1/state`` on another kept-alive one (the dashboard's poll). A raw socket
+  client, so that the times are the server's, not a client library's.
+
+``--in-flight N`` serves with that bound on ordinary requests in flight
+(``gateway.api.admission.MAX_IN_FLIGHT``), to measure it.
 
 A first window of ``--seconds / 6`` with the probe alone is the baseline; then the
 window with the siege and the load. Printed per window: answers and latency of stop,
-health (fresh) and health (kept-alive), missed slots and cycle lateness, what the siege
-and the load got. Targets (issue 17): under the siege, every stop 202 within 100 ms and
-every health 200, no slot missed; a request on a kept-alive connection under 5 ms.
+health (fresh) and health (kept-alive) side by side, the state poll (p50, p99, max and
+the share on time), missed slots and cycle lateness, what the siege and the load got
+(how many of the 200 GET/s were refused 503), and the load average before and after (a
+shared host: other work runs beside the bench). Targets (issue 17): under the siege,
+every stop 202 within 100 ms and every health 200, no slot missed; a request on a
+kept-alive connection under 5 ms (its median).
 """
 
 from __future__ import annotations
@@ -82,12 +90,13 @@ def report(label: str, probed: dict[str, object], cycle: Window) -> tuple[bool, 
     stop, stop_met, _ = row("stop (fresh) 202", answers["stop"], 202, STOP_WITHIN_S)
     health, health_met, _ = row("health (fresh) 200", answers["fresh"], 200, KEPT_WITHIN_S)
     kept, _, kept_p50 = row("health (kept) 200", answers["kept"], 200, KEPT_WITHIN_S)
+    poll, _, _ = row("state poll (kept) 200", answers["poll"], 200, STOP_WITHIN_S)
     kept_met = kept_p50 < KEPT_WITHIN_S and all(status == 200 for status, _ in answers["kept"])
     p99 = float(np.percentile(cycle.lateness, 99)) if len(cycle.lateness) else 0.0
     print(f"{label}")
     columns = f"{'sent':>5} {'on time':>7} {'share':>7} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8}"
     print(f"  {'request':<22} {columns}  answers")
-    for line in (stop, health, kept):
+    for line in (stop, health, kept, poll):
         print(line)
     print(
         f"  cycle: {len(cycle.lateness)} cycles, lateness p99 {p99:.3f} ms, max "

@@ -9,7 +9,10 @@ all 100 are open, then for ``--seconds``, then one JSON line of what it did.
 ``probe``: every 0.25 s a ``POST /api/v1/stop`` with the bench's operator token and a
 ``GET /api/v1/health``, each on a fresh connection (a REST client pressing stop, a
 container health check); every 0.1 s a ``GET /api/v1/health`` on one kept-alive
-connection. One JSON line: each request's status (0: no answer) and seconds.
+connection; every 0.5 s a ``GET /api/v1/state`` on another (the dashboard's poll, an
+ordinary request: past the bound on requests in flight it may get 503). All over raw
+sockets (``RawConnection``), so that the times are the server's. One JSON line: each
+request's status (0: no answer) and seconds.
 Bounded in count and time, stops by itself; light imports, so that it starts at once.
 """
 
@@ -26,7 +29,9 @@ HALF_OPEN = 100
 PROBE_PERIOD_S = 0.25
 KEPT_PERIOD_S = 0.1
 HALF_HEAD = b"GET /api/v1/state HTTP/1.1\r\nHost: gateway\r\nUser-Agent: siege\r\n"
+POLL_PERIOD_S = 0.5  # the dashboard's state poll
 STOP = "/api/v1/stop"
+STATE = "/api/v1/state"
 HEALTH = "/api/v1/health"
 
 
@@ -122,27 +127,31 @@ async def probe(url: str, seconds: float, token: str) -> dict[str, object]:
     """Stop and health on fresh connections, health on a kept-alive one; answers and times."""
     parts = urlsplit(url)
     host, port = parts.hostname or "", parts.port or 80
-    results: dict[str, list[tuple[int, float]]] = {"stop": [], "fresh": [], "kept": []}
+    results: dict[str, list[tuple[int, float]]] = {n: [] for n in ("stop", "fresh", "kept", "poll")}
     until = time.monotonic() + seconds
-    kept = RawConnection(host, port, token)
+    kept, poll = RawConnection(host, port, token), RawConnection(host, port, token)
 
-    async def every(period: float, name: str, method: str, path: str) -> None:
-        connection = kept if name == "kept" else RawConnection(host, port, token)
+    async def every(
+        period: float, name: str, method: str, path: str, connection: RawConnection | None
+    ) -> None:
         next_at = time.monotonic()
         while next_at < until:
             await asyncio.sleep(max(0.0, next_at - time.monotonic()))
-            results[name].append(await timed(connection, method, path, name != "kept"))
+            on = connection or RawConnection(host, port, token)
+            results[name].append(await timed(on, method, path, fresh=connection is None))
             next_at += period
 
     await kept.request("GET", HEALTH)  # the connection's first request: not a kept-alive one
     try:
         await asyncio.gather(
-            every(PROBE_PERIOD_S, "stop", "POST", STOP),
-            every(PROBE_PERIOD_S, "fresh", "GET", HEALTH),
-            every(KEPT_PERIOD_S, "kept", "GET", HEALTH),
+            every(PROBE_PERIOD_S, "stop", "POST", STOP, None),
+            every(PROBE_PERIOD_S, "fresh", "GET", HEALTH, None),
+            every(KEPT_PERIOD_S, "kept", "GET", HEALTH, kept),
+            every(POLL_PERIOD_S, "poll", "GET", STATE, poll),
         )
     finally:
         kept.close()
+        poll.close()
     return {name: [[status, round(s, 6)] for status, s in rows] for name, rows in results.items()}
 
 
