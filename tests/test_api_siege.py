@@ -24,7 +24,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from gateway.api import http_protocol
+from gateway.api import admission, http_protocol
 from gateway.api.app import create_app
 from gateway.api.server import ApiServer
 from tests.api_support import (
@@ -37,6 +37,7 @@ from tests.api_support import (
     started_service,
 )
 from tests.fault_matrix_table import ROWS_KEY, Row
+from tests.sim_support import until
 from tests.tiers import WALL_CLOCK
 
 pytestmark = [pytest.mark.protocol, WALL_CLOCK]
@@ -295,3 +296,60 @@ async def test_accepted_connections_have_tcp_nodelay(
         )
     )
     assert nodelay
+
+
+async def held_in_the_app(port: int) -> tuple[asyncio.StreamReader, asyncio.StreamWriter]:
+    """A request the app is serving and cannot answer yet: a PUT whose head has come and
+    whose body has not (a slow client), so it stays in flight until its body ends."""
+    reader, writer = await asyncio.open_connection("127.0.0.1", port)
+    writer.write(
+        (
+            "PUT /api/v1/config/shaping HTTP/1.1\r\nHost: 127.0.0.1\r\n"
+            f"Authorization: Bearer {TOKEN}\r\nContent-Type: application/json\r\n"
+            "Content-Length: 100\r\n\r\n"
+        ).encode()
+    )
+    await writer.drain()
+    return reader, writer
+
+
+async def test_past_the_bound_on_requests_in_flight_stop_and_health_are_still_answered(
+    gateway: ApiServer, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """2 slow PUTs fill a bound of 2: a read gets 503 with Retry-After at once, stop 202 and
+    health 200 from the app; an open telemetry stream does not hold a place (it is in
+    flight only until its head); once one PUT is over, reads are served again."""
+    monkeypatch.setattr(admission, "MAX_IN_FLIGHT", 2)
+    async with (
+        httpx.AsyncClient(base_url=gateway.url, timeout=5.0) as client,
+        client.stream("GET", "/api/v1/telemetry/stream") as stream,
+    ):
+        assert stream.status_code == 200
+        held = [await held_in_the_app(gateway.port) for _ in range(2)]
+        try:
+            await until(lambda: in_flight(gateway) == 2, 5, "both PUTs in the app")
+            read = await client.get("/api/v1/state")
+            stop = await timed(client, "POST", "/api/v1/stop", AUTH)
+            health = await timed(client, "GET", "/api/v1/health")
+            held[0][1].write(b" " * 100)  # its body complete: the app answers it
+            answered = (await held[0][0].readline()).decode().strip()
+            await until(lambda: in_flight(gateway) == 1, 5, "its place given back")
+            again = await client.get("/api/v1/state")
+        finally:
+            for _, writer in held:
+                writer.close()
+    print(
+        f"read {read.status_code} {read.headers.get('retry-after')!r} {read.text!r}; stop "
+        f"{stop}; health {health}; the PUT answered {answered!r}; read again {again.status_code}"
+    )
+    assert read.status_code == 503 and read.headers["retry-after"] == "1"
+    assert read.text == admission.BUSY.decode()
+    assert stop[0] == 202 and health[0] == 200
+    assert answered.startswith("HTTP/1.1 ") and not answered.startswith("HTTP/1.1 503")
+    assert again.status_code == 200
+
+
+def in_flight(server: ApiServer) -> int:
+    state = server.server.server_state
+    assert isinstance(state, http_protocol.GuardedState)
+    return state.in_flight.count

@@ -5,6 +5,20 @@ operator's stop or the orchestrator's health check answer 503: the stop is the l
 that may go, and a failed health check restarts a gateway that may be holding a latched
 fault. Both are cheap and answer at once, so serving a few of them past the limit costs
 the event loop next to nothing. ``RESERVED_SLOTS`` bounds how many run at once past it.
+
+When the API is saturated (more requests come than its event loop can serve) every
+request waits in the same queue, stop included: 200 GET/s offered on a loaded host made
+stop's median 109 ms. So ordinary requests are admitted only while fewer than
+``MAX_IN_FLIGHT`` of them are in the app; past that they get 503 with Retry-After before
+the app is called, which costs the loop a parse and a fixed answer, and stop waits behind
+at most that many. A request is in flight from its head to its response's head: a
+telemetry stream (answered at once, then open for hours) holds no place while it streams,
+and its own bound (``gateway.api.stream``) stays the app's. Why 8, measured with
+bench/api_siege.py (docs/benchmarks.md): a read takes 1-5 ms of the loop here, so 8 ahead
+of stop cost it at most about 40 ms, inside its 100 ms; a bound of 4, 8, 16 or 64 under
+the siege and 200 GET/s refused 0.1-0.6 % of the reads. On a quiet host the dashboard's
+polls (0.5 s apart, a few ms each) have at most one in flight, and a browser loading the
+page asks for at most 6 files at once: 8 refuses neither.
 """
 
 from __future__ import annotations

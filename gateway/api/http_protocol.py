@@ -26,6 +26,11 @@ Why each, in uvicorn's h11 protocol as it is:
   is applied by path (``gateway.api.admission``): stop and liveness are still served past
   it, up to ``admission.RESERVED_SLOTS`` of them at once, on a connection closed after
   its answer.
+- A saturated event loop serves requests in the order they come, so stop waited behind
+  every read in flight. Here any other request is admitted only while fewer than
+  ``admission.MAX_IN_FLIGHT`` ordinary requests are inside the app, and gets 503 with
+  Retry-After at once past it, before the app is called; stop and liveness are never
+  counted nor refused by this bound (``admission`` says why the number).
 - asyncio sets TCP_NODELAY only on sockets created with ``proto=IPPROTO_TCP``; a socket
   bound with ``socket.create_server`` has proto 0 and so do the connections it accepts.
   uvicorn writes a response's head and body in two sends, and Nagle's algorithm held the
