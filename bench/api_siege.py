@@ -20,8 +20,10 @@ and bench/api_load.py):
 ``--in-flight N`` serves with that bound on ordinary requests in flight
 (``gateway.api.admission.MAX_IN_FLIGHT``), to measure it.
 
-A first window of ``--seconds / 6`` with the probe alone is the baseline; then the
-window with the siege and the load. Printed per window: answers and latency of stop,
+First the host's floor: the probe against a bare asyncio responder in this process, for
+a few seconds (the host is shared: what a request costs here before the gateway's part).
+Then the baseline, a window of ``--seconds / 6`` with the probe alone against the gateway,
+and the window with the siege and the load. Printed per window: answers and latency of stop,
 health (fresh) and health (kept-alive) side by side, the state poll (p50, p99, max and
 the share on time), missed slots and cycle lateness, what the siege and the load got
 (how many of the 200 GET/s were refused 503), and the load average before and after (a
@@ -33,12 +35,16 @@ kept-alive connection under 5 ms (its median).
 from __future__ import annotations
 
 import argparse
+import asyncio
 import json
 import os
 import subprocess
 import sys
 import tempfile
+import threading
 from collections import Counter
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -65,6 +71,9 @@ def result_of(process: subprocess.Popen[str], timeout: float) -> dict[str, objec
     out, _ = process.communicate(timeout=timeout)
     result: dict[str, object] = json.loads(out.splitlines()[-1])
     return result
+
+
+COLUMNS = f"{'sent':>5} {'on time':>7} {'share':>7} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8}"
 
 
 def row(
@@ -107,6 +116,45 @@ def report(label: str, probed: dict[str, object], cycle: Window) -> tuple[bool, 
     return stop_met and health_met and cycle.missed_slots == 0, kept_met
 
 
+async def bare_answer(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+    """Each head answered at once with a fixed 200: no parser, no app, no gateway."""
+    try:
+        while True:
+            await reader.readuntil(b"\r\n\r\n")
+            writer.write(b"HTTP/1.1 200 OK\r\ncontent-length: 2\r\n\r\n{}")
+    except (asyncio.IncompleteReadError, ConnectionError):
+        writer.close()
+
+
+@contextmanager
+def bare_server() -> Iterator[str]:
+    """The host's floor for the probe: a bare asyncio responder on a thread of this process
+    (asyncio sets TCP_NODELAY on its own TCP sockets)."""
+    loop = asyncio.new_event_loop()
+    server = loop.run_until_complete(asyncio.start_server(bare_answer, "127.0.0.1", 0))
+    thread = threading.Thread(target=loop.run_forever, daemon=True)
+    thread.start()
+    try:
+        yield f"http://127.0.0.1:{server.sockets[0].getsockname()[1]}"
+    finally:
+        loop.call_soon_threadsafe(loop.stop)
+        thread.join(5)
+        server.close()
+        loop.close()
+
+
+def floor(seconds: float) -> None:
+    """The probe against ``bare_server``: what the host alone costs a request now."""
+    with bare_server() as url:
+        answers: dict[str, list[list[float]]] = result_of(  # type: ignore[assignment]
+            start_role("probe", url, seconds), 60
+        )
+    print(f"host floor: the probe against a bare asyncio responder, {seconds:g} s")
+    print(f"  {'request':<22} {COLUMNS}  answers")
+    print(row("fresh connection", answers["fresh"], 200, KEPT_WITHIN_S)[0])
+    print(row("kept-alive connection", answers["kept"], 200, KEPT_WITHIN_S)[0])
+
+
 def run(seconds: float) -> bool:
     baseline_s = max(5.0, seconds / 6)
     print(f"load average {load_average()} (a shared host: other work runs beside the bench)")
@@ -115,6 +163,7 @@ def run(seconds: float) -> bool:
         f"(baseline: the probe alone for {baseline_s:g} s); 'on time': stop 202 within "
         f"{STOP_WITHIN_S * 1e3:g} ms, health 200, kept-alive within {KEPT_WITHIN_S * 1e3:g} ms\n"
     )
+    floor(baseline_s / 2)
     workdir = Path(tempfile.mkdtemp(prefix="bench-siege-"))
     rig = bench_rig("modbus", workdir)
     with rig, serving(rig.service, workdir, streams=8) as server:
