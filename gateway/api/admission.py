@@ -1,4 +1,4 @@
-"""Which requests are still served past the connection limit: the stop button and liveness.
+"""Which requests reach the app when the API is full: stop and liveness always, others bounded.
 
 A flood of other connections, even from the same host, must not be able to make the
 operator's stop or the orchestrator's health check answer 503: the stop is the last thing
@@ -13,12 +13,16 @@ stop's median 109 ms. So ordinary requests are admitted only while fewer than
 the app is called, which costs the loop a parse and a fixed answer, and stop waits behind
 at most that many. A request is in flight from its head to its response's head: a
 telemetry stream (answered at once, then open for hours) holds no place while it streams,
-and its own bound (``gateway.api.stream``) stays the app's. Why 8, measured with
-bench/api_siege.py (docs/benchmarks.md): a read takes 1-5 ms of the loop here, so 8 ahead
-of stop cost it at most about 40 ms, inside its 100 ms; a bound of 4, 8, 16 or 64 under
-the siege and 200 GET/s refused 0.1-0.6 % of the reads. On a quiet host the dashboard's
-polls (0.5 s apart, a few ms each) have at most one in flight, and a browser loading the
-page asks for at most 6 files at once: 8 refuses neither.
+and its own bound (``gateway.api.stream``) stays the app's.
+
+Why 8: a browser loading the dashboard asks for at most 6 files at once and the dashboard
+polls its state every 0.5 s, so on a quiet host 8 refuses neither (bench/api_siege.py: 0
+of 20 polls refused with the probe alone, 1 of 120 under the siege and 200 GET/s); fewer
+would refuse a page load. A read costs the loop a few ms here (the state poll's median
+9 ms with the probe alone on the shared host, 1 ms for a bare asyncio responder), so 8
+ahead of stop cost it some tens of ms of its 100; more would let it wait longer. On the
+shared host the bench could not tell 8 from 64 apart: its noise was larger
+(docs/benchmarks.md).
 """
 
 from __future__ import annotations
