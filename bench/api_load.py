@@ -31,11 +31,15 @@ async def reads(url: str, rate: float, until: float, result: dict[str, object]) 
     limits = httpx.Limits(max_connections=16)
     async with httpx.AsyncClient(base_url=url, timeout=5.0, limits=limits) as client:
         codes: Counter[int] = Counter()
+        busy: Counter[str] = Counter()
         tasks: set[asyncio.Task[None]] = set()
 
         async def one(n: int) -> None:
             try:
-                codes[(await client.get(READS[n % len(READS)])).status_code] += 1
+                response = await client.get(READS[n % len(READS)])
+                codes[response.status_code] += 1
+                if response.status_code == 503 and "retry-after" in response.headers:
+                    busy["in_flight"] += 1  # the API's bound on requests in flight, not its limit
             except httpx.HTTPError:
                 codes[0] += 1
 
@@ -54,6 +58,7 @@ async def reads(url: str, rate: float, until: float, result: dict[str, object]) 
         result["reads_ok"] = codes[200]
         result["reads_failed"] = sum(codes.values()) - codes[200]
         result["reads_503"] = codes[503]
+        result["reads_503_in_flight"] = busy["in_flight"]
         result["reads_skipped"] = skipped
 
 

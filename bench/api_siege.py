@@ -189,7 +189,8 @@ def run(seconds: float) -> bool:
     print(
         f"\nsiege: {got_siege}\nload: {RATE:g} GET/s offered, {got_load.get('reads_per_s', 0):.0f}"
         f"/s sent (the client skips past 64 waiting), {got_load.get('reads_ok')} answered 200, "
-        f"{got_load.get('reads_503')} 503 (at most {admission.MAX_IN_FLIGHT} in flight), "
+        f"{got_load.get('reads_503')} 503 ({got_load.get('reads_503_in_flight')} past the bound "
+        f"of {admission.MAX_IN_FLIGHT} in flight, the rest past the connection limit), "
         f"{got_load.get('reads_failed')} not 200 in all; load average {load_average()}"
     )
     print(
