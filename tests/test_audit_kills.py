@@ -1,4 +1,4 @@
-"""The audit log under kill -9: a real `crane-gateway run` killed during saves, 30 times.
+"""The audit log under kill -9: a real `crane-gateway run` killed during saves, again and again.
 
 Each round starts the gateway (its PLC link points at a loopback port nobody serves: the
 cycle runs with its link down, enough to take a change at rest), sends it one profile
@@ -14,6 +14,10 @@ counts, from the files alone and the answers that arrived:
 - an *audited change* is one whose intent line, with that value, is in the audit file;
 - every answer that did arrive (200 or a refusal such as 503 while the cycle starts) has
   its outcome line under the id it was answered with (``X-Request-Id``).
+
+The suite kills 12 times (``CRANE_AUDIT_KILLS``, a multiple of the lanes, sets it: 30 is
+the acceptance run, about 90 s on an idle 2-core host): each start costs a cycle process,
+and the suite's wall-clock tests share the host with this one.
 
 0 unaudited of each is what the audit promises (``gateway/audit.py``): the intent is
 written before the change can land, so a kill between them leaves an intent without an
@@ -48,11 +52,11 @@ from tests.call_counting import FileWrites, writes_of
 from tests.fault_matrix_table import ROWS_KEY, Row
 from tests.sim_support import port_nobody_serves
 
-# 30 starts of a real gateway and its cycle process; the whole test is bounded by its
+# KILLS starts of a real gateway and its cycle process; the whole test is bounded by its
 # timeout, each round by ROUND_LIMIT_S.
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
 
-KILLS = 30
+KILLS = int(os.environ.get("CRANE_AUDIT_KILLS", "12"))
 LANES = 3  # gateways started and killed side by side (a start mostly waits)
 KILL_WITHIN_S = 0.4  # the kill comes this long at most after the first saved change
 ROUND_LIMIT_S = 60.0  # one start, its saves and its kill (a start took 7-14 s here)
@@ -190,7 +194,7 @@ class Lane:
                 self.tally.landed.add(on_file)
 
 
-async def test_30_kills_during_saves_leave_no_change_and_no_refusal_unaudited(
+async def test_kills_during_saves_leave_no_change_and_no_refusal_unaudited(
     tmp_path: Path, pytestconfig: pytest.Config
 ) -> None:
     started = time.monotonic()

@@ -4,9 +4,10 @@ where the map carries it) compared with the speed the gateway planned.
 The gateway shapes a profile open loop; a scaling that does not match the drive, a drive
 that runs the other way or a trolley that does not move at all make the shaped profile
 meaningless, and nothing else in the gateway would notice (a profile asking 176 Hz of a
-50 Hz drive runs the trolley 70 % above plan with a normal report). So while an axis moves and the PLC lets the gateway drive it (remote enable on),
-each reading is checked against the recent plan, and a check that holds for its time
-latches its fault (the supervisor's usual safe stop: setpoint 0, run off):
+50 Hz drive runs the trolley 70 % above plan with a normal report). So while an axis
+moves and the PLC lets the gateway drive it (remote enable on), each reading is checked
+against the recent plan, and a check that holds for its time latches its fault (the
+supervisor's usual safe stop: setpoint 0, run off):
 
 - OVERSPEED (30): the speed along the planned direction, or the drive's frequency as a
   speed, above the plan's envelope by ``OVERSPEED_BAND`` of it plus ``OVERSPEED_FLOOR`` of
