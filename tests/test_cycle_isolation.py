@@ -12,7 +12,10 @@ What bounds it, measured on this 2-core VM: its host preempts the vCPUs, so even
 SCHED_FIFO thread wakes 5-10 ms late about twice a second (tests/host_stalls.py), and
 such a stall can make a cycle late or, rarely, overrun its slot, hog or no hog. The
 probe runs alongside, and a cycle is excused only where it saw a CPU stall at the same
-moment. Otherwise, during the hogs: no slot missed, no overrun, and no cycle more than
+moment, or where crane-sim itself ran behind then (its own lag episodes, from its state):
+a PLC that answers late makes a cycle that started on time overrun, whoever holds this
+process's interpreter, and on a loaded 2-core host crane-sim waits for a core too.
+Otherwise, during the hogs: no slot missed, no overrun, and no cycle more than
 LATENESS_MARGIN_MS later than the idle window's worst undisturbed cycle (measured: under
 0.1 ms more at SCHED_FIFO; up to 4 ms more at normal priority, when the hog shares the
 cycle's core now and then).
@@ -95,8 +98,21 @@ async def measure(service: GatewayService, during: asyncio.Future[None] | None) 
     )
 
 
+def simulator_lags(rig: DemoRig) -> list[tuple[float, float]]:
+    """crane-sim's lag episodes as (start, end) on this process's monotonic clock. Its state
+    stamps each with the simulated time it caught up at and its peak lag; the simulated
+    clock keeps pace with the wall (it catches up after a lag), so one reading of both
+    anchors it."""
+    asked = time.monotonic()
+    state = rig.sim.state()
+    offset = (asked + time.monotonic()) / 2 - state["time_s"]
+    return [(t + offset - lag_ms / 1e3, t + offset) for t, lag_ms in state["stalls"]]
+
+
 @pytest.fixture
-async def gateway(tmp_path: Path) -> AsyncIterator[tuple[GatewayService, httpx.AsyncClient]]:
+async def gateway(
+    tmp_path: Path,
+) -> AsyncIterator[tuple[GatewayService, httpx.AsyncClient, DemoRig]]:
     with DemoRig("modbus", tmp_path) as rig:
         wait_for(lambda: at_rest(rig.service), 20, "the gateway connected and at rest")
         clear_start_up_fault(rig.service)
@@ -111,13 +127,13 @@ async def gateway(tmp_path: Path) -> AsyncIterator[tuple[GatewayService, httpx.A
 
         transport = httpx.ASGITransport(app=app)
         async with httpx.AsyncClient(transport=transport, base_url="http://gateway") as client:
-            yield rig.service, client
+            yield rig.service, client, rig
 
 
 async def test_a_request_holding_the_api_interpreter_leaves_the_cycle_untouched(
-    gateway: tuple[GatewayService, httpx.AsyncClient],
+    gateway: tuple[GatewayService, httpx.AsyncClient, DemoRig],
 ) -> None:
-    service, client = gateway
+    service, client, rig = gateway
     cycle_s = service.snapshot().cycle.cycle_s
     parses: list[float] = []
 
@@ -132,8 +148,13 @@ async def test_a_request_holding_the_api_interpreter_leaves_the_cycle_untouched(
     held = f"interpreter held {[round(p * 1e3) for p in parses]} ms by the parses"
     assert min(parses) >= HELD_AT_LEAST_S, held
 
+    lags = simulator_lags(rig)
+
+    def simulator_lagged(cycle: Cycle) -> bool:
+        return any(start <= cycle.end and end >= cycle.start - cycle_s for start, end in lags)
+
     def disturbed(cycle: Cycle) -> bool:
-        return bool(probe.during(cycle.start - cycle_s, cycle.end))
+        return bool(probe.during(cycle.start - cycle_s, cycle.end)) or simulator_lagged(cycle)
 
     quiet = [c.sample.lateness_ms for c in idle.cycles if not disturbed(c)]
     bound_ms = max(quiet) + LATENESS_MARGIN_MS
@@ -146,7 +167,8 @@ async def test_a_request_holding_the_api_interpreter_leaves_the_cycle_untouched(
         f"{len(lateness)} cycles: worst {lateness[-1]:.3f} ms, missed {during.missed_slots}, "
         f"overran {during.late_cycles}; {len(anomalies) - len(unexplained)} beyond "
         f"{bound_ms:.2f} ms or overrun with a host stall at the moment; host stalls seen "
-        f"{len(probe.stalls)}, worst {worst_stall * 1e3:.1f} ms"
+        f"{len(probe.stalls)}, worst {worst_stall * 1e3:.1f} ms; crane-sim lag episodes "
+        f"{len(lags)}"
     )
     assert not unexplained, f"{measured}; unexplained: {[c.sample for c in unexplained]}"
     # the counters agree: a slot missed or an overrun shows as an (excused) anomaly above
