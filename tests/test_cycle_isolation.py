@@ -19,6 +19,12 @@ Otherwise, during the hogs: no slot missed, no overrun, and no cycle more than
 LATENESS_MARGIN_MS later than the idle window's worst undisturbed cycle (measured: under
 0.1 ms more at SCHED_FIFO; up to 4 ms more at normal priority, when the hog shares the
 cycle's core now and then).
+
+A cycle held up by the parses would be late by about as long as a parse held the
+interpreter, every parse. A disturbance shorter than half the shortest hold, where neither
+probe saw a stall (the cycle process waited for a core the suite's other workers held: 40
+ms seen once in a full run), cannot be the hold, so the test runs again then
+(``HostStall``, at most ``ATTEMPTS`` in all, fresh fixtures); any other failure fails it.
 """
 
 from __future__ import annotations
@@ -39,6 +45,7 @@ from gateway.api.app import create_app
 from gateway.control.telemetry import Sample
 from gateway.demo.runner import DemoRig, at_rest, clear_start_up_fault, wait_for
 from gateway.service import GatewayService
+from tests.host_faults import ATTEMPTS, HostStall
 from tests.host_stalls import HostStallProbe
 
 pytestmark = [pytest.mark.hil]
@@ -130,6 +137,7 @@ async def gateway(
             yield rig.service, client, rig
 
 
+@pytest.mark.flaky(reruns=ATTEMPTS - 1, only_rerun=[HostStall.__name__])
 async def test_a_request_holding_the_api_interpreter_leaves_the_cycle_untouched(
     gateway: tuple[GatewayService, httpx.AsyncClient, DemoRig],
 ) -> None:
@@ -170,6 +178,12 @@ async def test_a_request_holding_the_api_interpreter_leaves_the_cycle_untouched(
         f"{len(probe.stalls)}, worst {worst_stall * 1e3:.1f} ms; crane-sim lag episodes "
         f"{len(lags)}"
     )
-    assert not unexplained, f"{measured}; unexplained: {[c.sample for c in unexplained]}"
+    if unexplained:
+        why = f"{measured}; unexplained: {[c.sample for c in unexplained]}"
+        shortest_hold_ms = min(parses) * 1e3
+        worst_ms = max(max(c.sample.lateness_ms, c.sample.output_delay_ms) for c in unexplained)
+        if worst_ms < shortest_hold_ms / 2:
+            raise HostStall(f"disturbed {worst_ms:.0f} ms, not the parses' hold: {why}")
+        raise AssertionError(why)
     # the counters agree: a slot missed or an overrun shows as an (excused) anomaly above
     assert during.missed_slots + during.late_cycles <= 2 * len(anomalies), measured
