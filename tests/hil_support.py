@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from gateway.codes import FaultCode, GatewayState
-from gateway.demo.runner import RECORDER_FLUSH_S, DemoRig, stalls_during
+from gateway.demo.runner import RECORDER_FLUSH_S, DemoPlan, DemoRig, play, stalls_during
 from gateway.demo.swing_report import TransitionSwing, load_recording, transition_swings
 from gateway.plc.signal_names import AxisName
 from tests.sim_support import wait_until
@@ -115,6 +115,19 @@ def calm_bound(
     already = float(dmp[before].max()) if before.any() else 0.0
     why = f"{stalls.describe()}: {extra:.4f} deg allowed on top, {already:.4f} deg swinging before"
     return CALM_DEG + extra + already, why
+
+
+def calm_erl_move(rig: DemoRig, settle_s: float) -> tuple[list[TransitionSwing], str]:
+    """A press-cruise(2 s)-release shaped by erl, each transition's residual held to
+    ``calm_bound``; its rows and what the bound allowed, for the caller's own checks."""
+    plan = DemoPlan(methods=("erl",), cruise_s=2.0, settle_s=settle_s)
+    seq = rig.service.telemetry.next_seq()
+    rows = measure_recorded(rig, play(plan, rig.sim, rig.service), plan.settle_s)
+    bound, why = calm_bound(rig, seq, rows)
+    assert [r.kind for r in rows] == ["accelerate", "decelerate"]
+    for row in rows:
+        assert row.residual_dmp_deg <= bound, (why, row)
+    return rows, why
 
 
 def plane_swing_deg(recording: dict[str, np.ndarray], axis: AxisName) -> np.ndarray:

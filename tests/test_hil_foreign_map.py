@@ -15,8 +15,8 @@ from pathlib import Path
 
 import pytest
 
-from gateway.demo.runner import DemoPlan, DemoRig, play
-from tests.hil_support import calm_bound, measure_recorded
+from gateway.demo.runner import DemoRig
+from tests.hil_support import calm_erl_move
 from tests.host_faults import rerun_after_host_stalls
 
 pytestmark = [pytest.mark.hil]
@@ -39,11 +39,5 @@ def rig(tmp_path: Path) -> Iterator[DemoRig]:
 
 @rerun_after_host_stalls
 def test_the_foreign_layout_runs_a_calm_shaped_move_over_tcp(rig: DemoRig) -> None:
-    plan = DemoPlan(methods=("erl",), cruise_s=2.0, settle_s=6.0)
-    seq = rig.service.telemetry.next_seq()
-    rows = measure_recorded(rig, play(plan, rig.sim, rig.service), plan.settle_s)
-    bound, why = calm_bound(rig, seq, rows)
-    assert [r.kind for r in rows] == ["accelerate", "decelerate"]
-    for row in rows:
-        assert row.residual_dmp_deg <= bound, (why, row)
+    rows, why = calm_erl_move(rig, settle_s=6.0)
     print("\n".join(f"{r.kind}: residual {r.residual_dmp_deg:.5f} deg ({why})" for r in rows))

@@ -18,11 +18,10 @@ from pathlib import Path
 import pytest
 
 from gateway.codes import FaultCode, GatewayState
-from gateway.demo.runner import DemoPlan, DemoRig, play
+from gateway.demo.runner import DemoRig
 from tests.hil_support import (
-    calm_bound,
+    calm_erl_move,
     idle,
-    measure_recorded,
     press_until_cruising,
     recover,
     state,
@@ -51,13 +50,8 @@ def back_to_rest(rig: DemoRig) -> Iterator[None]:
 
 @rerun_after_host_stalls
 def test_erl_cycle_is_calm(rig: DemoRig) -> None:
-    plan = DemoPlan(methods=("erl",), cruise_s=2.0, settle_s=5.0)
-    seq = rig.service.telemetry.next_seq()
-    rows = measure_recorded(rig, play(plan, rig.sim, rig.service), plan.settle_s)
-    bound, why = calm_bound(rig, seq, rows)
-    assert [r.kind for r in rows] == ["accelerate", "decelerate"]
+    rows, _ = calm_erl_move(rig, settle_s=5.0)
     for row in rows:
-        assert row.residual_dmp_deg <= bound, (why, row)
         assert row.window_s >= 1.5  # the cruise (2 s) or the settling time after the stop
 
 
