@@ -193,6 +193,7 @@ class GatewayService:
             self.metrics.registry, self.profile.name, lambda: self._cycle.status().pid
         )
         self._update_lock = threading.Lock()  # one profile change at a time
+        self._restart_fields: tuple[Profile, Profile, list[str]] | None = None
 
     @property
     def epoch(self) -> float:
@@ -207,8 +208,17 @@ class GatewayService:
 
     @property
     def restart_fields(self) -> list[str]:
-        """Saved changes of the PLC link or cycle timing that apply only after a restart."""
-        return restart_fields(self._cycle.started_profile, self.profile)
+        """Saved changes of the PLC link or cycle timing that apply only after a restart.
+
+        Kept for the pair of profiles it was found for (both frozen, each replaced whole
+        when it changes): diffing two whole profiles costs about 1 ms, and ``/health`` and
+        ``/state`` ask on every request."""
+        started, saved = self._cycle.started_profile, self.profile
+        known = self._restart_fields
+        if known is None or known[0] is not started or known[1] is not saved:
+            known = (started, saved, restart_fields(started, saved))
+            self._restart_fields = known  # one assignment: safe beside another thread's read
+        return list(known[2])
 
     @property
     def restart_required(self) -> bool:

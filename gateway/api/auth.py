@@ -195,12 +195,14 @@ def _session_over(why: str) -> HTTPException:
     return HTTPException(status.HTTP_401_UNAUTHORIZED, why, headers={"WWW-Authenticate": REALM})
 
 
-def require_token(
+async def require_token(
     request: Request,
     _credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
     _session: Annotated[str | None, Depends(_cookie)],
 ) -> Identity:
-    """FastAPI dependency: who the caller is, or ``authorize``'s refusal raised."""
+    """FastAPI dependency: who the caller is, or ``authorize``'s refusal raised (async, so
+    that it runs on the event loop, as the guard's ``authorize`` does, not in a worker
+    thread)."""
     api = request.app.state.api
     verdict = authorize(
         api.tokens,

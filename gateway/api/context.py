@@ -44,7 +44,9 @@ class ApiContext:
     login_limit: LoginLimit
 
 
-def get_api(request: Request) -> ApiContext:
+async def get_api(request: Request) -> ApiContext:
+    """Async so that FastAPI calls it on the event loop: a plain ``def`` dependency is run
+    in a worker thread, a hand-over there and back that cost a request up to a few ms."""
     api: ApiContext = request.app.state.api
     return api
 
