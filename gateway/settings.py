@@ -23,6 +23,10 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 
 ENV_PREFIX = "CRANE_GATEWAY_"
 DEFAULT_API = "127.0.0.1:8080"
+# The stop door (gateway.api.stop_door): "auto" is loopback at the API's port + 1.
+STOP_API_AUTO = "auto"
+STOP_API_OFF = "off"
+STOP_API_HOST = "127.0.0.1"
 # systemd's StateDirectory= hands the unit its writable folder in this variable.
 SYSTEMD_STATE_ENV = "STATE_DIRECTORY"
 
@@ -54,6 +58,12 @@ class GatewaySettings(BaseSettings):
         default=None, description="the crane's profile (TOML); read-only is fine with a state dir"
     )
     api: str = Field(default=DEFAULT_API, description="HOST:PORT the REST API listens on")
+    stop_api: str = Field(
+        default=STOP_API_AUTO,
+        description="HOST:PORT of the stop door, a listener of its own for stop and health; "
+        f"'{STOP_API_AUTO}': {STOP_API_HOST} at the API's port + 1 (any free port when the "
+        f"API's is 0), '{STOP_API_OFF}': none",
+    )
     token: SecretStr | None = Field(
         default=None, description="the API token (16+ characters); prefer token_file"
     )
@@ -83,6 +93,13 @@ class GatewaySettings(BaseSettings):
         parse_listen(value)
         return value
 
+    @field_validator("stop_api")
+    @classmethod
+    def _door_address(cls, value: str) -> str:
+        if value not in (STOP_API_AUTO, STOP_API_OFF):
+            parse_listen(value)
+        return value
+
     @field_validator("log_level", "log_format", mode="before")
     @classmethod
     def _lower_case(cls, value: Any) -> Any:
@@ -91,6 +108,21 @@ class GatewaySettings(BaseSettings):
     @property
     def listen(self) -> tuple[str, int]:
         return parse_listen(self.api)
+
+    @property
+    def stop_listen(self) -> tuple[str, int] | None:
+        """Where the stop door listens (None: it is off)."""
+        if self.stop_api == STOP_API_OFF:
+            return None
+        if self.stop_api == STOP_API_AUTO:
+            port = self.listen[1]
+            if port == 65535:
+                raise SettingsError(
+                    f"{flag_of('stop_api')} {STOP_API_AUTO}: the API's port is "
+                    "65535, the last; give the door's HOST:PORT or 'off'"
+                )
+            return STOP_API_HOST, port + 1 if port else 0
+        return parse_listen(self.stop_api)
 
 
 def flag_of(field: str) -> str:

@@ -20,7 +20,9 @@ a ``stat`` of a few microseconds, and reads it again when it changed: a token ad
 rotated or removed counts from the next request, without a restart. A file that cannot
 be read or parsed admits nobody from it (an edit half-done must not keep a removed token
 alive) and is logged once per change; the single token of ``--token-file`` or the
-environment keeps working through that, as an ``engineer`` named "admin".
+environment keeps working through that, as an ``engineer`` named "admin". The store is
+asked from two threads (the main API's event loop and the stop door's), so a re-read holds
+a lock: the file's identity and its entries change together.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ import json
 import logging
 import os
 import secrets
+import threading
 from dataclasses import dataclass
 from enum import StrEnum
 from pathlib import Path
@@ -150,6 +153,7 @@ class TokenStore:
         self._seen: tuple[int, int, int] | None = None
         self._entries: list[TokenEntry] = []
         self._problem: str | None = None
+        self._lock = threading.Lock()
 
     @property
     def configured(self) -> bool:
@@ -174,23 +178,27 @@ class TokenStore:
     def _current(self) -> list[TokenEntry]:
         if self.path is None:
             return []
+        with self._lock:
+            return self._current_locked(self.path)
+
+    def _current_locked(self, path: Path) -> list[TokenEntry]:
         try:
-            stat = os.stat(self.path)
+            stat = os.stat(path)
         except OSError as error:
             self._seen, self._entries = None, []
-            self._tell(f"token file {self.path}: {error.strerror or error}")
+            self._tell(f"token file {path}: {error.strerror or error}")
             return []
         seen = (stat.st_ino, stat.st_size, stat.st_mtime_ns)
         if seen != self._seen:
             self._seen = seen
             try:
-                self._entries = read_token_file(self.path).tokens
+                self._entries = read_token_file(path).tokens
             except (ValueError, OSError) as error:
                 self._entries = []
                 self._tell(f"{error}: no token of the file is accepted")
             else:
                 self._problem = None
-                log.info("token file %s: %d token(s)", self.path, len(self._entries))
+                log.info("token file %s: %d token(s)", path, len(self._entries))
         return self._entries
 
     def _tell(self, problem: str) -> None:

@@ -43,10 +43,12 @@ logger is rate-limited like the API's own (``gateway.logs``).
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import socket
 from collections.abc import Callable
 from types import FrameType
+from typing import TYPE_CHECKING
 
 import uvicorn
 from fastapi import FastAPI
@@ -55,36 +57,57 @@ from gateway.api.context import ApiContext
 from gateway.api.http_protocol import GuardedH11Protocol, GuardedState
 from gateway.logs import rate_limit
 
+if TYPE_CHECKING:
+    from gateway.api.stop_door import StopDoor
+
 GRACE_S = 5  # int: uvicorn annotates it so
 MAX_HEAD_BYTES = 16 * 1024
 MAX_CONNECTIONS = 64
 KEEP_ALIVE_S = 5
 
 
-def _bind(host: str, port: int) -> socket.socket:
+def bind(host: str, port: int) -> socket.socket:
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
     return socket.create_server((host, port), family=family)
 
 
-class _Server(uvicorn.Server):
-    """uvicorn's server, telling the app when a signal asks it to exit."""
+class GuardedServer(uvicorn.Server):
+    """uvicorn's server with the state ``GuardedH11Protocol`` counts in; ``on_exit`` is told
+    when a signal asks it to exit, ``on_started`` once it listens (its lifespan run)."""
 
-    def __init__(self, config: uvicorn.Config, on_exit: Callable[[], None]) -> None:
+    def __init__(
+        self,
+        config: uvicorn.Config,
+        on_exit: Callable[[], None] | None = None,
+        on_started: Callable[[], None] | None = None,
+    ) -> None:
         super().__init__(config)
         self.server_state = GuardedState()  # its connections' requests in flight
         self._on_exit = on_exit
+        self._on_started = on_started
+
+    async def startup(self, sockets: list[socket.socket] | None = None) -> None:
+        await super().startup(sockets)
+        if self._on_started is not None and not self.should_exit:
+            self._on_started()
 
     def handle_exit(self, sig: int, frame: FrameType | None) -> None:
-        self._on_exit()
+        if self._on_exit is not None:
+            self._on_exit()
         super().handle_exit(sig, frame)
 
 
 class ApiServer:
-    """One uvicorn server for one app; ``serve`` runs until ``request_exit`` or a signal."""
+    """One uvicorn server for one app; ``serve`` runs until ``request_exit`` or a signal.
 
-    def __init__(self, app: FastAPI, host: str, port: int) -> None:
+    With a ``door`` (``gateway.api.stop_door``, given here or set before ``serve``), the
+    door serves from once this server listens until after it has shut down: stop is the
+    last thing to go."""
+
+    def __init__(self, app: FastAPI, host: str, port: int, door: StopDoor | None = None) -> None:
         self._api: ApiContext = app.state.api
-        self.socket = _bind(host, port)
+        self.door = door
+        self.socket = bind(host, port)
         self.host = host
         self.port: int = self.socket.getsockname()[1]
         config = uvicorn.Config(
@@ -98,13 +121,17 @@ class ApiServer:
             access_log=False,  # 50 Hz pollers would flood it, and logging costs the GIL
             timeout_graceful_shutdown=GRACE_S,
         )
-        self.server = _Server(config, self._api.streams.close)
+        self.server = GuardedServer(config, self._api.streams.close, self._start_door)
         self._log_limit = rate_limit(logging.getLogger("uvicorn.error"))
 
     @property
     def url(self) -> str:
         host = f"[{self.host}]" if ":" in self.host else self.host
         return f"http://{host}:{self.port}"
+
+    def _start_door(self) -> None:
+        if self.door is not None:
+            self.door.start()
 
     def request_exit(self) -> None:
         """Begin a graceful shutdown (safe in a signal handler: it only sets flags)."""
@@ -116,8 +143,12 @@ class ApiServer:
             await self.server.serve(sockets=[self.socket])
         finally:
             self.socket.close()
+            if self.door is not None:
+                await asyncio.to_thread(self.door.stop)
             self._log_limit.flush()
 
     def close(self) -> None:
-        """Release the socket of a server that never served."""
+        """Release the sockets of a server that never served."""
         self.socket.close()
+        if self.door is not None:
+            self.door.stop()

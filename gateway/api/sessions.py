@@ -24,6 +24,9 @@ The operator's token is pasted once per session (or filled in by the browser's p
 manager), and the roles stay as they are.
 
 Times are ``clock()`` seconds (monotonic by default), so expiry is tested without waiting.
+The store is used from two threads, the main API's event loop and the stop door's
+(``gateway.api.stop_door``), so every method holds its lock: expiry walks the sessions
+while the other thread may log one in or out.
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ from __future__ import annotations
 import hashlib
 import hmac
 import secrets
+import threading
 import time
 from collections import OrderedDict
 from collections.abc import Callable
@@ -81,42 +85,51 @@ class SessionStore:
         self.lifetime_s = lifetime_s
         self._capacity = capacity
         self._sessions: OrderedDict[str, Session] = OrderedDict()  # least recently used first
+        self._lock = threading.Lock()
 
     def open(self, token_digest: str) -> Opened:
         """A fresh session for the token whose digest is ``token_digest``."""
-        self._expire()
-        while len(self._sessions) >= self._capacity:
-            self._sessions.popitem(last=False)
         session_id, csrf = secrets.token_urlsafe(32), secrets.token_urlsafe(32)
-        now = self.clock()
-        self._sessions[_digest(session_id)] = Session(token_digest, csrf, now, now)
+        with self._lock:
+            self._expire()
+            while len(self._sessions) >= self._capacity:
+                self._sessions.popitem(last=False)
+            now = self.clock()
+            self._sessions[_digest(session_id)] = Session(token_digest, csrf, now, now)
         return Opened(session_id, csrf)
 
     def find(self, session_id: str) -> Session | None:
         """The open session with this id, or None (unknown, expired or logged out)."""
-        self._expire()
-        return self._sessions.get(_digest(session_id))
+        key = _digest(session_id)
+        with self._lock:
+            self._expire()
+            return self._sessions.get(key)
 
     def used(self, session_id: str) -> None:
         """A request of this session was let through: its idle time starts again."""
         key = _digest(session_id)
-        session = self._sessions.get(key)
-        if session is not None:
-            session.last_used = self.clock()
-            self._sessions.move_to_end(key)
+        with self._lock:
+            session = self._sessions.get(key)
+            if session is not None:
+                session.last_used = self.clock()
+                self._sessions.move_to_end(key)
 
     def close(self, session_id: str) -> bool:
         """Log out: whether there was such a session."""
-        return self._sessions.pop(_digest(session_id), None) is not None
+        key = _digest(session_id)
+        with self._lock:
+            return self._sessions.pop(key, None) is not None
 
     def remaining_s(self, session: Session) -> float:
         return max(session.expires(self.idle_s, self.lifetime_s) - self.clock(), 0.0)
 
     def __len__(self) -> int:
-        self._expire()
-        return len(self._sessions)
+        with self._lock:
+            self._expire()
+            return len(self._sessions)
 
     def _expire(self) -> None:
+        """Drop the sessions that have ended (the caller holds the lock)."""
         now = self.clock()
         for key in [k for k, s in self._sessions.items() if self._ended(s, now)]:
             del self._sessions[key]

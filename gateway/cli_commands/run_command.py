@@ -30,7 +30,15 @@ from typing import TYPE_CHECKING
 from gateway import logs
 from gateway.exit_codes import AddressInUse, RuntimeFailure, for_signal, is_address_in_use
 from gateway.loopback import is_loopback
-from gateway.settings import DEFAULT_API, env_of, load_settings
+from gateway.settings import (
+    DEFAULT_API,
+    STOP_API_AUTO,
+    STOP_API_HOST,
+    STOP_API_OFF,
+    env_of,
+    flag_of,
+    load_settings,
+)
 from gateway.settings import parse_listen as _parse_listen
 
 if TYPE_CHECKING:
@@ -60,6 +68,14 @@ def register(commands: argparse._SubParsersAction) -> None:
         default=None,
         metavar="HOST:PORT",
         help=f"listen here (${env_of('api')}, default {DEFAULT_API})",
+    )
+    run.add_argument(
+        "--stop-api",
+        default=None,
+        metavar="HOST:PORT",
+        help=f"the stop door: a listener of its own serving only POST /api/v1/stop and GET "
+        f"/api/v1/health, which a flood of the API's port cannot slow (${env_of('stop_api')}, "
+        f"default {STOP_API_AUTO}: {STOP_API_HOST} at the API's port + 1; {STOP_API_OFF}: none)",
     )
     run.add_argument(
         "--token-file",
@@ -166,11 +182,30 @@ def _exit_on_signals(server: ApiServer, received: list[int] | None = None) -> It
             signal.signal(sig, handler)
 
 
+@contextmanager
+def _listening(host: str, port: int, option: str) -> Iterator[None]:
+    """A socket that cannot be bound is one line: exit 3 if the port is taken, else 2."""
+    try:
+        yield
+    except OSError as error:
+        message = f"cannot listen on {host}:{port} ({option}): {error.strerror or error}"
+        if is_address_in_use(error):
+            raise AddressInUse(message) from None
+        raise ValueError(message) from None
+
+
+def _door_line(server: ApiServer, prefix: str) -> str:
+    if server.door is None:
+        return f"no stop door ({flag_of('stop_api')} {STOP_API_OFF})"
+    return f"stop door on {server.door.url}{prefix}/stop and /health"
+
+
 def run_gateway(args: argparse.Namespace) -> int:
     settings = load_settings(
         {
             "profile": args.profile,
             "api": args.api,
+            "stop_api": args.stop_api,
             "token_file": args.token_file,
             "users_file": args.users,
             "profiles_dir": args.profiles_dir,
@@ -184,17 +219,21 @@ def run_gateway(args: argparse.Namespace) -> int:
     if settings.profile is None:
         raise ValueError(f"no profile: give --profile FILE or set {env_of('profile')}")
     host, port = settings.listen
+    door_at = settings.stop_listen
     token_file = args.token_file or (None if settings.token else settings.token_file)
     token = resolve_token(str(token_file) if token_file else None, os.environ)
     users = resolve_users(settings.users_file)
-    if token is None and users is None and not is_loopback(host):
-        raise ValueError(
-            f"refusing to listen on {host}:{port} without an API token: set {TOKEN_ENV} "
-            f"or {TOKEN_FILE_ENV}, or pass --token-file or --users (or listen on 127.0.0.1)"
-        )
+    for listen in [(host, port), *([door_at] if door_at else [])]:
+        if token is None and users is None and not is_loopback(listen[0]):
+            raise ValueError(
+                f"refusing to listen on {listen[0]}:{listen[1]} without an API token: set "
+                f"{TOKEN_ENV} or {TOKEN_FILE_ENV}, or pass --token-file or --users (or listen "
+                "on 127.0.0.1)"
+            )
     # Imported here: the offline commands (plan, compare) need no web server.
     from gateway.api.app import API_PREFIX, create_app
     from gateway.api.server import ApiServer
+    from gateway.api.stop_door import StopDoor
     from gateway.health import cycle_alive
     from gateway.plc.link_preflight import link_problems
     from gateway.sd_notify import SystemdNotifier
@@ -214,13 +253,15 @@ def run_gateway(args: argparse.Namespace) -> int:
     app = create_app(
         service, token, Path(profiles_dir), users_file=users, audit_file=settings.audit_log
     )
-    try:
+    with _listening(host, port, "--api"):
         server = ApiServer(app, host, port)
-    except OSError as error:
-        message = f"cannot listen on {host}:{port}: {error.strerror or error}"
-        if is_address_in_use(error):
-            raise AddressInUse(message) from None
-        raise ValueError(message) from None
+    if door_at is not None:
+        try:
+            with _listening(*door_at, "--stop-api"):
+                server.door = StopDoor(app, *door_at)
+        except BaseException:
+            server.close()
+            raise
     notifier = SystemdNotifier(
         served=lambda: server.server.started, alive=lambda: cycle_alive(service.snapshot())
     )
@@ -236,7 +277,8 @@ def run_gateway(args: argparse.Namespace) -> int:
             )
             print(
                 f"crane-gateway: profile '{service.profile.name}' ({service.profile_path}), "
-                f"API on {server.url}{API_PREFIX} ({access}), docs {server.url}/docs",
+                f"API on {server.url}{API_PREFIX} ({access}), docs {server.url}/docs, "
+                f"{_door_line(server, API_PREFIX)}",
                 flush=True,
             )
             notifier.start()
