@@ -4,10 +4,10 @@
 the operator's stop and ``/health`` included, for as long as they were held; and every
 request after the first on a kept-alive connection waited 40-50 ms for the client's
 delayed ACK, because the accepted sockets lacked TCP_NODELAY. Here the server is the one
-``crane-gateway run`` serves (``ApiServer``), on the port the OS chose; the stop and
-health checks run against a real gateway service on the soft-PLC, as they answer 503
-without a cycle. The short version of bench/api_siege.py (which holds the siege 60 s
-beside 200 req/s and judges the 100 ms).
+``crane-gateway run`` serves (``ApiServer`` with its stop door), on ports the OS chose;
+the stop and health checks run against a real gateway service on the soft-PLC, as they
+answer 503 without a cycle. The short version of bench/api_siege.py (which holds the
+siege 60 s beside 200 req/s).
 """
 
 from __future__ import annotations
@@ -20,13 +20,18 @@ import time
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
+from typing import Any
 
 import httpx
 import pytest
+from fastapi import FastAPI
 
 from gateway.api import admission, http_protocol
 from gateway.api.app import create_app
 from gateway.api.server import ApiServer
+from gateway.api.stop_door import StopDoor
+from gateway.audit import DEFAULT_NAME as AUDIT_NAME
+from gateway.audit import read_audit
 from tests.api_support import (
     AUTH,
     TOKEN,
@@ -47,6 +52,10 @@ HALF_HEAD = b"GET /api/v1/state HTTP/1.1\r\nHost: 127.0.0.1\r\n"
 SIEGE_S = 3.0
 PROBE_PERIOD_S = 0.25
 STOP_BOUND_S = 1.0  # the bench judges 100 ms on a quiet host; here: answered, not starved
+DOOR_STOP_WITHIN_S = 0.100  # issue 17's bound for stop, held through the door...
+# ...unless a bare responder in a process of its own, asked at the same moment, took this
+# long too (1-5 ms on this host when it is quiet): then the host, not the gateway, was away.
+FLOOR_SLOW_S = 0.020
 
 
 @asynccontextmanager
@@ -77,6 +86,24 @@ async def siege(url: str, seconds: float) -> AsyncIterator[dict[str, int]]:
             await process.wait()
 
 
+@asynccontextmanager
+async def serving_with_door(app: FastAPI) -> AsyncIterator[ApiServer]:
+    """``app`` served with its stop door, as ``crane-gateway run`` serves it, on ports the
+    OS chose (the door on a thread and an event loop of its own)."""
+    server = ApiServer(app, "127.0.0.1", 0, door=StopDoor(app, "127.0.0.1", 0))
+    door = server.door
+    assert door is not None
+    served = asyncio.create_task(server.serve())
+    try:
+        await until(lambda: door.server.started or served.done(), 5, "both listeners")
+        if served.done():
+            served.result()  # raises what stopped it
+        yield server
+    finally:
+        server.request_exit()
+        await asyncio.wait_for(served, 10)
+
+
 @pytest.fixture
 async def gateway(tmp_path: Path) -> AsyncIterator[ApiServer]:
     """The API of a real gateway service (soft-PLC, cycle and all), served as in production."""
@@ -86,9 +113,10 @@ async def gateway(tmp_path: Path) -> AsyncIterator[ApiServer]:
         profile = profile_copy(tmp_path, plc.port)
         async with (
             started_service(profile) as service,
-            serving(create_app(service, TOKEN, tmp_path)) as server,
+            serving_with_door(create_app(service, TOKEN, tmp_path)) as server,
         ):
-            print(f"API on 127.0.0.1:{server.port}")
+            assert server.door is not None
+            print(f"API on 127.0.0.1:{server.port}, stop door on 127.0.0.1:{server.door.port}")
             yield server
     finally:
         await asyncio.to_thread(plc.stop)
@@ -155,6 +183,114 @@ async def test_stop_and_health_answer_while_100_half_open_connections_are_held(
     assert ok, (stops, healths)
     assert worst_ms < STOP_BOUND_S * 1e3
     assert attacked["closed_by_server"] > 0, "the server bounds the connections waiting"
+
+
+@asynccontextmanager
+async def bare_responder(seconds: float) -> AsyncIterator[str]:
+    """bench/siege_clients.py's bare responder, in a process of its own: its URL."""
+    process = await asyncio.create_subprocess_exec(
+        *(sys.executable, str(CLIENTS), "bare", "http://127.0.0.1:0", "--seconds", str(seconds)),
+        stdout=asyncio.subprocess.PIPE,
+    )
+    assert process.stdout is not None
+    try:
+        line = (await asyncio.wait_for(process.stdout.readline(), 30)).decode()
+        yield line.split("listening on ")[1].strip()
+    finally:
+        if process.returncode is None:
+            process.kill()
+            await process.wait()
+
+
+async def probed(server: ApiServer, floor: str, seconds: float) -> dict[str, dict[str, Any]]:
+    """bench/siege_clients.py's probe, from a process of its own (so that its times are not
+    this event loop's, which serves the main port), on the main port, the door and the
+    floor at the same moments."""
+    assert server.door is not None
+    process = await asyncio.create_subprocess_exec(
+        *(sys.executable, str(CLIENTS), "probe", server.url, "--seconds", str(seconds)),
+        *("--token", TOKEN, "--door", server.door.url, "--floor", floor),
+        stdout=asyncio.subprocess.PIPE,
+    )
+    out, _ = await asyncio.wait_for(process.communicate(), seconds + 30)
+    result: dict[str, dict[str, Any]] = json.loads(out.decode().splitlines()[-1])
+    return result
+
+
+async def test_stop_through_the_door_answers_in_time_while_the_main_port_is_besieged(
+    gateway: ApiServer, pytestconfig: pytest.Config
+) -> None:
+    """100 half-open connections on the main port: every stop through the door 202 within
+    100 ms (a late one only where the host's floor was slow at that moment too), every
+    health check through it 200."""
+    assert gateway.door is not None
+    async with httpx.AsyncClient(base_url=gateway.door.url, timeout=5.0) as client:
+        # Once before: the first stop opens the audit log, the first request warms the app.
+        assert (await timed(client, "POST", "/api/v1/stop", AUTH))[0] == 202
+    async with (
+        bare_responder(SIEGE_S + 30) as floor,
+        siege(gateway.url, SIEGE_S + 3.0) as attacked,
+    ):
+        answers = await probed(gateway, floor, SIEGE_S)
+    door, main, bare = answers["door"], answers["main"], answers["floor"]
+    stops = [(int(status), float(s)) for status, s in door["stop"]]
+    healths = [int(status) for status, _ in [*door["fresh"], *door["kept"]]]
+    late = [i for i, (_, s) in enumerate(stops) if s > DOOR_STOP_WITHIN_S]
+    host_slow = {i for i, (_, s) in enumerate(bare["stop"]) if s > FLOOR_SLOW_S}
+    unexcused = [i for i in late if i not in host_slow]
+
+    def ms(rows: list[list[float]]) -> list[int]:
+        return [round(s * 1e3) for _, s in rows]
+
+    print(
+        f"through the door: {len(stops)} stops {sorted({st for st, _ in stops})} "
+        f"{ms(door['stop'])} ms, health {sorted(set(healths))}; the main port's stops "
+        f"{ms(main['stop'])} ms; the floor's {ms(bare['stop'])} ms; late {late}, of them "
+        f"with the floor slow too {sorted(set(late) & host_slow)}; siege {attacked}"
+    )
+    ok = all(st == 202 for st, _ in stops) and all(st == 200 for st in healths)
+    pytestconfig.stash.setdefault(ROWS_KEY, []).append(
+        Row(
+            case="stop door, 100 half-open on the main port (issue 17.1)",
+            transport="http",
+            expected="stop 202 within 100 ms, /health 200",
+            observed=(
+                f"{sum(st == 202 for st, _ in stops)}/{len(stops)} stops 202, "
+                f"{len(stops) - len(late)} within 100 ms ({len(late) - len(unexcused)} late "
+                f"with the host), {sum(st == 200 for st in healths)}/{len(healths)} health 200"
+            ),
+            time_to_fault_ms=None,
+            bound_ms=DOOR_STOP_WITHIN_S * 1e3,
+            safe_outputs=None,
+            recovered=ok and not unexcused,
+        )
+    )
+    assert ok, (door["stop"], healths)
+    assert not unexcused, f"stops {unexcused} late through the door while the host was not"
+    assert max(s for _, s in stops) < STOP_BOUND_S
+    assert attacked["closed_by_server"] > 0, "the siege was on"
+
+
+async def test_the_door_serves_only_stop_and_health(gateway: ApiServer, tmp_path: Path) -> None:
+    """Anything else gets 404 from the door without reaching the app; stop is authenticated
+    and audited there as on the main port (the same audit log)."""
+    assert gateway.door is not None
+    async with httpx.AsyncClient(base_url=gateway.door.url, timeout=5.0) as client:
+        state = await client.get("/api/v1/state")
+        anonymous = await client.post("/api/v1/stop")
+        stop = await client.post("/api/v1/stop", headers=AUTH)
+        health = await client.get("/api/v1/health")
+    print(f"state {state.status_code} {state.text!r}; stop {stop.status_code} {stop.text!r}")
+    assert state.status_code == 404 and "only POST /api/v1/stop" in state.text
+    assert anonymous.status_code == 401
+    assert stop.status_code == 202 and health.status_code == 200
+    lines = [
+        r for r in read_audit(tmp_path / AUDIT_NAME) if r.request == stop.headers["x-request-id"]
+    ]
+    assert [(r.who, r.outcome, r.status) for r in lines] == [
+        ("admin", "intent", None),
+        ("admin", "done", 202),
+    ]
 
 
 async def test_a_slow_loris_head_is_closed_with_408_at_its_deadline(offline: ApiServer) -> None:
