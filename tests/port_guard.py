@@ -29,9 +29,9 @@ from urllib.parse import urlsplit
 from gateway.demo.simulator import SimulatorProcess
 
 # The options under which our CLIs take an address to listen on (sim_plant/cli.py,
-# gateway/cli_commands): crane-sim's servers and operator API, the gateway's API, the
-# demo's soft-PLC.
-LISTEN_OPTIONS = ("--modbus", "--opcua", "--api", "--sim-port")
+# gateway/cli_commands): crane-sim's servers and operator API, the gateway's API and its
+# stop door, the demo's soft-PLC.
+LISTEN_OPTIONS = ("--modbus", "--opcua", "--api", "--stop-api", "--sim-port")
 SIM_MODULE = "sim_plant.cli"
 
 

@@ -41,6 +41,27 @@ def test_refuses_a_non_loopback_listener_without_a_token(
     assert err.count("\n") == 1 and "refusing to listen" in err and TOKEN_ENV in err
 
 
+def test_refuses_a_non_loopback_stop_door_without_a_token(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    status, err = run(capsys, "--api", "127.0.0.1:0", "--stop-api", "0.0.0.0:8081")
+    assert status == 2
+    assert err.count("\n") == 1 and "refusing to listen on 0.0.0.0:8081" in err
+
+
+def test_a_taken_stop_door_port_is_one_line_naming_its_option(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    profile = tmp_path / "rig.toml"
+    profile.write_bytes(LAB_RIG_MODBUS.read_bytes())
+    with socket.create_server(("127.0.0.1", 0)) as taken:
+        door = f"127.0.0.1:{taken.getsockname()[1]}"
+        argv = ["run", "--profile", str(profile), "--api", "127.0.0.1:0", "--stop-api", door]
+        status = main(argv)
+    err = capsys.readouterr().err
+    assert status == 3 and err.count("\n") == 1 and f"{door} (--stop-api)" in err
+
+
 @pytest.mark.parametrize("listen", ["8080", "127.0.0.1:", "127.0.0.1:http", "127.0.0.1:70000"])
 def test_bad_listen_address_is_one_line(capsys: pytest.CaptureFixture[str], listen: str) -> None:
     status, err = run(capsys, "--api", listen)
@@ -99,6 +120,10 @@ async def test_run_serves_until_sigterm_then_stops_in_order(
         banner = (await asyncio.wait_for(process.stdout.readline(), 30)).decode()
         assert "PUT/POST need the bearer token" in banner, banner
         url = banner.split("API on ")[1].split("/api/v1")[0]
+        door = banner.split("stop door on ")[1].split("/api/v1")[0]
+        async with httpx.AsyncClient(base_url=door, timeout=5) as client:
+            assert (await client.get("/api/v1/health")).status_code == 200
+            assert (await client.get("/api/v1/ready")).status_code == 404  # stop, health only
         async with httpx.AsyncClient(base_url=url, timeout=5) as client:
             deadline = time.monotonic() + 10
             while (await client.get("/api/v1/ready")).status_code != 200:

@@ -45,6 +45,21 @@ def test_systemd_state_directory_is_the_default_state_dir(
     assert load_settings({}).state_dir == Path("/srv/state")
 
 
+def test_the_stop_door_is_on_loopback_next_to_the_api_unless_told(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    assert load_settings({}).stop_listen == ("127.0.0.1", 8081)
+    assert load_settings({"api": "0.0.0.0:9000"}).stop_listen == ("127.0.0.1", 9001)
+    assert load_settings({"api": "127.0.0.1:0"}).stop_listen == ("127.0.0.1", 0)
+    monkeypatch.setenv("CRANE_GATEWAY_STOP_API", "off")
+    assert load_settings({}).stop_listen is None
+    assert load_settings({"stop_api": "[::1]:7000"}).stop_listen == ("::1", 7000)
+    with pytest.raises(SettingsError, match="--stop-api auto: the API's port is 65535"):
+        _ = load_settings({"api": "127.0.0.1:65535", "stop_api": "auto"}).stop_listen
+    with pytest.raises(SettingsError, match="--stop-api: Value error, '8081': expected"):
+        load_settings({"stop_api": "8081"})
+
+
 @pytest.mark.parametrize(
     ("env", "flags", "named"),
     [
