@@ -75,10 +75,13 @@ EXPOSE 8080
 # /api/v1/ready: it is 503 while the PLC link is down or a fault is latched, and an
 # orchestrator that restarts an unhealthy container would then clear a latched fault (an
 # e-stop, a drive fault) without the operator's reset, and restart-loop the gateway while
-# the PLC is merely switched off. slim has no curl: Python's urllib it is.
+# the PLC is merely switched off. Asked on the stop door (--stop-api, loopback inside the
+# container), a listener with an event loop of its own: a flood of the API's port cannot
+# slow it, so a flood cannot make the container "unhealthy" and restart it (which would
+# clear a latched fault too). slim has no curl: Python's urllib it is.
 HEALTHCHECK --interval=10s --timeout=5s --start-period=30s --retries=3 \
-    CMD ["python", "-c", "import sys, urllib.request; sys.exit(0 if urllib.request.urlopen('http://127.0.0.1:8080/api/v1/health', timeout=4).status == 200 else 1)"]
+    CMD ["python", "-c", "import sys, urllib.request; sys.exit(0 if urllib.request.urlopen('http://127.0.0.1:8081/api/v1/health', timeout=4).status == 200 else 1)"]
 
 # The API token comes from the environment (CRANE_GATEWAY_TOKEN, or a file named by
 # CRANE_GATEWAY_TOKEN_FILE): without one, crane-gateway refuses to listen on 0.0.0.0.
-CMD ["crane-gateway", "run", "--profile", "/profiles/lab-rig-docker.toml", "--api", "0.0.0.0:8080"]
+CMD ["crane-gateway", "run", "--profile", "/profiles/lab-rig-docker.toml", "--api", "0.0.0.0:8080", "--stop-api", "127.0.0.1:8081"]

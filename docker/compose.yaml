@@ -44,7 +44,8 @@ services:
   gateway:
     <<: *image
     # Command from the image: crane-gateway run --profile /profiles/lab-rig-docker.toml
-    # --api 0.0.0.0:8080 (the profile's PLC is host "sim", port 5020).
+    # --api 0.0.0.0:8080 --stop-api 127.0.0.1:8081 (the profile's PLC is host "sim", port
+    # 5020; the stop door on the container's own loopback, for its health check).
     env_file: .env # CRANE_GATEWAY_TOKEN; git-ignored, template in .env.example
     volumes:
       - profiles:/profiles

@@ -30,6 +30,7 @@ from packaging.utils import canonicalize_name
 from gateway.cli import build_parser as gateway_parser
 from gateway.cli_commands import run_command
 from gateway.profiles import load_profile
+from gateway.settings import STOP_API_AUTO, GatewaySettings
 from sim_plant.cli import build_parser as sim_parser
 
 REPO = Path(__file__).resolve().parents[1]
@@ -287,7 +288,9 @@ async def test_the_healthcheck_gets_a_route_of_the_gateway_api(tmp_path: Path) -
     assert any(option.startswith("--start-period=") for option in options)
     port, path = local_url(argv)
     args = gateway_parser().parse_args(image.cmd()[1:])
-    assert port == run_command.parse_listen(args.api)[1]
+    # The stop door's health: a flood of the API's port cannot fail the check.
+    door = GatewaySettings(api=args.api, stop_api=args.stop_api or STOP_API_AUTO).stop_listen
+    assert door is not None and run_command.is_loopback(door[0]) and port == door[1]
     # Liveness, never readiness: /ready is 503 while a fault is latched, and restarting an
     # "unhealthy" container would clear that fault without the operator's reset.
     assert path == "/api/v1/health"
