@@ -1,6 +1,6 @@
 """The stop button and liveness under siege: 100 half-open connections and 200 req/s.
 
-    python bench/api_siege.py [--seconds 60] [--in-flight N]
+    python bench/api_siege.py [--seconds 60] [--in-flight N] [--switch-interval-ms MS]
 
 One gateway against crane-sim over Modbus (its REST API and its stop door served from a
 thread, as `crane-gateway run` serves them, the soft-PLC operator pressing forward every
@@ -20,7 +20,8 @@ few seconds). Three client processes of their own on loopback, bounded in count 
   so that the times are the server's, not a client library's.
 
 ``--in-flight N`` serves with that bound on ordinary requests in flight
-(``gateway.api.admission.MAX_IN_FLIGHT``), to measure it.
+(``gateway.api.admission.MAX_IN_FLIGHT``), ``--switch-interval-ms`` with that switch
+interval (``sys.setswitchinterval``), to measure each.
 
 First the host's floor: the probe against a bare asyncio responder in this process, for
 a few seconds (the host is shared: what a request costs here before the gateway's part).
@@ -57,7 +58,7 @@ import numpy as np
 from cycle import TOKEN, Operator, Window, bench_rig, start_load, window
 from siege_clients import HALF_OPEN, bare_answer
 
-from gateway.api import admission
+from gateway.api import admission, stop_door
 from gateway.api.app import create_app
 from gateway.api.server import ApiServer
 from gateway.api.stop_door import StopDoor
@@ -289,8 +290,18 @@ def main() -> int:
     parser.add_argument(
         "--in-flight", type=int, default=admission.MAX_IN_FLIGHT, help="the bound to measure"
     )
+    parser.add_argument(
+        "--switch-interval-ms",
+        type=float,
+        default=stop_door.SWITCH_INTERVAL_S * 1e3,
+        help="the interpreter's switch interval in the gateway's process while the door "
+        "serves (how long a thread that wants the GIL waits before the holder must give it "
+        "up), to measure it",
+    )
     args = parser.parse_args()
     admission.MAX_IN_FLIGHT = args.in_flight
+    stop_door.SWITCH_INTERVAL_S = args.switch_interval_ms / 1e3
+    print(f"switch interval {stop_door.SWITCH_INTERVAL_S * 1e3:g} ms while the door serves")
     return 0 if run(min(args.seconds, 600.0)) else 1
 
 

@@ -26,7 +26,7 @@ import httpx
 import pytest
 from fastapi import FastAPI
 
-from gateway.api import admission, http_protocol
+from gateway.api import admission, http_protocol, stop_door
 from gateway.api.app import create_app
 from gateway.api.server import ApiServer
 from gateway.api.stop_door import StopDoor
@@ -291,6 +291,18 @@ async def test_the_door_serves_only_stop_and_health(gateway: ApiServer, tmp_path
         ("admin", "intent", None),
         ("admin", "done", 202),
     ]
+
+
+async def test_the_switch_interval_is_short_while_the_door_serves(tmp_path: Path) -> None:
+    """The door's thread waits at most this long for the GIL at each of its system calls
+    while the main thread is busy (``stop_door`` says why); the interpreter's own value
+    comes back when it stops."""
+    before = sys.getswitchinterval()
+    async with serving_with_door(create_app(offline_service(tmp_path), TOKEN, tmp_path)):
+        during = sys.getswitchinterval()
+    print(f"switch interval {before * 1e3:g} ms, {during * 1e3:g} ms while the door serves")
+    assert during == min(stop_door.SWITCH_INTERVAL_S, before)
+    assert sys.getswitchinterval() == before
 
 
 async def test_a_slow_loris_head_is_closed_with_408_at_its_deadline(offline: ApiServer) -> None:

@@ -9,8 +9,16 @@ half-open connections and 200 GET/s every stop was answered 202, but only 97.1 %
 100 ms (p99 186 ms, max 324 ms) on an idle host. A loop of its own has no such queue: a
 flood on the main port fills the main loop, never this one. Both loops run in one
 interpreter, and CPython hands the GIL to a thread that waits for it within the switch
-interval (5 ms) however busy the other thread is, so the door's few steps per request
-each wait at most that long for the main thread.
+interval however busy the other thread is. The door's thread gives the GIL up at every
+system call (an accept, a read, each of the two writes of an answer, an audit line), and
+while the main thread is busy each time costs it up to one switch interval to get the
+GIL back: at Python's 5 ms, 5-10 such waits per stop. So while the door serves, the
+process's switch interval is ``SWITCH_INTERVAL_S``: under 100 half-open connections and
+200 GET/s on the main port (bench/api_siege.py, two runs each, alternated, load average
+4-7 on the shared 2-core host), stop through the door was within 100 ms 55 % and 88 %
+of the time at 5 ms (p50 93 and 36 ms), 98 % and 96 % at 1 ms (p50 31 and 31 ms). A
+thread that does not wait for the GIL is not switched more often, so the main loop pays
+for it only when another thread asks.
 
 What it shares with the main listener:
 
@@ -41,6 +49,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import sys
 import threading
 
 import uvicorn
@@ -56,6 +65,7 @@ from gateway.api.server import KEEP_ALIVE_S, MAX_HEAD_BYTES, GuardedServer, bind
 MAX_CONNECTIONS = 16
 GRACE_S = 1  # int: uvicorn annotates it so; its requests answer at once
 JOIN_TIMEOUT_S = 5.0
+SWITCH_INTERVAL_S = 0.001
 NOT_HERE = b'{"detail":"this listener serves only POST /api/v1/stop and GET /api/v1/health"}'
 log = logging.getLogger(__name__)
 
@@ -108,6 +118,7 @@ class StopDoor:
         )
         self.server = GuardedServer(config)
         self._thread: threading.Thread | None = None
+        self._switch_interval_before: float | None = None
 
     @property
     def url(self) -> str:
@@ -117,6 +128,8 @@ class StopDoor:
     def start(self) -> None:
         """Serve from a thread of its own (with an event loop of its own); returns at once."""
         if self._thread is None:
+            self._switch_interval_before = sys.getswitchinterval()
+            sys.setswitchinterval(min(SWITCH_INTERVAL_S, self._switch_interval_before))
             self._thread = threading.Thread(target=self._run, name="stop-door", daemon=True)
             self._thread.start()
 
@@ -133,4 +146,7 @@ class StopDoor:
         self.server.should_exit = True
         if self._thread is not None:
             self._thread.join(JOIN_TIMEOUT_S)
+        if self._switch_interval_before is not None:
+            sys.setswitchinterval(self._switch_interval_before)
+            self._switch_interval_before = None
         self.socket.close()
