@@ -32,10 +32,19 @@ uvicorn's own limits, the layer below ``guard.RequestGuard`` (which bounds bodie
 Why uvicorn with that protocol, measured against the others on this host (docs/
 benchmarks.md): hypercorn 0.18 and granian 2.8 bound no connections by default, neither
 can serve some paths past a limit, and granian still held 100 half-open heads after
-10 s. Why a reserved way on the one listener rather than a second one for stop: a second
-port is no barrier to a flood from the same host, it would
-need every bound again, and on the same event loop and interpreter it shares what a
-flood can exhaust anyway; the reserved way keeps stop's auth, audit and URL as they are.
+10 s.
+
+Why both a reserved way on this listener and a second listener for stop (the stop door,
+``gateway.api.stop_door``): the reserved way keeps stop and health from being *refused*
+by a flood (past the connection limit and the bound on requests in flight), but on one
+event loop they still *wait* behind everything the flood makes that loop do: with 100
+half-open connections and 200 GET/s, every stop was answered 202 but only 97.1 % within
+100 ms (p50 23 ms, p99 186 ms, max 324 ms) on an idle host. The door serves only stop
+and health from an event loop of its own, so a flood of this port never queues in front
+of them (docs/benchmarks.md has both side by side). A second port is no barrier to a
+flood aimed at it, so this port keeps its reserved way (the stop button of a client that
+knows only the API's URL, and defence in depth) and the door listens on loopback unless
+told otherwise.
 
 uvicorn logs a warning per refused request (an invalid one, one past the limit); its
 logger is rate-limited like the API's own (``gateway.logs``).
