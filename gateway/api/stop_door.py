@@ -12,7 +12,7 @@ interpreter, and CPython hands the GIL to a thread that waits for it within the 
 interval however busy the other thread is. The door's thread gives the GIL up at every
 system call (an accept, a read, each of the two writes of an answer, an audit line), and
 while the main thread is busy each time costs it up to one switch interval to get the
-GIL back: at Python's 5 ms, 5-10 such waits per stop. So while the door serves, the
+GIL back: at Python's 5 ms, several such waits per request. So while the door serves, the
 process's switch interval is ``SWITCH_INTERVAL_S``: under 100 half-open connections and
 200 GET/s on the main port (bench/api_siege.py, two runs each, alternated, load average
 4-7 on the shared 2-core host), stop through the door was within 100 ms 55 % and 88 %
@@ -34,7 +34,8 @@ What it shares with the main listener:
 - the objects behind the two routes, each safe from two threads: the audit log (its
   appends under a lock, ``gateway.audit``), the event log (a lock, ``gateway.events``),
   the command pipe to the cycle (``CycleHost.send``, under its send lock), the snapshot
-  (the record feed under its lock; the rest single reads), the token store and the
+  (the record feed under its lock; the rest single reads, the restart fields kept as
+  one tuple assigned at once, ``GatewayService.restart_fields``), the token store and the
   session store (a lock each, for a re-read of the token file and for expiry), the log
   rate limiters (a lock each). Each audit request is the current one of its own task
   (a context variable), whichever loop runs it.
