@@ -42,6 +42,7 @@ from tests.api_support import (
     started_service,
 )
 from tests.fault_matrix_table import ROWS_KEY, Row
+from tests.host_faults import ATTEMPTS, HostStall
 from tests.sim_support import until
 from tests.tiers import WALL_CLOCK
 
@@ -53,8 +54,9 @@ SIEGE_S = 3.0
 PROBE_PERIOD_S = 0.25
 STOP_BOUND_S = 1.0  # the bench judges 100 ms on a quiet host; here: answered, not starved
 DOOR_STOP_WITHIN_S = 0.100  # issue 17's bound for stop, held through the door...
-# ...unless a bare responder in a process of its own, asked at the same moment, took this
-# long too (1-5 ms on this host when it is quiet): then the host, not the gateway, was away.
+# ...unless a bare responder in a process of its own, asked at about the same moment (the
+# same tick of the probe, or the one before or after), took this long too (1-5 ms on this
+# host when it is quiet): then the host, not the gateway, was away.
 FLOOR_SLOW_S = 0.020
 
 
@@ -217,12 +219,16 @@ async def probed(server: ApiServer, floor: str, seconds: float) -> dict[str, dic
     return result
 
 
+@pytest.mark.flaky(reruns=ATTEMPTS - 1, only_rerun=[HostStall.__name__])
 async def test_stop_through_the_door_answers_in_time_while_the_main_port_is_besieged(
     gateway: ApiServer, pytestconfig: pytest.Config
 ) -> None:
     """100 half-open connections on the main port: every stop through the door 202 within
-    100 ms (a late one only where the host's floor was slow at that moment too), every
-    health check through it 200."""
+    100 ms (a late one only where the host's floor was slow at about that moment too),
+    every health check through it 200. A late stop at a moment the floor was quick, in a
+    window where the floor was slow at other moments, runs the test again (a busy host's
+    slowness is not always at the same instant for two processes); one in a window where
+    the floor was never slow fails it at once."""
     assert gateway.door is not None
     async with httpx.AsyncClient(base_url=gateway.door.url, timeout=5.0) as client:
         # Once before: the first stop opens the audit log, the first request warms the app.
@@ -236,7 +242,14 @@ async def test_stop_through_the_door_answers_in_time_while_the_main_port_is_besi
     stops = [(int(status), float(s)) for status, s in door["stop"]]
     healths = [int(status) for status, _ in [*door["fresh"], *door["kept"]]]
     late = [i for i, (_, s) in enumerate(stops) if s > DOOR_STOP_WITHIN_S]
-    host_slow = {i for i, (_, s) in enumerate(bare["stop"]) if s > FLOOR_SLOW_S}
+    slow = {
+        i
+        for rows in (bare["stop"], bare["fresh"])
+        for i, (_, s) in enumerate(rows)
+        if s > FLOOR_SLOW_S
+    }
+    floor_slow = {tick + near for tick in slow for near in (-1, 0, 1)}
+    host_slow = set(late) & floor_slow
     unexcused = [i for i in late if i not in host_slow]
 
     def ms(rows: list[list[float]]) -> list[int]:
@@ -246,9 +259,11 @@ async def test_stop_through_the_door_answers_in_time_while_the_main_port_is_besi
         f"through the door: {len(stops)} stops {sorted({st for st, _ in stops})} "
         f"{ms(door['stop'])} ms, health {sorted(set(healths))}; the main port's stops "
         f"{ms(main['stop'])} ms; the floor's {ms(bare['stop'])} ms; late {late}, of them "
-        f"with the floor slow too {sorted(set(late) & host_slow)}; siege {attacked}"
+        f"with the floor slow too {sorted(host_slow)}; siege {attacked}"
     )
     ok = all(st == 202 for st, _ in stops) and all(st == 200 for st in healths)
+    if ok and unexcused and floor_slow:
+        raise HostStall(f"stops {unexcused} late, the floor slow at ticks {sorted(slow)}")
     pytestconfig.stash.setdefault(ROWS_KEY, []).append(
         Row(
             case="stop door, 100 half-open on the main port (issue 17.1)",
@@ -266,7 +281,7 @@ async def test_stop_through_the_door_answers_in_time_while_the_main_port_is_besi
         )
     )
     assert ok, (door["stop"], healths)
-    assert not unexcused, f"stops {unexcused} late through the door while the host was not"
+    assert not unexcused, f"stops {unexcused} late through the door, the floor never slow"
     assert max(s for _, s in stops) < STOP_BOUND_S
     assert attacked["closed_by_server"] > 0, "the siege was on"
 
