@@ -3,9 +3,10 @@
 A flood of other connections, even from the same host, must not be able to make the
 operator's stop or the orchestrator's health check answer 503: the stop is the last thing
 that may go, and a failed health check restarts a gateway that may be holding a latched
-fault. (That they are not slowed either is the stop door's job, ``gateway.api.stop_door``:
-a listener with an event loop of its own; this is the main port's way.) Both are cheap and answer at once, so serving a few of them past the limit costs
+fault. Both are cheap and answer at once, so serving a few of them past the limit costs
 the event loop next to nothing. ``RESERVED_SLOTS`` bounds how many run at once past it.
+That they are not slowed either is the stop door's job (``gateway.api.stop_door``, a
+listener with an event loop of its own); this is the main port's way.
 
 When the API is saturated (more requests come than its event loop can serve) every
 request waits in the same queue, stop included: 200 GET/s offered on a loaded host made
