@@ -66,6 +66,7 @@ class FaultCode(IntEnum):
     # the gateway's processes (latched)
     CYCLE_STALLED = 40  # the cycle was not scheduled for longer than the PLC's watchdog time
     API_LOST = 41  # the API process died: the cycle stopped the axes (shaped), then ended
+    PLC_WATCHDOG_TRIPPED = 42  # the PLC reports its watchdog on the gateway heartbeat tripped
 
     @property
     def latched(self) -> bool:
@@ -113,4 +114,6 @@ FAULT_TEXT: dict[FaultCode, str] = {
     "watchdog time",
     FaultCode.API_LOST: "the gateway's API process died: the axes were stopped with the "
     "anti-sway profile and the control cycle ended",
+    FaultCode.PLC_WATCHDOG_TRIPPED: "the PLC's watchdog tripped: it saw no heartbeat from "
+    "the gateway",
 }

@@ -24,7 +24,8 @@ import struct
 from dataclasses import dataclass
 from typing import Any
 
-from gateway.codes import FaultCode, GatewayState
+from gateway.codes import FAULT_TEXT, FaultCode, GatewayState
+from gateway.control.present_causes import BIT_OF, CAUSE_BITS, PresentCause, codes_of, mask_of
 from gateway.control.shared_ring import RingWriter
 from gateway.control.supervisor import AxisStatus, SupervisorStatus, crane_status
 from gateway.control.telemetry import AxisSample, Sample, make_sample
@@ -58,6 +59,12 @@ CRANE_FIELDS: tuple[tuple[str, str], ...] = (
     ("cycles", "Q"),
     ("late_cycles", "Q"),
     ("missed_slots", "Q"),
+    # the causes present (a mask over present_causes.CAUSE_BITS), each one's since-time
+    # and age as of the cycle that wrote the record
+    ("present_causes", "H"),
+    *((f"cause_since_{bit}", "d") for bit in range(len(CAUSE_BITS))),
+    *((f"cause_age_{bit}", "d") for bit in range(len(CAUSE_BITS))),
+    ("resets_blocked", "I"),
     ("present", "B"),
 )
 AXIS_FIELDS: tuple[tuple[str, str], ...] = (
@@ -83,6 +90,7 @@ AXIS_FIELDS: tuple[tuple[str, str], ...] = (
     ("positioning", "B"),
     ("target_position_m", "d"),  # optional
     ("v_max_mps", "d"),
+    ("present_causes", "H"),  # those of the crane's present causes that are this axis's
     ("present", "B"),
 )
 CRANE_OPTIONAL = ("rope_length_m", "status_rope_length_m")
@@ -94,6 +102,9 @@ AXIS_OPTIONAL = (
     "rope_length_used_m",
     "target_position_m",
 )
+_NO_CAUSE_TIMES = {
+    name: 0.0 for name, _code in CRANE_FIELDS if name.startswith(("cause_since_", "cause_age_"))
+}
 _CRANE_NAMES = tuple(name for name, _code in CRANE_FIELDS)
 _AXIS_NAMES = tuple(name for name, _code in AXIS_FIELDS)
 
@@ -203,6 +214,29 @@ class RecordLayout:
             samples,
         )
 
+    def _present_causes(
+        self, crane: dict[str, Any], blocks: list[dict[str, Any]]
+    ) -> tuple[PresentCause, ...]:
+        """The crane's present causes, aged as of the cycle that wrote the record."""
+        causes = []
+        for code in codes_of(crane["present_causes"]):
+            bit = 1 << BIT_OF[code]
+            axes = tuple(
+                name
+                for name, block in zip(self.axes, blocks, strict=True)
+                if block["present_causes"] & bit
+            )
+            causes.append(
+                PresentCause(
+                    code=code,
+                    text=FAULT_TEXT[code],
+                    axes=axes,
+                    since_s=crane[f"cause_since_{BIT_OF[code]}"],
+                    age_s=crane[f"cause_age_{BIT_OF[code]}"],
+                )
+            )
+        return tuple(causes)
+
     def decode(self, seq: int, payload: bytes) -> CycleRecord:
         """Record ``seq`` whole: sample, supervisor status, link and cycle counters."""
         crane, blocks, texts = self._split(payload)
@@ -238,6 +272,8 @@ class RecordLayout:
             payload_id=crane["payload_id"],
             payload_name=payload_name,
             payload_requested=crane["payload_requested"],
+            present=self._present_causes(crane, blocks),
+            resets_blocked=crane["resets_blocked"],
         )
         link = LinkCounters(
             requests=crane["requests"],
@@ -304,18 +340,26 @@ class RecordWriter:
             "cycles": counters.cycles,
             "late_cycles": counters.late_cycles,
             "missed_slots": counters.missed_slots,
+            "present_causes": mask_of(cause.code for cause in status.present),
+            "resets_blocked": status.resets_blocked,
         }
+        shift = t - sample.t  # the cycle's time as the gateway's, like t itself
+        crane.update(_NO_CAUSE_TIMES)
+        for cause in status.present:
+            crane[f"cause_since_{BIT_OF[cause.code]}"] = cause.since_s + shift
+            crane[f"cause_age_{BIT_OF[cause.code]}"] = cause.age_s
         crane["present"] = _present(crane, CRANE_OPTIONAL)
         values: list[Any] = [crane[name] for name in _CRANE_NAMES]
         texts = [status.fault_text, status.payload_name, link.last_error]
         for name in axes:
-            values += _axis_block(sample.axes[name], status.axes[name])
+            on_axis = mask_of(cause.code for cause in status.present if name in cause.axes)
+            values += _axis_block(sample.axes[name], status.axes[name], on_axis)
             texts += (status.axes[name].refusal_text, status.axes[name].method)
         values += self._encode_texts(tuple(texts))
         self._ring.append(*values)
 
 
-def _axis_block(sample: AxisSample, status: AxisStatus) -> list[Any]:
+def _axis_block(sample: AxisSample, status: AxisStatus, present_mask: int) -> list[Any]:
     """One axis's block, in AXIS_FIELDS order."""
     block: dict[str, Any] = {
         "state": sample.state,
@@ -338,6 +382,7 @@ def _axis_block(sample: AxisSample, status: AxisStatus) -> list[Any]:
         "positioning": status.positioning,
         "target_position_m": status.target_position_m,
         "v_max_mps": status.v_max_mps,
+        "present_causes": present_mask,
     }
     block["present"] = _present(block, AXIS_OPTIONAL)
     return [block[name] for name in _AXIS_NAMES]

@@ -4,7 +4,9 @@ The supervisor collects every cause a reading shows (the shared ones and each ax
 latches the one highest in ``FAULT_PRIORITY``; two axes with the same cause go in the
 profile's axis order. The order reads from the widest cause to the narrowest: without a
 reading nothing else is known; an open e-stop chain stops the crane whatever else is
-wrong; a drive that reports a fault outranks a PLC that stopped counting (whose readings
+wrong; the PLC's watchdog trip, which withdraws every drive's run and which a PLC may
+report as a drive fault as well, outranks the drive's fault; a drive that reports a fault
+outranks a PLC that stopped counting (whose readings
 may be stale); the causes that only a moving or starting drive can have come last, and
 of those the drive against the plan last of all (``gateway.control.drive_watch``): the
 gateway's own clamped setpoint first (a cause it knows), a wrong direction before an
@@ -29,6 +31,7 @@ Where = TypeVar("Where")
 FAULT_PRIORITY: tuple[FaultCode, ...] = (
     FaultCode.LINK_LOST,
     FaultCode.ESTOP,
+    FaultCode.PLC_WATCHDOG_TRIPPED,
     FaultCode.DRIVE_FAULT,
     FaultCode.PLC_HEARTBEAT,
     FaultCode.DRIVE_NOT_READY,

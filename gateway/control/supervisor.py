@@ -68,6 +68,7 @@ from gateway.control.drive_enable import DriveEnableGate
 from gateway.control.drive_watch import DriveWatch
 from gateway.control.fault_priority import winning_cause
 from gateway.control.payload_plans import CranePlans, PayloadPlan, plan_profile
+from gateway.control.present_causes import PresentCause, PresentTracker
 from gateway.control.state_table import (
     CraneAction,
     CraneEvent,
@@ -145,6 +146,16 @@ class SupervisorStatus(BaseModel):
         default=None, description="the positioning target in effect; null when not positioning"
     )
     axes: dict[AxisName, AxisStatus] = Field(default_factory=dict, description="every axis")
+    present: tuple[PresentCause, ...] = Field(
+        default=(),
+        description="the latching causes present in this cycle (the latched fault aside): "
+        "each with its code, the axes it is on and since when",
+    )
+    resets_blocked: int = Field(
+        default=0,
+        description="resets (REST or the PLC's) whose pulse ended with the fault still "
+        "latched because a cause was present: counted since the cycle process started",
+    )
 
 
 # The one-axis view: the trolley's status at the top level, for one-axis clients.
@@ -210,6 +221,9 @@ class Supervisor:
         self._stop_requested = False
         self._reset_requested = False
         self._reset_until = -math.inf
+        self._reset_pending = False  # a reset pulse runs: judge it when it ends
+        self.resets_blocked = 0
+        self.causes = PresentTracker()
         self._plc_heartbeat: int | None = None
         self._plc_heartbeat_changed = 0.0
         self._ever_connected = False
@@ -315,6 +329,7 @@ class Supervisor:
         event, cause, where = self._crane_event(now, inputs, views)
         shared = self._shared(now, inputs)
         self._take(event, cause, where)
+        self._judge_reset(now)
         if self.crane_state is CraneState.LATCHED:
             for name, axis in self.axes.items():
                 axis.idle_step(now, views[name])
@@ -332,6 +347,16 @@ class Supervisor:
         if self._reset_requested:
             self._reset_requested = False
             self._reset_until = now + RESET_PULSE_S
+            self._reset_pending = self.fault is not FaultCode.NONE
+
+    def _judge_reset(self, now: float) -> None:
+        """A reset pulse that ended with the fault still latched and a cause present could
+        not clear: counted, so the API process says which cause stood in its way."""
+        if not self._reset_pending or now < self._reset_until:
+            return
+        self._reset_pending = False
+        if self.fault is not FaultCode.NONE and self.causes.mask:
+            self.resets_blocked += 1
 
     def _views(self, inputs: PlcInputs) -> dict[AxisName, AxisInputs]:
         """Each axis's part of the reading: the one place the supervisor splits it."""
@@ -340,7 +365,9 @@ class Supervisor:
     def _no_reading(self, now: float) -> PlcOutputs:
         """No reading: a lost link is a fault once the link has been up, a report before."""
         event = CraneEvent.CAUSE if self._ever_connected else CraneEvent.NO_LINK_YET
+        self.causes.update(now, [(FaultCode.LINK_LOST, None)] if self._ever_connected else [])
         self._take(event, FaultCode.LINK_LOST, None)
+        self._judge_reset(now)
         for axis in self.axes.values():
             axis.idle_step(now, None)
         self._plc_heartbeat = None
@@ -427,11 +454,14 @@ class Supervisor:
         causes: list[tuple[FaultCode, AxisName | None]] = []
         if not inputs.estop_ok:
             causes.append((FaultCode.ESTOP, None))
+        if inputs.plc_watchdog_tripped:
+            causes.append((FaultCode.PLC_WATCHDOG_TRIPPED, None))
         if now - self._plc_heartbeat_changed > self.profile.control.plc_heartbeat_timeout_s:
             causes.append((FaultCode.PLC_HEARTBEAT, None))
         for name, axis in self.axes.items():
             found = axis.fault_causes(now, views[name], inputs.remote_enable)
             causes += [(cause, name) for cause in found]
+        self.causes.update(now, causes)
         winner = winning_cause(causes)
         if winner is not None:
             return CraneEvent.CAUSE, *winner
@@ -516,7 +546,12 @@ class Supervisor:
     def _plc_outputs(self, words: dict[AxisName, AxisOutputs], hoist_inhibit: bool) -> PlcOutputs:
         """The process image's outputs from each axis's words: the one place they are
         joined."""
-        return PlcOutputs(heartbeat=self.heartbeat, hoist_inhibit=hoist_inhibit, axes=words)
+        return PlcOutputs(
+            heartbeat=self.heartbeat,
+            hoist_inhibit=hoist_inhibit,
+            present_causes=self.causes.mask,
+            axes=words,
+        )
 
     def _axis_status(self, name: AxisName, axis: AxisController, state: GatewayState) -> AxisStatus:
         sign = axis.direction or 1
@@ -562,4 +597,6 @@ class Supervisor:
             payload_id=self.payload_id,
             payload_name=plan.payload.name if plan is not None else "",
             payload_requested=self.payload_requested,
+            present=self.causes.present(now),
+            resets_blocked=self.resets_blocked,
         )

@@ -76,6 +76,9 @@ class PlcInputs(BaseModel):
     payload_id: int = 0  # the payload on the hook (0: the profile's [crane]; recipes 1-15)
     fault_reset_request: bool = False  # the pendant's reset: acts on its rising edge
     anti_sway_bypass: bool = False  # plain ramp at a_max instead of the shaped profile
+    # The PLC's watchdog on the gateway's heartbeat tripped (maps that carry it: the trip
+    # is named as such, not folded into the drive's fault bit). Maps without it leave False.
+    plc_watchdog_tripped: bool = False
     axes: dict[str, AxisInputs] = Field(default_factory=dict, description="per travel axis")
 
 
@@ -86,6 +89,9 @@ class PlcOutputs(BaseModel):
 
     hoist_inhibit: bool = False
     heartbeat: int = 0
+    # The latching causes present now, one bit per code (``gateway.control.present_causes``
+    # CAUSE_BITS), for maps that carry it.
+    present_causes: int = 0
     axes: dict[str, AxisOutputs] = Field(default_factory=dict, description="per travel axis")
 
 
