@@ -17,7 +17,10 @@ Rules (the gateway's supervisor relies on them; the README's simulator section r
 - **Drive fault.** The drive stops with its emergency ramp and latches the fault; a reset
   edge clears it once its cause is gone.
 - **Collective status.** ``drive_fault`` (status bit 4) is the PLC's collective trolley fault:
-  a drive fault or a watchdog trip, both acknowledged by the gateway's fault reset.
+  a drive fault or a watchdog trip, both acknowledged by the gateway's fault reset. A map
+  that carries the watchdog-trip bit (``plc_watchdog_tripped``, status bit 10 in the bundled
+  Modbus maps) gets the trip there and the drive's own fault alone in ``drive_fault``, so
+  the gateway can name the cause.
   ``drive_ready`` means the drive would run if commanded: no fault, no trip, e-stop healthy.
 - **Remote enable.** With the selector on local (``remote_enable`` off) the PLC ignores the
   gateway's run bit; the drive ramps down normally.
@@ -154,11 +157,14 @@ class PlcLogic:
         config: PlcLogicConfig,
         step_s: float,
         directions: Mapping[AxisName, Direction] | None = None,
+        watchdog_bit: bool = False,
     ) -> None:
         """``directions``: every travel axis, in the profile's order, with how its setpoint
         carries its direction (the axis's inverter table's ``direction``; default: the
-        trolley alone, by its reverse bit)."""
+        trolley alone, by its reverse bit); ``watchdog_bit``: the map carries the trip on a
+        bit of its own (``collective_fault`` then leaves it out)."""
         self.config = config
+        self.watchdog_bit = watchdog_bit
         self._watchdog_steps = round(config.watchdog_s / step_s)
         self._heartbeat_steps = max(1, round(config.heartbeat_period_s / step_s))
         self._scans = 0
@@ -199,8 +205,9 @@ class PlcLogic:
         return drive.ready and self.estop_ok and not self.watchdog_tripped
 
     def collective_fault(self, drive: DriveStatus) -> bool:
-        """Status bit 4: a drive fault or a watchdog trip, either awaiting a reset."""
-        return drive.fault or self.watchdog_tripped
+        """Status bit 4: a drive fault or a watchdog trip, either awaiting a reset (the
+        drive's fault alone where the trip has a bit of its own)."""
+        return drive.fault or (self.watchdog_tripped and not self.watchdog_bit)
 
     def _watch(self, heartbeat: int) -> None:
         if heartbeat != self._last_gateway_heartbeat:

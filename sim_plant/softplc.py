@@ -185,7 +185,8 @@ class SoftPlc:
     ``planes`` (each travel axis besides the trolley, in the profile's order, to its
     plane's crane for every payload id, 0 included) adds those axes, each configured by its
     own table (``config.axis(name)``); ``directions`` says how each axis's setpoint carries
-    its direction (default: by the reverse bit).
+    its direction (default: by the reverse bit); ``watchdog_bit``: the map carries the
+    watchdog trip on a bit of its own, beside the drive-fault bit (``PlcLogic``).
     """
 
     def __init__(
@@ -199,6 +200,7 @@ class SoftPlc:
         other_payloads: Mapping[int, CraneParams] | None = None,
         planes: Mapping[AxisName, Mapping[int, CraneParams]] | None = None,
         directions: Mapping[AxisName, Direction] | None = None,
+        watchdog_bit: bool = False,
     ) -> None:
         self.config = config or SimConfig()
         self.image = image or ProcessImage()
@@ -239,6 +241,7 @@ class SoftPlc:
             self.config.plc,
             self.config.step_s,
             {name: (directions or {}).get(name, "reverse_bit") for name in self.axes},
+            watchdog_bit,
         )
         self.limits = OutputLimits(
             {name: self.config.drive_of(name).max_frequency_hz for name in self.axes}
@@ -285,6 +288,8 @@ class SoftPlc:
             for axis in profile.axis_names[1:]
         }
         directions = {axis: profile.axis(axis).inverter.direction for axis in profile.axis_names}
+        plc = profile.plc
+        watchdog_bit = plc is not None and "plc_watchdog_tripped" in plc.link_map.signals()
         return cls(
             profile.crane,
             config,
@@ -294,6 +299,7 @@ class SoftPlc:
             other_payloads=others,
             planes=planes,
             directions=directions,
+            watchdog_bit=watchdog_bit,
         )
 
     @property
@@ -424,6 +430,7 @@ class SoftPlc:
             payload_id=self.rigging.carried,
             fault_reset_request=panel.fault_reset_request,
             anti_sway_bypass=panel.anti_sway_bypass,
+            plc_watchdog_tripped=plc.watchdog_tripped,
             axes=inputs,
         )
         self.image.sensors = PlantSensors(

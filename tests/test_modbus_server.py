@@ -176,10 +176,10 @@ async def test_a_write_reaches_the_image_and_reads_back(
         }
     )
     words = encode_block(lab_map.outputs, signals_of_outputs(outputs))
-    assert await client.ask(write_pdu(10, words)) == struct.pack(">BHH", 16, 10, 6)
+    assert await client.ask(write_pdu(10, words)) == struct.pack(">BHH", 16, 10, len(words))
     assert image.output_writes == 1
     assert signals_of_outputs(image.outputs) == pytest.approx(signals_of_outputs(outputs))
-    assert registers_of(await client.ask(read_pdu(10, 6))) == words
+    assert registers_of(await client.ask(read_pdu(10, len(words)))) == words
 
 
 async def test_a_single_register_write_merges_into_the_outputs(
@@ -331,7 +331,7 @@ async def test_two_requests_in_one_segment_are_both_answered(
     second_tid, _, second = await client.answer()
     assert (first_tid, second_tid) == (1, 2)
     assert registers_of(first) == encode_block(lab_map.inputs, signals_of_inputs(image.inputs))
-    assert second == struct.pack(">BHH", 16, 10, 6)
+    assert second == struct.pack(">BHH", 16, 10, 7)
     assert image.outputs == outputs
 
 
