@@ -21,6 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from gateway.codes import FaultCode, GatewayState
+from gateway.control.present_causes import describe
 from gateway.service import ServiceSnapshot
 
 STALE_CYCLES = 10
@@ -57,5 +58,8 @@ def readiness(snapshot: ServiceSnapshot) -> Readiness:
     status = snapshot.supervisor
     fault = FaultCode(status.fault)
     if status.state == GatewayState.FAULT and fault.latched:
-        reasons.append(f"fault {int(fault)} latched: {status.fault_text} (needs a reset)")
+        reason = f"fault {int(fault)} latched: {status.fault_text} (needs a reset)"
+        if status.present:
+            reason += f"; present now: {describe(status.present)}"
+        reasons.append(reason)
     return Readiness(not reasons, reasons)

@@ -11,6 +11,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from gateway.control.present_causes import PresentCause
 from gateway.control.telemetry import Sample
 from gateway.physics.erl_table import ErlTable
 from gateway.physics.params import CraneParams
@@ -64,6 +65,10 @@ class Ready(BaseModel):
     fault_axis: AxisName | None = Field(
         default=None,
         description="the travel axis a latched fault came from; null: shared, or none",
+    )
+    present: list[PresentCause] = Field(
+        default_factory=list,
+        description="the latching causes present now (what a reset cannot clear while there)",
     )
 
 
@@ -177,6 +182,14 @@ class PayloadSelection(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     id: int = Field(ge=0, le=15, description="payload id (0 = the one [crane] describes)")
+
+
+class ResetRefused(BaseModel):
+    """409 to a reset that cannot clear the latched fault: what is still there."""
+
+    detail: str = Field(description="the refusal in words, naming every cause present")
+    fault: int = Field(description="the latched fault, which stays")
+    present: list[PresentCause] = Field(description="the causes present, each code and text")
 
 
 class CommandAccepted(BaseModel):

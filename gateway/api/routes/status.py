@@ -63,6 +63,7 @@ async def ready(api: Api, response: Response) -> Ready:
         state=_state(snapshot),
         fault=int(snapshot.supervisor.fault),
         fault_axis=snapshot.supervisor.fault_axis,
+        present=list(snapshot.supervisor.present),
     )
 
 
