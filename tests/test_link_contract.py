@@ -378,6 +378,7 @@ async def test_no_plc_fails_every_request_at_once_and_is_retried_with_backoff(pl
         link = plc.link(plc.pointed_at(port))
         try:
             raises_without_waiting(link.read_inputs())  # not even started
+            assert link.state is LinkState.CONNECTING  # before the first attempt: nothing lost
             await link.start()
             await asyncio.sleep(1.0)
             assert not link.connected and link.lost
@@ -386,7 +387,7 @@ async def test_no_plc_fails_every_request_at_once_and_is_retried_with_backoff(pl
             assert link.counters.requests == 0
             # waits of 50, 100, 200, 400 ms: about 5 attempts in a second, never hundreds
             assert 3 <= link.connect_attempts <= 7
-            assert link.counters.last_error.startswith("connect: ")
+            assert link.counters.last_error == f"connect: connection refused by {link.peer}"
         finally:
             await link.close()
 

@@ -136,3 +136,17 @@ def test_after_a_restart_the_trip_is_latched_as_what_it_is(
     supervisor.step(0.0, _reading(**first_reading))
     assert supervisor.fault is latched
     assert {cause.code for cause in supervisor.status.present} >= {latched}
+
+
+def test_no_reading_reports_nothing_until_the_first_connection_attempt_ended() -> None:
+    supervisor = Supervisor(lab_rig("modbus"))
+    supervisor.link_pending = True
+    supervisor.step(0.0, None)
+    status = supervisor.status
+    assert (status.fault, status.refusal, status.present) == (FaultCode.NONE, FaultCode.NONE, ())
+    supervisor.link_pending = False  # the attempt failed: reported, still not latched
+    supervisor.step(0.02, None)
+    assert (supervisor.status.fault, supervisor.status.refusal) == (
+        FaultCode.NONE,
+        FaultCode.LINK_LOST,
+    )

@@ -212,6 +212,7 @@ class ControlLoop:
         now = self.clock.now() - start
         with self._lock:
             supervisor = self._supervisor
+            supervisor.link_pending = link.first_attempt_pending
             try:
                 outputs = supervisor.step(now, inputs)
             except Exception as error:  # never let a bug kill the cycle: fault, run off

@@ -6,7 +6,12 @@ write back. The rules are the ones a crane engineer expects:
 - no motion without remote enable and a healthy e-stop; an e-stop opening, a drive fault,
   a stale PLC heartbeat or a lost link latch a fault: setpoint 0 and run off at once (the
   drive's own ramp and the hard-wired safety chain do the stopping); a link that has not
-  come up yet since start-up is reported, not latched;
+  come up yet since start-up is reported, not latched, and not even reported while its
+  first connection attempt is still under way (``link_pending``);
+- the latching causes a reading shows are kept beside the latched fault, each with the
+  cycle it was first seen in (``present``, ``gateway.control.present_causes``), written
+  to the PLC as a bit mask; a reset whose pulse ends with one still there leaves the
+  fault latched and is counted (``resets_blocked``);
 - after a fault, motion needs a reset (which also pulses the fault-reset bit to the PLC)
   and a fresh button press: the buttons must be seen released first;
 - direction changes only from rest; both buttons at once = stop;
@@ -227,6 +232,9 @@ class Supervisor:
         self._plc_heartbeat: int | None = None
         self._plc_heartbeat_changed = 0.0
         self._ever_connected = False
+        self.link_pending = False
+        """The link's first connection attempt has not ended (set by the cycle): no reading
+        yet is no failure yet, and reports nothing."""
         self._api_lost = False
         self._api_lost_deadline: float | None = None
         self.ended = False
@@ -487,8 +495,10 @@ class Supervisor:
             for axis in self.axes.values():
                 axis.armed = False
         elif action is CraneAction.REPORT_NO_LINK:
+            # not up yet: nothing to latch; before the first attempt ended, nothing to report
+            code = FaultCode.NONE if self.link_pending else FaultCode.LINK_LOST
             for axis in self.axes.values():
-                axis.refusal = FaultCode.LINK_LOST  # not up yet: nothing to latch
+                axis.refusal = code
 
     def _shared(self, now: float, inputs: PlcInputs) -> Shared:
         """The rope length's plausibility (shared by the axes: one hoist, one encoder) and

@@ -76,7 +76,8 @@ class PlcLink(abc.ABC):
 
     def __init__(self, control: ControlConfig, peer: str, clock: Clock = MONOTONIC) -> None:
         self.clock = clock
-        self.state: LinkState = LinkState.DISCONNECTED
+        # Nothing has failed before the first attempt: the link is on its way up.
+        self.state: LinkState = LinkState.CONNECTING
         self.counters = LinkCounters()
         self.health = LinkHealth(control.link_loss_s)
         self.peer = peer
@@ -88,6 +89,12 @@ class PlcLink(abc.ABC):
         self._succeeded_on = -1  # the last connection that carried a successful request
         #: Connection attempts so far, successful or not (shows the backoff at work).
         self.connect_attempts = 0
+        self._attempts_ended = 0
+
+    @property
+    def first_attempt_pending(self) -> bool:
+        """No connection attempt has ended yet: nothing can have been lost."""
+        return self._attempts_ended == 0
 
     @property
     def connected(self) -> bool:
@@ -152,6 +159,14 @@ class PlcLink(abc.ABC):
         """One request on the live connection; ValueError before sending if one cannot."""
 
     # -- shared by the transports ---------------------------------------------------------------
+
+    def _connect_failure(self, error: Exception) -> str:
+        """Why a connection attempt failed, in words: a PLC that answered the attempt with
+        a refusal (nothing listens on the port, or a firewall rejects it) is said to be
+        refused, not to have timed out."""
+        if isinstance(error, ConnectionRefusedError):
+            return f"connection refused by {self.peer}"
+        return f"{type(error).__name__}: {error}"
 
     def _not_connected(self, what: str) -> LinkError:
         reason = f" (last error: {self.counters.last_error})" if self.counters.last_error else ""
@@ -245,10 +260,12 @@ class PlcLink(abc.ABC):
             try:
                 await self._connect()
             except Exception as error:  # refused, timed out, rejected: try again later
-                self.counters.last_error = f"connect: {type(error).__name__}: {error}"
+                self._attempts_ended += 1
+                self.counters.last_error = f"connect: {self._connect_failure(error)}"
                 log.info("PLC link to %s: %s", self.peer, self.counters.last_error)
                 await self._disconnect()
             else:
+                self._attempts_ended += 1
                 if self.state is LinkState.CLOSED:
                     return
                 if ever_connected:

@@ -122,7 +122,23 @@ class ModbusLink(PlcLink):
                 trace_packet=self._screen,
             )
         if not await self._client.connect():
+            if await self._refused():
+                raise ConnectionRefusedError(f"connection refused by {self.peer}")
             raise LinkError("no connection within the timeout")
+
+    async def _refused(self) -> bool:
+        """Whether the PLC refuses connections: pymodbus's connect answers only False,
+        so after a failed attempt one plain TCP connection says why (a refusal comes back
+        at once; anything else is left to the timeout's wording)."""
+        try:
+            async with asyncio.timeout(2 * self._timeout):
+                _reader, writer = await asyncio.open_connection(self._map.host, self._map.port)
+        except ConnectionRefusedError:
+            return True
+        except (OSError, TimeoutError):
+            return False
+        writer.close()
+        return False
 
     async def _disconnect(self) -> None:
         if self._client is not None:
