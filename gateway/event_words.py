@@ -78,6 +78,21 @@ def fault_reset(code: FaultCode, text: str) -> str:
     return f"fault {code.value} reset ({text})"
 
 
+def cause_appeared(code: FaultCode, text: str, axes: tuple[AxisName, ...]) -> str:
+    where = f" ({', '.join(axes)})" if axes else ""
+    return f"present now: {text}{where} (code {code.value})"
+
+
+def cause_cleared(code: FaultCode, text: str, axes: tuple[AxisName, ...]) -> str:
+    where = f" ({', '.join(axes)})" if axes else ""
+    return f"no longer present: {text}{where} (code {code.value})"
+
+
+def reset_blocked(fault: FaultCode, fault_text: str, present: str) -> str:
+    """A reset (the PLC's, or one the API did not answer for) that could not clear."""
+    return f"reset did not clear fault {fault.value} ({fault_text}): still present: {present}"
+
+
 def refusal_began(axis: AxisName | None, code: FaultCode, text: str) -> str:
     where = f"{axis}: " if axis is not None else ""
     return f"{where}refusal {code.value}: {text}"

@@ -36,7 +36,9 @@ from pydantic import BaseModel, Field
 from gateway.plc.signal_names import AxisName
 
 CAPACITY = 1000  # a shift of busy operation: ~10 events per move
-Kind = Literal["state", "fault", "refusal", "reset", "link", "config", "command", "payload"]
+Kind = Literal[
+    "state", "fault", "refusal", "reset", "link", "config", "command", "payload", "cause"
+]
 Severity = Literal["info", "warning", "alarm"]
 LEVEL: dict[Severity, int] = {
     "info": logging.INFO,

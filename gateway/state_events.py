@@ -11,6 +11,10 @@ event (``gateway.events``) for each difference from the one before:
   (the pendant's reset, or the PLC's pulse); a stalled cycle (CYCLE_STALLED, reported
   while the cycle is silent) that runs again without having latched it is "over", not reset;
 - refusal: one appears ("warning") or clears ("info");
+- cause: a latching cause becomes present ("warning") or is no longer ("info"), beside
+  whatever fault is latched (``SupervisorStatus.present``); a reset whose pulse ended with
+  the fault still latched because of one ("warning", by "plc" unless a REST reset was
+  asked within ``RESET_WINDOW_S``: that one's 409 is its own record);
 - link: the PLC link comes up or goes down (down is an "alarm");
 - payload: the payload the gateway plans for changes, by the token that selected it
   over REST, else "plc" where the PLC's map selects it, else "gateway".
@@ -36,7 +40,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from gateway import event_words as words
-from gateway.codes import FaultCode, GatewayState
+from gateway.codes import FAULT_TEXT, FaultCode, GatewayState
+from gateway.control.present_causes import describe
 from gateway.events import EventLog, Severity
 from gateway.link_view import LinkTracker
 from gateway.logs import rate_limit
@@ -80,6 +85,9 @@ class Observed:
     payload_name: str
     axes: dict[AxisName, AxisObserved]
     stalled: bool = False
+    present: frozenset[tuple[FaultCode, tuple[AxisName, ...]]] = frozenset()
+    present_text: str = ""
+    resets_blocked: int = 0
 
     @classmethod
     def of(cls, snapshot: ServiceSnapshot) -> Observed:
@@ -102,6 +110,9 @@ class Observed:
                 for name, axis in axes.items()
             },
             stalled=snapshot.cycle.stalled,
+            present=frozenset((cause.code, cause.axes) for cause in status.present),
+            present_text=describe(status.present),
+            resets_blocked=status.resets_blocked,
         )
 
     def axis(self, name: AxisName | None) -> AxisObserved:
@@ -159,6 +170,25 @@ class StateEvents:
             self._axis(name, last.axis(name), now.axis(name), now.fault_text)
         if now.payload_id != last.payload_id and last.payload_id is not None:
             self._payload(last, now)
+        if now.present != last.present:
+            self._causes(last, now)
+        if now.resets_blocked > last.resets_blocked:
+            self._reset_blocked(now)
+
+    def _causes(self, last: Observed, now: Observed) -> None:
+        for code, axes in sorted(now.present - last.present):
+            text = words.cause_appeared(code, FAULT_TEXT[code], axes)
+            self._events.record("cause", "warning", text, "gateway", code=code.value)
+        for code, axes in sorted(last.present - now.present):
+            text = words.cause_cleared(code, FAULT_TEXT[code], axes)
+            self._events.record("cause", "info", text, "gateway", code=code.value)
+
+    def _reset_blocked(self, now: Observed) -> None:
+        asked = self._reset_asked
+        if asked is not None and time.monotonic() - asked[1] <= RESET_WINDOW_S:
+            return  # a REST reset: its answer (409) recorded the refusal
+        text = words.reset_blocked(now.fault, now.fault_text, now.present_text)
+        self._events.record("reset", "warning", text, "plc", code=now.fault.value)
 
     def _link(self, now: Observed) -> None:
         if now.link_up:

@@ -17,11 +17,15 @@ from pathlib import Path
 import pytest
 
 from gateway.codes import FaultCode
-from gateway.control.present_causes import CAUSE_BITS, codes_of, mask_of
+from gateway.control.present_causes import CAUSE_BITS, PresentCause, codes_of, mask_of
 from gateway.control.supervisor import Supervisor
+from gateway.events import EventLog
 from gateway.plc.signals import AxisInputs, PlcInputs
 from gateway.profiles import Profile, load_profile
+from gateway.service import ServiceSnapshot
+from gateway.state_events import StateEvents
 from sim_plant.virtual_rig import VirtualRig
+from tests.api_support import offline_service
 from tests.virtual_support import LAB_RIG, TRANSPORTS, fault, lab_rig, press_until_cruising
 
 STALL_S = 0.5  # frozen longer than the PLC's 200 ms watchdog
@@ -150,3 +154,38 @@ def test_no_reading_reports_nothing_until_the_first_connection_attempt_ended() -
         FaultCode.NONE,
         FaultCode.LINK_LOST,
     )
+
+
+def test_causes_appearing_and_clearing_and_a_blocked_plc_reset_are_events(tmp_path: Path) -> None:
+    base = offline_service(tmp_path).snapshot()
+    link_lost = base.supervisor.model_copy(
+        update={"fault": FaultCode.LINK_LOST, "fault_text": "PLC link lost"}
+    )
+    drive = PresentCause(
+        code=FaultCode.DRIVE_FAULT, text="drive fault", axes=("trolley",), since_s=3.0, age_s=0.0
+    )
+
+    def with_status(**update: object) -> ServiceSnapshot:
+        return base.model_copy(update={"supervisor": link_lost.model_copy(update=update)})
+
+    log = EventLog(clock=lambda: 1000.0)
+    watch = StateEvents(log, payload_from_plc=False, transport="modbus")
+    for snapshot in (
+        with_status(),
+        with_status(present=(drive,)),
+        with_status(present=(drive,), resets_blocked=1),  # the pendant's reset, blocked
+        with_status(),
+    ):
+        watch.update(snapshot)
+    got = [(e.kind, e.severity, e.text, e.who) for e in log.since().events if e.kind != "state"]
+    assert got[1:] == [
+        ("cause", "warning", "present now: drive fault (trolley) (code 4)", "gateway"),
+        (
+            "reset",
+            "warning",
+            "reset did not clear fault 1 (PLC link lost): still present: "
+            "code 4: drive fault (trolley)",
+            "plc",
+        ),
+        ("cause", "info", "no longer present: drive fault (trolley) (code 4)", "gateway"),
+    ]
