@@ -437,6 +437,8 @@ def test_dashboard_shows_a_move_and_its_buttons_stop_and_reset(
     until(page, log, "document.querySelector('#st-state').dataset.state === 'FAULT'")
     assert page.inner_text("#st-state") == "Fault: drive fault — reset needed"
     assert page.inner_text("#st-fault") == f"{int(FaultCode.DRIVE_FAULT)}: drive fault"
+    present = r"/^4: drive fault \(trolley\), for \d+ s$/"
+    until(page, log, f"{present}.test({text_of('#st-present')})")
     rig.sim.operate("drive_fault_clear")
     page.click("#btn-reset")
     # "reset…" shows while the request is under way; wait for the answer itself

@@ -32,7 +32,14 @@ import {
 } from "./payload.js";
 import { ErlPlot, LivePlots, lookup } from "./plots.js";
 import { wireViewToggle } from "./view.js";
-import { bypassLine, headline, linkLine, speedReferenceLine, targetLine } from "./wording.js";
+import {
+  bypassLine,
+  headline,
+  linkLine,
+  presentLine,
+  speedReferenceLine,
+  targetLine,
+} from "./wording.js";
 
 const WINDOW_S = 60;
 const MAX_POINTS = 6000; // 60 s at a 10 ms cycle; the default 20 ms cycle needs half
@@ -165,6 +172,7 @@ function showState(snapshot) {
   stateEl.dataset.state = name;
   $("st-state-code").textContent = `${name} (${s.state})`;
   show($("st-fault"), s.fault === 0 ? { text: "none", level: "ok" } : { text: `${s.fault}: ${s.fault_text}`, level: "bad" });
+  show($("st-present"), presentLine(s.present ?? [], s.fault));
   show($("st-refusal"), describeRefusal(s, codes.payload_refusals));
   show($("st-payload"), describePayload(s, payloadNames(erl)));
   const limits = config && payload ? (payloadCrane(config, payload.id) ?? config.crane) : null;

@@ -114,3 +114,19 @@ export function linkLine(link, view) {
   const error = view.last_error && view.condition !== "connected_fault_latched" ? ` (${view.last_error})` : "";
   return { text: LINK_WORDS[view.condition](since, error), level: view.level };
 }
+
+/**
+ * The latching causes present now, beside the latched fault: "4: drive fault (trolley),
+ * for 12 s". None present reads "none" (green under no fault, plain under one: a fault
+ * whose causes have all gone waits for a reset alone).
+ */
+export function presentLine(present, fault) {
+  if (present.length === 0) {
+    return { text: "none", level: fault === 0 ? "ok" : "" };
+  }
+  const parts = present.map((cause) => {
+    const where = cause.axes.length ? ` (${cause.axes.join(", ")})` : "";
+    return `${cause.code}: ${cause.text}${where}, for ${Math.round(cause.age_s)} s`;
+  });
+  return { text: parts.join("; "), level: "bad" };
+}
