@@ -28,6 +28,7 @@ if str(REPO) not in sys.path:  # run as a script from anywhere: import the check
     sys.path.insert(0, str(REPO))
 
 from gateway.codes import FAULT_TEXT, FaultCode, GatewayState  # noqa: E402
+from gateway.control.present_causes import CAUSE_BITS  # noqa: E402
 
 TARGET = REPO / "docs" / "reference.md"
 PROFILES = REPO / "plc_profiles"
@@ -79,6 +80,22 @@ def codes_section() -> list[str]:
     lines += [
         f"| {code.value} | `{code.name}` | {kind(code)} | {FAULT_TEXT[code]} |"
         for code in FaultCode
+    ]
+    lines += [
+        "",
+        "## Present causes (bit mask)",
+        "",
+        "Written to the `present_causes` register / node where the map carries it (a",
+        "`uint16`): the latching causes present in the last cycle, whatever fault is latched",
+        "(a set bit = present now; 0 = none). Bit 0 is the least significant. A bit keeps its",
+        "code for good: PLC programs decode them.",
+        "",
+        "| bit | code | name | text |",
+        "|---|---|---|---|",
+    ]
+    lines += [
+        f"| {bit} | {code.value} | `{code.name}` | {FAULT_TEXT[code]} |"
+        for bit, code in enumerate(CAUSE_BITS)
     ]
     return lines
 

@@ -15,6 +15,7 @@ from pathlib import Path
 from types import ModuleType
 
 from gateway.codes import FAULT_TEXT, FaultCode, GatewayState
+from gateway.control.present_causes import CAUSE_BITS
 
 REPO = Path(__file__).resolve().parents[1]
 REFERENCE = REPO / "docs" / "reference.md"
@@ -42,7 +43,7 @@ def rows(body: str) -> list[list[str]]:
         if not line.startswith("|") or set(line) <= set("|-"):
             continue
         cells = [cell.strip().strip("`") for cell in line.strip().strip("|").split("|")]
-        if cells[0] in ("code", "address", "signal"):
+        if cells[0] in ("code", "address", "signal", "bit"):
             continue
         found.append(cells)
     return found
@@ -62,6 +63,13 @@ def code_disagreements(text: str) -> list[str]:
         if listed.pop(code.value, None) != expected:
             wrong.append(f"code {code.value}: the reference does not say {expected}")
     wrong += [f"code {code}: listed, but not in gateway/codes.py" for code in listed]
+    bits = [tuple(r) for r in rows(top.get("Present causes (bit mask)", ""))]
+    expected_bits = [
+        (str(bit), str(code.value), code.name, FAULT_TEXT[code])
+        for bit, code in enumerate(CAUSE_BITS)
+    ]
+    if bits != expected_bits:
+        wrong.append(f"present-causes bits: {bits} != {expected_bits}")
     return wrong
 
 
