@@ -62,7 +62,8 @@ def stall_explaining_fault(rig: DemoRig, mark: Mark) -> str | None:
         FaultCode.PLC_HEARTBEAT: control.plc_heartbeat_timeout_s,
         FaultCode.CYCLE_STALLED: control.plc_watchdog_s,
     }
-    if supervisor.fault is FaultCode.DRIVE_FAULT and sim["watchdog_tripped"]:
+    tripped = (FaultCode.DRIVE_FAULT, FaultCode.PLC_WATCHDOG_TRIPPED)  # with or without its bit
+    if supervisor.fault in tripped and sim["watchdog_tripped"]:
         limit = control.plc_watchdog_s
     elif supervisor.fault in limits:
         limit = limits[supervisor.fault]

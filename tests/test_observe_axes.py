@@ -96,7 +96,11 @@ def test_state_changes_and_refusals_are_each_axis_s_and_a_fault_names_its_axis(
     [fault] = [e for e in events if e.kind == "fault"]
     assert fault.axis == "bridge" and fault.severity == "alarm"
     assert fault.text == f"fault {FaultCode.DRIVE_FAULT.value}: drive fault (bridge)"
-    after = [(e.text, e.data["previous_state"]) for e in events if e.seq > fault.seq]
+    after = [
+        (e.text, e.data["previous_state"])
+        for e in events
+        if e.seq > fault.seq and e.kind == "state"
+    ]
     assert sorted(after) == [
         ("bridge stopped: drive fault (bridge)", "DECELERATING"),
         ("trolley stopped: drive fault (bridge)", "ACCELERATING"),
@@ -124,7 +128,8 @@ def test_readiness_names_the_axis_a_latched_fault_came_from(base: ServiceSnapsho
     assert faulted.fault_axis == "bridge"
     verdict = readiness(served(base, faulted))
     assert verdict.reasons == [
-        f"fault {FaultCode.DRIVE_FAULT.value} latched: drive fault (bridge) (needs a reset)"
+        f"fault {FaultCode.DRIVE_FAULT.value} latched: drive fault (bridge) (needs a reset); "
+        f"present now: code {FaultCode.DRIVE_FAULT.value}: drive fault (bridge)"
     ]
 
 

@@ -188,9 +188,9 @@ def test_a_watchdog_trip_stops_both_drives_and_either_reset_acknowledges_it() ->
     inputs = sim.image.inputs
     assert sim.plc.watchdog_tripped
     assert inputs.axes["trolley"].speed_mps == inputs.axes["bridge"].speed_mps == 0.0
-    assert (
-        inputs.axes["trolley"].drive_fault and inputs.axes["bridge"].drive_fault
-    )  # each axis's collective fault
+    # the map carries the trip on its own bit: the drives' fault bits stay their own
+    assert inputs.plc_watchdog_tripped
+    assert not (inputs.axes["trolley"].drive_fault or inputs.axes["bridge"].drive_fault)
     gateway.alive = True
     for axis in (gateway.trolley, gateway.bridge):
         axis.run = False
@@ -199,7 +199,7 @@ def test_a_watchdog_trip_stops_both_drives_and_either_reset_acknowledges_it() ->
     gateway.advance(CYCLE_S)
     gateway.bridge.fault_reset = False
     gateway.advance(0.1)
-    assert not sim.plc.watchdog_tripped
+    assert not sim.plc.watchdog_tripped and not sim.image.inputs.plc_watchdog_tripped
     assert (
         not sim.image.inputs.axes["trolley"].drive_fault
         and not sim.image.inputs.axes["bridge"].drive_fault

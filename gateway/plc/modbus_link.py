@@ -122,11 +122,11 @@ class ModbusLink(PlcLink):
                 trace_packet=self._screen,
             )
         if not await self._client.connect():
-            if await self._refused():
+            if await self._connection_refused():
                 raise ConnectionRefusedError(f"connection refused by {self.peer}")
             raise LinkError("no connection within the timeout")
 
-    async def _refused(self) -> bool:
+    async def _connection_refused(self) -> bool:
         """Whether the PLC refuses connections: pymodbus's connect answers only False,
         so after a failed attempt one plain TCP connection says why (a refusal comes back
         at once; anything else is left to the timeout's wording)."""
