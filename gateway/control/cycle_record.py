@@ -343,8 +343,8 @@ class RecordWriter:
             "present_causes": mask_of(cause.code for cause in status.present),
             "resets_blocked": status.resets_blocked,
         }
-        shift = t - sample.t  # the cycle's time as the gateway's, like t itself
         crane.update(_NO_CAUSE_TIMES)
+        shift = t - sample.t  # the cycle's time as the gateway's, like t itself
         for cause in status.present:
             crane[f"cause_since_{BIT_OF[cause.code]}"] = cause.since_s + shift
             crane[f"cause_age_{BIT_OF[cause.code]}"] = cause.age_s
@@ -352,7 +352,11 @@ class RecordWriter:
         values: list[Any] = [crane[name] for name in _CRANE_NAMES]
         texts = [status.fault_text, status.payload_name, link.last_error]
         for name in axes:
-            on_axis = mask_of(cause.code for cause in status.present if name in cause.axes)
+            on_axis = (
+                mask_of(cause.code for cause in status.present if name in cause.axes)
+                if status.present
+                else 0
+            )
             values += _axis_block(sample.axes[name], status.axes[name], on_axis)
             texts += (status.axes[name].refusal_text, status.axes[name].method)
         values += self._encode_texts(tuple(texts))

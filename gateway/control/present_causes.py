@@ -21,7 +21,7 @@ while one is present.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -92,8 +92,10 @@ class PresentTracker:
         self.since = [0.0] * len(CAUSE_BITS)
         self.axes: dict[FaultCode, tuple[AxisName, ...]] = {}
 
-    def update(self, now: float, causes: Iterable[tuple[FaultCode, AxisName | None]]) -> None:
+    def update(self, now: float, causes: Sequence[tuple[FaultCode, AxisName | None]]) -> None:
         """This cycle's causes (each with the axis it came from, None: shared)."""
+        if not causes and not self.mask:
+            return  # the usual cycle: nothing present before or now
         where: dict[FaultCode, list[AxisName]] = {}
         for code, axis in causes:
             found = where.setdefault(code, [])
@@ -101,9 +103,11 @@ class PresentTracker:
                 found.append(axis)
         mask = mask_of(where)
         appeared = mask & ~self.mask
-        for bit in range(len(CAUSE_BITS)):
+        bit = 0
+        while appeared >> bit:
             if appeared >> bit & 1:
                 self.since[bit] = now
+            bit += 1
         self.mask = mask
         self.axes = {code: tuple(axes) for code, axes in where.items() if axes}
 
