@@ -136,7 +136,9 @@ async def test_modbus_hil_move_watchdog_and_clean_sigterm(tmp_path: Path) -> Non
         assert inputs["drive_frequency_hz"] == pytest.approx(CRUISE_HZ, abs=0.01)
         for _ in range(20):  # heartbeat frozen for 0.4 s: the watchdog trips
             inputs = await cycle(run=True, alive=False)
-        assert inputs["drive_fault"] and not inputs["drive_ready"]
+        # the lab-rig map names the trip on its own bit; the drive's fault bit stays its own
+        assert inputs["plc_watchdog_tripped"] and not inputs["drive_ready"]
+        assert not inputs["drive_fault"]
         client.close()
 
         process.send_signal(signal.SIGTERM)
