@@ -19,6 +19,7 @@ from gateway.cli_commands import (
     config_command,
     demo_command,
     init_command,
+    io_command,
     run_command,
     token_command,
 )
@@ -43,6 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo_command.register(commands)
     token_command.register(commands)
     config_command.register(commands)
+    io_command.register(commands)
     return parser
 
 
