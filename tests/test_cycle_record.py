@@ -190,8 +190,8 @@ def test_metrics_written_through_one_view_are_served_through_another() -> None:
     types = dict(line.split()[2:4] for line in text.splitlines() if line.startswith("# TYPE"))
     names = {name.split("{")[0] for name in lines}
     assert names == {
-        f"crane_cycle_{metric}_seconds_{part}"
-        for metric in ("lateness", "work")
+        f"crane_{metric}_seconds_{part}"
+        for metric in ("cycle_lateness", "cycle_work", "link_request")
         for part in ("bucket", "count", "sum", "created")
     } | {
         f"crane_{counter}_{part}"

@@ -80,6 +80,7 @@ class ControlLoop:
         self.cycle_s = cycle_s
         self.telemetry = telemetry
         self.metrics = metrics
+        link.on_answer = metrics.request_latency.observe
         self.cycles = 0
         self.late_cycles = 0
         self.missed_slots = 0

@@ -45,7 +45,10 @@ from gateway.plc.signal_names import TROLLEY, AxisName
 
 # 50 µs to 50 ms: the cycle is 20 ms, its target p99 lateness 1 ms (README, "Benchmarks").
 JITTER_BUCKETS_S = (5e-5, 1e-4, 2e-4, 5e-4, 1e-3, 2e-3, 3e-3, 5e-3, 1e-2, 2e-2, 5e-2)
-METRIC_SLOTS = 64  # float64 values the buffer holds; CycleMetrics uses 33 + 3 per axis
+# 0.5 ms to 0.5 s: a loopback soft-PLC answers in well under a millisecond, a PLC that
+# answers at the end of its scan in up to one scan time (5-100 ms), a loaded host adds stalls.
+REQUEST_BUCKETS_S = (5e-4, 1e-3, 2e-3, 5e-3, 1e-2, 1.5e-2, 2e-2, 3e-2, 5e-2, 0.1, 0.2, 0.5)
+METRIC_SLOTS = 96  # float64 values the buffer holds; CycleMetrics uses 47 + 3 per axis
 METRICS_BYTES = METRIC_SLOTS * 8
 
 
@@ -178,6 +181,12 @@ class CycleMetrics:
             "Read + decide + write time per control cycle",
             JITTER_BUCKETS_S,
         )
+        self.request_latency = Histogram(
+            slots,
+            "crane_link_request_seconds",
+            "Round trip of each PLC request the PLC answered (size request_timeout_s to it)",
+            REQUEST_BUCKETS_S,
+        )
         self.cycles = Counter(slots, "crane_cycles", "Control cycles run")
         self.late = Counter(
             slots, "crane_cycles_late", "Cycles that overran into the next cycle's slot"
@@ -206,6 +215,7 @@ class CycleMetrics:
                 [
                     self.jitter,
                     self.work,
+                    self.request_latency,
                     self.cycles,
                     self.late,
                     self.link_errors,

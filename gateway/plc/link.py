@@ -71,6 +71,10 @@ class LinkCounters:
     last_error: str = ""
 
 
+def _ignore(_seconds: float) -> None:
+    """The default ``on_answer``: no one is counting."""
+
+
 class PlcLink(abc.ABC):
     """Transport-independent PLC connection; a transport supplies the ``_`` methods."""
 
@@ -88,6 +92,9 @@ class PlcLink(abc.ABC):
         self._succeeded_on = -1  # the last connection that carried a successful request
         #: Connection attempts so far, successful or not (shows the backoff at work).
         self.connect_attempts = 0
+        #: Called with the round trip of every request the PLC answered (seconds): the
+        #: cycle's latency histogram. A transport times each request where it sends it.
+        self.on_answer: Callable[[float], None] = _ignore
 
     @property
     def connected(self) -> bool:

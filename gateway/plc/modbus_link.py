@@ -52,6 +52,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import time
 from collections.abc import Awaitable, Callable, Sequence
 
 from pymodbus.client import AsyncModbusTcpClient
@@ -234,6 +235,7 @@ class ModbusLink(PlcLink):
         generation = self._generation
         self._undecodable = False
         self.counters.requests += 1
+        sent = time.perf_counter()
         try:
             async with asyncio.timeout(self._timeout):
                 response = await request(client)
@@ -245,6 +247,7 @@ class ModbusLink(PlcLink):
             raise self._error(f"{what}: no answer within {self._timeout * 1000:g} ms") from error
         except (ModbusException, OSError) as error:
             raise self._fail(generation, f"{what}: {error}") from error
+        self.on_answer(time.perf_counter() - sent)
         if response.isError():
             code = response.exception_code
             raise self._refused(f"{what}: Modbus exception code {code} ({_exception_name(code)})")

@@ -32,6 +32,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import os
+import time
 from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass
 
@@ -152,9 +153,11 @@ class OpcUaLink(PlcLink):
         assert connection is not None  # connected, so there is a connection
         generation = self._generation
         self.counters.requests += 1
+        sent = time.perf_counter()
         try:
             async with asyncio.timeout(self._request_timeout):
                 results = await call(connection)
+            self.on_answer(time.perf_counter() - sent)
             return _decode(entries, results)
         except (TimeoutError, asyncio.CancelledError) as error:
             task = asyncio.current_task()
