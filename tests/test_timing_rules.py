@@ -43,22 +43,37 @@ def test_proposals_follow_the_stated_rules(
     assert proposal.plc_watchdog_s > proposal.link_loss_s
 
 
-def test_a_timeout_not_above_the_p99_is_refused_naming_field_and_figure() -> None:
-    latency = LatencySummary(count=40, median_s=0.008, p99_s=0.018, max_s=0.02)
+def test_a_timeout_not_above_the_median_is_refused_naming_field_and_figure() -> None:
+    latency = LatencySummary(count=40, median_s=0.016, p99_s=0.018, max_s=0.02)
     verdict = judge(latency, 2, cycle_s=0.02, request_timeout_s=0.015, link_loss_s=0.1)
     assert verdict.refusals == (
-        "control.request_timeout_s = 0.015 s is not above the PLC's measured p99 of 18.00 ms: "
-        "more than one request in a hundred would time out",
+        "control.request_timeout_s = 0.015 s is not above the PLC's measured median answer "
+        "of 16.00 ms: most requests would time out (proposed 0.04 s)",
     )
+    assert verdict.misfits == ()
     assert any("control.cycle_s = 0.02 s cannot carry 2 requests" in w for w in verdict.warnings)
+
+
+def test_a_timeout_not_above_the_p99_does_not_fit() -> None:
+    latency = LatencySummary(count=40, median_s=0.008, p99_s=0.018, max_s=0.02)
+    verdict = judge(latency, 2, cycle_s=0.05, request_timeout_s=0.015, link_loss_s=0.1)
+    assert verdict.refusals == ()
+    assert verdict.misfits == (
+        "control.request_timeout_s = 0.015 s is not above the PLC's measured p99 of 18.00 ms: "
+        "more than one request in a hundred would time out (proposed 0.04 s)",
+    )
 
 
 def test_defaults_fit_a_fast_plc_and_are_warned_at_half_the_margin() -> None:
     fast = LatencySummary(count=40, median_s=0.0005, p99_s=0.002, max_s=0.003)
-    assert judge(fast, 2, 0.02, 0.015, 0.1).model_dump() == {"refusals": (), "warnings": ()}
+    assert judge(fast, 2, 0.02, 0.015, 0.1).model_dump() == {
+        "refusals": (),
+        "misfits": (),
+        "warnings": (),
+    }
     slower = LatencySummary(count=40, median_s=0.004, p99_s=0.010, max_s=0.012)
     verdict = judge(slower, 2, 0.02, 0.015, 0.1)
-    assert verdict.refusals == ()
+    assert verdict.refusals == verdict.misfits == ()
     assert verdict.warnings == (
         "control.request_timeout_s = 0.015 s is below 2 x the measured p99 of 10.00 ms "
         "(proposed 0.02 s)",

@@ -120,6 +120,7 @@ def _timing_lines(
         f"{control.request_timeout_s:g}, link_loss_s = {control.link_loss_s:g}, "
         f"plc_watchdog_s = {control.plc_watchdog_s:g}",
         *(f"timing refused: {line}" for line in verdict.refusals),
+        *(f"timing does not fit: {line}" for line in verdict.misfits),
         *(f"timing warning: {line}" for line in verdict.warnings),
     ]
     return lines, verdict
@@ -157,7 +158,7 @@ def run_io_check(args: argparse.Namespace) -> int:
     else:
         lines, verdict = _timing_lines(profile.control, latency, requests_per_cycle(modbus_map))
         print("\n".join(lines), file=out)
-        refused = refused or bool(verdict.refusals)
+        refused = refused or bool(verdict.refusals or verdict.misfits)
     tally = f"{len(readings) - len(failing)} of {len(readings)} tags read"
     print(f"io check: {tally}; {'FAILED' if refused else 'ok'}", file=out)
     return ExitCode.CONFIG if refused else ExitCode.OK

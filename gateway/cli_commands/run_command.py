@@ -28,7 +28,14 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from gateway import logs
-from gateway.exit_codes import AddressInUse, RuntimeFailure, for_signal, is_address_in_use
+from gateway.exit_codes import (
+    AddressInUse,
+    ExitCode,
+    ExitError,
+    RuntimeFailure,
+    for_signal,
+    is_address_in_use,
+)
 from gateway.loopback import is_loopback
 from gateway.settings import DEFAULT_API, env_of, load_settings
 from gateway.settings import parse_listen as _parse_listen
@@ -197,6 +204,7 @@ def run_gateway(args: argparse.Namespace) -> int:
     from gateway.api.server import ApiServer
     from gateway.health import cycle_alive
     from gateway.plc.link_preflight import link_problems
+    from gateway.plc.timing_probe import start_timing
     from gateway.sd_notify import SystemdNotifier
     from gateway.service import GatewayService
     from gateway.state_dir import working_profile
@@ -210,6 +218,9 @@ def run_gateway(args: argparse.Namespace) -> int:
     problems = link_problems(plc, os.environ)
     if problems:
         raise RuntimeFailure(f"the PLC link cannot work on this host: {'; '.join(problems)}")
+    timing = start_timing(service.profile)
+    if timing is not None and timing.refusals:
+        raise ExitError(f"timing refused: {'; '.join(timing.refusals)}", ExitCode.CONFIG)
     profiles_dir = settings.profiles_dir or settings.profile.parent
     app = create_app(
         service, token, Path(profiles_dir), users_file=users, audit_file=settings.audit_log

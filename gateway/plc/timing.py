@@ -16,9 +16,10 @@ rules (docs/commissioning.md, "Timing sized to the PLC"):
   own process for 100-125 ms now and then (measured on the 2-core build machine at load
   5-8), which must read as one late cycle, not as a lost link.
 
-A profile is refused at start where ``request_timeout_s`` sits below the measured p99 (most
-requests would time out: the link could never hold) and warned where it sits below the
-proposal or the cycle cannot carry its requests at p99.
+A profile is refused at start where ``request_timeout_s`` is not above the measured median
+answer (most requests would time out: the link could never hold), and warned where it is
+not above the p99, below the proposal, or the cycle cannot carry its requests at p99
+(``judge``); ``io check`` fails on the p99 too.
 """
 
 from __future__ import annotations
@@ -97,11 +98,19 @@ def propose(latency: LatencySummary, requests: int, cycle_s: float = 0.0) -> Tim
 
 
 class TimingVerdict(BaseModel):
-    """What a measurement says about a profile's timings: refusals keep it from running."""
+    """What a measurement says about a profile's timings.
+
+    ``refusals`` keep the gateway from starting: the request timeout is not above the median
+    answer, so most requests would time out and the link could never hold. ``misfits`` do
+    not (a short burst at start on a busy host is no proof), but ``io check``, which takes
+    its time to measure, fails on them: the timeout is not above the p99. ``warnings`` are
+    advice against the proposal.
+    """
 
     model_config = ConfigDict(frozen=True)
 
     refusals: tuple[str, ...] = ()
+    misfits: tuple[str, ...] = ()
     warnings: tuple[str, ...] = ()
 
 
@@ -112,16 +121,24 @@ def judge(
     request_timeout_s: float,
     link_loss_s: float,
 ) -> TimingVerdict:
-    """Refusals and warnings for a profile's timings against the measured ``latency``,
-    each naming the field, its value and the measured figure."""
-    p99 = latency.p99_s * 1000
+    """Refusals, misfits and warnings for a profile's timings against the measured
+    ``latency``, each naming the field, its value and the measured figure."""
+    p99, median = latency.p99_s * 1000, latency.median_s * 1000
     proposal = propose(latency, requests, cycle_s)
     refusals: list[str] = []
+    misfits: list[str] = []
     warnings: list[str] = []
-    if request_timeout_s <= latency.p99_s:
+    if request_timeout_s <= latency.median_s:
         refusals.append(
             f"control.request_timeout_s = {request_timeout_s:g} s is not above the PLC's "
-            f"measured p99 of {p99:.2f} ms: more than one request in a hundred would time out"
+            f"measured median answer of {median:.2f} ms: most requests would time out "
+            f"(proposed {proposal.request_timeout_s:g} s)"
+        )
+    elif request_timeout_s <= latency.p99_s:
+        misfits.append(
+            f"control.request_timeout_s = {request_timeout_s:g} s is not above the PLC's "
+            f"measured p99 of {p99:.2f} ms: more than one request in a hundred would time out "
+            f"(proposed {proposal.request_timeout_s:g} s)"
         )
     elif request_timeout_s < proposal.request_timeout_s:
         warnings.append(
@@ -138,4 +155,4 @@ def judge(
             f"control.link_loss_s = {link_loss_s:g} s is below {LOSS_TIMEOUTS} request "
             f"timeouts (proposed {proposal.link_loss_s:g} s): a few late answers read as a loss"
         )
-    return TimingVerdict(refusals=tuple(refusals), warnings=tuple(warnings))
+    return TimingVerdict(refusals=tuple(refusals), misfits=tuple(misfits), warnings=tuple(warnings))
