@@ -21,7 +21,7 @@ def test_the_summary_takes_the_nearest_rank_p99() -> None:
 @pytest.mark.parametrize(
     ("p99_ms", "requests", "timeout", "cycle", "loss"),
     [
-        (1.0, 2, 0.005, 0.02, HOST_STALL_S),  # a fast PLC: the profile's cycle stays
+        (1.0, 2, 0.01, 0.02, HOST_STALL_S),  # a fast PLC: the floors and the profile's cycle
         (12.0, 2, 0.025, 0.03, HOST_STALL_S),  # answers at the end of a 10 ms scan
         (55.0, 2, 0.11, 0.115, 0.44),  # a 50 ms scan: four timeouts bound the loss
         (22.0, 13, 0.045, 0.295, 0.88),  # single writes: 13 requests a cycle

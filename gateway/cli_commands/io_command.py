@@ -22,6 +22,8 @@ import asyncio
 import sys
 import time
 
+from gateway.cli_commands import io_jog
+from gateway.cli_commands.io_jog import modbus_map_of
 from gateway.cli_commands.io_table import csv_table, text_table
 from gateway.exit_codes import ExitCode, ExitError
 from gateway.plc.maps import ModbusMap
@@ -29,7 +31,7 @@ from gateway.plc.modbus_requests import requests_per_cycle
 from gateway.plc.tag_list import tag_list
 from gateway.plc.tag_reader import PlcAnswer, TagReader, TagReading
 from gateway.plc.timing import LatencySummary, TimingVerdict, judge, propose
-from gateway.profiles import ControlConfig, Profile, load_profile
+from gateway.profiles import ControlConfig, load_profile
 
 CLEAR, HOME = "\x1b[2J", "\x1b[H"
 
@@ -56,6 +58,7 @@ def register(commands: argparse._SubParsersAction) -> None:
     watch.add_argument("--period", type=float, default=0.5, help="seconds between reads")
     watch.add_argument("--count", type=int, default=0, help="stop after N tables (0: never)")
     watch.set_defaults(handler=run_io_watch)
+    io_jog.register(actions)
 
 
 def _common(parser: argparse.ArgumentParser) -> None:
@@ -68,17 +71,6 @@ def _common(parser: argparse.ArgumentParser) -> None:
         default=1.0,
         help="longest wait for one answer, s (default 1.0: measure the PLC, do not judge it)",
     )
-
-
-def modbus_map_of(profile: Profile, host: str | None, port: int | None) -> ModbusMap:
-    """The profile's Modbus map, at ``host``/``port`` where given."""
-    if profile.plc is None or profile.plc.transport != "modbus" or profile.plc.modbus is None:
-        raise ExitError(
-            "io reads a Modbus map: the profile has no [plc] with transport = 'modbus'",
-            ExitCode.CONFIG,
-        )
-    changes = {k: v for k, v in (("host", host), ("port", port)) if v is not None}
-    return profile.plc.modbus.model_copy(update=changes)
 
 
 async def _check(

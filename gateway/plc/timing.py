@@ -6,8 +6,11 @@ be sized to that, not to a loopback soft-PLC. ``io check`` measures a burst of r
 and ``run`` a short one at start; both summarise it here and judge the profile by the same
 rules (docs/commissioning.md, "Timing sized to the PLC"):
 
-- ``request_timeout_s >= 2 x p99``, rounded up to 5 ms: a request that takes the PLC's
-  usual worst answer twice over is late, not slow; one at p99 must never time out.
+- ``request_timeout_s >= 2 x p99``, rounded up to 5 ms, and at least ``TIMEOUT_FLOOR_S``:
+  a request that takes the PLC's usual worst answer twice over is late, not slow; one at
+  p99 must never time out. The floor is the host's: a burst of 40 requests at a quiet
+  moment misses the scheduling delays of a loaded host (``bench/link_timing.py`` at load
+  4.4 timed out 2 % of loopback requests at 5 ms).
 - ``cycle_s >= requests per cycle x p99 + margin`` (the requests of one cycle go one after
   the other on one connection), and above ``request_timeout_s`` (a request ends within its
   cycle), rounded up to 5 ms.
@@ -31,6 +34,7 @@ from collections.abc import Sequence
 from pydantic import BaseModel, ConfigDict
 
 STEP_S = 0.005
+TIMEOUT_FLOOR_S = 0.010
 MARGIN_S = 0.005
 HOST_STALL_S = 0.3
 TIMEOUT_FACTOR = 2.0
@@ -86,7 +90,7 @@ def propose(latency: LatencySummary, requests: int, cycle_s: float = 0.0) -> Tim
     """The module docstring's rules applied to a measurement. The cycle is never proposed
     below ``cycle_s`` (the profile's): its shaped moves were planned on that cycle, and a
     faster one buys nothing a PLC that answers at this speed could use."""
-    timeout = _up(max(TIMEOUT_FACTOR * latency.p99_s, 0.001))
+    timeout = _up(max(TIMEOUT_FACTOR * latency.p99_s, TIMEOUT_FLOOR_S))
     cycle = max(cycle_s, _up(max(requests * latency.p99_s + MARGIN_S, timeout + 0.001)))
     loss = _up(max(LOSS_TIMEOUTS * timeout, requests * timeout + cycle, 2 * cycle, HOST_STALL_S))
     return TimingProposal(
