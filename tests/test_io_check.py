@@ -149,7 +149,7 @@ async def test_a_broken_copy_names_every_bad_tag_and_fails(
     assert "PLC response time, 40 requests: median" in out  # timed on the tags that read
 
 
-async def test_it_sees_a_gateway_beating_beside_it(
+async def test_it_sees_a_gateway_beating_beside_it_and_jog_refuses_to_run(
     plc: tuple[ModbusServerHandle, ProcessImage], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     server, image = plc
@@ -170,14 +170,21 @@ async def test_it_sees_a_gateway_beating_beside_it(
             await asyncio.sleep(0.02)
 
     beating = asyncio.create_task(beat())
+    profile = _profile(tmp_path, broken=False)
     try:
-        status = await _io_check(_profile(tmp_path, broken=False), server.port)
+        status = await _io_check(profile, server.port)
+        out = capsys.readouterr().out
+        jog = ["io", "jog", "--profile", str(profile), "--port", str(server.port)]
+        jogged = await asyncio.to_thread(cli.main, jog)
+        err = capsys.readouterr().err
     finally:
         stop.set()
         await beating
         await link.close()
-    out = capsys.readouterr().out
-    print(out)
+    print(out, err)
     assert status == 0
     assert "a gateway is running beside this check: the heartbeat output moved" in out
     assert image.access.refused_writes == 0
+    assert jogged == 4
+    assert "another master drives the outputs: its heartbeat moved from" in err
+    assert image.access.refused_writes == 0  # the jog wrote nothing either

@@ -40,9 +40,10 @@ def _jog(
     profile: Path, answers: str, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> tuple[int, str]:
     monkeypatch.setattr("sys.stdin", io.StringIO(answers))
+    capsys.readouterr()  # what was printed before is not this jog's
     status = cli.main(["io", "jog", "--profile", str(profile), "--seconds", "1.5"])
     out = capsys.readouterr().out
-    print(out)
+    print(out)  # shown with a failure
     return status, out
 
 
@@ -69,7 +70,7 @@ def test_a_confirmed_jog_each_way_passes_and_a_wrong_scaling_is_named(
         re.sub(r"(?m)^hz_per_mps = .*$", "hz_per_mps = 100.0", text, count=1), encoding="utf-8"
     )
     status, out = _jog(wrong, "y\nn\n", monkeypatch, capsys)
-    assert status == 2
+    assert status == 2, out
     line = next(line for line in out.splitlines() if line.startswith("forward: Hz per m/s"))
     assert "FAILED" in line and "the profile's hz_per_mps 100.00" in line, line
     per = float(re.search(r": ([\d.]+) Hz per m/s,", line)[1])  # type: ignore[index]
