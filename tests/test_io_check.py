@@ -11,6 +11,8 @@ a gateway's heartbeat moving beside it without writing anything itself.
 from __future__ import annotations
 
 import asyncio
+import csv
+import io
 from collections.abc import AsyncIterator
 from pathlib import Path
 
@@ -22,6 +24,7 @@ from gateway.plc.modbus_link import ModbusLink
 from gateway.profiles import load_profile
 from sim_plant.modbus_server import ModbusServerHandle, serve_modbus
 from sim_plant.process_image import ProcessImage
+from tests.fault_matrix_table import ROWS_KEY, Row
 from tests.image_support import inputs, outputs
 from tests.sim_support import LOOPBACK_CONTROL
 
@@ -123,7 +126,10 @@ async def test_every_tag_of_the_foreign_layout_reads_and_nothing_is_written(
 
 
 async def test_a_broken_copy_names_every_bad_tag_and_fails(
-    plc: tuple[ModbusServerHandle, ProcessImage], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    plc: tuple[ModbusServerHandle, ProcessImage],
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    pytestconfig: pytest.Config,
 ) -> None:
     server, _ = plc
     status = await _io_check(_profile(tmp_path, broken=True), server.port)
@@ -147,6 +153,18 @@ async def test_a_broken_copy_names_every_bad_tag_and_fails(
     assert sorted(failing) == sorted(expected for _, expected in BREAKS.values())
     assert f"io check: {32 - len(BREAKS)} of 32 tags read; FAILED" in out
     assert "PLC response time, 40 requests: median" in out  # timed on the tags that read
+    pytestconfig.stash.setdefault(ROWS_KEY, []).append(
+        Row(
+            case="io check on a broken copy of the foreign map (issue 18.2)",
+            transport="modbus",
+            expected=f"{len(BREAKS)} bad tags named, exit 2",
+            observed=f"{len(failing)} named, exit {status}",
+            time_to_fault_ms=None,
+            bound_ms=None,
+            safe_outputs=None,
+            recovered=True,
+        )
+    )
 
 
 async def test_it_sees_a_gateway_beating_beside_it_and_jog_refuses_to_run(
@@ -188,3 +206,36 @@ async def test_it_sees_a_gateway_beating_beside_it_and_jog_refuses_to_run(
     assert jogged == 4
     assert "another master drives the outputs: its heartbeat moved from" in err
     assert image.access.refused_writes == 0  # the jog wrote nothing either
+
+
+async def test_watch_redraws_in_place_and_csv_exports_the_tag_list(
+    plc: tuple[ModbusServerHandle, ProcessImage], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    server, image = plc
+    profile = _profile(tmp_path, broken=False)
+    watch = ["io", "watch", "--profile", str(profile), "--port", str(server.port)]
+    assert await asyncio.to_thread(cli.main, [*watch, "--count", "2", "--period", "0.05"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("\x1b[2J") and out.count("\x1b[H") == 2  # cleared once, redrawn
+    assert out.count("rope_length_m ") == 2
+
+    status = await _io_check(profile, server.port, "--format", "csv")
+    captured = capsys.readouterr()
+    rows = list(csv.DictReader(io.StringIO(captured.out)))
+    assert status == 0 and len(rows) == 32
+    rope = next(row for row in rows if row["signal"] == "rope_length_m")
+    assert (rope["table"], rope["address"], rope["wire_address"], rope["raw"]) == (
+        "input",
+        "1",
+        "0",
+        "0 27648",
+    )
+    assert (rope["read_raw"], rope["read_value"], rope["status"]) == ("16786", "4.24993", "ok")
+    assert "io check: 32 of 32 tags read; ok" in captured.err  # the verdict, off the CSV
+
+    offline = ["io", "check", "--profile", str(profile), "--offline"]
+    assert await asyncio.to_thread(cli.main, offline) == 0
+    listed = list(csv.DictReader(io.StringIO(capsys.readouterr().out)))
+    assert [row["signal"] for row in listed] == [row["signal"] for row in rows]
+    assert all(row["status"] == "" for row in listed)
+    assert image.output_writes == 0

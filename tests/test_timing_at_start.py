@@ -22,6 +22,7 @@ from gateway.profiles import load_profile
 from sim_plant.modbus_server import serve_modbus
 from sim_plant.process_image import ProcessImage
 from sim_plant.scan_relay import ScanRelay
+from tests.fault_matrix_table import ROWS_KEY, Row
 from tests.tiers import WALL_CLOCK
 
 pytestmark = [pytest.mark.protocol, WALL_CLOCK]
@@ -59,7 +60,10 @@ def _lab_at(directory: Path, port: int, **control: float) -> Path:
 
 
 async def test_run_refuses_a_timeout_the_plc_cannot_meet(
-    slow_plc: int, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    slow_plc: int,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    pytestconfig: pytest.Config,
 ) -> None:
     profile = _lab_at(tmp_path, slow_plc)
     status = await asyncio.to_thread(
@@ -75,6 +79,18 @@ async def test_run_refuses_a_timeout_the_plc_cannot_meet(
     )
     assert match is not None, err
     assert 0.5 * SCAN_S * 1000 < float(match[1]) < 5 * SCAN_S * 1000
+    pytestconfig.stash.setdefault(ROWS_KEY, []).append(
+        Row(
+            case="run with a 15 ms request timeout, PLC answering after its 40 ms scan (18.3)",
+            transport="modbus",
+            expected="refused at start, exit 2, field and figure named",
+            observed=f"exit {status}, median {match[1]} ms named",
+            time_to_fault_ms=None,
+            bound_ms=None,
+            safe_outputs=None,
+            recovered=True,
+        )
+    )
 
 
 @pytest.mark.parametrize("slow_plc", [0.020], indirect=True)
