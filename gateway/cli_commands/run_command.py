@@ -218,9 +218,6 @@ def run_gateway(args: argparse.Namespace) -> int:
     problems = link_problems(plc, os.environ)
     if problems:
         raise RuntimeFailure(f"the PLC link cannot work on this host: {'; '.join(problems)}")
-    timing = start_timing(service.profile)
-    if timing is not None and timing.refusals:
-        raise ExitError(f"timing refused: {'; '.join(timing.refusals)}", ExitCode.CONFIG)
     profiles_dir = settings.profiles_dir or settings.profile.parent
     app = create_app(
         service, token, Path(profiles_dir), users_file=users, audit_file=settings.audit_log
@@ -232,6 +229,10 @@ def run_gateway(args: argparse.Namespace) -> int:
         if is_address_in_use(error):
             raise AddressInUse(message) from None
         raise ValueError(message) from None
+    timing = start_timing(service.profile)  # the port is ours: the PLC is asked next
+    if timing is not None and timing.refusals:
+        server.close()
+        raise ExitError(f"timing refused: {'; '.join(timing.refusals)}", ExitCode.CONFIG)
     notifier = SystemdNotifier(
         served=lambda: server.server.started, alive=lambda: cycle_alive(service.snapshot())
     )

@@ -38,7 +38,8 @@ async def _burst(profile: Profile) -> LatencySummary | None:
         async with asyncio.timeout(BUDGET_S), TagReader(plc.modbus, ANSWER_S) as reader:
             return await reader.latency(BURST)
     except (TimeoutError, ConnectionError, PlcAnswer, OSError) as error:
-        log.info("PLC response time not measured at start: %s", error or type(error).__name__)
+        # the link's own connection attempts report an unreachable PLC once the gateway runs
+        log.debug("PLC response time not measured at start: %s", error or type(error).__name__)
         return None
 
 
