@@ -21,19 +21,22 @@ import argparse
 import asyncio
 import sys
 import time
+from urllib.parse import urlsplit
 
 from gateway.cli_commands import io_jog
-from gateway.cli_commands.io_jog import modbus_map_of
 from gateway.cli_commands.io_table import csv_table, text_table
 from gateway.exit_codes import ExitCode, ExitError
-from gateway.plc.maps import ModbusMap
+from gateway.plc.maps import ModbusMap, OpcUaMap
 from gateway.plc.modbus_requests import requests_per_cycle
+from gateway.plc.opcua_tag_reader import OpcUaTagReader
 from gateway.plc.tag_list import tag_list
 from gateway.plc.tag_reader import PlcAnswer, TagReader, TagReading
 from gateway.plc.timing import LatencySummary, TimingVerdict, judge, propose
-from gateway.profiles import ControlConfig, load_profile
+from gateway.profiles import ControlConfig, Profile, load_profile
 
 CLEAR, HOME = "\x1b[2J", "\x1b[H"
+OPCUA_REQUESTS = 2  # one Read of every input, one Write of every output (opcua_link)
+LinkMap = ModbusMap | OpcUaMap
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -73,13 +76,42 @@ def _common(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def link_map_of(profile: Profile, host: str | None, port: int | None) -> LinkMap:
+    """The profile's map in use, at ``host``/``port`` where given."""
+    if profile.plc is None:
+        raise ExitError("the profile has no [plc] table: nothing to read", ExitCode.CONFIG)
+    link_map = profile.plc.link_map
+    if isinstance(link_map, ModbusMap):
+        changes = {k: v for k, v in (("host", host), ("port", port)) if v is not None}
+        return link_map.model_copy(update=changes)
+    parts = urlsplit(link_map.endpoint)
+    netloc = f"{host or parts.hostname}:{port or parts.port or 4840}"
+    return link_map.model_copy(update={"endpoint": parts._replace(netloc=netloc).geturl()})
+
+
+def _where(link_map: LinkMap) -> str:
+    if isinstance(link_map, ModbusMap):
+        return f"{link_map.host}:{link_map.port}, unit {link_map.unit_id}"
+    return link_map.endpoint
+
+
+def _reader(link_map: LinkMap, answer_s: float) -> TagReader | OpcUaTagReader:
+    if isinstance(link_map, ModbusMap):
+        return TagReader(link_map, answer_s)
+    return OpcUaTagReader(link_map, answer_s)
+
+
+def _requests(link_map: LinkMap) -> int:
+    return requests_per_cycle(link_map) if isinstance(link_map, ModbusMap) else OPCUA_REQUESTS
+
+
 async def _check(
-    modbus_map: ModbusMap, answer_s: float, requests: int
+    link_map: LinkMap, answer_s: float, requests: int
 ) -> tuple[list[TagReading], LatencySummary | None, str | None, tuple[int | None, int | None]]:
     try:
-        async with TagReader(modbus_map, answer_s) as reader:
+        async with _reader(link_map, answer_s) as reader:
             before = await reader.heartbeat()
-            readings = await reader.read_all(tag_list(modbus_map))
+            readings = await reader.read_all(tag_list(link_map))
             latency: LatencySummary | None = None
             why: str | None = None
             try:
@@ -120,18 +152,18 @@ def _timing_lines(
 
 def run_io_check(args: argparse.Namespace) -> int:
     profile = load_profile(args.profile)
-    modbus_map = modbus_map_of(profile, args.host, args.port)
-    tags = tag_list(modbus_map)
+    link_map = link_map_of(profile, args.host, args.port)
+    tags = tag_list(link_map)
     if args.offline:
         print(csv_table(tags), end="")
         return ExitCode.OK
     readings, latency, why, (before, after) = asyncio.run(
-        _check(modbus_map, args.timeout, max(1, args.requests))
+        _check(link_map, args.timeout, max(1, args.requests))
     )
     if args.format == "csv":
         print(csv_table(tags, readings), end="")
     else:
-        print(f"PLC at {modbus_map.host}:{modbus_map.port}, unit {modbus_map.unit_id}")
+        print(f"PLC at {_where(link_map)}")
         print(text_table(readings))
     out = sys.stdout if args.format == "table" else sys.stderr
     if before is not None and after is not None and before != after:
@@ -148,7 +180,7 @@ def run_io_check(args: argparse.Namespace) -> int:
         print(f"PLC response time: not measured ({why})", file=out)
         refused = True
     else:
-        lines, verdict = _timing_lines(profile.control, latency, requests_per_cycle(modbus_map))
+        lines, verdict = _timing_lines(profile.control, latency, _requests(link_map))
         print("\n".join(lines), file=out)
         refused = refused or bool(verdict.refusals or verdict.misfits)
     tally = f"{len(readings) - len(failing)} of {len(readings)} tags read"
@@ -156,9 +188,9 @@ def run_io_check(args: argparse.Namespace) -> int:
     return ExitCode.CONFIG if refused else ExitCode.OK
 
 
-async def _watch(modbus_map: ModbusMap, answer_s: float, period: float, count: int) -> None:
-    async with TagReader(modbus_map, answer_s) as reader:
-        tags = tag_list(modbus_map)
+async def _watch(link_map: LinkMap, answer_s: float, period: float, count: int) -> None:
+    async with _reader(link_map, answer_s) as reader:
+        tags = tag_list(link_map)
         shown = 0
         sys.stdout.write(CLEAR)
         while count == 0 or shown < count:
@@ -166,7 +198,7 @@ async def _watch(modbus_map: ModbusMap, answer_s: float, period: float, count: i
             readings = await reader.read_all(tags)
             stamp = time.strftime("%H:%M:%S")
             sys.stdout.write(
-                f"{HOME}PLC at {modbus_map.host}:{modbus_map.port}, {stamp} "
+                f"{HOME}PLC at {_where(link_map)}, {stamp} "
                 f"(every {period:g} s, Ctrl-C ends)\n{text_table(readings)}\n"
             )
             sys.stdout.flush()
@@ -176,9 +208,9 @@ async def _watch(modbus_map: ModbusMap, answer_s: float, period: float, count: i
 
 def run_io_watch(args: argparse.Namespace) -> int:
     profile = load_profile(args.profile)
-    modbus_map = modbus_map_of(profile, args.host, args.port)
+    link_map = link_map_of(profile, args.host, args.port)
     try:
-        asyncio.run(_watch(modbus_map, args.timeout, args.period, args.count))
+        asyncio.run(_watch(link_map, args.timeout, args.period, args.count))
     except ConnectionError as error:
         raise ExitError(str(error), ExitCode.RUNTIME) from None
     except KeyboardInterrupt:
