@@ -28,7 +28,14 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from gateway import logs
-from gateway.exit_codes import AddressInUse, RuntimeFailure, for_signal, is_address_in_use
+from gateway.exit_codes import (
+    AddressInUse,
+    ExitCode,
+    ExitError,
+    RuntimeFailure,
+    for_signal,
+    is_address_in_use,
+)
 from gateway.loopback import is_loopback
 from gateway.settings import (
     DEFAULT_API,
@@ -236,6 +243,7 @@ def run_gateway(args: argparse.Namespace) -> int:
     from gateway.api.stop_door import StopDoor
     from gateway.health import cycle_alive
     from gateway.plc.link_preflight import link_problems
+    from gateway.plc.timing_probe import start_timing
     from gateway.sd_notify import SystemdNotifier
     from gateway.service import GatewayService
     from gateway.state_dir import working_profile
@@ -262,6 +270,10 @@ def run_gateway(args: argparse.Namespace) -> int:
         except BaseException:
             server.close()
             raise
+    timing = start_timing(service.profile)  # the ports are ours: the PLC is asked next
+    if timing is not None and timing.refusals:
+        server.close()
+        raise ExitError(f"timing refused: {'; '.join(timing.refusals)}", ExitCode.CONFIG)
     notifier = SystemdNotifier(
         served=lambda: server.server.started, alive=lambda: cycle_alive(service.snapshot())
     )
