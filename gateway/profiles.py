@@ -46,7 +46,7 @@ from gateway.plc.maps import ModbusMap, OpcUaMap
 from gateway.plc.modbus_requests import requests_per_cycle
 from gateway.plc.signal_names import TROLLEY, AxisName, axes_of, check_axis_name, spell
 from gateway.shaping.registry import TABLE_KEYS, ShaperName
-from gateway.toml_merge import set_location
+from gateway.toml_merge import merge_patch, omitted, set_location
 from gateway.validation_report import problems
 
 
@@ -668,12 +668,25 @@ class ProfileEdit:
     text: str
 
 
-def edit_profile_file(path: str | os.PathLike[str], tables: dict[str, Any]) -> ProfileEdit:
+EditMode = Literal["replace", "full", "merge"]
+
+
+def edit_profile_file(
+    path: str | os.PathLike[str], tables: dict[str, Any], how: EditMode = "replace"
+) -> ProfileEdit:
     """Replace tables of a profile file, keeping its comments and layout, without writing.
 
     Keys are top-level table names or dotted locations into arrays of tables
     ("payloads.0.erl"); a table is changed key by key (``gateway.toml_merge``), so the
     comments in it and the comment block before the next table stay as they were.
+    ``how``:
+
+    - "replace": each table becomes its value; a key the value leaves out is removed
+      (it takes its default);
+    - "full": the same, but a key the file sets that a value leaves out is refused,
+      each named, before anything else is checked (a REST PUT: a partial body must not
+      reset a commissioned value to the lab rig's default without a word);
+    - "merge": each value is a JSON merge patch (RFC 7396) of its table (a REST PATCH).
 
     The result is validated as a whole, once. A field the file already got wrong is
     refused by that one validation like a field of the change, named by its path.
@@ -687,9 +700,39 @@ def edit_profile_file(path: str | os.PathLike[str], tables: dict[str, Any]) -> P
         raise ProfileError(f"{file}: no such profile file") from None
     except tomlkit.exceptions.ParseError as error:
         raise ProfileError(f"{file}: not valid TOML: {error}") from None
+    if how == "full":
+        _refuse_dropped(document, tables, str(file))
     for key, value in tables.items():
-        set_location(document, key, value)
+        (merge_patch if how == "merge" else set_location)(document, key, value)
     return ProfileEdit(parse_profile(document.unwrap(), str(file)), tomlkit.dumps(document))
+
+
+def _refuse_dropped(document: tomlkit.TOMLDocument, tables: dict[str, Any], origin: str) -> None:
+    saved = document.unwrap()
+    errors: list[ErrorDetails] = []
+    for key, value in tables.items():
+        for name in omitted(document, key, value):
+            loc = (*_loc(key), *_loc(name))
+            current: Any = saved
+            for part in loc:
+                current = current[part]
+            errors.append(
+                {
+                    "type": "missing",
+                    "loc": loc,
+                    "msg": f"left out, but the saved profile sets it ({current!r}): a PUT "
+                    "replaces the whole section, so it would go back to its default; send "
+                    "it too, or PATCH only the fields that change",
+                    "input": None,
+                }
+            )
+    if errors:
+        names = ", ".join(".".join(map(str, e["loc"])) for e in errors)
+        raise ProfileError(
+            f"{origin}: {names}: left out of a full replacement (PUT) but set in the saved "
+            "profile: send them too, or PATCH only the fields that change",
+            errors,
+        )
 
 
 def update_profile_file(path: str | os.PathLike[str], tables: dict[str, Any]) -> Profile:

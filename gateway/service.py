@@ -41,7 +41,7 @@ from gateway.control.realtime import RealtimeConfig
 from gateway.control.supervisor import AxisStatus, SupervisorStatus
 from gateway.control.telemetry import TelemetryBuffer
 from gateway.plc.signal_names import AxisName
-from gateway.profiles import Profile, edit_profile_file, load_profile
+from gateway.profiles import EditMode, Profile, edit_profile_file, load_profile
 from gateway.running_profile import (
     Applies,
     applies,
@@ -313,9 +313,11 @@ class GatewayService:
         status = record.status
         return status.direction != 0 or any(axis.direction for axis in status.axes.values())
 
-    def update_profile(self, tables: dict[str, Any]) -> ProfileChange:
+    def update_profile(self, tables: dict[str, Any], how: EditMode = "replace") -> ProfileChange:
         """Apply top-level profile tables: validate, refuse during a move, plan, stage, have
-        the cycle take it, save.
+        the cycle take it, save. ``how`` the tables change the file's (replaced, replaced
+        in full, merged): ``gateway.profiles.edit_profile_file``, read and changed under
+        the same lock as the rest, so two merges never lose one another.
 
         The cycle process runs the saved profile with the PLC link and cycle timing it
         started with (``gateway.running_profile``); the answer says which changed fields
@@ -336,7 +338,7 @@ class GatewayService:
         with self._update_lock:
             if self.moving():
                 raise MoveInProgress("the trolley is moving: change refused (try again at rest)")
-            edit = edit_profile_file(self.profile_path, tables)
+            edit = edit_profile_file(self.profile_path, tables, how)
             planned = plan_profile(running_profile(started, edit.profile))
             staged = stage_text(self.profile_path, edit.text)
             try:

@@ -49,7 +49,7 @@ async def test_each_role_may_do_its_own_and_no_more(tmp_path: Path) -> None:
         # An engineer and the single admin token change the configuration.
         assert await status(engineer, *shaping) == 200
         assert (
-            await client.put("/api/v1/config/shaping", json={}, headers=AUTH)
+            await client.put("/api/v1/config/shaping", json={"method": "erl"}, headers=AUTH)
         ).status_code == 200
         # Unknown tokens stay 401.
         assert await status("x" * 43, "POST", "/api/v1/stop") == 401
@@ -97,7 +97,9 @@ async def test_tokens_added_rotated_and_removed_count_at_once(tmp_path: Path) ->
     async with running_app(service, None, tmp_path, users_file=users) as (_app, client):
 
         async def shaping(token: str) -> int:
-            response = await client.put("/api/v1/config/shaping", json={}, headers=bearer(token))
+            response = await client.put(
+                "/api/v1/config/shaping", json={"method": "erl"}, headers=bearer(token)
+            )
             return response.status_code
 
         first = add_token(users, "eve", Role.ENGINEER)

@@ -50,7 +50,10 @@ async def test_the_overspeed_scaling_of_the_issue_is_refused_naming_its_fields(
     and ran the trolley at 0.300 m/s against a planned 0.176. Nothing of it is applied."""
     service, client = store
     file_before, running_before = service.profile_path.read_bytes(), service.profile
-    body = {"hz_per_mps": 1000, "max_frequency_hz": 650}
+    body = running_before.inverter.model_dump(mode="json") | {
+        "hz_per_mps": 1000,
+        "max_frequency_hz": 650,
+    }
     response = await client.put("/api/v1/config/inverter", json=body, headers=AUTH)
     named = {tuple(error["loc"]) for error in response.json()["detail"]}
     unchanged = service.profile_path.read_bytes() == file_before
@@ -80,7 +83,7 @@ async def test_a_scaling_within_the_drive_is_taken_live(
     50 Hz = 0.25 m/s (200 Hz per m/s, 35.2 Hz at v_max, 30 Hz/s at a_max) is taken."""
     service, client = store
     body = {"hz_per_mps": 200.0, "max_frequency_hz": 50.0}
-    response = await client.put("/api/v1/config/inverter", json=body, headers=AUTH)
+    response = await client.patch("/api/v1/config/inverter", json=body, headers=AUTH)
     assert response.status_code == 200, response.text
     assert service.profile.inverter.hz_per_mps == 200.0
 

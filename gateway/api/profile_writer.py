@@ -28,7 +28,7 @@ from gateway.api.errors import profile_invalid
 from gateway.audit import AuditLog
 from gateway.control.cycle_host import CycleUnavailable
 from gateway.planning.freshness import StaleTable
-from gateway.profiles import ProfileError
+from gateway.profiles import EditMode, ProfileError
 from gateway.running_profile import RestartFirst
 from gateway.service import GatewayService, MoveInProgress, ProfileChange
 
@@ -38,17 +38,17 @@ class ProfileWriter:
         self._service = service
         self._audit = audit
 
-    def _save(self, tables: dict[str, Any]) -> ProfileChange:
+    def _save(self, tables: dict[str, Any], how: EditMode) -> ProfileChange:
         self._audit.sync()
-        return self._service.update_profile(tables)
+        return self._service.update_profile(tables, how)
 
-    async def update(self, tables: dict[str, Any]) -> ProfileChange:
-        """Apply profile tables: 409 while moving, if a table would be left stale or if the
-        change must wait for a restart first; 422 if invalid; 500 if not saved; 503 while
-        no control cycle process runs."""
+    async def update(self, tables: dict[str, Any], how: EditMode = "replace") -> ProfileChange:
+        """Apply profile tables (``how``: ``gateway.profiles.edit_profile_file``): 409 while
+        moving, if a table would be left stale or if the change must wait for a restart
+        first; 422 if invalid; 500 if not saved; 503 while no control cycle process runs."""
         service = self._service
         try:
-            return await run_in_threadpool(self._save, tables)
+            return await run_in_threadpool(self._save, tables, how)
         except MoveInProgress as error:
             raise HTTPException(status.HTTP_409_CONFLICT, str(error)) from None
         except CycleUnavailable as error:  # restarting: the file is as it was

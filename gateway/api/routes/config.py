@@ -1,11 +1,28 @@
-"""GET config (the running profile) and PUT config/{crane,shaping,inverter,control}.
+"""GET config (the running profile), PUT and PATCH config/{crane,shaping,inverter,control}.
 
-A PUT replaces that section of the profile with its body (fields left out take their
-defaults), like editing the table in the file: the body is checked against the section's
-model first, then the whole profile is validated and planned, refused during a move
+A PUT replaces that section of the profile with its body, like rewriting the table in
+the file: the body is the whole section, as GET config shows it. A field it leaves out
+that the saved section sets is refused (422, each such field named) rather than reset to
+its default: the defaults are the lab rig's, and an integrator who sends
+``{"max_frequency_hz": 55}`` means to change one value, not to put a 50 Hz rig's scaling
+on their drive. A field left out that the file does not set takes its default, as it
+did before (nothing changes); a field whose default is none (the crane's ``l_h`` beside
+``l_2``) left out means none.
+
+A PATCH is a JSON merge patch (RFC 7396) of the section as saved: a field given is set,
+a null removes it from the file (it takes its default; a field without one is then
+missing, 422), a field not given stays as it is. Its content type is
+``application/merge-patch+json``; ``application/json`` is taken too, because most HTTP
+clients send that for a JSON body and a section's patch has no other meaning here (a
+JSON Patch, RFC 6902, is ``application/json-patch+json``, an array, and refused with
+415 like any other type). The merged section is validated with the same validators as
+a PUT's body, as part of the whole profile.
+
+Either way the whole profile is then validated and planned, refused during a move
 (409), taken by the control cycle at a cycle boundary and only then written atomically
-with the file's comments kept, all by ``GatewayService.update_profile``: a change that is
-refused is never written. Changes to the PLC link or cycle timing apply only
+with the file's comments kept, all by ``GatewayService.update_profile`` under one lock
+(a PATCH reads the section it merges into under it too): a change that is refused is
+never written, and none is half applied. Changes to the PLC link or cycle timing apply only
 after a restart (until then the cycle runs as it started); the answer names each changed
 field with "live" or "after restart" in ``applies``, and ``restart_fields`` lists every
 saved field still waiting for a restart.
@@ -13,9 +30,9 @@ saved field still waiting for a restart.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends
+from fastapi import APIRouter, Body, Depends, HTTPException, Request, status
 from pydantic import BaseModel
 
 from gateway.api.auth import Caller, Identity, require_token
@@ -23,7 +40,7 @@ from gateway.api.context import Api
 from gateway.api.models import ConfigUpdated
 from gateway.api.responses import CHANGES, MOVING, NOT_SAVED, problem
 from gateway.physics.params import CraneParams
-from gateway.profiles import ControlConfig, InverterConfig, Profile, ShapingConfig
+from gateway.profiles import ControlConfig, EditMode, InverterConfig, Profile, ShapingConfig
 
 router = APIRouter(tags=["config"])
 PUT_SECTION: dict[str, Any] = {  # keyword arguments of router.put, each of its own type
@@ -38,18 +55,38 @@ PUT_SECTION: dict[str, Any] = {  # keyword arguments of router.put, each of its 
 }
 
 
+MERGE_PATCH = "application/merge-patch+json"
+PATCH_TYPES = (MERGE_PATCH, "application/json")
+SECTIONS: dict[str, type[BaseModel]] = {
+    "crane": CraneParams,
+    "shaping": ShapingConfig,
+    "inverter": InverterConfig,
+    "control": ControlConfig,
+}
+
+
 @router.get("/config", response_model=Profile)
 async def running_profile(api: Api) -> Profile:
     return api.service.profile
 
 
-async def _replace(api: Api, who: Identity, section: str, body: BaseModel) -> ConfigUpdated:
-    # Only what the client sent goes into the file: derived values (the crane's l_2 from
-    # l_h) and defaults stay derived and defaulted there.
+def _sent(body: BaseModel) -> dict[str, Any]:
+    """What a PUT replaces its section with: the fields sent (derived values, such as the
+    crane's l_2 from l_h, stay derived in the file), and None for a field not sent whose
+    default is none, which says "none" rather than "left out"."""
+    sent = body.model_dump(mode="json", exclude_unset=True)
+    for name, field in type(body).model_fields.items():
+        if name not in body.model_fields_set and field.default is None:
+            sent[name] = None
+    return sent
+
+
+async def _change(
+    api: Api, who: Identity, section: str, asked: dict[str, Any], how: EditMode
+) -> ConfigUpdated:
     action = f"config/{section}"
-    asked = body.model_dump(mode="json", exclude_unset=True)
     with api.actions.attempt(who, "config", action, new=asked):
-        change = await api.writer.update({section: asked})
+        change = await api.writer.update({section: asked}, how)
     api.actions.config_changed(who, action, change)
     # Constructed, not validated: the profile was validated once, when it was saved, and
     # a Profile field runs the profile's cross-field validators again even on an instance.
@@ -64,21 +101,76 @@ async def _replace(api: Api, who: Identity, section: str, body: BaseModel) -> Co
 @router.put("/config/crane", **PUT_SECTION)
 async def put_crane(api: Api, who: Caller, body: CraneParams) -> ConfigUpdated:
     """Crane geometry and limits (the ERL table is not re-solved: POST erl/solve)."""
-    return await _replace(api, who, "crane", body)
+    return await _change(api, who, "crane", _sent(body), "full")
 
 
 @router.put("/config/shaping", **PUT_SECTION)
 async def put_shaping(api: Api, who: Caller, body: ShapingConfig) -> ConfigUpdated:
-    return await _replace(api, who, "shaping", body)
+    return await _change(api, who, "shaping", _sent(body), "full")
 
 
 @router.put("/config/inverter", **PUT_SECTION)
 async def put_inverter(api: Api, who: Caller, body: InverterConfig) -> ConfigUpdated:
-    return await _replace(api, who, "inverter", body)
+    return await _change(api, who, "inverter", _sent(body), "full")
 
 
 @router.put("/config/control", **PUT_SECTION)
 async def put_control(api: Api, who: Caller, body: ControlConfig) -> ConfigUpdated:
     """Cycle and supervision times: the cycle's timing and the link keep running as they
     started until a restart; heartbeat timeout and hoist limits apply live."""
-    return await _replace(api, who, "control", body)
+    return await _change(api, who, "control", _sent(body), "full")
+
+
+def merge_patch_type(request: Request) -> None:
+    """415 for a body that is not declared a JSON merge patch (or plain JSON)."""
+    declared = request.headers.get("content-type", "").split(";")[0].strip().lower()
+    if declared not in PATCH_TYPES:
+        raise HTTPException(
+            status.HTTP_415_UNSUPPORTED_MEDIA_TYPE,
+            f"a PATCH body is a JSON merge patch: Content-Type {MERGE_PATCH} "
+            f"(or application/json), not {declared or 'none'}",
+        )
+
+
+def _patch_route(section: str, model: type[BaseModel]) -> None:
+    schema = {"$ref": f"#/components/schemas/{model.__name__}"}
+    description = (
+        f"A JSON merge patch (RFC 7396) of the {section} section as saved: each field given "
+        "is set, a null removes it (it takes its default, or 422 where it has none), the "
+        f"others stay. The merged section is validated like a PUT's body ({model.__name__}, "
+        "every field optional here) and as part of the whole profile; nothing is applied "
+        "unless all of it is. Content-Type application/merge-patch+json or application/json."
+    )
+
+    @router.patch(
+        f"/config/{section}",
+        name=f"patch_{section}",
+        summary=f"Patch {section}",
+        description=description,
+        dependencies=[Depends(require_token), Depends(merge_patch_type)],
+        response_model=ConfigUpdated,
+        responses={
+            **CHANGES,
+            **MOVING,
+            **NOT_SAVED,
+            415: problem("the body is not declared application/merge-patch+json or JSON"),
+            503: problem("no control cycle process runs (restarting)"),
+        },
+        openapi_extra={
+            "requestBody": {
+                "required": True,
+                "content": {
+                    MERGE_PATCH: {"schema": schema},
+                    "application/json": {"schema": schema},
+                },
+            }
+        },
+    )
+    async def patch(
+        api: Api, who: Caller, patch: Annotated[dict[str, Any], Body()]
+    ) -> ConfigUpdated:
+        return await _change(api, who, section, patch, "merge")
+
+
+for _section, _model in SECTIONS.items():
+    _patch_route(_section, _model)
