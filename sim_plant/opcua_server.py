@@ -1,8 +1,12 @@
 """The soft-PLC's OPC UA server: the process image as the map's nodes, on real sockets.
 
-Every node is created with exactly the map's string NodeId in the map's namespace and the
-map's data type, inside folders taken from the dotted name (``Crane.Buttons.Forward`` lives
-in ``Crane/Buttons``), so a browsing client sees the same tree a PLC would offer.
+Every node is created with exactly the map's NodeId and data type: numeric (``i=``),
+string (``s=`` or plain), GUID (``g=``) or opaque (``b=``), in the map's namespace or in
+the one it names by URI (``nsu=...;``); every such URI is registered, so a foreign
+layout's map runs hardware-in-the-loop as written. A string node sits inside folders
+taken from its dotted name (``Crane.Buttons.Forward`` lives in ``Crane/Buttons``), so a
+browsing client sees the same tree a PLC would offer; a node of another kind, whose
+identifier carries no path, sits directly under Objects, browsed by its signal's name.
 
 Input and sensor nodes are read-only for clients; the plant loop copies the image into them
 with ``publish()`` at its own rate. Output nodes are writable; each Write service call that
@@ -32,8 +36,15 @@ from asyncua.common.node import Node
 from asyncua.crypto import uacrypto
 from pydantic import ValidationError
 
-from gateway.plc.maps import NodeEntry, OpcUaMap
-from gateway.plc.opcua_codec import SignalValue, from_variant, node_id, to_variant
+from gateway.plc.maps import NodeEntry, OpcUaMap, node_parts
+from gateway.plc.opcua_codec import (
+    SignalValue,
+    entry_node_id,
+    from_variant,
+    namespaces_of,
+    node_id,
+    to_variant,
+)
 from gateway.plc.signal_names import Kind, SignalValues, axes_of, outputs_from_signals
 from gateway.plc.signals import PlantSensors, PlcInputs, PlcOutputs
 from sim_plant.opcua_access import OutputGate, PlcInternalServer
@@ -52,20 +63,25 @@ class SoftPlcOpcUaServer(StopOnExit):
         server: Server,
         image: ProcessImage,
         opcua_map: OpcUaMap,
-        ns: int,
+        namespaces: dict[str, int],
         security: ServerSecurity | None = None,
     ) -> None:
+        """``namespaces``: the index of each namespace URI the map's nodes are in."""
         self.server = server
-        self.namespace_index = ns
+        self.namespace_index = namespaces[opcua_map.namespace]
         self.endpoint = server.endpoint.geturl()
         self._image = image
+
+        def nodeid(entry: NodeEntry) -> ua.NodeId:
+            return entry_node_id(entry, namespaces, opcua_map.namespace)
+
         self._published = [
-            (entry, node_id(entry.node, ns), source)
+            (entry, nodeid(entry), source)
             for entries, source in ((opcua_map.inputs, "inputs"), (opcua_map.sensors, "sensors"))
             for entry in entries
         ]
         self._axes = map_axes(opcua_map)
-        self._outputs = [(entry, node_id(entry.node, ns)) for entry in opcua_map.outputs]
+        self._outputs = [(entry, nodeid(entry)) for entry in opcua_map.outputs]
         self._output_ids = {nodeid for _, nodeid in self._outputs}
         self._last: dict[ua.NodeId, SignalValue] = {}
         self._safe_outs = image.safe_outs
@@ -142,14 +158,14 @@ class SoftPlcOpcUaServer(StopOnExit):
         self.gate.log.flush()
 
 
-async def _folder(parent: Node, path: str, ns: int, folders: dict[str, Node]) -> Node:
-    """The folder for a dotted path, creating it and its parents once."""
-    if path in folders:
-        return folders[path]
+async def _folder(parent: Node, path: str, ns: int, folders: dict[tuple[int, str], Node]) -> Node:
+    """The folder for a dotted path in namespace ``ns``, creating it and its parents once."""
+    if (ns, path) in folders:
+        return folders[ns, path]
     head, _, leaf = path.rpartition(".")
     above = await _folder(parent, head, ns, folders) if head else parent
     folder = await above.add_folder(node_id(path, ns), ua.QualifiedName(leaf, ns))
-    folders[path] = folder
+    folders[ns, path] = folder
     return folder
 
 
@@ -165,7 +181,9 @@ def image_values(image: ProcessImage, kind: Kind, axes: set[str]) -> SignalValue
     return map_values(model, axes)
 
 
-async def _add_nodes(server: Server, ns: int, opcua_map: OpcUaMap, image: ProcessImage) -> None:
+async def _add_nodes(
+    server: Server, namespaces: dict[str, int], opcua_map: OpcUaMap, image: ProcessImage
+) -> None:
     axes = map_axes(opcua_map)
     kinds: tuple[tuple[Sequence[NodeEntry], Kind], ...] = (
         (opcua_map.inputs, "inputs"),
@@ -176,18 +194,25 @@ async def _add_nodes(server: Server, ns: int, opcua_map: OpcUaMap, image: Proces
         (entries, image_values(image, kind, axes[kind]), kind == "outputs")
         for entries, kind in kinds
     ]
-    variables = {entry.node for entries, _, _ in groups for entry in entries}
-    folders: dict[str, Node] = {}
+
+    def where(entry: NodeEntry) -> tuple[int, str | None]:
+        """The entry's namespace index, and its dotted path if it is a string NodeId."""
+        uri, kind, ident = node_parts(entry.node)
+        return namespaces[uri or opcua_map.namespace], ident if kind == "s" else None
+
+    variables = {where(entry) for entries, _, _ in groups for entry in entries}
+    folders: dict[tuple[int, str], Node] = {}
     objects = server.nodes.objects
     for entries, values, writable in groups:
         for entry in entries:
-            head, _, leaf = entry.node.rpartition(".")
-            if head in variables:
+            ns, path = where(entry)
+            head, _, leaf = (path or "").rpartition(".")
+            if head and (ns, head) in variables:
                 raise ValueError(f"node '{head}' is both a variable and a folder")
             parent = await _folder(objects, head, ns, folders) if head else objects
             variable = await parent.add_variable(
-                node_id(entry.node, ns),
-                ua.QualifiedName(leaf, ns),
+                entry_node_id(entry, namespaces, opcua_map.namespace),
+                ua.QualifiedName(leaf if path is not None else entry.signal, ns),
                 to_variant(entry, values[entry.signal]),
             )
             await variable.set_writable(writable)
@@ -242,9 +267,11 @@ async def serve_opcua(
     await _configure_security(server, security)
     for uri in extra_namespaces:
         await server.register_namespace(uri)
-    ns = await server.register_namespace(opcua_map.namespace)
-    await _add_nodes(server, ns, opcua_map, image)
-    handle = SoftPlcOpcUaServer(server, image, opcua_map, ns, security)
+    namespaces = {opcua_map.namespace: await server.register_namespace(opcua_map.namespace)}
+    for uri in sorted(namespaces_of(opcua_map) - {opcua_map.namespace}):
+        namespaces[uri] = await server.register_namespace(uri)
+    await _add_nodes(server, namespaces, opcua_map, image)
+    handle = SoftPlcOpcUaServer(server, image, opcua_map, namespaces, security)
     iserver.gate = handle.gate
     server.subscribe_server_callback(CallbackType.PostWrite, handle.on_write)
     await server.start()
