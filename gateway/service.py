@@ -34,6 +34,7 @@ from gateway.codes import FAULT_TEXT, FaultCode, GatewayState
 from gateway.control.channel import Reset, Stop
 from gateway.control.cycle_host import CycleHost, CycleProcessStatus
 from gateway.control.from_profile import payload_from_plc
+from gateway.control.io_image import io_tags
 from gateway.control.metrics import CycleMetrics
 from gateway.control.metrics_export import register_service_metrics
 from gateway.control.payload_plans import PlannedProfile, plan_profile
@@ -41,6 +42,7 @@ from gateway.control.realtime import RealtimeConfig
 from gateway.control.supervisor import AxisStatus, SupervisorStatus
 from gateway.control.telemetry import TelemetryBuffer
 from gateway.plc.signal_names import AxisName
+from gateway.plc.tag_list import Tag
 from gateway.profiles import EditMode, Profile, edit_profile_file, load_profile
 from gateway.running_profile import (
     Applies,
@@ -193,6 +195,8 @@ class GatewayService:
             self.metrics.registry, self.profile.name, lambda: self._cycle.status().pid
         )
         self._update_lock = threading.Lock()  # one profile change at a time
+        self.io_tags: list[Tag] = io_tags(self.profile)
+        """The tags the cycle reads and writes (its map runs as started, until a restart)."""
 
     @property
     def epoch(self) -> float:
@@ -285,6 +289,15 @@ class GatewayService:
             cycle=cycle,
             process=process,
         )
+
+    def io_values(self) -> tuple[tuple[float, ...], list[float | None], float | None]:
+        """Per ``io_tags`` entry, the newest record's value and the ``t`` it last changed,
+        and that record's ``t`` (None before the first cycle), from shared memory."""
+        changes = self._cycle.io_changes()
+        record = self._cycle.newest()
+        if record is None:
+            return (), changes, None
+        return record.io, changes, record.sample.t
 
     def request_stop(self) -> None:
         """Decelerate to rest with the anti-sway profile (CycleUnavailable: no cycle runs)."""

@@ -169,7 +169,8 @@ class MemoryLink(PlcLink):
 
     async def _read_inputs(self) -> PlcInputs:
         self.counters.requests += 1
-        return self._validated(inputs_from_signals, "read inputs", self._codec.inputs(self.image))
+        self.last_read = self._codec.inputs(self.image)
+        return self._validated(inputs_from_signals, "read inputs", self.last_read)
 
     async def _write_outputs(self, outputs: PlcOutputs) -> None:
         writes = self._codec.writes(self.image, outputs)  # ValueError: nothing written
@@ -180,6 +181,7 @@ class MemoryLink(PlcLink):
             except ValidationError as error:  # the server's "illegal data value"
                 raise self._refused(f"write outputs: refused: {error.errors()[0]['msg']}") from None
             self.image.accept_outputs(accepted, words)
+        self.last_written = signals_of_outputs(outputs)
 
     async def read_sensors(self) -> PlantSensors | None:
         if not self.connected:

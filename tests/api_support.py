@@ -68,6 +68,10 @@ class SoftPlcProcess:
         state: dict[str, Any] = self._sim.state()
         return state
 
+    def halt(self) -> None:
+        """The soft-PLC's process ended, as a PLC switched off; ``stop`` still cleans up."""
+        self._sim.stop()
+
     def stop(self) -> None:
         self._sim.close()
         shutil.rmtree(self._folder, ignore_errors=True)

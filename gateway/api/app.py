@@ -36,6 +36,7 @@ from gateway.api.routes import (
     config,
     erl,
     events,
+    io,
     metrics,
     plan,
     profiles,
@@ -148,7 +149,7 @@ def create_app(
     app.add_middleware(  # outermost
         AuditDoor, audit=audit, tokens=api.tokens, sessions=api.sessions, prefix=API_PREFIX
     )
-    for module in (status, telemetry, config, profiles, erl, plan, commands, events, session):
+    for module in (status, io, telemetry, config, profiles, erl, plan, commands, events, session):
         app.include_router(module.router, prefix=API_PREFIX)
     app.include_router(metrics.router)
     app.include_router(dashboard.router)  # `/` and `/dashboard/*`: the operator page

@@ -64,6 +64,7 @@ from gateway.control.channel import (
     StartFailed,
 )
 from gateway.control.cycle_record import CycleRecord, RecordLayout
+from gateway.control.io_image import io_tags
 from gateway.control.metrics import CycleMetrics
 from gateway.control.payload_plans import PlannedProfile
 from gateway.control.realtime import RealtimeConfig, RealtimeReport
@@ -124,7 +125,7 @@ class CycleHost:
     ) -> None:
         profile = config.profile
         self._context = multiprocessing.get_context("spawn")
-        layout = RecordLayout(profile.axis_names)
+        layout = RecordLayout(profile.axis_names, len(io_tags(profile)))
         self._block = shared_block.allocate(self._context, layout)
         self.metrics = CycleMetrics(
             shared_block.metrics_view(self._block), crane=profile.name, axes=profile.axis_names
@@ -196,6 +197,11 @@ class CycleHost:
 
     def newest(self) -> CycleRecord | None:
         return self._feed.newest()
+
+    def io_changes(self) -> list[float | None]:
+        """Per I/O tag, the ``t`` of the last record whose value differed from the one
+        before (None: unchanged since the gateway started)."""
+        return self._feed.io_changes()
 
     def stalled(self, age_s: float) -> bool:
         """Whether the running cycle, whose newest record is ``age_s`` old, is stalled."""

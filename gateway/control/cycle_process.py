@@ -62,6 +62,7 @@ from gateway.control.channel import (
 from gateway.control.cycle import ControlLoop
 from gateway.control.cycle_record import CycleCounters, RecordLayout, RecordWriter
 from gateway.control.from_profile import make_link, payload_from_plc, rope_full_scale
+from gateway.control.io_image import IoSource, io_tags
 from gateway.control.metrics import CycleMetrics
 from gateway.control.shared_block import Block, metrics_view, ring_writer
 from gateway.control.supervisor import Supervisor
@@ -80,10 +81,13 @@ class RecordSink:
     restart.
     """
 
-    def __init__(self, writer: RecordWriter, supervisor: Supervisor, link: PlcLink) -> None:
+    def __init__(
+        self, writer: RecordWriter, supervisor: Supervisor, link: PlcLink, io: IoSource
+    ) -> None:
         self._writer = writer
         self._supervisor = supervisor
         self._link = link
+        self._io = io
         self._loop: ControlLoop | None = None
         self._epoch = 0.0
 
@@ -106,6 +110,7 @@ class RecordSink:
             link.state,
             link.counters,
             CycleCounters(loop.cycles, loop.late_cycles, loop.missed_slots),
+            self._io.values(link),
         )
 
 
@@ -126,8 +131,10 @@ def _build(args: CycleArgs, block: Block) -> _Cycle:
         supervisor.request_payload(args.payload_requested)
     link = make_link(profile)
     lock = threading.Lock()
-    layout = RecordLayout(profile.axis_names)
-    sink = RecordSink(RecordWriter(ring_writer(block, layout), layout), supervisor, link)
+    tags = io_tags(profile)
+    layout = RecordLayout(profile.axis_names, len(tags))
+    writer = RecordWriter(ring_writer(block, layout), layout)
+    sink = RecordSink(writer, supervisor, link, IoSource(tags))
     loop = ControlLoop(
         link,
         supervisor,

@@ -12,6 +12,9 @@ presence bit (in its block's ``present``). The texts change seldom, so the write
 them only when they change; per cycle it packs numbers into a preallocated slot (see
 ``shared_ring``), nothing else.
 
+After the axis blocks comes the I/O area: one float64 per tag the cycle reads or writes
+(``gateway.control.io_image``), ``io_count`` of them, empty on a crane without a PLC map.
+
 The API process decodes every record into a ``Sample`` (its telemetry ring) and the
 newest one, when asked, into the whole status (``/api/v1/state``); the one-axis views of
 both (the trolley's numbers at their top level) are derived there, never stored twice.
@@ -21,7 +24,8 @@ from __future__ import annotations
 
 import math
 import struct
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 from typing import Any
 
 from gateway.codes import FaultCode, GatewayState
@@ -114,6 +118,7 @@ class CycleRecord:
     link_state: str
     link: LinkCounters
     counters: CycleCounters
+    io: tuple[float, ...] = field(default=())  # per I/O tag, as the cycle read or wrote it
 
 
 def _present(values: dict[str, Any], optional: tuple[str, ...]) -> int:
@@ -136,19 +141,30 @@ def _absent_as_none(values: dict[str, Any], optional: tuple[str, ...]) -> None:
 class RecordLayout:
     """The record of a crane with travel axes ``axes`` (the profile's order)."""
 
-    def __init__(self, axes: tuple[AxisName, ...]) -> None:
+    def __init__(self, axes: tuple[AxisName, ...], io_count: int = 0) -> None:
         self.axes = axes
+        self.io_count = io_count
         self.text_shares = (
             *CRANE_TEXTS.values(),
             *(share for _axis in axes for share in AXIS_TEXTS.values()),
         )
-        codes = (
-            "".join(code for _name, code in CRANE_FIELDS)
-            + "".join(code for _name, code in AXIS_FIELDS) * len(axes)
-            + "H" * len(self.text_shares)
-            + f"{sum(self.text_shares)}s"
-        )
+        blocks = "".join(code for _name, code in CRANE_FIELDS) + "".join(
+            code for _name, code in AXIS_FIELDS
+        ) * len(axes)
+        codes = blocks + "d" * io_count + "H" * len(self.text_shares) + f"{sum(self.text_shares)}s"
         self.struct = struct.Struct("<" + codes)
+        self._io = struct.Struct("<" + "d" * io_count)
+        self._io_offset = struct.calcsize("<" + blocks)
+        self._t = struct.Struct("<d")  # the crane block's first field
+
+    def io_values(self, payload: bytes) -> tuple[float, ...]:
+        """A record's I/O area alone."""
+        return self._io.unpack_from(payload, self._io_offset)
+
+    def time_of(self, payload: bytes) -> float:
+        """A record's ``t`` alone."""
+        value: float = self._t.unpack_from(payload)[0]
+        return value
 
     @property
     def size(self) -> int:
@@ -163,6 +179,7 @@ class RecordLayout:
         for _axis in self.axes:
             axes.append(dict(zip(_AXIS_NAMES, values[at : at + len(_AXIS_NAMES)], strict=True)))
             at += len(_AXIS_NAMES)
+        at += self.io_count
         lengths, area = values[at:-1], values[-1]
         texts, start = [], 0
         for length in lengths:
@@ -248,7 +265,7 @@ class RecordLayout:
         )
         counters = CycleCounters(crane["cycles"], crane["late_cycles"], crane["missed_slots"])
         link_state = str(LINK_STATES[crane["link_state"]])
-        return CycleRecord(sample, status, link_state, link, counters)
+        return CycleRecord(sample, status, link_state, link, counters, self.io_values(payload))
 
 
 class RecordWriter:
@@ -282,8 +299,10 @@ class RecordWriter:
         link_state: LinkState,
         link: LinkCounters,
         counters: CycleCounters,
+        io: Sequence[float] = (),
     ) -> None:
-        """Record ``sample`` (its ``t`` replaced by ``t``) with the status that goes with it."""
+        """Record ``sample`` (its ``t`` replaced by ``t``) with the status that goes with it
+        and the I/O tags' values ``io`` (``io_count`` of them)."""
         axes = self._layout.axes
         crane = {
             "t": t,
@@ -311,6 +330,7 @@ class RecordWriter:
         for name in axes:
             values += _axis_block(sample.axes[name], status.axes[name])
             texts += (status.axes[name].refusal_text, status.axes[name].method)
+        values += io
         values += self._encode_texts(tuple(texts))
         self._ring.append(*values)
 

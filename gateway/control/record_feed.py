@@ -7,10 +7,15 @@ read of the newest record calls it first, so the telemetry is never behind the s
 client was just shown. A pump that runs late (the API process was busy) finds the
 records still in the ring and catches up; only a stall longer than the ring loses the
 oldest, which the buffer's readers then see as a gap in the sequence numbers.
+
+It also follows each I/O tag's value from record to record (``io_changes``): the time
+of the last cycle that read or wrote a value different from the one before, for
+``GET /api/v1/io``'s "last change", kept here so the cycle process keeps no history.
 """
 
 from __future__ import annotations
 
+import math
 import threading
 
 from gateway.control.cycle_record import CycleRecord, RecordLayout
@@ -29,6 +34,8 @@ class RecordFeed:
         self._next = reader.head()
         self._newest: tuple[int, bytes] | None = None
         self._decoded: CycleRecord | None = None
+        self._io_last = [math.nan] * layout.io_count
+        self._io_changed: list[float | None] = [None] * layout.io_count
 
     def written(self) -> int:
         """Records the cycle has written so far (not all of them pumped yet)."""
@@ -39,9 +46,28 @@ class RecordFeed:
             records, self._next = self._reader.read_since(self._next)
             for seq, payload in records:
                 self._telemetry.append(self._layout.decode_sample(seq, payload))
+                if self._io_last:
+                    self._follow_io(payload)
             if records:
                 self._newest = records[-1]
                 self._decoded = None
+
+    def _follow_io(self, payload: bytes) -> None:
+        last, changed = self._io_last, self._io_changed
+        t: float | None = None
+        for index, value in enumerate(self._layout.io_values(payload)):
+            before = last[index]
+            if value != before and not (math.isnan(value) and math.isnan(before)):
+                if t is None:
+                    t = self._layout.time_of(payload)
+                last[index] = value
+                changed[index] = t
+
+    def io_changes(self) -> list[float | None]:
+        """Per I/O tag, the ``t`` of the last record whose value changed (None: never)."""
+        self.pump()
+        with self._lock:
+            return list(self._io_changed)
 
     def newest(self) -> CycleRecord | None:
         """The newest record, decoded whole (None before the first cycle)."""

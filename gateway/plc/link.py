@@ -88,6 +88,11 @@ class PlcLink(abc.ABC):
         self._succeeded_on = -1  # the last connection that carried a successful request
         #: Connection attempts so far, successful or not (shows the backoff at work).
         self.connect_attempts = 0
+        #: The signal values of the newest read of the inputs (as decoded, before they are
+        #: checked as a process image) and of the newest complete write of the outputs:
+        #: the dicts the transport builds anyway, kept, for ``GET /api/v1/io``.
+        self.last_read: SignalValues = {}
+        self.last_written: SignalValues = {}
 
     @property
     def connected(self) -> bool:

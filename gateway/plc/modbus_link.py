@@ -130,6 +130,7 @@ class ModbusLink(PlcLink):
 
     async def _read_inputs(self) -> PlcInputs:
         values = await self._read_all(self._input_reads)
+        self.last_read = values
         return self._validated(inputs_from_signals, "read inputs", values)
 
     async def read_sensors(self) -> PlantSensors | None:
@@ -149,6 +150,7 @@ class ModbusLink(PlcLink):
                     await self._write_one(request, address, item)
             else:
                 await self._write_many(request, data)
+        self.last_written = values
 
     async def _write_many(self, request: Request, data: list[int] | list[bool]) -> None:
         """One FC16 (registers) or FC15 (coils) request and its echo checked."""

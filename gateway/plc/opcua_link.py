@@ -113,6 +113,7 @@ class OpcUaLink(PlcLink):
         values = await self._request(
             "read inputs", lambda c: c.client.uaclient.read(c.read_inputs), self._map.inputs
         )
+        self.last_read = values
         return self._validated(inputs_from_signals, "read inputs", values)
 
     async def _write_outputs(self, outputs: PlcOutputs) -> None:
@@ -130,6 +131,7 @@ class OpcUaLink(PlcLink):
             return await connection.client.uaclient.write(params)
 
         await self._request("write outputs", write, self._map.outputs)
+        self.last_written = values
 
     async def read_sensors(self) -> PlantSensors | None:
         if not self._map.sensors:
