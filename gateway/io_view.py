@@ -42,6 +42,8 @@ class IoRow(BaseModel):
     table: TagTable
     address: str = Field(description="as the profile numbers it (the NodeId for OPC UA)")
     wire_address: int | None = Field(description="0-based, as a Modbus request carries it")
+    bit: int | None = Field(None, description="a bit's, or a bit field's lowest, in its register")
+    bits: int | None = Field(None, description="a bit field's width")
     type: str
     unit: str | None
     raw: Scalar | None = Field(description="the value on the wire (see the module's notes)")
@@ -114,6 +116,8 @@ def _row(
         table=tag.table,
         address=tag.address,
         wire_address=tag.wire_address,
+        bit=tag.bit,
+        bits=tag.bits,
         type=tag.type,
         unit=tag.unit,
         raw=raw,

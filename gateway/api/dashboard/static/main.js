@@ -21,6 +21,7 @@ import { AxisBlocks, furtherAxes } from "./axes.js";
 import { SampleWindow, axisKey } from "./buffers.js";
 import { timeOfDay } from "./clock.js";
 import { EventList } from "./events.js";
+import { IoPage } from "./io.js";
 import { TelemetryFeed } from "./feed.js";
 import {
   describePayload,
@@ -472,6 +473,7 @@ async function start() {
   await pollState();
   feed.start();
   new EventList($("events-body"), $("events-note")).start();
+  new IoPage($("io-tables"), $("io-note"), () => document.body.dataset.view === "engineer").start();
   pollConfig();
   pollSession();
   setInterval(redraw, REDRAW_MS);
