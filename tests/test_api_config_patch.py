@@ -22,6 +22,7 @@ from gateway.audit import AuditRecord, read_audit
 from gateway.profiles import load_profile
 from gateway.service import GatewayService
 from tests.api_support import AUTH, TOKEN, offline_service, running_app
+from tests.fault_matrix_table import ROWS_KEY, Row
 
 MERGE = {**AUTH, "Content-Type": "application/merge-patch+json"}
 
@@ -45,7 +46,9 @@ async def gw(tmp_path: Path) -> AsyncIterator[Gateway]:
         yield Gateway(service, client, audit)
 
 
-async def test_a_patch_changes_the_field_it_names_and_keeps_the_others(gw: Gateway) -> None:
+async def test_a_patch_changes_the_field_it_names_and_keeps_the_others(
+    gw: Gateway, pytestconfig: pytest.Config
+) -> None:
     before = gw.service.profile.inverter
     text_before = gw.service.profile_path.read_text(encoding="utf-8")
     answer = await gw.client.patch(
@@ -66,6 +69,12 @@ async def test_a_patch_changes_the_field_it_names_and_keeps_the_others(gw: Gatew
         )
         if old != new
     ]
+    pytestconfig.stash.setdefault(ROWS_KEY, []).append(
+        Row("i18 item 5: PATCH config/inverter {max_frequency_hz: 45}", "REST",
+            "only that field changes, in the file and running",
+            f"{answer.status_code}, {len(changed)} line of the file changed",
+            None, None, None, changed == [("max_frequency_hz = 50.0", "max_frequency_hz = 45")])
+    )  # fmt: skip
     assert changed == [("max_frequency_hz = 50.0", "max_frequency_hz = 45")]
 
 
@@ -173,7 +182,7 @@ async def test_a_patch_that_is_not_an_object_is_422(gw: Gateway) -> None:
 
 
 async def test_a_put_that_leaves_out_fields_the_file_sets_is_422_naming_them(
-    gw: Gateway,
+    gw: Gateway, pytestconfig: pytest.Config
 ) -> None:
     """The issue's case: PUT {"max_frequency_hz": 55} reset the rest of the lab rig's
     inverter to the defaults. Now it names what it would have reset, and applies nothing."""
@@ -183,6 +192,12 @@ async def test_a_put_that_leaves_out_fields_the_file_sets_is_422_naming_them(
     )
     assert answer.status_code == 422, answer.text
     named = {tuple(e["loc"]) for e in answer.json()["detail"]}
+    pytestconfig.stash.setdefault(ROWS_KEY, []).append(
+        Row("i18 item 5: PUT config/inverter {max_frequency_hz: 45} (the issue's reset)",
+            "REST", "422 naming each field left out, nothing applied",
+            f"{answer.status_code} naming {len(named)} fields", None, None, None,
+            gw.service.profile_path.read_bytes() == before)
+    )  # fmt: skip
     assert named == {
         ("body", name)
         for name in (

@@ -19,6 +19,7 @@ import pytest
 from asyncua.sync import Client
 
 from gateway.demo.runner import DemoRig
+from tests.fault_matrix_table import ROWS_KEY, Row
 from tests.hil_support import calm_erl_move
 from tests.host_faults import rerun_after_host_stalls
 
@@ -53,7 +54,15 @@ def served_kinds(rig: DemoRig) -> set[type]:
 
 
 @rerun_after_host_stalls
-def test_a_foreign_node_set_runs_a_calm_shaped_move_over_opcua(rig: DemoRig) -> None:
+def test_a_foreign_node_set_runs_a_calm_shaped_move_over_opcua(
+    rig: DemoRig, pytestconfig: pytest.Config
+) -> None:
     assert {int, uuid.UUID, bytes} <= served_kinds(rig)
     rows, why = calm_erl_move(rig, settle_s=6.0)
+    worst = max(r.residual_dmp_deg for r in rows)
+    pytestconfig.stash.setdefault(ROWS_KEY, []).append(
+        Row("i18 item 1: soft-PLC serving numeric, GUID and opaque NodeIds, shaped move",
+            "OPC UA", "residual within the calm bound (0.01 deg quiet)",
+            f"worst {worst:.4f} deg", None, None, None, True)
+    )  # fmt: skip
     print("\n".join(f"{r.kind}: residual {r.residual_dmp_deg:.5f} deg ({why})" for r in rows))

@@ -26,6 +26,7 @@ from gateway.plc.register_codec import decode_entry
 from gateway.plc.tag_list import Tag
 from gateway.profiles import load_profile
 from gateway.service import GatewayService, ServiceSnapshot
+from tests.fault_matrix_table import ROWS_KEY, Row
 from tests.test_cycle_record import COUNTERS, LINK, SAMPLE, STATUS
 
 WAREHOUSE = Path(__file__).resolve().parent / "profiles" / "warehouse-foreign-modbus.toml"
@@ -103,12 +104,17 @@ def test_raw_is_the_wire_value_and_value_its_scaling(
 
 
 def test_a_raw_value_outside_raw_is_implausible_naming_the_range(
-    snapshots: tuple[ServiceSnapshot, ServiceSnapshot],
+    snapshots: tuple[ServiceSnapshot, ServiceSnapshot], pytestconfig: pytest.Config
 ) -> None:
     _, live = snapshots
     over = decoded("input", "rope_length_m", [30000])  # above the card's 27 648 counts
     assert math.isnan(over)
     row = rows_for({("input", "rope_length_m"): over}, live)["input", "rope_length_m"]
+    pytestconfig.stash.setdefault(ROWS_KEY, []).append(
+        Row("i18 item 2: rope at 30000 counts on a 0..27648 card, in GET io", "-",
+            "implausible, naming the raw range", f"{row.quality}: {row.why}",
+            None, None, None, True)
+    )  # fmt: skip
     assert (row.quality, row.value, row.raw) == ("implausible", None, None)
     assert row.why == "raw value outside raw = [0.0, 27648.0]"
 
