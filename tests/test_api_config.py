@@ -192,7 +192,7 @@ async def test_a_crane_change_solved_and_applied_by_a_job_reaches_the_cycle(gw: 
 
 async def test_change_survives_a_restart(gw: Rig) -> None:
     body = {"hoist_speed_max_mps": 0.4}
-    response = await gw.client.put("/api/v1/config/control", json=body, headers=AUTH)
+    response = await gw.client.patch("/api/v1/config/control", json=body, headers=AUTH)
     assert response.status_code == 200, response.text
     await asyncio.to_thread(gw.service.stop)
     async with (
@@ -201,7 +201,7 @@ async def test_change_survives_a_restart(gw: Rig) -> None:
     ):
         config = (await client.get("/api/v1/config")).json()
     assert config["control"]["hoist_speed_max_mps"] == 0.4
-    assert config["control"]["cycle_s"] == 0.02  # left out of the body: its default
+    assert config["control"]["cycle_s"] == 0.02  # left out of the patch: as it was
 
 
 async def test_interrupted_write_leaves_the_previous_config(
@@ -213,7 +213,7 @@ async def test_interrupted_write_leaves_the_previous_config(
         raise OSError("simulated power cut during rename")
 
     monkeypatch.setattr(os, "replace", crash)
-    response = await gw.client.put(
+    response = await gw.client.patch(
         "/api/v1/config/control", json={"hoist_speed_max_mps": 0.4}, headers=AUTH
     )
     monkeypatch.undo()
