@@ -28,8 +28,9 @@ from tests.api_support import AUTH, TOKEN, UnsolvedJobs, offline_service, runnin
 
 EXAMPLES = 300
 STREAM = f"{API_PREFIX}/telemetry/stream"
-# 307: a trailing slash; 204: a logout; 429: failed logins in a row
-ANSWERS = {200, 202, 204, 307, 401, 403, 404, 405, 409, 413, 422, 429, 503}
+# 307: a trailing slash; 204: a logout; 429: failed logins in a row; 415: a config PATCH
+# whose body is not declared a merge patch
+ANSWERS = {200, 202, 204, 307, 401, 403, 404, 405, 409, 413, 415, 422, 429, 503}
 FIELDS = ["method", "id", "m2", "l_p", "l_h", "grid", "crane", "cycle_s", "apply", "payload_id"]
 
 json_values = st.recursive(
