@@ -19,6 +19,7 @@ import pytest
 from asyncua.sync import Client
 
 from gateway.demo.runner import DemoRig
+from gateway.io_view import io_view
 from tests.fault_matrix_table import ROWS_KEY, Row
 from tests.hil_support import calm_erl_move
 from tests.host_faults import rerun_after_host_stalls
@@ -65,4 +66,15 @@ def test_a_foreign_node_set_runs_a_calm_shaped_move_over_opcua(
             "OPC UA", "residual within the calm bound (0.01 deg quiet)",
             f"worst {worst:.4f} deg", None, None, None, True)
     )  # fmt: skip
+    # The gateway's view of the node set (GET /api/v1/io's rows) is live over OPC UA too.
+    service = rig.service
+    values, changes, now = service.io_values()
+    tags = {
+        (r.direction, r.signal): r
+        for r in io_view(service.io_tags, values, changes, now, service.snapshot()).tags
+    }
+    assert {r.quality for r in tags.values()} == {"good"}, tags
+    assert tags["input", "drive_ready"].address.startswith("nsu=urn:example:drives;g=")
+    assert tags["input", "drive_ready"].value is True
+    assert isinstance(tags["output", "state"].raw, int)
     print("\n".join(f"{r.kind}: residual {r.residual_dmp_deg:.5f} deg ({why})" for r in rows))
