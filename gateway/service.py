@@ -34,6 +34,7 @@ from gateway.codes import FAULT_TEXT, FaultCode, GatewayState
 from gateway.control.channel import Reset, Stop
 from gateway.control.cycle_host import CycleHost, CycleProcessStatus
 from gateway.control.from_profile import payload_from_plc
+from gateway.control.io_image import io_tags
 from gateway.control.metrics import CycleMetrics
 from gateway.control.metrics_export import register_service_metrics
 from gateway.control.payload_plans import PlannedProfile, plan_profile
@@ -41,7 +42,8 @@ from gateway.control.realtime import RealtimeConfig
 from gateway.control.supervisor import AxisStatus, SupervisorStatus
 from gateway.control.telemetry import TelemetryBuffer
 from gateway.plc.signal_names import AxisName
-from gateway.profiles import Profile, edit_profile_file, load_profile
+from gateway.plc.tag_list import Tag
+from gateway.profiles import EditMode, Profile, edit_profile_file, load_profile
 from gateway.running_profile import (
     Applies,
     applies,
@@ -194,6 +196,8 @@ class GatewayService:
         )
         self._update_lock = threading.Lock()  # one profile change at a time
         self._restart_fields: tuple[Profile, Profile, list[str]] | None = None
+        self.io_tags: list[Tag] = io_tags(self.profile)
+        """The tags the cycle reads and writes (its map runs as started, until a restart)."""
 
     @property
     def epoch(self) -> float:
@@ -296,6 +300,15 @@ class GatewayService:
             process=process,
         )
 
+    def io_values(self) -> tuple[tuple[float, ...], list[float | None], float | None]:
+        """Per ``io_tags`` entry, the newest record's value and the ``t`` it last changed,
+        and that record's ``t`` (None before the first cycle), from shared memory."""
+        changes = self._cycle.io_changes()
+        record = self._cycle.newest()
+        if record is None:
+            return (), changes, None
+        return record.io, changes, record.sample.t
+
     def request_stop(self) -> None:
         """Decelerate to rest with the anti-sway profile (CycleUnavailable: no cycle runs)."""
         self._cycle.send(Stop())
@@ -323,9 +336,11 @@ class GatewayService:
         status = record.status
         return status.direction != 0 or any(axis.direction for axis in status.axes.values())
 
-    def update_profile(self, tables: dict[str, Any]) -> ProfileChange:
+    def update_profile(self, tables: dict[str, Any], how: EditMode = "replace") -> ProfileChange:
         """Apply top-level profile tables: validate, refuse during a move, plan, stage, have
-        the cycle take it, save.
+        the cycle take it, save. ``how`` the tables change the file's (replaced, replaced
+        in full, merged): ``gateway.profiles.edit_profile_file``, read and changed under
+        the same lock as the rest, so two merges never lose one another.
 
         The cycle process runs the saved profile with the PLC link and cycle timing it
         started with (``gateway.running_profile``); the answer says which changed fields
@@ -346,7 +361,7 @@ class GatewayService:
         with self._update_lock:
             if self.moving():
                 raise MoveInProgress("the trolley is moving: change refused (try again at rest)")
-            edit = edit_profile_file(self.profile_path, tables)
+            edit = edit_profile_file(self.profile_path, tables, how)
             planned = plan_profile(running_profile(started, edit.profile))
             staged = stage_text(self.profile_path, edit.text)
             try:
