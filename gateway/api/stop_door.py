@@ -22,8 +22,9 @@ for it only when another thread asks.
 
 What it shares with the main listener:
 
-- the same app, so the same routes, the same auth (bearer token or dashboard session,
-  ``gateway.api.auth``), the same audit lines and the same answers; wrapped so that
+- the same app, so the same routes, the same auth (``gateway.api.auth``: a bearer token;
+  a dashboard session too, but only from the door's own origin, and it serves no page),
+  the same audit lines and the same answers; wrapped so that
   nothing else reaches it (``DoorApp``: 404 at once, the app not called). It runs no
   lifespan: the main server's runs the app's (the state-event watcher, the streams), and
   has built the app's middleware stack before the door starts, so the two threads never
