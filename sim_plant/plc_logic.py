@@ -18,7 +18,7 @@ Rules (the gateway's supervisor relies on them; the README's simulator section r
   edge clears it once its cause is gone.
 - **Collective status.** ``drive_fault`` (status bit 4) is the PLC's collective trolley fault:
   a drive fault or a watchdog trip, both acknowledged by the gateway's fault reset. A map
-  that carries the watchdog-trip bit (``plc_watchdog_tripped``, status bit 10 in the bundled
+  that carries the watchdog-trip bit (``plc_watchdog_tripped``, status bit 11 in the bundled
   Modbus maps) gets the trip there and the drive's own fault alone in ``drive_fault``, so
   the gateway can name the cause.
   ``drive_ready`` means the drive would run if commanded: no fault, no trip, e-stop healthy.
