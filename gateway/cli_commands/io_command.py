@@ -1,7 +1,8 @@
 """`crane-gateway io check | watch`: the PLC's I/O as the gateway would read it, writing nothing.
 
 A wrong address otherwise shows up as a crane that does not move. `io check` connects with
-the profile's map, reads every tag by a request of its own (``gateway.plc.tag_reader``),
+the profile's map, reads every tag by a request of its own (``gateway.plc.tag_reader``; over
+OPC UA every node's own status in one Read, ``gateway.plc.opcua_tag_reader``),
 prints one line per tag, then measures the PLC's response time over the map's own cycle
 reads and judges the profile's timings by the rules of ``gateway.plc.timing``, with the
 settings it proposes for this PLC. It exits 0 only when every tag reads plausibly and no
@@ -12,7 +13,8 @@ running gateway, and says so when the gateway's heartbeat (an output it reads ba
 between two reads.
 
 `io watch` redraws the same table in place until Ctrl-C. `--format csv` prints the tag
-list as CSV (with the readings; `--offline` without connecting).
+list as CSV (with the readings; `--offline` without connecting). `io jog` is
+``gateway.cli_commands.io_jog``.
 """
 
 from __future__ import annotations
@@ -106,7 +108,7 @@ def _requests(link_map: LinkMap) -> int:
 
 
 async def _check(
-    link_map: LinkMap, answer_s: float, requests: int
+    link_map: LinkMap, answer_s: float, rounds: int
 ) -> tuple[list[TagReading], LatencySummary | None, str | None, tuple[int | None, int | None]]:
     try:
         async with _reader(link_map, answer_s) as reader:
@@ -115,7 +117,7 @@ async def _check(
             latency: LatencySummary | None = None
             why: str | None = None
             try:
-                latency = await reader.latency(requests, readings)
+                latency = await reader.latency(rounds, readings)
             except PlcAnswer as answer:
                 why = str(answer)
             after = await reader.heartbeat()
