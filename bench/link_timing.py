@@ -39,7 +39,7 @@ from gateway.plc.modbus_link import ModbusLink
 from gateway.plc.modbus_requests import requests_per_cycle
 from gateway.plc.signals import AxisOutputs, PlcOutputs
 from gateway.plc.tag_reader import TagReader
-from gateway.plc.timing import LatencySummary, TimingProposal, propose
+from gateway.plc.timing import CYCLE_CAP_S, LatencySummary, TimingProposal, propose
 from gateway.profiles import ControlConfig, load_profile
 
 PROFILE = Path(__file__).resolve().parent.parent / "plc_profiles" / "lab-rig-modbus.toml"
@@ -168,14 +168,18 @@ def _row(name: str, control: ControlConfig, result: dict[str, float], minutes: f
 
 
 def _proposed_control(base: ControlConfig, proposal: TimingProposal) -> ControlConfig:
+    """The proposal as a profile takes it: a cycle above the cap (a host so loaded that
+    its answers need one) at the cap, the request timeout then just inside it."""
+    cycle = min(proposal.cycle_s, CYCLE_CAP_S)
+    timeout = min(proposal.request_timeout_s, round(cycle - 0.005, 6))
     return ControlConfig.model_validate(
         {
             **base.model_dump(),
-            "cycle_s": proposal.cycle_s,
-            "request_timeout_s": proposal.request_timeout_s,
-            "link_loss_s": proposal.link_loss_s,
+            "cycle_s": cycle,
+            "request_timeout_s": timeout,
+            "link_loss_s": max(proposal.link_loss_s, 2 * cycle),
             "plc_watchdog_s": proposal.plc_watchdog_s,
-            "plc_heartbeat_timeout_s": max(base.plc_heartbeat_timeout_s, 2 * proposal.cycle_s),
+            "plc_heartbeat_timeout_s": max(base.plc_heartbeat_timeout_s, 2 * cycle),
         }
     )
 
@@ -232,7 +236,8 @@ def main() -> None:
         f"mean {sum(samples) / len(samples):.2f}, min {min(samples):.2f}, max {max(samples):.2f} "
         f"(target {args.load:g}, busy processes at the end: {len(load.workers)})"
     )
-    print(f"io check measurement under load: {latency.line()}")
+    capped = " (its cycle above the cap: run at the cap)" if proposal.above_cap else ""
+    print(f"io check measurement under load: {latency.line()}; proposed {proposal}{capped}")
     print(
         f"{'lane':<9} {'cycle_s':>7} {'timeout_s':>9} {'link_loss_s':>11} {'losses':>7} "
         f"{'per hour':>9} {'timeouts':>9} {'requests':>9} {'late':>6}"

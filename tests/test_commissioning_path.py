@@ -120,8 +120,12 @@ def test_init_check_solve_io_check_run_from_an_empty_folder(
         status = cli.main(["io", "check", "--profile", "crane.toml"])
         out = capsys.readouterr().out
         print(out)
-        assert status == 0, out
-        assert "tags read; ok" in out
+        # every tag reads; the timing may not fit a loaded host's answers, which is what
+        # the proposal, taken next, is for
+        tally = re.search(r"io check: (\d+) of (\d+) tags read", out)
+        assert tally is not None and tally[1] == tally[2], out
+        misfits = "timing does not fit" in out or "timing refused" in out
+        assert status == (2 if misfits else 0), out
         _take_proposal(profile, out)
 
         log_path = tmp_path / "gateway.log"

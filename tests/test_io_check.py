@@ -32,12 +32,14 @@ pytestmark = [pytest.mark.protocol]
 
 WAREHOUSE = Path(__file__).resolve().parent / "profiles" / "warehouse-foreign-modbus.toml"
 # Timings a loaded build host keeps (the check judges the profile's timings against what it
-# measures): 100 ms cycles, as a PLC answering at the end of a slow scan would need.
+# measures, and a host stall of 100 ms in 40 requests sets their p99): 120 ms per request,
+# as a PLC answering at the end of a slow scan would need, on a 200 ms cycle.
 SLOW_CONTROL = {
-    "cycle_s = 0.020": "cycle_s = 0.100",
-    "request_timeout_s = 0.010": "request_timeout_s = 0.050",
-    "link_loss_s = 0.150": "link_loss_s = 1.0",
-    "plc_watchdog_s = 0.300": "plc_watchdog_s = 1.5",
+    "cycle_s = 0.020": "cycle_s = 0.200",
+    "request_timeout_s = 0.010": "request_timeout_s = 0.120",
+    "plc_heartbeat_timeout_s = 0.200": "plc_heartbeat_timeout_s = 0.500",
+    "link_loss_s = 0.150": "link_loss_s = 2.0",
+    "plc_watchdog_s = 0.300": "plc_watchdog_s = 3.0",
 }
 # The broken copy: each wrong tag and the line io check must print for it.
 BREAKS = {

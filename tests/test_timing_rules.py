@@ -78,3 +78,10 @@ def test_defaults_fit_a_fast_plc_and_are_warned_at_half_the_margin() -> None:
         "control.request_timeout_s = 0.015 s is below 2 x the measured p99 of 10.00 ms "
         "(proposed 0.02 s)",
     )
+
+
+def test_a_proposal_beyond_the_cycle_cap_says_so() -> None:
+    slow = LatencySummary(count=40, median_s=0.1, p99_s=0.12, max_s=0.13)  # a 100 ms scan
+    proposal = propose(slow, 2, cycle_s=0.02)
+    assert (proposal.cycle_s, proposal.above_cap) == (0.245, True)
+    assert not propose(LatencySummary(count=40, median_s=0.01, p99_s=0.02, max_s=0.02), 2).above_cap

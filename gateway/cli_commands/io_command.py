@@ -33,7 +33,7 @@ from gateway.plc.modbus_requests import requests_per_cycle
 from gateway.plc.opcua_tag_reader import OpcUaTagReader
 from gateway.plc.tag_list import tag_list
 from gateway.plc.tag_reader import PlcAnswer, TagReader, TagReading
-from gateway.plc.timing import LatencySummary, TimingVerdict, judge, propose
+from gateway.plc.timing import CYCLE_CAP_S, LatencySummary, TimingVerdict, judge, propose
 from gateway.profiles import ControlConfig, Profile, load_profile
 
 CLEAR, HOME = "\x1b[2J", "\x1b[H"
@@ -142,6 +142,15 @@ def _timing_lines(
         f"cycle_s = {proposal.cycle_s:g}, request_timeout_s = {proposal.request_timeout_s:g}, "
         f"link_loss_s = {proposal.link_loss_s:g} (and the PLC's watchdog, plc_watchdog_s, "
         f"at least {proposal.plc_watchdog_s:g})",
+        *(
+            [
+                f"the PLC's answers need cycle_s = {proposal.cycle_s:g}, above the cap of "
+                f"{CYCLE_CAP_S:g} s: have the PLC answer outside its scan, or make the map "
+                "cost fewer requests (declared blocks, max_gap, write = 'multiple')"
+            ]
+            if proposal.above_cap
+            else []
+        ),
         f"the profile has: cycle_s = {control.cycle_s:g}, request_timeout_s = "
         f"{control.request_timeout_s:g}, link_loss_s = {control.link_loss_s:g}, "
         f"plc_watchdog_s = {control.plc_watchdog_s:g}",

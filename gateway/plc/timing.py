@@ -35,6 +35,7 @@ from pydantic import BaseModel, ConfigDict
 
 STEP_S = 0.005
 TIMEOUT_FLOOR_S = 0.010
+CYCLE_CAP_S = 0.2  # ControlConfig's bound on cycle_s
 MARGIN_S = 0.005
 HOST_STALL_S = 0.3
 TIMEOUT_FACTOR = 2.0
@@ -76,7 +77,12 @@ class LatencySummary(BaseModel):
 
 
 class TimingProposal(BaseModel):
-    """Settings for a PLC measured at ``latency`` with ``requests`` requests a cycle."""
+    """Settings for a PLC measured at ``latency`` with ``requests`` requests a cycle.
+
+    ``cycle_s`` may exceed ``CYCLE_CAP_S``, the profile's cap (``ControlConfig``: a longer
+    cycle coarsens the shaped move beyond 0.02 deg, docs/commissioning.md section 6): then
+    no profile can take the proposal, and ``above_cap`` says so.
+    """
 
     model_config = ConfigDict(frozen=True)
 
@@ -84,6 +90,10 @@ class TimingProposal(BaseModel):
     cycle_s: float
     link_loss_s: float
     plc_watchdog_s: float
+
+    @property
+    def above_cap(self) -> bool:
+        return self.cycle_s > CYCLE_CAP_S
 
 
 def propose(latency: LatencySummary, requests: int, cycle_s: float = 0.0) -> TimingProposal:
