@@ -13,6 +13,8 @@ from __future__ import annotations
 import asyncio
 import csv
 import io
+import signal
+import sys
 from collections.abc import AsyncIterator
 from pathlib import Path
 
@@ -241,3 +243,29 @@ async def test_watch_redraws_in_place_and_csv_exports_the_tag_list(
     assert [row["signal"] for row in listed] == [row["signal"] for row in rows]
     assert all(row["status"] == "" for row in listed)
     assert image.output_writes == 0
+
+
+async def test_ctrl_c_ends_watch_cleanly(
+    plc: tuple[ModbusServerHandle, ProcessImage], tmp_path: Path
+) -> None:
+    server, _ = plc
+    profile = _profile(tmp_path, broken=False)
+    process = await asyncio.create_subprocess_exec(
+        *(sys.executable, "-m", "gateway.cli", "io", "watch", "--profile", str(profile)),
+        *("--port", str(server.port), "--period", "0.1"),
+        stdout=asyncio.subprocess.PIPE,
+        stderr=asyncio.subprocess.PIPE,
+    )
+    assert process.stdout is not None
+    try:
+        async with asyncio.timeout(30):
+            while b"rope_length_m" not in await process.stdout.readline():
+                pass
+        process.send_signal(signal.SIGINT)
+        _, err = await asyncio.wait_for(process.communicate(), 10)
+    finally:
+        if process.returncode is None:
+            process.kill()
+            await process.wait()
+    assert process.returncode == 0, err.decode()
+    assert b"Traceback" not in err
