@@ -18,11 +18,13 @@ from pathlib import Path
 import pytest
 
 from gateway import cli
+from gateway.plc.timing_probe import start_timing
 from gateway.profiles import load_profile
 from sim_plant.modbus_server import serve_modbus
 from sim_plant.process_image import ProcessImage
 from sim_plant.scan_relay import ScanRelay
 from tests.fault_matrix_table import ROWS_KEY, Row
+from tests.sim_support import endpoint_port, opcua_server
 from tests.tiers import WALL_CLOCK
 
 pytestmark = [pytest.mark.protocol, WALL_CLOCK]
@@ -126,3 +128,25 @@ async def test_io_check_proposes_timings_that_then_fit(
     print(out)
     assert status == 0, out
     assert "timing refused" not in out and "does not fit" not in out
+
+
+async def test_an_opc_ua_plc_answering_after_its_scan_is_refused_at_start() -> None:
+    profile = load_profile(LAB.with_name("lab-rig-opcua.toml"))
+    assert profile.plc is not None and profile.plc.opcua is not None
+    opcua = profile.plc.opcua
+    async with opcua_server(ProcessImage(), opcua) as served:
+        relay = ScanRelay(endpoint_port(served.map.endpoint), SCAN_S)
+        port = await relay.start()
+        print(f"soft-PLC OPC UA on {served.map.endpoint}, its 40 ms scan on :{port}")
+        endpoint = f"opc.tcp://127.0.0.1:{port}/crane"
+        plc = profile.plc.model_copy(
+            update={"opcua": opcua.model_copy(update={"endpoint": endpoint})}
+        )
+        try:
+            verdict = await asyncio.to_thread(start_timing, profile.model_copy(update={"plc": plc}))
+        finally:
+            await relay.close()
+    assert verdict is not None
+    assert verdict.refusals[0].startswith(
+        "control.request_timeout_s = 0.015 s is not above the PLC's measured median answer of "
+    ), verdict

@@ -30,14 +30,13 @@ from gateway.cli_commands.io_table import csv_table, text_table
 from gateway.exit_codes import ExitCode, ExitError
 from gateway.plc.maps import ModbusMap, OpcUaMap
 from gateway.plc.modbus_requests import requests_per_cycle
-from gateway.plc.opcua_tag_reader import OpcUaTagReader
+from gateway.plc.opcua_tag_reader import OPCUA_REQUESTS, OpcUaTagReader
 from gateway.plc.tag_list import tag_list
 from gateway.plc.tag_reader import PlcAnswer, TagReader, TagReading
 from gateway.plc.timing import CYCLE_CAP_S, LatencySummary, TimingVerdict, judge, propose
 from gateway.profiles import ControlConfig, Profile, load_profile
 
 CLEAR, HOME = "\x1b[2J", "\x1b[H"
-OPCUA_REQUESTS = 2  # one Read of every input, one Write of every output (opcua_link)
 LinkMap = ModbusMap | OpcUaMap
 
 

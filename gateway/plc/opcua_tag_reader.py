@@ -25,6 +25,7 @@ from gateway.plc.tag_list import Tag, opcua_tags
 from gateway.plc.tag_reader import PlcAnswer, TagReading
 from gateway.plc.timing import LatencySummary
 
+OPCUA_REQUESTS = 2  # a cycle's requests: one Read of every input, one Write of every output
 _TYPE_NAMES: dict[int, str] = {variant.value: name for name, variant in VARIANT_TYPES.items()}
 
 
