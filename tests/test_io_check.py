@@ -13,6 +13,8 @@ from __future__ import annotations
 import asyncio
 import csv
 import io
+import signal
+import sys
 from collections.abc import AsyncIterator
 from pathlib import Path
 
@@ -32,12 +34,14 @@ pytestmark = [pytest.mark.protocol]
 
 WAREHOUSE = Path(__file__).resolve().parent / "profiles" / "warehouse-foreign-modbus.toml"
 # Timings a loaded build host keeps (the check judges the profile's timings against what it
-# measures): 100 ms cycles, as a PLC answering at the end of a slow scan would need.
+# measures, and a host stall of 100 ms in 40 requests sets their p99): 120 ms per request,
+# as a PLC answering at the end of a slow scan would need, on a 200 ms cycle.
 SLOW_CONTROL = {
-    "cycle_s = 0.020": "cycle_s = 0.100",
-    "request_timeout_s = 0.010": "request_timeout_s = 0.050",
-    "link_loss_s = 0.150": "link_loss_s = 1.0",
-    "plc_watchdog_s = 0.300": "plc_watchdog_s = 1.5",
+    "cycle_s = 0.020": "cycle_s = 0.200",
+    "request_timeout_s = 0.010": "request_timeout_s = 0.120",
+    "plc_heartbeat_timeout_s = 0.200": "plc_heartbeat_timeout_s = 0.500",
+    "link_loss_s = 0.150": "link_loss_s = 2.0",
+    "plc_watchdog_s = 0.300": "plc_watchdog_s = 3.0",
 }
 # The broken copy: each wrong tag and the line io check must print for it.
 BREAKS = {
@@ -239,3 +243,29 @@ async def test_watch_redraws_in_place_and_csv_exports_the_tag_list(
     assert [row["signal"] for row in listed] == [row["signal"] for row in rows]
     assert all(row["status"] == "" for row in listed)
     assert image.output_writes == 0
+
+
+async def test_ctrl_c_ends_watch_cleanly(
+    plc: tuple[ModbusServerHandle, ProcessImage], tmp_path: Path
+) -> None:
+    server, _ = plc
+    profile = _profile(tmp_path, broken=False)
+    process = await asyncio.create_subprocess_exec(
+        *(sys.executable, "-m", "gateway.cli", "io", "watch", "--profile", str(profile)),
+        *("--port", str(server.port), "--period", "0.1"),
+        stdout=asyncio.subprocess.PIPE,
+        stderr=asyncio.subprocess.PIPE,
+    )
+    assert process.stdout is not None
+    try:
+        async with asyncio.timeout(30):
+            while b"rope_length_m" not in await process.stdout.readline():
+                pass
+        process.send_signal(signal.SIGINT)
+        _, err = await asyncio.wait_for(process.communicate(), 10)
+    finally:
+        if process.returncode is None:
+            process.kill()
+            await process.wait()
+    assert process.returncode == 0, err.decode()
+    assert b"Traceback" not in err

@@ -1,7 +1,8 @@
 """`crane-gateway io check | watch`: the PLC's I/O as the gateway would read it, writing nothing.
 
 A wrong address otherwise shows up as a crane that does not move. `io check` connects with
-the profile's map, reads every tag by a request of its own (``gateway.plc.tag_reader``),
+the profile's map, reads every tag by a request of its own (``gateway.plc.tag_reader``; over
+OPC UA every node's own status in one Read, ``gateway.plc.opcua_tag_reader``),
 prints one line per tag, then measures the PLC's response time over the map's own cycle
 reads and judges the profile's timings by the rules of ``gateway.plc.timing``, with the
 settings it proposes for this PLC. It exits 0 only when every tag reads plausibly and no
@@ -12,7 +13,8 @@ running gateway, and says so when the gateway's heartbeat (an output it reads ba
 between two reads.
 
 `io watch` redraws the same table in place until Ctrl-C. `--format csv` prints the tag
-list as CSV (with the readings; `--offline` without connecting).
+list as CSV (with the readings; `--offline` without connecting). `io jog` is
+``gateway.cli_commands.io_jog``.
 """
 
 from __future__ import annotations
@@ -28,14 +30,13 @@ from gateway.cli_commands.io_table import csv_table, text_table
 from gateway.exit_codes import ExitCode, ExitError
 from gateway.plc.maps import ModbusMap, OpcUaMap
 from gateway.plc.modbus_requests import requests_per_cycle
-from gateway.plc.opcua_tag_reader import OpcUaTagReader
+from gateway.plc.opcua_tag_reader import OPCUA_REQUESTS, OpcUaTagReader
 from gateway.plc.tag_list import tag_list
 from gateway.plc.tag_reader import PlcAnswer, TagReader, TagReading
-from gateway.plc.timing import LatencySummary, TimingVerdict, judge, propose
+from gateway.plc.timing import CYCLE_CAP_S, LatencySummary, TimingVerdict, judge, propose
 from gateway.profiles import ControlConfig, Profile, load_profile
 
 CLEAR, HOME = "\x1b[2J", "\x1b[H"
-OPCUA_REQUESTS = 2  # one Read of every input, one Write of every output (opcua_link)
 LinkMap = ModbusMap | OpcUaMap
 
 
@@ -106,7 +107,7 @@ def _requests(link_map: LinkMap) -> int:
 
 
 async def _check(
-    link_map: LinkMap, answer_s: float, requests: int
+    link_map: LinkMap, answer_s: float, rounds: int
 ) -> tuple[list[TagReading], LatencySummary | None, str | None, tuple[int | None, int | None]]:
     try:
         async with _reader(link_map, answer_s) as reader:
@@ -115,7 +116,7 @@ async def _check(
             latency: LatencySummary | None = None
             why: str | None = None
             try:
-                latency = await reader.latency(requests, readings)
+                latency = await reader.latency(rounds, readings)
             except PlcAnswer as answer:
                 why = str(answer)
             after = await reader.heartbeat()
@@ -140,6 +141,15 @@ def _timing_lines(
         f"cycle_s = {proposal.cycle_s:g}, request_timeout_s = {proposal.request_timeout_s:g}, "
         f"link_loss_s = {proposal.link_loss_s:g} (and the PLC's watchdog, plc_watchdog_s, "
         f"at least {proposal.plc_watchdog_s:g})",
+        *(
+            [
+                f"the PLC's answers need cycle_s = {proposal.cycle_s:g}, above the cap of "
+                f"{CYCLE_CAP_S:g} s: have the PLC answer outside its scan, or make the map "
+                "cost fewer requests (declared blocks, max_gap, write = 'multiple')"
+            ]
+            if proposal.above_cap
+            else []
+        ),
         f"the profile has: cycle_s = {control.cycle_s:g}, request_timeout_s = "
         f"{control.request_timeout_s:g}, link_loss_s = {control.link_loss_s:g}, "
         f"plc_watchdog_s = {control.plc_watchdog_s:g}",
