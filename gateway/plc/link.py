@@ -97,16 +97,16 @@ class PlcLink(abc.ABC):
         #: cycle's latency histogram. A transport times each request where it sends it.
         self.on_answer: Callable[[float], None] = _ignore
         self._attempts_ended = 0
-
-    @property
-    def first_attempt_pending(self) -> bool:
-        """No connection attempt has ended yet: nothing can have been lost."""
-        return self._attempts_ended == 0
         #: The signal values of the newest read of the inputs (as decoded, before they are
         #: checked as a process image) and of the newest complete write of the outputs:
         #: the dicts the transport builds anyway, kept, for ``GET /api/v1/io``.
         self.last_read: SignalValues = {}
         self.last_written: SignalValues = {}
+
+    @property
+    def first_attempt_pending(self) -> bool:
+        """No connection attempt has ended yet: nothing can have been lost."""
+        return self._attempts_ended == 0
 
     @property
     def connected(self) -> bool:
