@@ -25,6 +25,7 @@ from fastapi import FastAPI
 
 from gateway.api.app import create_app
 from gateway.api.server import ApiServer
+from gateway.api.stop_door import StopDoor
 from gateway.codes import GatewayState
 from gateway.demo.runner import at_rest, clear_start_up_fault
 from gateway.demo.simulator import SimulatorProcess
@@ -118,12 +119,15 @@ class UnsolvedJobs(ErlJobRunner):
 
 
 @asynccontextmanager
-async def serving(app: FastAPI) -> AsyncIterator[ApiServer]:
-    """``app`` served by uvicorn (lifespan and all) on 127.0.0.1, port chosen by the OS."""
-    server = ApiServer(app, "127.0.0.1", 0)
+async def serving(app: FastAPI, door: bool = False) -> AsyncIterator[ApiServer]:
+    """``app`` served by uvicorn (lifespan and all) on 127.0.0.1, port chosen by the OS;
+    with ``door``, also its stop door as ``crane-gateway run`` serves it (on a port of its
+    own, a thread and an event loop of its own), started once both listen."""
+    server = ApiServer(app, "127.0.0.1", 0, door=StopDoor(app, "127.0.0.1", 0) if door else None)
     served = asyncio.create_task(server.serve())
     try:
-        await until(lambda: server.server.started or served.done(), 5, "uvicorn to start")
+        last = server.door or server  # the door starts once the main server has
+        await until(lambda: last.server.started or served.done(), 5, "uvicorn to start")
         if served.done():
             served.result()  # raises what stopped it
         yield server

@@ -24,12 +24,10 @@ from typing import Any
 
 import httpx
 import pytest
-from fastapi import FastAPI
 
 from gateway.api import admission, http_protocol, stop_door
 from gateway.api.app import create_app
 from gateway.api.server import ApiServer
-from gateway.api.stop_door import StopDoor
 from gateway.audit import DEFAULT_NAME as AUDIT_NAME
 from gateway.audit import read_audit
 from tests.api_support import (
@@ -90,24 +88,6 @@ async def siege(url: str, seconds: float) -> AsyncIterator[dict[str, int]]:
             await process.wait()
 
 
-@asynccontextmanager
-async def serving_with_door(app: FastAPI) -> AsyncIterator[ApiServer]:
-    """``app`` served with its stop door, as ``crane-gateway run`` serves it, on ports the
-    OS chose (the door on a thread and an event loop of its own)."""
-    server = ApiServer(app, "127.0.0.1", 0, door=StopDoor(app, "127.0.0.1", 0))
-    door = server.door
-    assert door is not None
-    served = asyncio.create_task(server.serve())
-    try:
-        await until(lambda: door.server.started or served.done(), 5, "both listeners")
-        if served.done():
-            served.result()  # raises what stopped it
-        yield server
-    finally:
-        server.request_exit()
-        await asyncio.wait_for(served, 10)
-
-
 @pytest.fixture
 async def gateway(tmp_path: Path) -> AsyncIterator[ApiServer]:
     """The API of a real gateway service (soft-PLC, cycle and all), served as in production."""
@@ -117,7 +97,7 @@ async def gateway(tmp_path: Path) -> AsyncIterator[ApiServer]:
         profile = profile_copy(tmp_path, plc.port)
         async with (
             started_service(profile) as service,
-            serving_with_door(create_app(service, TOKEN, tmp_path)) as server,
+            serving(create_app(service, TOKEN, tmp_path), door=True) as server,
         ):
             assert server.door is not None
             print(f"API on 127.0.0.1:{server.port}, stop door on 127.0.0.1:{server.door.port}")
@@ -327,7 +307,7 @@ async def test_the_switch_interval_is_short_while_the_door_serves(tmp_path: Path
     while the main thread is busy (``stop_door`` says why); the interpreter's own value
     comes back when it stops."""
     before = sys.getswitchinterval()
-    async with serving_with_door(create_app(offline_service(tmp_path), TOKEN, tmp_path)):
+    async with serving(create_app(offline_service(tmp_path), TOKEN, tmp_path), door=True):
         during = sys.getswitchinterval()
     print(f"switch interval {before * 1e3:g} ms, {during * 1e3:g} ms while the door serves")
     assert during == min(stop_door.SWITCH_INTERVAL_S, before)

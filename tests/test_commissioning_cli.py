@@ -273,24 +273,6 @@ def test_config_diff_shows_both_values_key_by_key(capsys, tmp_path) -> None:
     assert "  payloads.0.m2: profile 3.0, running copy 3.5" in out
 
 
-@pytest.mark.slow
-def test_from_an_empty_folder_init_check_and_solve_make_a_crane_ready_to_run(
-    capsys, tmp_path, monkeypatch
-) -> None:
-    monkeypatch.chdir(tmp_path)
-    assert run(capsys, *init_args(Path("crane.toml")))[0] == 0
-    code, out, _ = run(capsys, "check", "--profile", "crane.toml")
-    assert code == 0 and "to do before run" in out
-    code, out, err = run(capsys, "erl", "solve", "--profile", "crane.toml", "--relation", "exact")
-    assert code == 0, err
-    assert "[erl] fitness itae" in out
-    code, out, _ = run(capsys, "check", "--profile", "crane.toml")
-    assert code == 0 and "ready to run" in out
-    profile = load_profile(tmp_path / "crane.toml")
-    assert profile.erl is not None and profile.erl.range == (1.0, 6.0)
-    assert [p.name for p in tmp_path.iterdir()] == ["crane.toml"]
-
-
 @pytest.mark.parametrize("name", ["sinamics-stw1-template.toml", "delta-vfd-template.toml"])
 def test_a_drive_template_solves_one_payload_and_sends_the_integrator_to_init(name) -> None:
     path = REPO / "plc_profiles" / name

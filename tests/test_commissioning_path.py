@@ -29,6 +29,7 @@ from gateway import cli
 from gateway.codes import GatewayState
 from gateway.demo.runner import point_at
 from gateway.demo.simulator import SimulatorProcess
+from gateway.profiles import load_profile
 from tests.host_faults import ATTEMPTS, HostStall
 from tests.test_commissioning_cli import init_args, run
 
@@ -104,10 +105,14 @@ def test_init_check_solve_io_check_run_from_an_empty_folder(
     assert run(capsys, *init_args(profile, address="127.0.0.1:5020"))[0] == 0
     code, out, _ = run(capsys, "check", "--profile", "crane.toml")
     assert code == 0 and "to do before run" in out
-    code, _, err = run(capsys, "erl", "solve", "--profile", "crane.toml", "--relation", "exact")
+    code, out, err = run(capsys, "erl", "solve", "--profile", "crane.toml", "--relation", "exact")
     assert code == 0, err
+    assert "[erl] fitness itae" in out
     code, out, _ = run(capsys, "check", "--profile", "crane.toml")
     assert code == 0 and "ready to run" in out
+    solved = load_profile(profile)
+    assert solved.erl is not None and solved.erl.range == (1.0, 6.0)
+    assert [p.name for p in tmp_path.iterdir()] == ["crane.toml"]
 
     with profile.open("a", encoding="utf-8") as handle:
         handle.write(SIMULATOR)
