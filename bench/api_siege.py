@@ -62,6 +62,7 @@ from gateway.api import admission, stop_door
 from gateway.api.app import create_app
 from gateway.api.server import ApiServer
 from gateway.api.stop_door import StopDoor
+from gateway.control.realtime import freeze_heap
 from gateway.demo.runner import DemoRig, at_rest, clear_start_up_fault, wait_for
 from gateway.service import GatewayService
 
@@ -99,11 +100,13 @@ def result_of(process: subprocess.Popen[str], timeout: float) -> dict[str, objec
 
 
 @contextmanager
-def serving(service: GatewayService, workdir: Path) -> Iterator[ApiServer]:
+def serving(service: GatewayService, workdir: Path, freeze: bool) -> Iterator[ApiServer]:
     """The REST API and its stop door on loopback, from a thread, as `crane-gateway run`
     serves them (bench/cycle.py's ``serving``, with the door)."""
     app = create_app(service, TOKEN, workdir)
     server = ApiServer(app, "127.0.0.1", 0, door=StopDoor(app, "127.0.0.1", 0))
+    if freeze:
+        print(f"API process: gc {freeze_heap(True)}, as crane-gateway run does")
     thread = threading.Thread(target=asyncio.run, args=(server.serve(),))
     thread.start()
     try:
@@ -218,7 +221,7 @@ def probed_window(
     return result_of(probing, 60), cycle
 
 
-def run(seconds: float) -> bool:
+def run(seconds: float, freeze: bool) -> bool:
     short_s = max(5.0, seconds / 6)
     print(f"load average {load_average()} (a shared host: other work runs beside the bench)")
     print(
@@ -230,7 +233,7 @@ def run(seconds: float) -> bool:
     floor(short_s / 2)
     workdir = Path(tempfile.mkdtemp(prefix="bench-siege-"))
     rig = bench_rig("modbus", workdir)
-    with rig, serving(rig.service, workdir) as server:
+    with rig, serving(rig.service, workdir, freeze) as server:
         assert server.door is not None
         wait_for(lambda: at_rest(rig.service), 20, "gateway idle")
         clear_start_up_fault(rig.service)
@@ -298,11 +301,16 @@ def main() -> int:
         "serves (how long a thread that wants the GIL waits before the holder must give it "
         "up), to measure it",
     )
+    parser.add_argument(
+        "--no-gc-freeze",
+        action="store_true",
+        help="leave the start-up heap to the collector (crane-gateway run freezes it)",
+    )
     args = parser.parse_args()
     admission.MAX_IN_FLIGHT = args.in_flight
     stop_door.SWITCH_INTERVAL_S = args.switch_interval_ms / 1e3
     print(f"switch interval {stop_door.SWITCH_INTERVAL_S * 1e3:g} ms while the door serves")
-    return 0 if run(min(args.seconds, 600.0)) else 1
+    return 0 if run(min(args.seconds, 600.0), not args.no_gc_freeze) else 1
 
 
 if __name__ == "__main__":

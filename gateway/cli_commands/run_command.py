@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import logging
 import os
 import signal
 from collections.abc import Iterator, Mapping
@@ -50,6 +51,8 @@ from gateway.settings import parse_listen as _parse_listen
 
 if TYPE_CHECKING:
     from gateway.api.server import ApiServer
+
+log = logging.getLogger(__name__)
 
 TOKEN_ENV = "CRANE_GATEWAY_TOKEN"
 TOKEN_FILE_ENV = "CRANE_GATEWAY_TOKEN_FILE"
@@ -241,6 +244,7 @@ def run_gateway(args: argparse.Namespace) -> int:
     from gateway.api.app import API_PREFIX, create_app
     from gateway.api.server import ApiServer
     from gateway.api.stop_door import StopDoor
+    from gateway.control.realtime import freeze_heap
     from gateway.health import cycle_alive
     from gateway.plc.link_preflight import link_problems
     from gateway.plc.timing_probe import start_timing
@@ -294,6 +298,10 @@ def run_gateway(args: argparse.Namespace) -> int:
                 flush=True,
             )
             notifier.start()
+            # A full collection of the API process's heap (the libraries, the app, the
+            # profile and its tables: some 150 000 objects) holds the GIL 60-75 ms here,
+            # the stop door's thread included; frozen, it walks only what came since.
+            log.info("API process: gc %s", freeze_heap(True))
             asyncio.run(server.serve())
     finally:
         notifier.stop()
