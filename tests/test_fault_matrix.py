@@ -48,6 +48,7 @@ from sim_plant.opcua_server import SoftPlcOpcUaServer
 from sim_plant.process_image import ProcessImage, map_values
 from tests.broken_plc import HEALTHY, BrokenPlc, Misbehaviour, PlcInputsTicker
 from tests.fault_matrix_table import ROWS_KEY, Row
+from tests.host_faults import ATTEMPTS, HostStall
 from tests.image_support import changed
 from tests.sim_support import endpoint_port, opcua_server, until
 
@@ -363,8 +364,15 @@ def safe_in_store(outputs: SimpleNamespace, code: FaultCode) -> bool:
     )
 
 
-async def press(plc: Plc, gateway: Gateway) -> None:
-    """A fresh press of forward (released first, as an operator's button is)."""
+async def press(plc: Plc, gateway: Gateway, stalls: PlcStalls) -> None:
+    """A fresh press of forward (released first, as an operator's button is).
+
+    A link lost on the way, not injected, is the host's only where it measurably stalled
+    the PLC's loop or the cycle by more than the link loss time leaves over the late
+    answers' outage (the margin the no-fault cases use): then ``HostStall`` runs the case
+    again, with fresh fixtures; any other failure fails it."""
+    seq = gateway.service.telemetry.next_seq()
+    since = time.monotonic()
     plc.image.inputs = changed(plc.image.inputs, forward=False, reverse=False)
     await asyncio.sleep(0.1)
     plc.image.inputs = changed(plc.image.inputs, forward=True)
@@ -372,7 +380,14 @@ async def press(plc: Plc, gateway: Gateway) -> None:
         await until(lambda: gateway.state in MOVING and store(plc).run, 3, "moving")
     except AssertionError as error:
         status = gateway.service.snapshot()
-        raise AssertionError(f"{error}: {status}; PLC outputs {plc.image.outputs}") from None
+        why = f"{error}: {status}; PLC outputs {plc.image.outputs}"
+        if status.supervisor.fault is FaultCode.LINK_LOST:
+            samples = gateway.service.telemetry.since(seq - 1, limit=10_000)
+            stalled_ms = schedule_loss_ms(samples) + stalls.stalled_ms(since, time.monotonic())
+            if stalled_ms > (LOSS - 4 * CYCLE) * 1e3:
+                stalled = f"link lost during a press, {stalled_ms:.0f} ms stalled"
+                raise HostStall(f"{stalled}: {why}") from error
+        raise AssertionError(why) from None
 
 
 async def back_up(plc: Plc) -> None:
@@ -393,6 +408,7 @@ async def heal(plc: Plc) -> None:
     plc.image.inputs = HEALTHY.model_copy(update={"plc_heartbeat": heartbeat})
 
 
+@pytest.mark.flaky(reruns=ATTEMPTS - 1, only_rerun=[HostStall.__name__])
 @pytest.mark.parametrize(("case", "transport"), PARAMS)
 async def test_fault_matrix(
     case: Case,
@@ -408,7 +424,7 @@ async def test_fault_matrix(
     await asyncio.to_thread(gateway.service.start)
     await until(lambda: gateway.state is GatewayState.IDLE, 5, "idle")
     if case.moving:
-        await press(plc, gateway)
+        await press(plc, gateway, stalls)
         await asyncio.sleep(0.1)
     telemetry = gateway.service.telemetry
     seq = telemetry.next_seq()
@@ -480,7 +496,7 @@ async def test_fault_matrix(
         assert gateway.state is GatewayState.FAULT  # latched until reset
         gateway.service.request_reset()
         await until(lambda: gateway.state is GatewayState.IDLE, 3, "idle after reset")
-        await press(plc, gateway)
+        await press(plc, gateway, stalls)
     else:
         await until(lambda: gateway.code is FaultCode.NONE, 1.0, "the code cleared")
         assert gateway.state in MOVING and store(plc).run
