@@ -112,6 +112,7 @@ async def _check(
     try:
         async with _reader(link_map, answer_s) as reader:
             before = await reader.heartbeat()
+            watched_from = time.monotonic()
             readings = await reader.read_all(tag_list(link_map))
             latency: LatencySummary | None = None
             why: str | None = None
@@ -119,6 +120,10 @@ async def _check(
                 latency = await reader.latency(rounds, readings)
             except PlcAnswer as answer:
                 why = str(answer)
+            # A fast PLC can answer the whole check within one of a gateway's cycles, in
+            # which its heartbeat need not move: watch it as long as the jog does.
+            watched_s = time.monotonic() - watched_from
+            await asyncio.sleep(max(0.0, io_jog.OWNER_WATCH_S - watched_s))
             after = await reader.heartbeat()
     except ConnectionError as error:
         raise ExitError(str(error), ExitCode.RUNTIME) from None
