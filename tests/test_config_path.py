@@ -118,8 +118,9 @@ async def test_one_put_validates_and_plans_once_across_both_processes(
     assert response.status_code == 200, response.text
     assert (only_counts(in_gateway), only_counts(in_cycle)) == (ONE_OF_EACH, NONE)
     assert writes.events == ["renamed onto"]
-    state = (await gateway.get("/api/v1/state")).json()
-    assert state["supervisor"]["method"] == "zv-zv"  # what the cycle runs now
+    # The cycle said yes before the PUT answered; /state shows its records, which arrive
+    # one feed tick later (a loaded CI host saw the one before): within the deadline.
+    await _until_method(gateway, "zv-zv")
 
 
 async def test_a_restart_only_change_validates_the_saved_and_the_running_profile_once_each(
