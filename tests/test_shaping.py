@@ -16,7 +16,7 @@ from gateway.shaping.methods import ErlShaper
 from gateway.shaping.online import OnlineShaper
 from gateway.shaping.plan import Command, plan_commands, press_hold_release
 from gateway.shaping.registry import MissingTable, make_shaper
-from gateway.shaping.shape import Segment, TransitionShape
+from gateway.shaping.shape import Segment, TransitionShape, rectangles
 
 CRANE = CraneParams(
     l_h=0.86, l_p=0.48, m1=0.4, m2=5.5, l1_min=0.31, l1_max=1.30, v_max=0.176, a_max=0.15
@@ -213,3 +213,15 @@ def test_shape_evaluation_matches_the_sum_of_its_segments(raw, jump, jump_share)
         assert shape.value(t) == pytest.approx(s, abs=1e-12)
         assert vectorised == pytest.approx(s, abs=1e-12)
         assert shape.acceleration(t) == pytest.approx(a, abs=1e-9)
+
+
+def test_a_shape_that_brakes_is_evaluated_exactly_and_says_it_is_not_monotone() -> None:
+    """1.2 up, then 0.2 down: s overshoots to 1.2 and comes back to 1; the piecewise
+    quadratic form and the grid form agree with the integral, and the peak is |a|."""
+    shape = rectangles([0.0, 1.0], [1.0, 0.5], [1.2, -0.2])
+    assert not shape.monotone and rectangles([0.0], [1.0], [1.0]).monotone
+    t = np.linspace(0.0, 2.0, 201)
+    expected = np.where(t <= 1.0, 1.2 * t, np.maximum(1.2 - 0.4 * (t - 1.0), 1.0))
+    assert np.allclose(shape.values(t), expected, atol=1e-12)
+    assert all(abs(shape.value(float(x)) - e) < 1e-12 for x, e in zip(t, expected, strict=True))
+    assert shape.peak_acceleration() == pytest.approx(1.2)

@@ -1,7 +1,9 @@
 """A transition shape: how a unit velocity step is spread over time.
 
-Every anti-sway method here turns a velocity step dv into dv * s(t), where s rises
-monotonically from 0 to 1. The shape is stored as segments of linearly varying
+Every anti-sway method here turns a velocity step dv into dv * s(t), where s goes from 0
+to 1: monotonically for the pulse methods, with short braking stretches (s falling) for
+the minimum-time ones (``monotone`` says which, and ``OnlineShaper`` never sums two
+transitions of a shape that is not). The shape is stored as segments of linearly varying
 acceleration (rectangles for pulse profiles, ramps for the triangular smoother) plus
 jumps (the unshaped step). That one representation serves the offline plan (vectorised
 numpy over a time grid), the simulation (velocity samples) and the control loop (a scalar
@@ -60,14 +62,19 @@ class TransitionShape:
         total = sum(seg.area for seg in self.segments) + sum(dv for _, dv in self.jumps)
         if abs(total - 1.0) > 1e-9:
             raise ValueError(f"a transition shape must reach 1, reaches {total}")
-        if any(seg.duration <= 0 or seg.a0 < 0 or seg.a1 < 0 for seg in self.segments):
-            raise ValueError("segments need a positive duration and non-negative acceleration")
+        if any(seg.duration <= 0 for seg in self.segments):
+            raise ValueError("segments need a positive duration")
         knots, pieces = _quadratic_pieces(self.segments)
         jumps = sorted(self.jumps)
         object.__setattr__(self, "_knots", knots)
         object.__setattr__(self, "_pieces", pieces)
         object.__setattr__(self, "_jump_times", [tj for tj, _ in jumps])
         object.__setattr__(self, "_jump_sums", list(itertools.accumulate(dv for _, dv in jumps)))
+
+    @property
+    def monotone(self) -> bool:
+        """s never falls: no segment brakes (a sum of such shapes stays between targets)."""
+        return all(seg.a0 >= 0.0 and seg.a1 >= 0.0 for seg in self.segments)
 
     @property
     def duration(self) -> float:
@@ -117,14 +124,14 @@ class TransitionShape:
         return x
 
     def peak_acceleration(self) -> float:
-        """Largest acceleration per unit step (inf if the shape has a jump)."""
+        """Largest |acceleration| per unit step (inf if the shape has a jump)."""
         if self.jumps:
             return float("inf")
         times = sorted(
             {seg.t0 for seg in self.segments} | {seg.t0 + seg.duration for seg in self.segments}
         )
         probes = times + [0.5 * (a + b) for a, b in itertools.pairwise(times)]
-        return max(self.acceleration(t) for t in probes)
+        return max(abs(self.acceleration(t)) for t in probes)
 
     def acceleration(self, t: float) -> float:
         """Acceleration per unit step at t (right-continuous at segment starts)."""
