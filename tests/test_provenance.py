@@ -9,6 +9,7 @@ import pytest
 
 from gateway import cli
 from gateway.control.payload_plans import plan_profile
+from gateway.physics.provenance import SHAPE_VERSIONS
 from gateway.planning.freshness import StaleTable, check_tables_current
 from gateway.profiles import load_profile
 
@@ -108,3 +109,17 @@ def test_an_unchanged_profile_passes_and_erl_solve_takes_a_stale_one(tmp_path: P
     fresh = load_profile(stale)
     assert fresh.erl is not None and fresh.erl.provenance is not None
     assert fresh.erl.provenance.crane.m2 == 6.0
+
+
+def test_a_table_solved_for_another_shape_of_its_method_is_refused(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The method now builds another shape from the same table (as when a method learns to
+    brake): the stamped shape no longer matches, and the table is stale like a changed
+    crane. The shipped table's stamp is what the shipped code builds."""
+    profile = load_profile(LAB_RIG)
+    assert profile.erl is not None and profile.erl.provenance is not None
+    check_tables_current(profile)
+    monkeypatch.setitem(SHAPE_VERSIONS, "erl", profile.erl.provenance.shape + 1)
+    with pytest.raises(StaleTable, match=r"^erl: solved for shape \d+ of its method, which now"):
+        check_tables_current(profile)

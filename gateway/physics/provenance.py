@@ -33,6 +33,10 @@ COMPARED_FIELDS: tuple[str, ...] = (
     "a_max",
 )
 SAME_REL = 1e-9
+# The shape each table key's method builds from its table, numbered: a change of what a
+# method does with the same table (braking allowed, pulses at the full a_max) raises it,
+# and a table stamped with an older number is refused as stale, like a changed crane.
+SHAPE_VERSIONS: dict[str, int] = {"erl": 1, "erl_paper": 1, "robust": 1}
 
 
 class ResidualCheck(BaseModel):
@@ -81,6 +85,9 @@ class TableProvenance(BaseModel):
     payload_id: Count = Field(ge=0, le=15)
     check: ResidualCheck
     solver: str = Field(description="the crane-gateway version that solved the table")
+    shape: Count = Field(
+        default=1, ge=1, le=1000, description="the method's shape version it was solved for"
+    )
     solved_at: str = Field(description="UTC time of the solve, ISO 8601")
 
 
@@ -91,3 +98,11 @@ def changed_field(solved_for: CraneParams, now: CraneParams) -> str | None:
         if not math.isclose(then, current, rel_tol=SAME_REL, abs_tol=0.0):
             return f"{name} was {then:g} when the table was solved, now {current:g}"
     return None
+
+
+def shape_change(key: str, provenance: TableProvenance) -> str | None:
+    """Why table ``key`` was solved for another shape of its method, or None."""
+    now = SHAPE_VERSIONS.get(key, 1)
+    if provenance.shape == now:
+        return None
+    return f"solved for shape {provenance.shape} of its method, which now builds shape {now}"

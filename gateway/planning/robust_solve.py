@@ -55,4 +55,4 @@ def solve_checked_robust(
             f"at l1 = {check.worst_at_m:.3f} m, more than nominal_tolerance_deg "
             f"{spec.nominal_tolerance_deg}; nothing written"
         )
-    return stamp(table, check, crane, payload_id)
+    return stamp(table, check, crane, payload_id, "robust")

@@ -35,7 +35,7 @@ from gateway.physics.erl_table import ErlTable, Fitness, SecondMode
 from gateway.physics.model import FloatArray
 from gateway.physics.modes import linear_modes
 from gateway.physics.params import CraneParams
-from gateway.physics.provenance import ResidualCheck, TableProvenance
+from gateway.physics.provenance import SHAPE_VERSIONS, ResidualCheck, TableProvenance
 from gateway.physics.pso import PsoSettings
 from gateway.physics.robust_table import RobustTable
 from gateway.planning.residual_check import TARGET_RATIO, dense_lengths, step_residuals
@@ -202,12 +202,16 @@ def solve_checked_table(
                 f"the paper's relation has no feasible profile between its grid points at "
                 f"l1 = {attempt.worst_at_m:.3f} m on this crane; nothing written"
             )
-        return stamp(attempt.table, attempt.check(settings.step_ratio), crane, payload_id)
+        return stamp(
+            attempt.table, attempt.check(settings.step_ratio), crane, payload_id, "erl_paper"
+        )
     tried = []
     for second_mode in second_modes:
         attempt = _solve_and_refine(crane, grid, settings, second_mode, refine=True, say=say)
         if attempt.worst_ratio <= settings.step_ratio:
-            return stamp(attempt.table, attempt.check(settings.step_ratio), crane, payload_id)
+            return stamp(
+                attempt.table, attempt.check(settings.step_ratio), crane, payload_id, "erl"
+            )
         tried.append(attempt)
     worst = min(tried, key=lambda found: found.worst_ratio)
     raise TableCheckFailed(
@@ -222,13 +226,17 @@ def solve_checked_table(
 Stampable = TypeVar("Stampable", ErlTable, RobustTable)
 
 
-def stamp(table: Stampable, check: ResidualCheck, crane: CraneParams, payload_id: int) -> Stampable:
-    """``table`` with its provenance: what it was solved for and what its check found."""
+def stamp(
+    table: Stampable, check: ResidualCheck, crane: CraneParams, payload_id: int, key: str
+) -> Stampable:
+    """``table`` (the profile's table ``key``) with its provenance: what it was solved for,
+    the method's shape version, and what its check found."""
     provenance = TableProvenance(
         crane=crane,
         payload_id=payload_id,
         check=check,
         solver=f"crane-gateway {gateway_version()}",
+        shape=SHAPE_VERSIONS[key],
         solved_at=datetime.now(UTC).isoformat(timespec="seconds"),
     )
     return table.model_copy(update={"provenance": provenance})
