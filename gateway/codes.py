@@ -30,6 +30,7 @@ class GatewayState(IntEnum):
     STOPPING = 4
     FAULT = 5
     DISABLED = 6
+    SETTLING = 7  # a settle move damps the swing present at rest
 
 
 class FaultCode(IntEnum):
@@ -58,6 +59,11 @@ class FaultCode(IntEnum):
     TARGET_OUT_OF_TRAVEL = 19  # go_to_target with a target outside the travel (or none set)
     SPEED_REFERENCE_INVALID = 20  # speed reference above 1, negative or not a number
     POSITION_IMPLAUSIBLE = 21  # go_to_target while the trolley position is not a number
+    # transitions from the swing estimate (``gateway.control.sway_cancel``): nothing latched
+    SWAY_ESTIMATE_UNTRUSTED = 22  # the estimate is too uncertain to act on: not corrected
+    SWAY_PLAN_LATE = 23  # the planner's answer came after its moment: runs as planned
+    SWAY_CANCEL_INFEASIBLE = 24  # no transition within a_max (and the window) cancels it
+    SETTLE_REFUSED = 25  # settle asked for while moving, without a travel window or drive
     # the drive against the plan (``gateway.control.drive_watch``): latched
     OVERSPEED = 30  # the axis ran faster than planned, beyond the band, for the band's time
     SETPOINT_CLAMPED = 31  # the computed frequency was above max_frequency_hz
@@ -106,6 +112,14 @@ FAULT_TEXT: dict[FaultCode, str] = {
     FaultCode.SPEED_REFERENCE_INVALID: "speed reference not within 0..1 of v_max (or not a "
     "number): start refused, a move keeps the last valid reference",
     FaultCode.POSITION_IMPLAUSIBLE: "trolley position not a number: positioning refused",
+    FaultCode.SWAY_ESTIMATE_UNTRUSTED: "swing estimate too uncertain to act on (no sensor, "
+    "long after the motion): the swing present is not corrected",
+    FaultCode.SWAY_PLAN_LATE: "the transition planner answered too late: the transition runs "
+    "as the method planned it",
+    FaultCode.SWAY_CANCEL_INFEASIBLE: "no transition within a_max and the travel window "
+    "cancels the swing present: the transition runs as the method planned it",
+    FaultCode.SETTLE_REFUSED: "settle refused: not at rest, not enabled, drive not ready, "
+    "no rope length, or no [positioning] travel window",
     FaultCode.OVERSPEED: "axis faster than planned (beyond the band for its time): stopped",
     FaultCode.SETPOINT_CLAMPED: "computed drive frequency above max_frequency_hz: stopped",
     FaultCode.WRONG_DIRECTION: "axis moving against the planned direction: stopped",

@@ -47,13 +47,15 @@ def state_change(
         return f"{who} slowing down to rest"
     if now is GatewayState.STOPPING:
         return f"{who} stopping"
+    if now is GatewayState.SETTLING:
+        return f"{who} damping the swing at rest (settle)"
     if now is GatewayState.FAULT:
         return f"{who} stopped: {fault_text}" if fault_text else f"{who} stopped by a fault"
     if now is GatewayState.DISABLED:
         return f"{who} not ready: remote enable off or e-stop open"
     if before is GatewayState.FAULT:
         return f"{who} ready again, at rest"
-    if before in MOVING or before is GatewayState.STOPPING:
+    if before in MOVING or before in (GatewayState.STOPPING, GatewayState.SETTLING):
         return f"{who} at rest"
     return f"{who} ready, at rest"
 

@@ -58,6 +58,11 @@ class ShapingConfig(BaseModel):
         default_factory=RobustSpec,
         description="the uncertainty set and tolerances the `robust` method's tables hold for",
     )
+    cancel_present_sway: bool = Field(
+        default=True,
+        description="transitions start from the swing estimate: sway present at a start is "
+        "cancelled, a transition the drive lagged is solved again (false: as planned)",
+    )
 
 
 class InverterConfig(BaseModel):
@@ -97,6 +102,11 @@ class InverterConfig(BaseModel):
         "the drive's ramp time from 0 to drive_max_frequency_hz, the longer of up and down "
         "(SINAMICS p1120/p1121, Delta 01-12/01-13); 0: the drive follows its setpoint at once",
         1.0,
+    )
+    response_s: Real = Bound(0.0, 0.5, "s").field(
+        "from a new setpoint to the trolley following it: the drive's dead time plus its "
+        "speed lag (a transition that cancels sway present is timed by it)",
+        0.04,
     )
 
     @property

@@ -14,6 +14,9 @@ trolley follow the same rules by construction:
 - where the map carries the drive's "operation enabled", a start holds its time zero
   until the drive reports it (``drive_enable``);
 - the anti-sway bypass and a new payload are taken only at rest;
+- transitions start from the swing estimate (``sway_cancel``): sway present at a start is
+  cancelled, a transition the drive lagged is solved again, and ``settle`` at rest damps
+  the swing with the shortest move inside the travel window (mode SETTLING);
 - while it moves, its speed and drive frequency are compared with its plan
   (``drive_watch``: OVERSPEED, WRONG_DIRECTION, STALL), and a setpoint that had to be
   clamped latches SETPOINT_CLAMPED.
@@ -31,6 +34,8 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numpy as np
+
 from gateway.codes import FaultCode, GatewayState
 from gateway.control.drive_enable import DriveEnableGate
 from gateway.control.drive_watch import DriveWatch
@@ -43,6 +48,17 @@ from gateway.control.state_table import (
     AxisTransition,
     axis_row,
 )
+from gateway.control.sway_cancel import (
+    CANCEL_DEG,
+    LAG_S,
+    REPLAN_DEG,
+    SETTLE_DEG,
+    PlanRequestSpec,
+    SwayCanceller,
+    SwayEstimate,
+    end_residual,
+)
+from gateway.control.transition_planner import PlanAnswer, PlanRequest, TransitionPlanner
 from gateway.plc.signal_names import AxisName
 from gateway.plc.signals import AxisInputs, AxisOutputs
 from gateway.profiles import AxisSettings, ControlConfig
@@ -50,6 +66,7 @@ from gateway.shaping.hoist_prediction import mid_transition_length
 from gateway.shaping.methods import Shaper, TrapezoidShaper
 from gateway.shaping.online import OnlineShaper
 from gateway.shaping.positioning import lag, plan_point_to_point
+from gateway.shaping.velocity_plan import VelocityPlan
 
 # Rope readings a moving axis reports (ROPE_IMPLAUSIBLE_MOVING) for as long as they last: the
 # encoder's (implausible, jumping) and one outside the axis's table, where a reading that
@@ -80,6 +97,7 @@ class Shared:
     hoist_speed_mps: float
     remote_enable: bool
     stop_requested: bool
+    settle_requested: bool = False  # the PLC's settle bit rose, or REST asked
 
 
 @dataclass
@@ -94,6 +112,8 @@ class Cycle:
     go_edge: bool  # go_to_target's rising edge between the last reading and this one
     reference_ok: bool = True  # the speed reference read this cycle is valid
     reason: FaultCode = FaultCode.NONE  # the refusal a REFUSED event carries
+    estimate: SwayEstimate | None = None  # the observer's, this cycle
+    answers: tuple[PlanAnswer, ...] = ()  # the planner's answers that arrived this cycle
 
     @property
     def wanted(self) -> int:
@@ -120,6 +140,7 @@ class AxisController:
         drive_gate: DriveEnableGate,
         watch: DriveWatch,
         payload_id: int,
+        planner: TransitionPlanner,
         bypass: bool = False,
     ) -> None:
         self.name: AxisName = settings.name
@@ -142,6 +163,8 @@ class AxisController:
         self.refusal = FaultCode.NONE
         self.speed_mps = 0.0  # this cycle's setpoint magnitude
         self.clamped = False  # the last setpoint written had to be clamped
+        self.planner = planner
+        self.lagged = False  # the motion lagged the plan in this transition: replans may follow
         self.select_payload(payload_id)
 
     # -- configuration, at rest only -------------------------------------------------------
@@ -166,6 +189,9 @@ class AxisController:
         planned = self._planned_shaper
         self.shaper: Shaper = TrapezoidShaper(planned.crane) if self.bypass else planned
         self.online = OnlineShaper(self.shaper)
+        self.canceller = SwayCanceller(
+            self.name, planned.crane, self.control.cycle_s, self.settings.inverter.response_s
+        )
 
     @property
     def active_plan(self) -> PayloadPlan | None:
@@ -241,19 +267,100 @@ class AxisController:
 
     # -- the cycle -------------------------------------------------------------------------
 
-    def step(self, now: float, inputs: AxisInputs, go_edge: bool, shared: Shared) -> None:
-        """Act on this cycle's buttons and references (no fault latched)."""
+    def step(
+        self,
+        now: float,
+        inputs: AxisInputs,
+        go_edge: bool,
+        shared: Shared,
+        estimate: SwayEstimate | None = None,
+        answers: tuple[PlanAnswer, ...] = (),
+    ) -> None:
+        """Act on this cycle's buttons and references (no fault latched); ``estimate``: the
+        observer's swing estimate, ``answers``: the planner's that arrived."""
         if not (inputs.forward or inputs.reverse):
             self.armed = True
         rope_ok, rope_refusal = self.rope_check(shared)
         self.refusal = FaultCode.NONE
         if self.moving and rope_refusal in IMPLAUSIBLE:
             self.refusal = FaultCode.ROPE_IMPLAUSIBLE_MOVING
-        cycle = Cycle(now, inputs, shared, rope_ok, rope_refusal, go_edge)
+        mine = tuple(a for a in answers if a.request_id.startswith(f"{self.name}:"))
+        cycle = Cycle(
+            now, inputs, shared, rope_ok, rope_refusal, go_edge, estimate=estimate, answers=mine
+        )
         while self._take(self._event(cycle), cycle):
             pass  # a completion: the next mode's rules read the same cycle
+        if self.mode in (AxisMode.MOVING, AxisMode.POSITIONING, AxisMode.STOPPING):
+            self._from_the_estimate(cycle)
         self.speed_mps = self.online.setpoint(now)
         self.watch.planned(now, self.speed_mps)
+        if self.refusal is FaultCode.NONE:
+            self.refusal = self.canceller.current_notice(now)
+
+    # -- transitions from the swing estimate (``sway_cancel``) ----------------------------
+
+    def _corrects(self) -> bool:
+        return self.shaper.anti_sway and self.settings.shaping.cancel_present_sway
+
+    def _from_the_estimate(self, cycle: Cycle) -> None:
+        """Adopt the planner's answer; ask for a plan where a command this cycle meets
+        swing present (or ended a braking shape's run), or where the motion lagged."""
+        canceller, online, now = self.canceller, self.online, cycle.now
+        for answer in cycle.answers:
+            canceller.take_answer(now, online, answer.request_id, answer.accel)
+        canceller.overdue(now)
+        estimate = cycle.estimate
+        if not self._corrects() or estimate is None or canceller.pending is not None:
+            return
+        if not online.in_transition(now):
+            self.lagged = False
+            return
+        owed = self._owed_mps(cycle)
+        self.lagged = self.lagged or abs(owed) > LAG_S * self.shaper.crane.a_max
+        started = online.commanded_at == now
+        if started:
+            swing = estimate.plant.swing_amplitude(estimate.modal)
+            if swing < math.radians(CANCEL_DEG) and online.folded_at != now:
+                return
+            kind = "cancel"
+        elif self.lagged and end_residual(
+            estimate, online, now, self.direction, owed, self.canceller.delay_s
+        ) > math.radians(REPLAN_DEG):
+            kind = "replan"
+        else:
+            return
+        if not estimate.trusted:
+            canceller.note(now, FaultCode.SWAY_ESTIMATE_UNTRUSTED)
+            return
+        assert self.rope_used is not None
+        braking = not self.shaper.transition(self.rope_used).monotone
+        asked = canceller.cancel_request(now, online, estimate, self.direction, owed, kind, braking)
+        if asked is not None:
+            self._submit(*asked)
+
+    def _owed_mps(self, cycle: Cycle) -> float:
+        """The velocity the drive still owes the setpoint (magnitude), from the measured
+        speed: what a drive that held its speed has to catch up."""
+        measured = cycle.inputs.speed_mps * (self.direction or 1)
+        return self.speed_mps - measured
+
+    def _submit(self, request_id: str, spec: PlanRequestSpec) -> None:
+        self.planner.submit(
+            PlanRequest(
+                request_id=request_id,
+                crane=self.canceller.crane,
+                l1=spec.l1,
+                dt=spec.dt,
+                v0=spec.v0,
+                v_target=spec.v_target,
+                v_lo=spec.v_lo,
+                v_hi=spec.v_hi,
+                modal0=spec.modal0,
+                max_steps=spec.max_steps,
+                base=spec.base,
+                x_window=spec.x_window,
+            )
+        )
 
     def idle_step(self, now: float, inputs: AxisInputs | None) -> None:
         """A cycle in which nothing may move (a fault, or no reading): only the buttons'
@@ -295,6 +402,8 @@ class AxisController:
 
     def _rest_event(self, cycle: Cycle) -> AxisEvent:
         self._note_controls(cycle)
+        if cycle.shared.settle_requested and not cycle.pressed:
+            return self._settle_event(cycle)
         stop = self._stop(cycle)
         if cycle.inputs.go_to_target and not cycle.pressed:
             return self._target_event(cycle, stop)
@@ -329,6 +438,64 @@ class AxisController:
         if self.drive_gate.must_wait(cycle.inputs.drive_enabled):
             return AxisEvent.GO_AWAIT_DRIVE
         return AxisEvent.GO
+
+    def _settle_event(self, cycle: Cycle) -> AxisEvent:
+        """A settle request at rest: refused (and why), nothing to do, or SETTLE."""
+        reason = self._settle_refusal(cycle)
+        if reason is not FaultCode.NONE:
+            self.canceller.note(cycle.now, reason)
+            return self._refused(cycle, reason)
+        estimate = cycle.estimate
+        assert estimate is not None  # _settle_refusal refused a cycle without one
+        if estimate.plant.swing_amplitude(estimate.modal) < math.radians(SETTLE_DEG):
+            return AxisEvent.NOTHING
+        if not estimate.trusted:
+            self.canceller.note(cycle.now, FaultCode.SWAY_ESTIMATE_UNTRUSTED)
+            return self._refused(cycle, FaultCode.SWAY_ESTIMATE_UNTRUSTED)
+        return AxisEvent.SETTLE
+
+    def _settle_refusal(self, cycle: Cycle) -> FaultCode:
+        limits, inputs = self.settings.positioning, cycle.inputs
+        if (
+            cycle.estimate is None
+            or limits is None
+            or not math.isfinite(inputs.position_m)
+            or not self.shaper.anti_sway
+            or self._stop(cycle)
+            or not (cycle.rope_ok and inputs.drive_ready)
+        ):
+            return FaultCode.SETTLE_REFUSED
+        return FaultCode.NONE
+
+    def _settling_event(self, cycle: Cycle) -> AxisEvent:
+        """A settle move: stopped by a stop or a press; at rest again once its plan has
+        run, or at once if neither direction's plan came (in time)."""
+        if self._stop(cycle) or cycle.pressed:
+            return AxisEvent.STOP
+        canceller, now = self.canceller, cycle.now
+        if not canceller.settle_requests:
+            return AxisEvent.NOTHING if self.online.in_transition(now) else AxisEvent.ARRIVED
+        for answer in cycle.answers:
+            done, chosen = canceller.take_settle_answer(answer.request_id, answer.accel)
+            if done and chosen is None:
+                canceller.note(now, FaultCode.SWAY_CANCEL_INFEASIBLE)
+                return AxisEvent.ARRIVED
+            if chosen is not None:
+                pending, accel = chosen
+                if now >= pending.start:
+                    canceller.note(now, FaultCode.SWAY_PLAN_LATE)
+                    return AxisEvent.ARRIVED
+                self.direction = pending.direction
+                self.online.adopt(
+                    VelocityPlan.of(pending.start, self.control.cycle_s, 0.0, np.array(accel))
+                )
+                canceller.adopted += 1
+                return AxisEvent.NOTHING
+        if now >= canceller.settle_requests[0].start:
+            canceller.settle_requests = []
+            canceller.note(now, FaultCode.SWAY_PLAN_LATE)
+            return AxisEvent.ARRIVED
+        return AxisEvent.NOTHING
 
     def _enabling_event(self, cycle: Cycle) -> AxisEvent:
         """A held start: given up if released or stopped (both buttons release a press;
@@ -410,6 +577,8 @@ class AxisController:
 
     def _halt(self) -> None:
         self.online.reset()
+        self.canceller.drop()
+        self.lagged = False
         self.drive_gate.cancel()
         self.direction = 0
         self.armed = False
@@ -420,11 +589,31 @@ class AxisController:
 
     def _end_move(self, _: Cycle) -> None:
         self.direction, self.rope_used, self.positioning = 0, None, None
+        self.canceller.drop()
+        self.lagged = False
 
     def _stop_move(self, cycle: Cycle) -> None:
         self._decelerate(cycle)
+        if self.mode is AxisMode.SETTLING:
+            self.canceller.drop()
+            if self.online.plan is not None:
+                self.online.fold(cycle.now, self._transition_length(cycle))
         self.armed = False
         self.positioning = None
+
+    def _settle(self, cycle: Cycle) -> None:
+        """Ask for both directions' settle moves inside the travel window (from here)."""
+        estimate, limits, plan = cycle.estimate, self.settings.positioning, self.active_plan
+        assert estimate is not None and limits is not None and plan is not None
+        x = cycle.inputs.position_m
+        window = (limits.travel_min_m - x, limits.travel_max_m - x)
+        self.rope_used = estimate.plant.l1
+        self.direction = 0
+        self.drive_gate.start_at_once()
+        for request_id, spec in self.canceller.settle_request(
+            cycle.now, estimate, window, plan.v_max
+        ):
+            self._submit(request_id, spec)
 
     def _decelerate(self, cycle: Cycle) -> None:
         if self.online.target != 0.0:
@@ -536,6 +725,8 @@ class AxisController:
             return GatewayState.IDLE if enabled else GatewayState.DISABLED
         if mode is AxisMode.STOPPING:
             return GatewayState.STOPPING
+        if mode is AxisMode.SETTLING:
+            return GatewayState.SETTLING
         if mode in (AxisMode.ENABLING, AxisMode.ENABLING_TO_TARGET):
             return GatewayState.ACCELERATING  # run on, setpoint 0: the drive is switching on
         if self.online.in_transition(now):
@@ -570,6 +761,7 @@ _CLASSIFIERS: dict[AxisMode, Callable[[AxisController, Cycle], AxisEvent]] = {
     AxisMode.MOVING: AxisController._moving_event,
     AxisMode.POSITIONING: AxisController._positioning_event,
     AxisMode.STOPPING: AxisController._stopping_event,
+    AxisMode.SETTLING: AxisController._settling_event,
 }
 
 # HALT needs no reading: a fault may be latched outside the cycle (``halt``).
@@ -591,6 +783,7 @@ _ACTIONS: dict[AxisAction, Callable[[AxisController, Cycle], None]] = {
     AxisAction.BEGIN_GO: AxisController._begin_go,
     AxisAction.GIVE_UP: AxisController._give_up,
     AxisAction.GIVE_UP_STOPPED: AxisController._give_up_stopped,
+    AxisAction.SETTLE: AxisController._settle,
     AxisAction.REPORT: AxisController._report,
     AxisAction.NONE: AxisController._nothing,
 }

@@ -48,6 +48,7 @@ class AxisMode(Enum):
     MOVING = "a press's move: follows the button and the speed reference"
     POSITIONING = "a go-to-target move: decelerates in time to end on the target"
     STOPPING = "a stop runs to rest; nothing else acts"
+    SETTLING = "a settle move damps the swing present at rest (planned from the estimate)"
 
 
 class AxisEvent(Enum):
@@ -61,6 +62,7 @@ class AxisEvent(Enum):
     PRESS_AWAIT_DRIVE = "a start by button, the drive not yet enabled"
     GO = "go_to_target's rising edge, a move needed, the drive ready to follow"
     GO_AWAIT_DRIVE = "go_to_target's rising edge, the drive not yet enabled"
+    SETTLE = "a settle request at rest, with swing to damp and an estimate to trust"
     REFUSED = "a start asked for and refused (the refusal is reported)"
     NOTHING = "nothing asked, or nothing that may act now"
 
@@ -80,6 +82,7 @@ class AxisAction(Enum):
     BEGIN_GO = "the held move begins (its time zero is now)"
     GIVE_UP = "drop the held start: nothing moved yet"
     GIVE_UP_STOPPED = "drop the held start; a new start needs a fresh press"
+    SETTLE = "ask the planner for the settle move; run on, setpoint 0 until it takes over"
     REPORT = "report why the start was refused"
     NONE = "nothing"
 
@@ -139,6 +142,7 @@ _E = AxisEvent
 _A = AxisAction
 REST, ENABLING, ENABLING_TO_TARGET = AxisMode.REST, AxisMode.ENABLING, AxisMode.ENABLING_TO_TARGET
 MOVING, POSITIONING, STOPPING = AxisMode.MOVING, AxisMode.POSITIONING, AxisMode.STOPPING
+SETTLING = AxisMode.SETTLING
 
 AXIS_TABLE: dict[tuple[AxisMode, AxisEvent], AxisRow] = {
     # a latched fault, from every mode
@@ -150,6 +154,7 @@ AXIS_TABLE: dict[tuple[AxisMode, AxisEvent], AxisRow] = {
     (REST, _E.PRESS_AWAIT_DRIVE): AxisRow(ENABLING, _A.HOLD_START),
     (REST, _E.GO): AxisRow(POSITIONING, _A.GO),
     (REST, _E.GO_AWAIT_DRIVE): AxisRow(ENABLING_TO_TARGET, _A.HOLD_GO),
+    (REST, _E.SETTLE): AxisRow(SETTLING, _A.SETTLE),
     # a start waiting for the drive
     (ENABLING, _E.STOP): AxisRow(REST, _A.GIVE_UP_STOPPED, then=True),
     (ENABLING, _E.RELEASED): AxisRow(REST, _A.GIVE_UP, then=True),
@@ -172,21 +177,26 @@ AXIS_TABLE: dict[tuple[AxisMode, AxisEvent], AxisRow] = {
     (STOPPING, _E.ARRIVED): AxisRow(REST, _A.END_MOVE, then=True),
     (STOPPING, _E.STOP): AxisRow(STOPPING, _A.STOP),
     (STOPPING, _E.NOTHING): AxisRow(STOPPING, _A.NONE),
+    # a settle move
+    (SETTLING, _E.ARRIVED): AxisRow(REST, _A.END_MOVE, then=True),
+    (SETTLING, _E.STOP): AxisRow(STOPPING, _A.STOP),
+    (SETTLING, _E.NOTHING): AxisRow(SETTLING, _A.NONE),
 }
 
-_STARTS = (_E.PRESS, _E.PRESS_AWAIT_DRIVE, _E.GO, _E.GO_AWAIT_DRIVE, _E.REFUSED)
+_STARTS = (_E.PRESS, _E.PRESS_AWAIT_DRIVE, _E.GO, _E.GO_AWAIT_DRIVE, _E.SETTLE, _E.REFUSED)
 _MOTION = (_E.ARRIVED, _E.STOP, _E.RELEASED, _E.HELD, _E.DRIVE_ENABLED)
 
 # What each mode's classifier never yields: starts are classified at rest only; a held
 # start has not moved, so it cannot arrive; "released" during a go-to-target move is a
-# stop, and a stop has nothing left to release or hold.
+# stop, and a stop or a settle move has nothing to release or hold (a press stops it).
 AXIS_REFUSED: frozenset[tuple[AxisMode, AxisEvent]] = frozenset(
     {(REST, event) for event in _MOTION}
     | {(mode, event) for mode in (ENABLING, ENABLING_TO_TARGET) for event in _STARTS}
     | {(ENABLING, _E.ARRIVED), (ENABLING, _E.NOTHING)}
     | {(ENABLING_TO_TARGET, _E.ARRIVED), (ENABLING_TO_TARGET, _E.NOTHING)}
-    | {(mode, event) for mode in (MOVING, POSITIONING, STOPPING) for event in _STARTS}
-    | {(mode, _E.DRIVE_ENABLED) for mode in (MOVING, POSITIONING, STOPPING)}
+    | {(mode, event) for mode in (MOVING, POSITIONING, STOPPING, SETTLING) for event in _STARTS}
+    | {(mode, _E.DRIVE_ENABLED) for mode in (MOVING, POSITIONING, STOPPING, SETTLING)}
+    | {(SETTLING, _E.RELEASED), (SETTLING, _E.HELD)}
     | {(MOVING, _E.NOTHING), (POSITIONING, _E.NOTHING), (POSITIONING, _E.RELEASED)}
     | {(STOPPING, _E.RELEASED), (STOPPING, _E.HELD)}
 )

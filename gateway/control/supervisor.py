@@ -81,6 +81,8 @@ from gateway.control.state_table import (
     CraneTransition,
     crane_row,
 )
+from gateway.control.sway_cancel import EstimateSource, SwayEstimate
+from gateway.control.transition_planner import InlinePlanner, TransitionPlanner
 from gateway.plc.signal_names import TROLLEY, AxisName
 from gateway.plc.signals import AxisInputs, AxisOutputs, PlcInputs, PlcOutputs
 from gateway.profiles import Profile
@@ -206,8 +208,14 @@ class Supervisor:
         rope_full_scale_m: float = math.inf,
         payload_from_plc: bool = False,
         plans: CranePlans | None = None,
+        planner: TransitionPlanner | None = None,
     ) -> None:
-        """``plans``: the profile's, as ``plan_profile`` built them (None: planned here)."""
+        """``plans``: the profile's, as ``plan_profile`` built them (None: planned here);
+        ``planner``: where transitions from the swing estimate are solved (None: inline,
+        as in virtual time; the cycle process passes its worker process)."""
+        self.planner: TransitionPlanner = planner if planner is not None else InlinePlanner()
+        self.settle_requested = False  # REST asked for a settle: taken at the next cycle
+        self._settle_edge = False
         self.payload_from_plc = payload_from_plc
         self.payload_id = 0
         self.payload_requested = 0
@@ -216,6 +224,7 @@ class Supervisor:
         # the crane rows taken since this cycle began (a latch outside it adds its own)
         self.crane_transitions: list[CraneTransition] = []
         self.axes: dict[AxisName, AxisController] = {}
+        self.observers: dict[AxisName, EstimateSource] = {}  # each axis's swing estimate
         self._configure(profile, rope_full_scale_m, plans)
         self.fault = FaultCode.NONE
         self.fault_axis: AxisName | None = None
@@ -257,6 +266,7 @@ class Supervisor:
                 DriveEnableGate(profile, axis),
                 DriveWatch(profile, axis, profile.axis(axis).inverter),
                 self.payload_id,
+                self.planner,
                 previous[axis].bypass if axis in previous else False,
             )
             for axis in profile.axis_names
@@ -300,6 +310,10 @@ class Supervisor:
 
     def request_reset(self) -> None:
         self._reset_requested = True
+
+    def request_settle(self, now: float) -> None:
+        """Damp the swing present at rest (REST's settle; the PLC's bit is its own edge)."""
+        self.settle_requested = True
 
     def request_payload(self, payload_id: int) -> None:
         """Select the payload from REST (profiles whose PLC map carries no payload id)."""
@@ -352,6 +366,11 @@ class Supervisor:
         if inputs is not None and previous is not None:
             edge = inputs.fault_reset_request and not previous.fault_reset_request
             self._reset_requested = self._reset_requested or edge
+        self._settle_edge = (
+            inputs is not None
+            and inputs.settle_request
+            and not (previous is not None and previous.settle_request)
+        )
         if self._reset_requested:
             self._reset_requested = False
             self._reset_until = now + RESET_PULSE_S
@@ -404,14 +423,20 @@ class Supervisor:
         shared: Shared,
     ) -> None:
         """Nothing latched: each axis runs its own table on its own reading."""
+        answers = tuple(self.planner.poll())
         try:
             for name, axis in self.axes.items():
                 went = previous is not None and previous[name].go_to_target
                 edge = previous is not None and views[name].go_to_target and not went
-                axis.step(now, views[name], edge, shared)
+                axis.step(now, views[name], edge, shared, self._estimate(name), answers)
         except ValueError as error:  # e.g. a table that cannot serve this rope length
             self.fail_internal(str(error))
         self._stop_requested = False
+        self.settle_requested = False
+
+    def _estimate(self, name: AxisName) -> SwayEstimate | None:
+        observer = self.observers.get(name)
+        return None if observer is None else observer.estimate
 
     def _end_without_api(self, now: float) -> None:
         """After the API process died: API_LOST once every axis is at rest (the stop this
@@ -419,7 +444,7 @@ class Supervisor:
         if not self._api_lost or self.ended:
             return
         if self._api_lost_deadline is None:
-            ends = [t.end for axis in self.axes.values() for t in axis.online.transitions]
+            ends = [axis.online.end_of_transitions() for axis in self.axes.values()]
             self._api_lost_deadline = max([now, *ends]) + API_LOST_MARGIN_S
         overran = now > self._api_lost_deadline
         if self.moving and not overran:
@@ -527,6 +552,7 @@ class Supervisor:
             hoist_speed_mps=self._hoist_speed.speed_mps,
             remote_enable=inputs.remote_enable,
             stop_requested=self._stop_requested or self._api_lost,
+            settle_requested=self.settle_requested or self._settle_edge,
         )
 
     # -- outputs --------------------------------------------------------------------------------

@@ -169,15 +169,21 @@ def shortest(
     base: FloatArray | None = None,
     hint: int | None = None,
     slack: float = 0.0,
+    min_steps: int = 1,
+    resolution: float = 0.0,
 ) -> TransitionPlan:
-    """The fewest steps (up to ``max_steps``) that meet the problem; then, with ``slack`` >
-    0, the plan at (1 + slack) times that many steps (the same LP: a margin in time that
-    the least total |a - base| turns into smoothness, mostly without braking).
+    """The fewest steps (``min_steps`` up to ``max_steps``) that meet the problem; then,
+    with ``slack`` > 0, the plan at (1 + slack) times that many steps (the same LP: a
+    margin in time that the least total |a - base| turns into smoothness, mostly without
+    braking). ``resolution`` > 0 ends the bisection once the bracket is within that
+    fraction of its upper end (the online planner's: a few LPs fewer, a few % longer).
 
     The search gallops from ``hint`` (a neighbouring rope length's answer, the base's
     length) and bisects the bracket: a good hint takes a few LPs.
     """
-    low = problem.fewest_steps - 1  # known to fail (or trivially: no steps)
+    # known to fail (or trivially: no steps), or shorter than asked for: ``min_steps`` keeps
+    # a planned shape's own length when the plan is that shape plus a correction
+    low = max(problem.fewest_steps, min_steps) - 1
     lps = 0
 
     def attempt(n: int) -> FloatArray | None:
@@ -215,7 +221,7 @@ def shortest(
             f"no transition of up to {max_steps * problem.dt:.2f} s reaches "
             f"{problem.v_target:.3f} m/s with both modes at rest (|a| <= {problem.a_max} m/s^2)"
         )
-    while high - low > 1:
+    while high - low > max(1, int(resolution * high)):
         mid = (low + high) // 2
         found = attempt(mid)
         if found is None:
@@ -287,3 +293,25 @@ def refine_nonlinear(
 def plant_swing(plant: ModalPlant, rows: FloatArray) -> float:
     """|mode 1| + |mode 2| of the DMP swing for a state in the rows of ``final_rows``."""
     return float(np.hypot(rows[:2], rows[2:]).sum())
+
+
+def first_feasible(
+    problem: TransitionProblem, base: FloatArray, max_steps: int, growth: float = 1.15
+) -> TransitionPlan:
+    """The plan closest to ``base`` at the base's own length, or (where the swing to cancel
+    needs more time) at the first of lengths growing by ``growth`` that is feasible: a
+    method's shape plus a correction, in one LP where nothing needs more time."""
+    n, lps = max(len(base), problem.fewest_steps), 0
+    while n <= max_steps:
+        lps += 1
+        accel = solve_steps(problem, n, base)
+        if accel is not None:
+            final = residual(problem.plant, problem.modal0, problem.dt, accel)
+            return TransitionPlan(
+                problem.dt, problem.v0, accel, problem.plant.swing_amplitude(final), lps
+            )
+        n = max(n + 1, math.ceil(n * growth))
+    raise TransitionInfeasible(
+        f"no transition of up to {max_steps * problem.dt:.2f} s reaches "
+        f"{problem.v_target:.3f} m/s with both modes at rest (|a| <= {problem.a_max} m/s^2)"
+    )

@@ -79,6 +79,7 @@ class PlcInputs(BaseModel):
     # The PLC's watchdog on the gateway's heartbeat tripped (maps that carry it: the trip
     # is named as such, not folded into the drive's fault bit). Maps without it leave False.
     plc_watchdog_tripped: bool = False
+    settle_request: bool = False  # rising edge at rest: damp the swing present (settle)
     axes: dict[str, AxisInputs] = Field(default_factory=dict, description="per travel axis")
 
 

@@ -15,14 +15,30 @@ rise at least as fast as it at every moment, so no later step overtakes an earli
 the setpoint stays between the targets (with the same shape for both, that is the argument
 above). The supervisor holds a speed-reference change until the running steps have ended,
 so the accelerations of two steps of one sign never add up.
+
+Two kinds of transition are never summed:
+
+- a shape that brakes (``TransitionShape.monotone`` False: ``optimal``, ``robust``): its
+  sum with a later step can leave 0 .. v_max. A command while one runs folds the setpoint
+  at its present value and ramps from there at a_max (monotone, so within the targets,
+  and the button reaches the setpoint at once); the transition planner then solves the
+  rest from the present state as one problem (``gateway.control.sway_cancel``);
+- a ``VelocityPlan`` (a transition solved from the present state): it *is* the setpoint
+  from its start on (``adopt``). A command while it runs folds the same way, with the
+  method's own shape for the step from the present value.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-from gateway.shaping.methods import Shaper
+from gateway.shaping.methods import Shaper, TrapezoidShaper
 from gateway.shaping.shape import TransitionShape
+from gateway.shaping.velocity_plan import VelocityPlan
+
+# A plan adopted at a moment must start from the setpoint there (it was solved from the
+# value the running transitions give then): more than this apart is a planner's mistake.
+ADOPT_TOLERANCE_MPS = 1e-6
 
 
 @dataclass(frozen=True)
@@ -38,9 +54,13 @@ class OnlineShaper:
 
     def __init__(self, shaper: Shaper) -> None:
         self.shaper = shaper
+        self._ramp = TrapezoidShaper(shaper.crane)
         self._base = 0.0
         self._target = 0.0
         self._active: list[ActiveTransition] = []
+        self._plan: VelocityPlan | None = None
+        self.commanded_at: float | None = None  # the last command that changed the target
+        self.folded_at: float | None = None  # the last command that had to fold (see above)
 
     @property
     def target(self) -> float:
@@ -52,8 +72,51 @@ class OnlineShaper:
         """The steps not yet folded into the base (all of them until ``setpoint`` runs)."""
         return tuple(self._active)
 
+    @property
+    def plan(self) -> VelocityPlan | None:
+        """The adopted plan, pending (t < start) or running, until it has ended."""
+        return self._plan
+
     def in_transition(self, t: float) -> bool:
+        if self._plan is not None:
+            return t < self._plan.end  # the plan replaced what ran before it
         return any(tr.end > t for tr in self._active)
+
+    def end_of_transitions(self) -> float:
+        """When the running transitions (or the plan that replaced them) end."""
+        if self._plan is not None:
+            return self._plan.end
+        return max((tr.end for tr in self._active), default=float("-inf"))
+
+    def sums_safely(self, t: float) -> bool:
+        """Whether a step commanded at ``t`` may be summed with what runs (see the module
+        docstring): nothing runs, or only monotone shapes do."""
+        if self._plan is not None and t < self._plan.end:
+            return False
+        return all(tr.shape.monotone for tr in self._active if tr.end > t)
+
+    def peek(self, t: float) -> float:
+        """The setpoint at ``t`` without folding anything (``t`` not before the last
+        ``setpoint`` call): what the running transitions give there."""
+        if self._plan is not None and t >= self._plan.start:
+            return self._plan.value(t)
+        v = self._base
+        for tr in self._active:
+            v += tr.dv if t > tr.end else tr.dv * tr.shape.value(t - tr.start)
+        return v
+
+    def adopt(self, plan: VelocityPlan) -> None:
+        """From ``plan.start`` on the setpoint is ``plan``: it must start from what runs
+        there and end on the target."""
+        there = self.peek(plan.start)
+        if abs(there - plan.v0) > ADOPT_TOLERANCE_MPS or (
+            abs(plan.v_end - self._target) > ADOPT_TOLERANCE_MPS
+        ):
+            raise ValueError(
+                f"a plan from {plan.v0:.6f} to {plan.v_end:.6f} m/s cannot take over at "
+                f"{plan.start:.3f} s from {there:.6f} m/s towards {self._target:.6f} m/s"
+            )
+        self._plan = plan
 
     def transition_started_at(self) -> float | None:
         """Start of the oldest transition still running (None when at rest or cruising)."""
@@ -65,14 +128,46 @@ class OnlineShaper:
         dv = v_target - self._target
         if dv == 0.0:
             return t
+        self.commanded_at = t
+        if not self.sums_safely(t):
+            return self._fold_and_step(t, v_target, l1)
         steady = not self.in_transition(t)
         shape = self.shaper.transition_for(l1, dv) if steady else self.shaper.transition(l1)
         self._active.append(ActiveTransition(t, dv, shape, t + shape.duration))
         self._target = v_target
         return t + shape.duration
 
+    def _fold_and_step(self, t: float, v_target: float, l1: float) -> float:
+        """Freeze the setpoint at its value at ``t`` and step from there to ``v_target``:
+        with the method's shape after a plan of its own method, else (a braking shape ran)
+        at a_max."""
+        braking_ran = self._plan is None or not self.shaper.transition(l1).monotone
+        self.folded_at = t
+        v_now = self.peek(t)
+        self._base, self._active, self._plan = v_now, [], None
+        dv = v_target - v_now
+        self._target = v_target
+        if dv == 0.0:
+            return t
+        shaper = self._ramp if braking_ran else self.shaper
+        shape = shaper.transition_for(l1, dv)
+        self._active.append(ActiveTransition(t, dv, shape, t + shape.duration))
+        return t + shape.duration
+
+    def fold(self, t: float, l1: float) -> float:
+        """Leave the running plan at ``t`` for a step from its present value to the
+        target (a stop of a settle move, whose target is already 0)."""
+        if self._plan is None:
+            return self.end_of_transitions()
+        self.commanded_at = t
+        return self._fold_and_step(t, self._target, l1)
+
     def setpoint(self, t: float) -> float:
         """Velocity setpoint at time ``t`` (t must not go backwards between calls)."""
+        if self._plan is not None and t >= self._plan.start:
+            if t <= self._plan.end:
+                return self._plan.value(t)
+            self._base, self._active, self._plan = self._plan.v_end, [], None
         while self._active and self._active[0].end < t:
             self._base += self._active.pop(0).dv  # finished: s = 1 from now on
         v = self._base
@@ -85,3 +180,6 @@ class OnlineShaper:
         self._base = 0.0
         self._target = 0.0
         self._active.clear()
+        self._plan = None
+        self.commanded_at = None
+        self.folded_at = None

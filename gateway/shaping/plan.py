@@ -17,6 +17,10 @@ from gateway.shaping.methods import Shaper
 from gateway.shaping.online import OnlineShaper
 
 
+class OverlappingBrakingShape(ValueError):
+    """An offline plan cannot sum a step with a running transition that brakes."""
+
+
 @dataclass(frozen=True)
 class Command:
     """At time ``t`` the operator asks for velocity ``v``."""
@@ -43,6 +47,13 @@ def plan_commands(
     """Velocity on a grid of step ``dt`` until the last transition ends (or ``t_end``)."""
     online = OnlineShaper(shaper)
     for cmd in sorted(commands, key=lambda c: c.t):
+        if not online.sums_safely(cmd.t):
+            raise OverlappingBrakingShape(
+                f"a command at {cmd.t:.3f} s falls inside a transition that brakes "
+                f"({shaper.name}): online it is solved from the state there, offline plans "
+                f"need each command after the last transition ended "
+                f"({online.end_of_transitions():.3f} s)"
+            )
         online.command(cmd.t, cmd.v, l1)
     steps = [(tr.start, tr.dv, tr.shape) for tr in online.transitions]
     transitions = tuple((tr.start, tr.end) for tr in online.transitions)

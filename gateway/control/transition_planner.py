@@ -1,0 +1,205 @@
+"""Transitions solved from the present state, off the control cycle's loop.
+
+A transition that cancels the sway present, a replan after the drive lagged and a settle
+move are each one linear program (``gateway.physics.transition_lp``): milliseconds per LP
+and a few to a few dozen LPs per search, plus scipy's import (about a second and 45 MB).
+None of that may run in the cycle's loop, so the cycle *submits* a request for a moment a
+little ahead (``sway_cancel.LEAD_S``), keeps writing the setpoint it has, and *polls*
+each cycle without waiting; an answer that comes in time takes over at that moment, a
+late one is dropped.
+
+Two planners behind one interface:
+
+- ``ProcessPlanner``: a worker process (spawned, so it shares nothing with the cycle's
+  memory), started with the cycle and warmed up (scipy imported, one LP solved) before
+  the first request. The cycle process's own memory does not grow by scipy's.
+- ``InlinePlanner``: solves at ``submit`` and hands the answer out ``latency_polls``
+  polls later: the virtual-time tests' planner, deterministic, and what a test uses to
+  check that the cycle copes with answers that arrive late or never.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing
+import multiprocessing.connection
+import time
+from collections import deque
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from gateway.physics.modal_plant import ModalPlant
+from gateway.physics.params import CraneParams
+from gateway.physics.transition_lp import (
+    TransitionInfeasible,
+    TransitionProblem,
+    first_feasible,
+    shortest,
+)
+
+WARM_UP_TIMEOUT_S = 30.0
+RESOLUTION = 0.03  # a minimum-time plan online: within 3 % of the shortest, fewer LPs
+
+
+@dataclass(frozen=True)
+class PlanRequest:
+    """One transition to solve, in the axis's travel direction (magnitudes: a plan for
+    the reverse direction is asked for with the modal state's sign flipped)."""
+
+    request_id: str  # "<axis>:<n>": answers go back to the axis that asked
+    crane: CraneParams
+    l1: float
+    dt: float
+    v0: float
+    v_target: float
+    v_lo: float
+    v_hi: float
+    modal0: tuple[float, float, float, float]  # eta_1, eta_1', eta_2, eta_2'
+    max_steps: int
+    base: tuple[float, ...] | None = None  # the shape to stay close to (and as long as)
+    x_window: tuple[float, float] | None = None
+    hint: int | None = None  # where the minimum-time search starts (no base)
+
+    def problem(self) -> TransitionProblem:
+        plant = ModalPlant.at(self.crane, self.l1)
+        return TransitionProblem(
+            plant,
+            self.dt,
+            self.crane.a_max,
+            self.v0,
+            self.v_target,
+            self.v_lo,
+            self.v_hi,
+            np.array(self.modal0, dtype=np.float64).reshape(2, 2),
+            x_window=self.x_window,
+        )
+
+
+@dataclass(frozen=True)
+class PlanAnswer:
+    """The accelerations solved (None: no plan, ``error`` says why) and what it cost."""
+
+    request_id: str
+    accel: tuple[float, ...] | None
+    error: str
+    solve_s: float
+    lps: int
+    residual_rad: float
+
+
+def solve(request: PlanRequest) -> PlanAnswer:
+    """The request's plan: with a base, the base plus the least correction (longer only
+    where it must be); without, the shortest from the state to within ``RESOLUTION``.
+    Not refined on the nonlinear model: what that adds (1e-4 deg) is far below what the
+    estimate's own error leaves, and each round is another LP in the time budget."""
+    began = time.perf_counter()
+    try:
+        problem = request.problem()
+        if request.base is not None:
+            base = np.array(request.base, dtype=np.float64)
+            plan = first_feasible(problem, base, request.max_steps)
+        else:
+            plan = shortest(problem, request.max_steps, hint=request.hint, resolution=RESOLUTION)
+    except (TransitionInfeasible, ValueError) as refused:
+        return PlanAnswer(
+            request.request_id, None, str(refused), time.perf_counter() - began, 0, 0.0
+        )
+    return PlanAnswer(
+        request.request_id,
+        tuple(float(a) for a in plan.accel),
+        "",
+        time.perf_counter() - began,
+        plan.lps,
+        plan.residual_rad,
+    )
+
+
+class TransitionPlanner(Protocol):
+    def submit(self, request: PlanRequest) -> None: ...
+
+    def poll(self) -> list[PlanAnswer]:
+        """Answers that have arrived since the last poll (never waits)."""
+        ...
+
+    def close(self) -> None: ...
+
+
+class InlinePlanner:
+    """Solves at ``submit``; each answer is handed out ``latency_polls`` polls later."""
+
+    def __init__(self, latency_polls: int = 1) -> None:
+        self.latency_polls = latency_polls
+        self._waiting: deque[tuple[int, PlanAnswer]] = deque()
+        self._polls = 0
+        self.answered: list[PlanAnswer] = []  # every answer handed out, for tests and benches
+
+    def submit(self, request: PlanRequest) -> None:
+        self._waiting.append((self._polls + self.latency_polls, solve(request)))
+
+    def poll(self) -> list[PlanAnswer]:
+        self._polls += 1
+        ready = []
+        while self._waiting and self._waiting[0][0] <= self._polls:
+            ready.append(self._waiting.popleft()[1])
+        self.answered += ready
+        return ready
+
+    def close(self) -> None:
+        self._waiting.clear()
+
+
+def _serve(conn: multiprocessing.connection.Connection) -> None:
+    """The worker: warm up, say so, then answer requests until the pipe closes."""
+    from gateway.physics.robust_lp import linprog
+
+    linprog([1.0], bounds=[(0.0, 1.0)], method="highs")
+    conn.send("ready")
+    while True:
+        try:
+            request = conn.recv()
+        except (EOFError, OSError):
+            return
+        conn.send(solve(request))
+
+
+class ProcessPlanner:
+    """Requests to a spawned worker process over a pipe; ``poll`` never blocks."""
+
+    def __init__(self) -> None:
+        context = multiprocessing.get_context("spawn")
+        self._conn, child = context.Pipe()
+        self._process = context.Process(
+            target=_serve, args=(child,), name="crane-gateway transition planner", daemon=True
+        )
+        self._process.start()
+        child.close()
+        if not self._conn.poll(WARM_UP_TIMEOUT_S) or self._conn.recv() != "ready":
+            self.close()
+            raise RuntimeError("the transition planner process did not start")
+
+    @property
+    def alive(self) -> bool:
+        return self._process.is_alive()
+
+    def submit(self, request: PlanRequest) -> None:
+        # a dead worker answers nothing: the cycle keeps its setpoint and reports it late
+        with contextlib.suppress(BrokenPipeError, OSError):
+            self._conn.send(request)
+
+    def poll(self) -> list[PlanAnswer]:
+        answers = []
+        try:
+            while self._conn.poll(0):
+                answers.append(self._conn.recv())
+        except (EOFError, OSError):
+            pass
+        return answers
+
+    def close(self) -> None:
+        self._conn.close()
+        self._process.join(timeout=2.0)
+        if self._process.is_alive():
+            self._process.kill()
+            self._process.join(timeout=2.0)
