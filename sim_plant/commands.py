@@ -172,6 +172,29 @@ class TargetCommand(BaseModel):
     axis: AxisField
 
 
+class DriveHoldCommand(BaseModel):
+    """Make an axis's drive hold its output frequency for ``seconds`` whatever it is
+    commanded (a current limit, a slow PLC, a stall): the motion lags the gateway's plan."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    do: Literal["drive_hold"]
+    seconds: float = Field(gt=0, le=10, description="how long the ramp output stays frozen")
+    axis: AxisField
+
+
+class SwingCommand(BaseModel):
+    """Set the payload in ``axis``'s plane swinging in its first mode with ``deg`` of DMP
+    amplitude, passing through the vertical now (a push; wind): sway already there when
+    the gateway plans."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    do: Literal["swing"]
+    deg: float = Field(ge=0, le=10, description="DMP swing amplitude, deg")
+    axis: AxisField
+
+
 Command = (
     SimpleCommand
     | AxisCommand
@@ -180,9 +203,18 @@ Command = (
     | SpeedReferenceCommand
     | TargetCommand
     | DriveGainCommand
+    | DriveHoldCommand
+    | SwingCommand
 )
 # commands with an axis
-AXIS_BOUND = (AxisCommand, SpeedReferenceCommand, TargetCommand, DriveGainCommand)
+AXIS_BOUND = (
+    AxisCommand,
+    SpeedReferenceCommand,
+    TargetCommand,
+    DriveGainCommand,
+    DriveHoldCommand,
+    SwingCommand,
+)
 
 # An axis's action with the axis in its name: press_<axis>_forward, <axis>_drive_fault_clear,
 # <axis>_speed_reference, <axis>_target. The trolley's name never appears in one.
@@ -272,6 +304,14 @@ class TimedDriveGainCommand(DriveGainCommand, _Timed):
     pass
 
 
+class TimedDriveHoldCommand(DriveHoldCommand, _Timed):
+    pass
+
+
+class TimedSwingCommand(SwingCommand, _Timed):
+    pass
+
+
 TimedCommand = Annotated[
     TimedSimpleCommand
     | TimedAxisCommand
@@ -279,7 +319,9 @@ TimedCommand = Annotated[
     | TimedPayloadCommand
     | TimedSpeedReferenceCommand
     | TimedTargetCommand
-    | TimedDriveGainCommand,
+    | TimedDriveGainCommand
+    | TimedDriveHoldCommand
+    | TimedSwingCommand,
     Field(discriminator="do"),
     BeforeValidator(canonical),
 ]

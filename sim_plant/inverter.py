@@ -54,6 +54,7 @@ class Inverter:
         self.fault = False
         self.fault_cause = False
         self.speed_gain = 1.0
+        self.hold_s = 0.0  # the ramp output stays frozen this much longer (a held drive)
 
     @property
     def speed_mps(self) -> float:
@@ -83,6 +84,9 @@ class Inverter:
         if self._pipeline:
             self._pipeline.append(command)
             command = self._pipeline.popleft()
+        if self.hold_s > 0.0:
+            self.hold_s = max(0.0, self.hold_s - self.step_s)
+            hold = True
         if quick_stop or self.fault:
             target, rate = 0.0, self._emergency_ramp
         elif hold:

@@ -42,6 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gateway.physics.modal_plant import ModalPlant
 from gateway.physics.modes import modal_dmp_amplitudes
 from gateway.physics.params import CraneParams
 from sim_plant.config import EncoderConfig
@@ -172,6 +173,15 @@ class Plant:
         """
         state = np.array([[self.theta1], [self.theta2], [self.omega1], [self.omega2]])
         return float(modal_dmp_amplitudes(self.params, [self.rope_length_m], state).sum())
+
+    def swing_first_mode(self, amplitude_rad: float) -> None:
+        """Swing in the first linear mode with this DMP amplitude, through the vertical
+        now (the angles zero, the rates at their peak): sway the gateway did not cause."""
+        plant = ModalPlant.at(self.params, self.rope_length_m)
+        modal = np.zeros((2, 2))
+        modal[0, 1] = amplitude_rad * plant.omega[0]
+        _, _, self.omega1, self.omega2 = plant.angles(modal)
+        self.theta1 = self.theta2 = 0.0
 
     def carry(self, params: CraneParams) -> None:
         """Hang another payload on the hook (same ropes, trolley and rope length), still."""

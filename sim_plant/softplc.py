@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import math
 from collections import deque
 from collections.abc import Awaitable, Callable, Mapping, Sequence
 
@@ -53,10 +54,12 @@ from sim_plant.commands import (
     AxisCommand,
     Command,
     DriveGainCommand,
+    DriveHoldCommand,
     HoistCommand,
     PayloadCommand,
     SimpleCommand,
     SpeedReferenceCommand,
+    SwingCommand,
     TargetCommand,
     axis_problem,
 )
@@ -334,6 +337,10 @@ class SoftPlc:
             self.axes[command.axis].panel.target_position_m = command.position_m
         elif isinstance(command, DriveGainCommand):
             self.axes[command.axis].unit.inverter.speed_gain = command.gain
+        elif isinstance(command, DriveHoldCommand):
+            self.axes[command.axis].unit.inverter.hold_s = command.seconds
+        elif isinstance(command, SwingCommand):
+            self.axes[command.axis].plant.swing_first_mode(math.radians(command.deg))
         elif isinstance(command, AxisCommand):
             axis = self.axes[command.axis]
             if command.do in AXIS_BUTTONS:

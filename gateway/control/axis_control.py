@@ -316,16 +316,21 @@ class AxisController:
             self.lagged = False
             return
         owed = self._owed_mps(cycle)
-        self.lagged = self.lagged or abs(owed) > LAG_S * self.shaper.crane.a_max
-        started = online.commanded_at == now
-        if started:
+        if abs(owed) > LAG_S * self.shaper.crane.a_max:
+            self.lagged = True  # replanned once the drive follows again
+            return
+        if online.commanded_at == now:
             swing = estimate.plant.swing_amplitude(estimate.modal)
             if swing < math.radians(CANCEL_DEG) and online.folded_at != now:
                 return
             kind = "cancel"
-        elif self.lagged and end_residual(
-            estimate, online, now, self.direction, owed, self.canceller.delay_s
-        ) > math.radians(REPLAN_DEG):
+        elif self.lagged:
+            self.lagged = False
+            leftover = end_residual(
+                estimate, online, now, self.direction, owed, self.canceller.delay_s
+            )
+            if leftover <= math.radians(REPLAN_DEG):
+                return
             kind = "replan"
         else:
             return
@@ -334,7 +339,9 @@ class AxisController:
             return
         assert self.rope_used is not None
         braking = not self.shaper.transition(self.rope_used).monotone
-        asked = canceller.cancel_request(now, online, estimate, self.direction, owed, kind, braking)
+        asked = canceller.cancel_request(
+            now, online, estimate, self.direction, owed, kind, braking, self._v_max()
+        )
         if asked is not None:
             self._submit(*asked)
 
@@ -359,6 +366,7 @@ class AxisController:
                 max_steps=spec.max_steps,
                 base=spec.base,
                 x_window=spec.x_window,
+                hint=spec.hint,
             )
         )
 

@@ -97,6 +97,7 @@ class PlanRequestSpec:
     max_steps: int
     base: tuple[float, ...] | None
     x_window: tuple[float, float] | None
+    hint: int | None = None
 
 
 def caught_up(
@@ -220,27 +221,31 @@ class SwayCanceller:
         pending_mps: float,
         kind: str,
         braking_method: bool,
+        v_max: float,
     ) -> tuple[str, PlanRequestSpec] | None:
         """A request to take the running transition over from the state ``LEAD_S`` ahead,
-        or None where it has ended by then (nothing to take over)."""
+        or None where it has ended by then (nothing to take over). The plan may use the
+        whole 0 .. v_max: a window of only the step's own speeds leaves a transition that
+        starts near its target no room to cancel anything."""
         start = now + self.dt * math.ceil(LEAD_S / self.dt - 1e-9)
         if online.end_of_transitions() <= start:
             return None
         plant = estimate.plant
         modal = predict(estimate, online, now, start, self.dt, direction, pending_mps, self.delay_s)
         v0, target = online.peek(start), online.target
-        base = None if braking_method else remaining_accel(online, start, self.dt)
+        remaining = remaining_accel(online, start, self.dt)
         spec = PlanRequestSpec(
             l1=plant.l1,
             dt=self.dt,
             v0=v0,
             v_target=target,
-            v_lo=min(v0, target),
-            v_hi=max(v0, target),
+            v_lo=0.0,
+            v_hi=max(v_max, v0, target),
             modal0=_flat(modal),
             max_steps=self.max_steps(plant),
-            base=base,
+            base=None if braking_method else remaining,
             x_window=None,
+            hint=len(remaining),
         )
         request_id = self.new_id()
         self.pending = _Pending(request_id, start, v0, direction, online.commanded_at, kind)
@@ -269,6 +274,7 @@ class SwayCanceller:
                 max_steps=self.max_steps(plant),
                 base=None,
                 x_window=(low, high),
+                hint=math.ceil(0.5 * plant.period_s() / self.dt),
             )
             request_id = self.new_id()
             self.settle_requests.append(_Pending(request_id, start, 0.0, direction, None, "settle"))
