@@ -204,6 +204,29 @@ class ControlConfig(BaseModel):
         return self
 
 
+class ObserverConfig(BaseModel):
+    """How well the sway observer's model knows the crane (``gateway.control.sway_observer``).
+
+    The observer propagates the swing open loop from the motion the trolley made, so its
+    estimate drifts with the model's error: a rope length 10 % off moves the first mode's
+    frequency about 5 %, and the phase error grows with the time since the motion that
+    excited the swing. The accuracy stated here sizes that drift (the uncertainty reported,
+    and where a correction would no longer be trusted) and, where the PLC has a swing
+    sensor, the Kalman filter's process noise; the sensor's noise weighs its readings.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    rope_accuracy: Real = Bound(0.0, 0.5, "(relative)").field(
+        "how far the rope length the model swings with may be off the real pendulum's "
+        "(0.1: +-10 %; rigging and masses included as their effect on the frequencies)",
+        0.1,
+    )
+    sensor_noise_deg: Real = Bound(0.001, 10.0, "deg").field(
+        "standard deviation of the swing sensor's hook angle, where the map carries one", 0.1
+    )
+
+
 TRAVEL = Bound(-10_000, 10_000, "m")  # trolley position, as the PLC's encoder counts it
 
 
@@ -321,6 +344,9 @@ class Profile(BaseModel):
     shaping: ShapingConfig = ShapingConfig()
     inverter: InverterConfig = InverterConfig()
     control: ControlConfig = ControlConfig()
+    observer: ObserverConfig = Field(
+        default_factory=ObserverConfig, description="the sway observer's model accuracy"
+    )
     positioning: PositioningConfig | None = Field(
         default=None, description="travel limits for go_to_target; without them it is refused"
     )

@@ -81,6 +81,9 @@ from gateway.control.state_table import (
     CraneTransition,
     crane_row,
 )
+from gateway.control.sway_observer import SwayObserver
+from gateway.control.sway_state import SwayState
+from gateway.physics.params import CraneParams
 from gateway.plc.signal_names import TROLLEY, AxisName
 from gateway.plc.signals import AxisInputs, AxisOutputs, PlcInputs, PlcOutputs
 from gateway.profiles import Profile
@@ -113,6 +116,9 @@ class AxisStatus(BaseModel):
     positioning: bool
     target_position_m: float | None
     v_max_mps: float = Field(description="the cruise speed of the payload on this axis")
+    sway: SwayState = Field(
+        default_factory=SwayState, description="the sway observer's estimate of this plane"
+    )
 
 
 class SupervisorStatus(BaseModel):
@@ -216,6 +222,10 @@ class Supervisor:
         # the crane rows taken since this cycle began (a latch outside it adds its own)
         self.crane_transitions: list[CraneTransition] = []
         self.axes: dict[AxisName, AxisController] = {}
+        self.observers: dict[AxisName, SwayObserver] = {}
+        # each axis's signed setpoints of the last two cycles (time, m/s): the setpoint's
+        # acceleration, for an observer whose map carries neither speed nor frequency
+        self._setpoints: dict[AxisName, tuple[float, float, float]] = {}
         self._configure(profile, rope_full_scale_m, plans)
         self.fault = FaultCode.NONE
         self.fault_axis: AxisName | None = None
@@ -264,6 +274,22 @@ class Supervisor:
         for axis, controller in self.axes.items():
             if axis in previous:
                 controller.armed = previous[axis].armed
+        self._configure_observers(profile)
+
+    def _configure_observers(self, profile: Profile) -> None:
+        """Each axis's observer. One whose crane, model accuracy and motion signal stay is
+        kept, so a change of profile at rest does not forget a swing still going on."""
+        previous = self.observers
+        self.observers = {}
+        for name, controller in self.axes.items():
+            fresh = SwayObserver.for_axis(profile, name, _axis_crane(controller))
+            kept = previous.get(name)
+            same = kept is not None and (kept.crane, kept.config, kept.source) == (
+                fresh.crane,
+                fresh.config,
+                fresh.source,
+            )
+            self.observers[name] = kept if same and kept is not None else fresh
 
     def axis(self, name: AxisName) -> AxisController:
         return self.axes[name]
@@ -343,8 +369,20 @@ class Supervisor:
                 axis.idle_step(now, views[name])
         else:
             self._operate(now, views, previous_views, shared)
+        self._observe(now, views, shared.rope_length_m if shared.rope_plausible else math.nan)
         self._end_without_api(now)
         return self._outputs(now, inputs)
+
+    def _observe(self, now: float, views: dict[AxisName, AxisInputs] | None, l1: float) -> None:
+        """Every axis's observer, every cycle, in every mode (faults, bypass, hoisting
+        included): the swing goes on whatever the gateway does."""
+        for name, axis in self.axes.items():
+            setpoint = axis.speed_mps * (axis.direction or 1)
+            t_last, last, before = self._setpoints.get(name, (now, setpoint, setpoint))
+            dt = now - t_last
+            accel = (last - before) / dt if dt > 0.0 else 0.0  # the change that took effect
+            self._setpoints[name] = (now, setpoint, last)
+            self.observers[name].update(now, None if views is None else views[name], l1, accel)
 
     def _note_reset(self, now: float, previous: PlcInputs | None, inputs: PlcInputs | None) -> None:
         """A reset asked for (REST, or the pendant's rising edge) starts the reset pulse;
@@ -381,6 +419,7 @@ class Supervisor:
         self._plc_heartbeat = None
         self._rope.last_value = None
         self._previous_views = None
+        self._observe(now, None, math.nan)
         self._end_without_api(now)
         return self._outputs(now, None)
 
@@ -390,8 +429,9 @@ class Supervisor:
             self.payload_requested = inputs.payload_id
         if not self.moving and self.payload_requested != self.payload_id:
             self.payload_id = self.payload_requested
-            for axis in self.axes.values():
+            for name, axis in self.axes.items():
                 axis.select_payload(self.payload_id)
+                self.observers[name].carry(_axis_crane(axis))
         for axis in self.axes.values():
             if not axis.moving:
                 axis.take_bypass(inputs.anti_sway_bypass)
@@ -548,6 +588,7 @@ class Supervisor:
             states[name] = axis.state(now, faulted, enabled)
             code = self._axis_code(name, self.fault, axis.refusal)
             words[name] = axis.outputs(states[name], code, faulted, reset)
+            words[name].swing_estimate_deg = self.observers[name].estimate.amplitude_deg
         transition = any(axis.in_transition(now) for axis in self.axes.values())
         self.status = self._status(now, inputs, states)
         inhibit = transition and self.profile.control.hoist_inhibit_during_transition
@@ -582,6 +623,7 @@ class Supervisor:
             positioning=axis.positioning is not None,
             target_position_m=axis.positioning.target_m if axis.positioning else None,
             v_max_mps=plan.v_max if plan is not None else 0.0,
+            sway=self.observers[name].estimate.view(),
         )
 
     def _status(
@@ -610,3 +652,9 @@ class Supervisor:
             present=self.causes.present(now),
             resets_blocked=self.resets_blocked,
         )
+
+
+def _axis_crane(axis: AxisController) -> CraneParams:
+    """The crane of the payload ``axis`` plans for, in its plane: what its observer swings."""
+    plan = axis.active_plan or axis.plans[0]
+    return plan.payload.crane

@@ -35,6 +35,9 @@ class AxisInputs(BaseModel):
     go_to_target: bool = False  # rising edge: shaped point-to-point move to the target
     speed_reference: float = 0.0  # fraction of v_max; 0 = full (a PLC that writes nothing)
     target_position_m: float = 0.0  # where go_to_target takes the axis
+    # A swing sensor's hook angle theta1 (rad), where the map carries one: the sway
+    # observer's Kalman correction. None: no sensor.
+    swing_angle_rad: float | None = None
 
 
 class AxisOutputs(BaseModel):
@@ -50,6 +53,7 @@ class AxisOutputs(BaseModel):
     state: int = int(GatewayState.IDLE)
     planned_speed_mps: float = 0.0
     fault_code: int = 0
+    swing_estimate_deg: float = 0.0  # the sway observer's swing envelope in this plane
 
 
 class AxisSensors(BaseModel):
