@@ -202,6 +202,8 @@ def test_metrics_written_through_one_view_are_served_through_another() -> None:
         "crane_axis_state",
         "crane_axis_fault_code",
         "crane_axis_setpoint_meters_per_second",
+        "crane_axis_swing_estimate_degrees",
+        "crane_axis_swing_uncertainty_degrees",
     }
     counts = ("cycles", "cycles_late", "link_errors", "link_reconnects")
     assert {types[f"crane_{name}_total"] for name in counts} == {"counter"}, "counts count"

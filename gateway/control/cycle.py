@@ -248,6 +248,8 @@ class ControlLoop:
             m.axis_state.set(name, sent.state)
             m.axis_fault.set(name, sent.fault_code)
             m.axis_setpoint.set(name, sent.planned_speed_mps)
+            m.axis_swing_estimate.set(name, sent.swing_estimate_deg)
+            m.axis_swing_uncertainty.set(name, status.axes[name].sway.uncertainty_deg)
             axes[name] = _axis_sample(
                 sent,
                 inputs.axes[name] if inputs else None,
@@ -287,4 +289,6 @@ def _axis_sample(
         speed_reference=status.speed_reference,
         positioning=status.positioning,
         target_position_m=status.target_position_m,
+        swing_estimate_deg=status.sway.amplitude_deg,
+        swing_trusted=status.sway.trusted,
     )

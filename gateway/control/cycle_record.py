@@ -32,6 +32,7 @@ from gateway.codes import FAULT_TEXT, FaultCode, GatewayState
 from gateway.control.present_causes import BIT_OF, CAUSE_BITS, PresentCause, codes_of, mask_of
 from gateway.control.shared_ring import RingWriter
 from gateway.control.supervisor import AxisStatus, SupervisorStatus, crane_status
+from gateway.control.sway_state import SOURCES, SwayState
 from gateway.control.telemetry import AxisSample, Sample, make_sample
 from gateway.plc.link import LinkCounters, LinkState
 from gateway.plc.signal_names import AxisName
@@ -95,8 +96,16 @@ AXIS_FIELDS: tuple[tuple[str, str], ...] = (
     ("target_position_m", "d"),  # optional
     ("v_max_mps", "d"),
     ("present_causes", "H"),  # those of the crane's present causes that are this axis's
+    # the sway observer's estimate (the sample's swing estimate is its amplitude)
+    ("sway_hook_deg", "d"),
+    ("sway_payload_deg", "d"),
+    ("sway_amplitude_deg", "d"),
+    ("sway_uncertainty_deg", "d"),
+    ("sway_flags", "B"),  # SWAY_FLAGS' bits
+    ("sway_source", "B"),  # its index in sway_state.SOURCES
     ("present", "B"),
 )
+SWAY_FLAGS = ("trusted", "sensor", "known")
 CRANE_OPTIONAL = ("rope_length_m", "status_rope_length_m")
 AXIS_OPTIONAL = (
     "speed_mps",
@@ -221,6 +230,8 @@ class RecordLayout:
                 speed_reference=block["speed_reference"],
                 positioning=bool(block["positioning"]),
                 target_position_m=block["target_position_m"],
+                swing_estimate_deg=block["sway_amplitude_deg"],
+                swing_trusted=bool(block["sway_flags"] & 1),
             )
         return make_sample(
             seq,
@@ -278,6 +289,7 @@ class RecordLayout:
                 positioning=bool(block["positioning"]),
                 target_position_m=block["target_position_m"],
                 v_max_mps=block["v_max_mps"],
+                sway=_sway(block),
             )
         status = crane_status(
             axes,
@@ -383,8 +395,21 @@ class RecordWriter:
         self._ring.append(*values)
 
 
+def _sway(block: dict[str, Any]) -> SwayState:
+    flags = block["sway_flags"]
+    return SwayState(
+        hook_deg=block["sway_hook_deg"],
+        payload_deg=block["sway_payload_deg"],
+        amplitude_deg=block["sway_amplitude_deg"],
+        uncertainty_deg=block["sway_uncertainty_deg"],
+        source=SOURCES[block["sway_source"]],
+        **{name: bool(flags & (1 << bit)) for bit, name in enumerate(SWAY_FLAGS)},
+    )
+
+
 def _axis_block(sample: AxisSample, status: AxisStatus, present_mask: int) -> list[Any]:
     """One axis's block, in AXIS_FIELDS order."""
+    sway = status.sway
     block: dict[str, Any] = {
         "state": sample.state,
         "fault_code": sample.fault_code,
@@ -407,6 +432,12 @@ def _axis_block(sample: AxisSample, status: AxisStatus, present_mask: int) -> li
         "target_position_m": status.target_position_m,
         "v_max_mps": status.v_max_mps,
         "present_causes": present_mask,
+        "sway_hook_deg": sway.hook_deg,
+        "sway_payload_deg": sway.payload_deg,
+        "sway_amplitude_deg": sway.amplitude_deg,
+        "sway_uncertainty_deg": sway.uncertainty_deg,
+        "sway_flags": sum(1 << bit for bit, name in enumerate(SWAY_FLAGS) if getattr(sway, name)),
+        "sway_source": SOURCES.index(sway.source),
     }
     block["present"] = _present(block, AXIS_OPTIONAL)
     return [block[name] for name in _AXIS_NAMES]

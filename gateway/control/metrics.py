@@ -15,10 +15,12 @@ the profile's name on every series, so that one Prometheus can scrape several ga
 a dashboard can tell them apart. ``gateway.control.metrics_export`` adds build and process
 metrics to the same registry.
 
-What each travel axis does, ``crane_axis_state``, ``crane_axis_fault_code`` and
-``crane_axis_setpoint_meters_per_second``, carries an ``axis`` label (the profile's axis
-names: "trolley", "bridge" ...), one series per axis the crane has, so a further axis is
-a further series of the same family and no query changes.
+What each travel axis does, ``crane_axis_state``, ``crane_axis_fault_code``,
+``crane_axis_setpoint_meters_per_second`` and the sway observer's
+``crane_axis_swing_estimate_degrees`` and ``crane_axis_swing_uncertainty_degrees``,
+carries an ``axis`` label (the profile's axis names: "trolley", "bridge" ...), one
+series per axis the crane has, so a further axis is a further series of the same family
+and no query changes.
 
 ``CycleMetrics()`` without a buffer keeps its values in memory of its own (one process, as
 in the schedule tests). Each service owns its own registry (tests run several gateways in
@@ -48,7 +50,7 @@ JITTER_BUCKETS_S = (5e-5, 1e-4, 2e-4, 5e-4, 1e-3, 2e-3, 3e-3, 5e-3, 1e-2, 2e-2, 
 # 0.5 ms to 0.5 s: a loopback soft-PLC answers in well under a millisecond, a PLC that
 # answers at the end of its scan in up to one scan time (5-100 ms), a loaded host adds stalls.
 REQUEST_BUCKETS_S = (5e-4, 1e-3, 2e-3, 5e-3, 1e-2, 1.5e-2, 2e-2, 3e-2, 5e-2, 0.1, 0.2, 0.5)
-METRIC_SLOTS = 96  # float64 values the buffer holds; CycleMetrics uses 47 + 3 per axis
+METRIC_SLOTS = 96  # float64 values the buffer holds; CycleMetrics uses 47 + 5 per axis
 METRICS_BYTES = METRIC_SLOTS * 8
 
 
@@ -209,6 +211,18 @@ class CycleMetrics:
             "Planned speed setpoint of each travel axis",
             axes,
         )
+        self.axis_swing_estimate = AxisGauge(
+            slots,
+            "crane_axis_swing_estimate_degrees",
+            "The sway observer's payload swing envelope in each travel axis's plane",
+            axes,
+        )
+        self.axis_swing_uncertainty = AxisGauge(
+            slots,
+            "crane_axis_swing_uncertainty_degrees",
+            "How far the sway observer's estimate may be off, per travel axis",
+            axes,
+        )
         self.registry = CollectorRegistry()
         self.registry.register(
             _Collector(
@@ -224,6 +238,8 @@ class CycleMetrics:
                     self.axis_state,
                     self.axis_fault,
                     self.axis_setpoint,
+                    self.axis_swing_estimate,
+                    self.axis_swing_uncertainty,
                 ],
                 {"crane": crane},
             )

@@ -33,6 +33,9 @@ class AxisSample(BaseModel):
     speed_reference: float = 1.0  # fraction of v_max in effect
     positioning: bool = False
     target_position_m: float | None = None  # the positioning target, null when not positioning
+    # the sway observer's swing envelope in this plane, and whether a correction may act on it
+    swing_estimate_deg: float = 0.0
+    swing_trusted: bool = False
 
 
 # The one-axis view: the trolley's numbers at the top level of a sample, under the names
@@ -66,6 +69,8 @@ class Sample(BaseModel):
     speed_reference: float = 1.0
     positioning: bool = False
     target_position_m: float | None = None
+    swing_estimate_deg: float = 0.0
+    swing_trusted: bool = False
 
 
 def make_sample(

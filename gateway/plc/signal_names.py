@@ -143,7 +143,9 @@ def _signals(kind: Kind, image: PlcInputs | PlcOutputs | PlantSensors) -> Signal
     fields = axis_fields(kind)
     for axis, signals in image.axes.items():
         for field in fields:
-            values[spell(axis, field)] = getattr(signals, field)
+            value = getattr(signals, field)
+            if value is not None:  # a signal the image has not got (no swing sensor)
+                values[spell(axis, field)] = value
     return values
 
 
