@@ -81,8 +81,11 @@ from gateway.control.state_table import (
     CraneTransition,
     crane_row,
 )
-from gateway.control.sway_cancel import EstimateSource, SwayEstimate
+from gateway.control.sway_cancel import SwayEstimate
+from gateway.control.sway_observer import SwayObserver
+from gateway.control.sway_state import SwayState
 from gateway.control.transition_planner import InlinePlanner, TransitionPlanner
+from gateway.physics.params import CraneParams
 from gateway.plc.signal_names import TROLLEY, AxisName
 from gateway.plc.signals import AxisInputs, AxisOutputs, PlcInputs, PlcOutputs
 from gateway.profiles import Profile
@@ -115,6 +118,9 @@ class AxisStatus(BaseModel):
     positioning: bool
     target_position_m: float | None
     v_max_mps: float = Field(description="the cruise speed of the payload on this axis")
+    sway: SwayState = Field(
+        default_factory=SwayState, description="the sway observer's estimate of this plane"
+    )
 
 
 class SupervisorStatus(BaseModel):
@@ -224,7 +230,10 @@ class Supervisor:
         # the crane rows taken since this cycle began (a latch outside it adds its own)
         self.crane_transitions: list[CraneTransition] = []
         self.axes: dict[AxisName, AxisController] = {}
-        self.observers: dict[AxisName, EstimateSource] = {}  # each axis's swing estimate
+        self.observers: dict[AxisName, SwayObserver] = {}
+        # each axis's signed setpoint as the last cycle began (time, m/s): the setpoint's
+        # acceleration, for an observer whose map carries neither speed nor frequency
+        self._setpoints: dict[AxisName, tuple[float, float]] = {}
         self._configure(profile, rope_full_scale_m, plans)
         self.fault = FaultCode.NONE
         self.fault_axis: AxisName | None = None
@@ -274,6 +283,22 @@ class Supervisor:
         for axis, controller in self.axes.items():
             if axis in previous:
                 controller.armed = previous[axis].armed
+        self._configure_observers(profile)
+
+    def _configure_observers(self, profile: Profile) -> None:
+        """Each axis's observer. One whose crane, model accuracy and motion signal stay is
+        kept, so a change of profile at rest does not forget a swing still going on."""
+        previous = self.observers
+        self.observers = {}
+        for name, controller in self.axes.items():
+            fresh = SwayObserver.for_axis(profile, name, _axis_crane(controller))
+            kept = previous.get(name)
+            same = kept is not None and (kept.crane, kept.config, kept.source) == (
+                fresh.crane,
+                fresh.config,
+                fresh.source,
+            )
+            self.observers[name] = kept if same and kept is not None else fresh
 
     def axis(self, name: AxisName) -> AxisController:
         return self.axes[name]
@@ -352,6 +377,8 @@ class Supervisor:
         shared = self._shared(now, inputs)
         self._take(event, cause, where)
         self._judge_reset(now)
+        # before the axes: a transition planned this cycle starts from this reading's swing
+        self._observe(now, views, shared.rope_length_m if shared.rope_plausible else math.nan)
         if self.crane_state is CraneState.LATCHED:
             for name, axis in self.axes.items():
                 axis.idle_step(now, views[name])
@@ -359,6 +386,18 @@ class Supervisor:
             self._operate(now, views, previous_views, shared)
         self._end_without_api(now)
         return self._outputs(now, inputs)
+
+    def _observe(self, now: float, views: dict[AxisName, AxisInputs] | None, l1: float) -> None:
+        """Every axis's observer, every cycle, in every mode (faults, bypass, hoisting
+        included): the swing goes on whatever the gateway does."""
+        for name, axis in self.axes.items():
+            # the setpoint written last cycle, in effect since: its change is what took effect
+            setpoint = axis.speed_mps * (axis.direction or 1)
+            t_last, before = self._setpoints.get(name, (now, setpoint))
+            dt = now - t_last
+            accel = (setpoint - before) / dt if dt > 0.0 else 0.0
+            self._setpoints[name] = (now, setpoint)
+            self.observers[name].update(now, None if views is None else views[name], l1, accel)
 
     def _note_reset(self, now: float, previous: PlcInputs | None, inputs: PlcInputs | None) -> None:
         """A reset asked for (REST, or the pendant's rising edge) starts the reset pulse;
@@ -400,6 +439,7 @@ class Supervisor:
         self._plc_heartbeat = None
         self._rope.last_value = None
         self._previous_views = None
+        self._observe(now, None, math.nan)
         self._end_without_api(now)
         return self._outputs(now, None)
 
@@ -409,8 +449,9 @@ class Supervisor:
             self.payload_requested = inputs.payload_id
         if not self.moving and self.payload_requested != self.payload_id:
             self.payload_id = self.payload_requested
-            for axis in self.axes.values():
+            for name, axis in self.axes.items():
                 axis.select_payload(self.payload_id)
+                self.observers[name].carry(_axis_crane(axis))
         for axis in self.axes.values():
             if not axis.moving:
                 axis.take_bypass(inputs.anti_sway_bypass)
@@ -435,8 +476,11 @@ class Supervisor:
         self.settle_requested = False
 
     def _estimate(self, name: AxisName) -> SwayEstimate | None:
-        observer = self.observers.get(name)
-        return None if observer is None else observer.estimate
+        """The observer's estimate where it has a model of the plane (a rope length)."""
+        estimate = self.observers[name].estimate
+        if estimate.plant is None:
+            return None
+        return SwayEstimate(estimate.modal, estimate.plant, estimate.trusted)
 
     def _end_without_api(self, now: float) -> None:
         """After the API process died: API_LOST once every axis is at rest (the stop this
@@ -574,6 +618,7 @@ class Supervisor:
             states[name] = axis.state(now, faulted, enabled)
             code = self._axis_code(name, self.fault, axis.refusal)
             words[name] = axis.outputs(states[name], code, faulted, reset)
+            words[name].swing_estimate_deg = self.observers[name].estimate.amplitude_deg
         transition = any(axis.in_transition(now) for axis in self.axes.values())
         self.status = self._status(now, inputs, states)
         inhibit = transition and self.profile.control.hoist_inhibit_during_transition
@@ -608,6 +653,7 @@ class Supervisor:
             positioning=axis.positioning is not None,
             target_position_m=axis.positioning.target_m if axis.positioning else None,
             v_max_mps=plan.v_max if plan is not None else 0.0,
+            sway=self.observers[name].estimate.view(),
         )
 
     def _status(
@@ -636,3 +682,9 @@ class Supervisor:
             present=self.causes.present(now),
             resets_blocked=self.resets_blocked,
         )
+
+
+def _axis_crane(axis: AxisController) -> CraneParams:
+    """The crane of the payload ``axis`` plans for, in its plane: what its observer swings."""
+    plan = axis.active_plan or axis.plans[0]
+    return plan.payload.crane

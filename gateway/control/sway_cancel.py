@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Protocol
 
 import numpy as np
 
@@ -53,24 +52,14 @@ RESIDUAL_STEP_S = 0.01  # the remaining setpoint sampled this fine for that pred
 NOTICE_S = 2.0  # how long a report of the planner's stays on the PLC's fault code
 
 
-class SwayEstimate(Protocol):
-    """What the observer knows of one axis's plane (``sway_observer.SwayEstimate``)."""
+@dataclass(frozen=True)
+class SwayEstimate:
+    """The observer's estimate of one plane where it has a model of it (a rope length):
+    ``modal`` (2, 2) rows mode, [eta, eta'], at ``plant``'s l1."""
 
-    @property
-    def modal(self) -> FloatArray: ...  # (2, 2) rows mode, [eta, eta'], at plant.l1
-
-    @property
-    def plant(self) -> ModalPlant: ...
-
-    @property
-    def trusted(self) -> bool: ...
-
-
-class EstimateSource(Protocol):
-    """An axis's observer, as the supervisor holds it (``sway_observer.SwayObserver``)."""
-
-    @property
-    def estimate(self) -> SwayEstimate | None: ...
+    modal: FloatArray
+    plant: ModalPlant
+    trusted: bool
 
 
 @dataclass
