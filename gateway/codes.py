@@ -118,8 +118,8 @@ FAULT_TEXT: dict[FaultCode, str] = {
     "as the method planned it",
     FaultCode.SWAY_CANCEL_INFEASIBLE: "no transition within a_max and the travel window "
     "cancels the swing present: the transition runs as the method planned it",
-    FaultCode.SETTLE_REFUSED: "settle refused: not at rest, not enabled, drive not ready, "
-    "no rope length, or no [positioning] travel window",
+    FaultCode.SETTLE_REFUSED: "settle refused: not at rest (or the trolley still moving), "
+    "not enabled, drive not ready, no rope length, or no [positioning] travel window",
     FaultCode.OVERSPEED: "axis faster than planned (beyond the band for its time): stopped",
     FaultCode.SETPOINT_CLAMPED: "computed drive frequency above max_frequency_hz: stopped",
     FaultCode.WRONG_DIRECTION: "axis moving against the planned direction: stopped",

@@ -51,6 +51,7 @@ from gateway.control.state_table import (
 from gateway.control.sway_cancel import (
     CANCEL_DEG,
     LAG_S,
+    MAX_REPLANS,
     REPLAN_DEG,
     SETTLE_DEG,
     PlanRequestSpec,
@@ -72,6 +73,9 @@ from gateway.shaping.velocity_plan import VelocityPlan
 # encoder's (implausible, jumping) and one outside the axis's table, where a reading that
 # stepped stays once its jump's hold-off is over (no hoist takes the rope there mid-move).
 IMPLAUSIBLE = (FaultCode.ROPE_IMPLAUSIBLE, FaultCode.ROPE_JUMP, FaultCode.ROPE_OUT_OF_TABLE)
+# A settle starts from rest: a trolley the PLC still reports moving (after an e-stop, on
+# its emergency ramp) is not at rest, whatever the gateway's mode says.
+SETTLE_STANDSTILL_MPS = 0.002
 
 
 @dataclass
@@ -164,7 +168,10 @@ class AxisController:
         self.speed_mps = 0.0  # this cycle's setpoint magnitude
         self.clamped = False  # the last setpoint written had to be clamped
         self.planner = planner
-        self.lagged = False  # the motion lagged the plan in this transition: replans may follow
+        # when to check what the running transition will leave (after the drive lagged, or
+        # once an adopted plan runs), and how many replans it has had
+        self.recheck_at: float | None = None
+        self.replans = 0
         self.select_payload(payload_id)
 
     # -- configuration, at rest only -------------------------------------------------------
@@ -307,30 +314,33 @@ class AxisController:
         swing present (or ended a braking shape's run), or where the motion lagged."""
         canceller, online, now = self.canceller, self.online, cycle.now
         for answer in cycle.answers:
-            canceller.take_answer(now, online, answer.request_id, answer.accel)
+            plan = canceller.take_answer(now, online, answer.request_id, answer.accel)
+            if plan is not None:  # checked again once it runs and the drive follows it
+                self.recheck_at = plan.start + canceller.delay_s + 2 * self.control.cycle_s
         canceller.overdue(now)
         estimate = cycle.estimate
         if not self._corrects() or estimate is None or canceller.pending is not None:
             return
         if not online.in_transition(now):
-            self.lagged = False
+            self.recheck_at, self.replans = None, 0
             return
         owed = self._owed_mps(cycle)
         if abs(owed) > LAG_S * self.shaper.crane.a_max:
-            self.lagged = True  # replanned once the drive follows again
+            self.recheck_at = now  # the motion lags: checked once the drive follows again
             return
         if online.commanded_at == now:
             swing = estimate.plant.swing_amplitude(estimate.modal)
             if swing < math.radians(CANCEL_DEG) and online.folded_at != now:
                 return
             kind = "cancel"
-        elif self.lagged:
-            self.lagged = False
+        elif self.recheck_at is not None and now >= self.recheck_at:
+            self.recheck_at = None
             leftover = end_residual(
                 estimate, online, now, self.direction, owed, self.canceller.delay_s
             )
-            if leftover <= math.radians(REPLAN_DEG):
+            if leftover <= math.radians(REPLAN_DEG) or self.replans >= MAX_REPLANS:
                 return
+            self.replans += 1
             kind = "replan"
         else:
             return
@@ -346,10 +356,11 @@ class AxisController:
             self._submit(*asked)
 
     def _owed_mps(self, cycle: Cycle) -> float:
-        """The velocity the drive still owes the setpoint (magnitude), from the measured
-        speed: what a drive that held its speed has to catch up."""
+        """The velocity the drive still owes the setpoint (magnitude): the setpoint of now
+        (about to be written) against the speed measured now. A drive that follows owes
+        its delay's worth of the setpoint's change; one that held its speed, more."""
         measured = cycle.inputs.speed_mps * (self.direction or 1)
-        return self.speed_mps - measured
+        return self.online.peek(cycle.now) - measured
 
     def _submit(self, request_id: str, spec: PlanRequestSpec) -> None:
         self.planner.submit(
@@ -471,6 +482,7 @@ class AxisController:
             or not self.shaper.anti_sway
             or self._stop(cycle)
             or not (cycle.rope_ok and inputs.drive_ready)
+            or abs(inputs.speed_mps) > SETTLE_STANDSTILL_MPS  # still coasting to rest
         ):
             return FaultCode.SETTLE_REFUSED
         return FaultCode.NONE
@@ -586,7 +598,7 @@ class AxisController:
     def _halt(self) -> None:
         self.online.reset()
         self.canceller.drop()
-        self.lagged = False
+        self.recheck_at, self.replans = None, 0
         self.drive_gate.cancel()
         self.direction = 0
         self.armed = False
@@ -598,7 +610,7 @@ class AxisController:
     def _end_move(self, _: Cycle) -> None:
         self.direction, self.rope_used, self.positioning = 0, None, None
         self.canceller.drop()
-        self.lagged = False
+        self.recheck_at, self.replans = None, 0
 
     def _stop_move(self, cycle: Cycle) -> None:
         self._decelerate(cycle)

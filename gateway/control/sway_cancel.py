@@ -48,6 +48,7 @@ MAX_PERIODS = 4.0  # the longest plan asked for, in first-mode periods
 # drive following within its usual one or two cycles owes a tenth of that); from then on
 # in the transition, a predicted leftover above REPLAN_DEG asks for a replan.
 LAG_S = 0.1
+MAX_REPLANS = 3  # per transition: each from a better estimate, never a loop
 RESIDUAL_STEP_S = 0.01  # the remaining setpoint sampled this fine for that prediction
 NOTICE_S = 2.0  # how long a report of the planner's stays on the PLC's fault code
 
@@ -278,23 +279,26 @@ class SwayCanceller:
         online: OnlineShaper,
         request_id: str,
         accel: tuple[float, ...] | None,
-    ) -> None:
-        """Adopt the pending plan's answer if it is in time and still applies."""
+    ) -> VelocityPlan | None:
+        """Adopt the pending plan's answer if it is in time and still applies (the plan
+        adopted, else None)."""
         pending = self.pending
         if pending is None or pending.request_id != request_id:
-            return
+            return None
         self.pending = None
         if accel is None:
             self.note(now, FaultCode.SWAY_CANCEL_INFEASIBLE)
-            return
+            return None
         if now >= pending.start:
             self.late += 1
             self.note(now, FaultCode.SWAY_PLAN_LATE)
-            return
+            return None
         if online.commanded_at != pending.commanded_at:
-            return  # the operator changed the target since: that command asked again
-        online.adopt(VelocityPlan.of(pending.start, self.dt, pending.v0, np.array(accel)))
+            return None  # the operator changed the target since: that command asked again
+        plan = VelocityPlan.of(pending.start, self.dt, pending.v0, np.array(accel))
+        online.adopt(plan)
         self.adopted += 1
+        return plan
 
     def take_settle_answer(
         self, request_id: str, accel: tuple[float, ...] | None

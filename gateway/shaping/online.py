@@ -58,7 +58,8 @@ class OnlineShaper:
         self._base = 0.0
         self._target = 0.0
         self._active: list[ActiveTransition] = []
-        self._plan: VelocityPlan | None = None
+        # adopted plans by start: each takes over from the one before at its start
+        self._plans: list[VelocityPlan] = []
         self.commanded_at: float | None = None  # the last command that changed the target
         self.folded_at: float | None = None  # the last command that had to fold (see above)
 
@@ -74,40 +75,47 @@ class OnlineShaper:
 
     @property
     def plan(self) -> VelocityPlan | None:
-        """The adopted plan, pending (t < start) or running, until it has ended."""
-        return self._plan
+        """The last plan adopted, pending (t < start) or running, until it has ended."""
+        return self._plans[-1] if self._plans else None
 
     def in_transition(self, t: float) -> bool:
-        if self._plan is not None:
-            return t < self._plan.end  # the plan replaced what ran before it
+        if self._plans:
+            return t < self._plans[-1].end  # the plans replaced what ran before them
         return any(tr.end > t for tr in self._active)
 
     def end_of_transitions(self) -> float:
-        """When the running transitions (or the plan that replaced them) end."""
-        if self._plan is not None:
-            return self._plan.end
+        """When the running transitions (or the plans that replaced them) end."""
+        if self._plans:
+            return self._plans[-1].end
         return max((tr.end for tr in self._active), default=float("-inf"))
 
     def sums_safely(self, t: float) -> bool:
         """Whether a step commanded at ``t`` may be summed with what runs (see the module
         docstring): nothing runs, or only monotone shapes do."""
-        if self._plan is not None and t < self._plan.end:
+        if self._plans and t < self._plans[-1].end:
             return False
         return all(tr.shape.monotone for tr in self._active if tr.end > t)
+
+    def _plan_at(self, t: float) -> VelocityPlan | None:
+        """The plan in charge at ``t``: the last adopted one that has started by then."""
+        started = [plan for plan in self._plans if plan.start <= t]
+        return started[-1] if started else None
 
     def peek(self, t: float) -> float:
         """The setpoint at ``t`` without folding anything (``t`` not before the last
         ``setpoint`` call): what the running transitions give there."""
-        if self._plan is not None and t >= self._plan.start:
-            return self._plan.value(t)
+        plan = self._plan_at(t)
+        if plan is not None:
+            return plan.value(t)
         v = self._base
         for tr in self._active:
             v += tr.dv if t > tr.end else tr.dv * tr.shape.value(t - tr.start)
         return v
 
     def adopt(self, plan: VelocityPlan) -> None:
-        """From ``plan.start`` on the setpoint is ``plan``: it must start from what runs
-        there and end on the target."""
+        """From ``plan.start`` on the setpoint is ``plan`` (until then, what runs now): it
+        must start from what runs there and end on the target. A plan adopted earlier
+        that would start later is dropped: this one was solved from a newer state."""
         there = self.peek(plan.start)
         if abs(there - plan.v0) > ADOPT_TOLERANCE_MPS or (
             abs(plan.v_end - self._target) > ADOPT_TOLERANCE_MPS
@@ -116,7 +124,7 @@ class OnlineShaper:
                 f"a plan from {plan.v0:.6f} to {plan.v_end:.6f} m/s cannot take over at "
                 f"{plan.start:.3f} s from {there:.6f} m/s towards {self._target:.6f} m/s"
             )
-        self._plan = plan
+        self._plans = [kept for kept in self._plans if kept.start < plan.start] + [plan]
 
     def transition_started_at(self) -> float | None:
         """Start of the oldest transition still running (None when at rest or cruising)."""
@@ -141,10 +149,10 @@ class OnlineShaper:
         """Freeze the setpoint at its value at ``t`` and step from there to ``v_target``:
         with the method's shape after a plan of its own method, else (a braking shape ran)
         at a_max."""
-        braking_ran = self._plan is None or not self.shaper.transition(l1).monotone
+        braking_ran = not self._plans or not self.shaper.transition(l1).monotone
         self.folded_at = t
         v_now = self.peek(t)
-        self._base, self._active, self._plan = v_now, [], None
+        self._base, self._active, self._plans = v_now, [], []
         dv = v_target - v_now
         self._target = v_target
         if dv == 0.0:
@@ -157,17 +165,20 @@ class OnlineShaper:
     def fold(self, t: float, l1: float) -> float:
         """Leave the running plan at ``t`` for a step from its present value to the
         target (a stop of a settle move, whose target is already 0)."""
-        if self._plan is None:
+        if not self._plans:
             return self.end_of_transitions()
         self.commanded_at = t
         return self._fold_and_step(t, self._target, l1)
 
     def setpoint(self, t: float) -> float:
         """Velocity setpoint at time ``t`` (t must not go backwards between calls)."""
-        if self._plan is not None and t >= self._plan.start:
-            if t <= self._plan.end:
-                return self._plan.value(t)
-            self._base, self._active, self._plan = self._plan.v_end, [], None
+        while len(self._plans) > 1 and self._plans[1].start <= t:
+            self._plans.pop(0)  # taken over by the next
+        if self._plans and t >= self._plans[0].start:
+            plan = self._plans[0]
+            if t <= plan.end or len(self._plans) > 1:
+                return plan.value(t)
+            self._base, self._active, self._plans = plan.v_end, [], []
         while self._active and self._active[0].end < t:
             self._base += self._active.pop(0).dv  # finished: s = 1 from now on
         v = self._base
@@ -180,6 +191,6 @@ class OnlineShaper:
         self._base = 0.0
         self._target = 0.0
         self._active.clear()
-        self._plan = None
+        self._plans = []
         self.commanded_at = None
         self.folded_at = None

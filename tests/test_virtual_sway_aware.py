@@ -1,0 +1,170 @@
+"""Transitions that start from what is there, in virtual time against the soft-PLC.
+
+The swing is the simulator's (its plant's modal amplitude of theta1 + theta2, the envelope
+the free swing reaches); the gateway knows it only through its observer, driven by the
+speed the soft-PLC reports. Each case is run on the lab rig over both transports and on
+the warehouse crane of tests/profiles (1-6 m ropes, a 4 m / 1.2 t beam, 0.63 m/s), and
+each is compared with the same run with ``cancel_present_sway`` off, so that the bound
+checked is what the state-aware planning did, not what the case happened to leave.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+
+from gateway.codes import FaultCode, GatewayState
+from gateway.control.transition_planner import InlinePlanner
+from gateway.physics.modal_plant import ModalPlant
+from gateway.profiles import Profile, load_profile
+from sim_plant.virtual_rig import VirtualRig
+from tests.virtual_support import idle, lab_rig, press_until_cruising, recover, state
+
+WAREHOUSE = Path(__file__).resolve().parent / "profiles" / "warehouse-foreign-modbus.toml"
+CRANES = ("lab-modbus", "lab-opcua", "warehouse")
+# The bypassed move that leaves the swing runs at a reduced speed: 1-2 deg of swing on each
+# crane (the issue's case is 1 deg); the shaped start after it runs at full speed.
+BYPASSED_REFERENCE = {"lab-modbus": 0.5, "lab-opcua": 0.5, "warehouse": 0.15}
+
+
+def crane(name: str, cancel: bool = True) -> Profile:
+    profile = load_profile(WAREHOUSE) if name == "warehouse" else lab_rig(name.split("-")[1])
+    shaping = profile.shaping.model_copy(update={"cancel_present_sway": cancel})
+    return profile.model_copy(update={"shaping": shaping})
+
+
+def swing_deg(rig: VirtualRig) -> float:
+    return math.degrees(rig.plant("trolley").swing_amplitude_rad())
+
+
+def period_s(rig: VirtualRig) -> float:
+    plant = rig.plant("trolley")
+    return ModalPlant.at(plant.params, plant.rope_length_m).period_s()
+
+
+async def bypassed_move_then_shaped_start(rig: VirtualRig, reference: float) -> tuple[float, float]:
+    """A move under the anti-sway bypass leaves the load swinging; the next, shaped start
+    begins with that swing. (swing at the start, swing after the acceleration)"""
+    rig.operate("bypass_on")
+    rig.operate("speed_reference", fraction=reference)
+    await press_until_cruising(rig)
+    await rig.run_for(1.0)
+    rig.release("forward")
+    await rig.run_until(lambda: idle(rig), 15, "at rest after the bypassed move")
+    rig.operate("bypass_off")
+    rig.operate("speed_reference", fraction=0.0)
+    await rig.run_for(0.5)
+    before = swing_deg(rig)
+    await press_until_cruising(rig)
+    await rig.run_for(1.0)
+    return before, swing_deg(rig)
+
+
+@pytest.mark.parametrize("name", CRANES)
+async def test_swing_present_at_a_start_is_cancelled_by_that_transition(name: str) -> None:
+    async with VirtualRig(crane(name, cancel=False)) as rig:
+        before_off, after_off = await bypassed_move_then_shaped_start(rig, BYPASSED_REFERENCE[name])
+    async with VirtualRig(crane(name)) as rig:
+        before, after = await bypassed_move_then_shaped_start(rig, BYPASSED_REFERENCE[name])
+        assert rig.supervisor.axes["trolley"].canceller.adopted >= 1
+    assert before == pytest.approx(before_off, rel=1e-6) and 1.0 <= before <= 2.5
+    assert after_off > 0.9 * before_off  # the methods pass present sway through
+    assert after <= 0.05
+
+
+async def drive_held_during_acceleration(rig: VirtualRig) -> float:
+    """The drive holds its speed for 0.3 s, 0.5 s into an acceleration; the swing after."""
+    await rig.run_until(lambda: idle(rig), 5, "idle")
+    rig.press("forward")
+    await rig.run_for(0.5)
+    rig.axis_command("drive_hold", seconds=0.3)
+    await rig.run_until(lambda: state(rig, "trolley") is GatewayState.CRUISING, 15, "cruising")
+    await rig.run_for(1.0)
+    return swing_deg(rig)
+
+
+@pytest.mark.parametrize("name", CRANES)
+async def test_a_drive_that_held_its_speed_gets_the_rest_replanned(name: str) -> None:
+    async with VirtualRig(crane(name, cancel=False)) as rig:
+        left_off = await drive_held_during_acceleration(rig)
+    async with VirtualRig(crane(name)) as rig:
+        left = await drive_held_during_acceleration(rig)
+        assert rig.supervisor.axes["trolley"].canceller.adopted >= 1
+    assert left_off > 0.1
+    assert left <= 0.02
+
+
+async def estop_from_cruise(rig: VirtualRig) -> None:
+    await press_until_cruising(rig)
+    await rig.run_for(1.0)
+    rig.operate("estop")
+    await rig.run_for(0.5)
+    await recover(rig)
+    await rig.run_until(lambda: rig.plant("trolley").speed_mps == 0.0, 5, "the trolley at rest")
+
+
+@pytest.mark.parametrize("name", CRANES)
+async def test_settle_after_an_estop_damps_the_swing_within_two_periods(name: str) -> None:
+    """The e-stop from cruise leaves degrees of swing; settle, asked at rest, brings it
+    below 10 % within two periods of the request, inside the travel window."""
+    async with VirtualRig(crane(name)) as rig:
+        await estop_from_cruise(rig)
+        before, start_x = swing_deg(rig), rig.plant("trolley").position_m
+        assert before > 1.0
+        limits = rig.profile.positioning
+        assert limits is not None
+        with rig.lock:
+            rig.supervisor.request_settle(rig.time_s)
+        asked, travelled = rig.time_s, [start_x]
+        saw_settling = False
+        while rig.time_s - asked < 2.0 * period_s(rig):
+            await rig.run_for(rig.cycle_s)
+            travelled.append(rig.plant("trolley").position_m)
+            saw_settling = saw_settling or state(rig, "trolley") is GatewayState.SETTLING
+        assert saw_settling
+        assert swing_deg(rig) < 0.1 * before
+        assert limits.travel_min_m <= min(travelled) and max(travelled) <= limits.travel_max_m
+        assert idle(rig)
+
+
+async def test_settle_long_after_the_motion_is_refused_as_untrusted() -> None:
+    """No swing sensor, 30 s after the e-stop: the phase the estimate gives is no longer
+    known well enough to act on; settle is refused and says why, and nothing moves."""
+    async with VirtualRig(crane("lab-modbus")) as rig:
+        await estop_from_cruise(rig)
+        await rig.run_for(30.0)
+        assert not rig.supervisor.observers["trolley"].estimate.trusted
+        x = rig.plant("trolley").position_m
+        with rig.lock:
+            rig.supervisor.request_settle(rig.time_s)
+        await rig.run_for(0.1)
+        assert rig.status.axes["trolley"].refusal is FaultCode.SWAY_ESTIMATE_UNTRUSTED
+        await rig.run_for(2.0)
+        assert rig.plant("trolley").position_m == pytest.approx(x, abs=1e-9)
+
+
+async def test_an_answer_after_its_moment_is_dropped_and_reported() -> None:
+    """A planner slower than the lead: the transition runs as the method planned it (its
+    setpoint within 0 .. v_max), and the PLC's code says the plan came late."""
+    profile = crane("lab-modbus")
+    async with VirtualRig(profile) as rig:
+        rig.supervisor.planner = InlinePlanner(latency_polls=100)
+        for axis in rig.supervisor.axes.values():
+            axis.planner = rig.supervisor.planner
+        rig.operate("bypass_on")
+        await press_until_cruising(rig)
+        await rig.run_for(1.0)
+        rig.release("forward")
+        await rig.run_until(lambda: idle(rig), 15, "at rest")
+        rig.operate("bypass_off")
+        await rig.run_for(0.5)
+        before = swing_deg(rig)
+        rig.press("forward")
+        await rig.run_until(
+            lambda: rig.status.axes["trolley"].refusal is FaultCode.SWAY_PLAN_LATE, 5, "late"
+        )
+        await rig.run_until(lambda: state(rig, "trolley") is GatewayState.CRUISING, 15, "cruise")
+        assert rig.supervisor.axes["trolley"].canceller.adopted == 0
+        assert swing_deg(rig) > 0.5 * before  # not cancelled: as planned, nothing worse
