@@ -89,6 +89,7 @@ STATES_OF_MODE = {
     AxisMode.MOVING: MOTION_STATES,
     AxisMode.POSITIONING: MOTION_STATES,
     AxisMode.STOPPING: {GatewayState.STOPPING},
+    AxisMode.SETTLING: {GatewayState.SETTLING},
 }
 
 
@@ -309,6 +310,8 @@ def a_fault_in_every_mode(directory: Path) -> Crane:
         lambda: crane.run(1.0, forward=True),  # MOVING
         lambda: crane.run(1.0, go_to_target=True),  # POSITIONING
         lambda: (crane.run(3.0, forward=True), crane.sup.request_stop(), crane.run(0.1)),
+        # the e-stop before left the load swinging: settle damps it
+        lambda: (crane.sup.request_settle(crane.t), crane.run(0.1)),
     ]
     for get_there, mode in zip(getting_there, AxisMode, strict=True):
         get_there()
@@ -318,6 +321,25 @@ def a_fault_in_every_mode(directory: Path) -> Crane:
         crane.sup.request_reset()
         crane.run(0.1)
         assert crane.sup.fault is FaultCode.NONE
+    return crane
+
+
+def settle_after_a_bypassed_move(_: Path) -> Crane:
+    """A move under the bypass leaves the load swinging; settle at rest damps it, and a
+    second settle is stopped by a press (a fresh press then starts a move)."""
+    crane = Crane(LAB)
+    crane.run(3.0, forward=True, anti_sway_bypass=True)
+    crane.run(3.0, forward=False)
+    crane.run(0.1, anti_sway_bypass=False)
+    crane.sup.request_settle(crane.t)
+    crane.run(5.0)
+    assert crane.sup.axes["trolley"].canceller.adopted == 1
+    crane.run(3.0, forward=True, anti_sway_bypass=True)
+    crane.run(3.0, forward=False)
+    crane.run(0.1, anti_sway_bypass=False)
+    crane.sup.request_settle(crane.t)
+    crane.run(0.6)
+    crane.run(3.0, forward=True)
     return crane
 
 
@@ -434,6 +456,32 @@ SCENARIOS: dict[Callable[[Path], Crane], list[str]] = {
         "STOPPING.FAULT",
         "REST.FAULT",
         "REST.NOTHING",
+        "REST.SETTLE",
+        "SETTLING.NOTHING",
+        "SETTLING.FAULT",
+        "REST.FAULT",
+        "REST.NOTHING",
+    ],
+    settle_after_a_bypassed_move: [
+        "REST.PRESS",
+        "MOVING.HELD",
+        "MOVING.RELEASED",
+        "MOVING.ARRIVED+REST.NOTHING",
+        "REST.NOTHING",
+        "REST.SETTLE",
+        "SETTLING.NOTHING",  # the plan asked for, then running
+        "SETTLING.ARRIVED+REST.NOTHING",
+        "REST.NOTHING",
+        "REST.PRESS",
+        "MOVING.HELD",
+        "MOVING.RELEASED",
+        "MOVING.ARRIVED+REST.NOTHING",
+        "REST.NOTHING",
+        "REST.SETTLE",
+        "SETTLING.NOTHING",
+        "SETTLING.STOP",  # the press stops the settle, and needs a fresh press itself
+        "STOPPING.ARRIVED+REST.NOTHING",
+        "REST.NOTHING",
     ],
     no_link_yet: [],
 }
@@ -491,6 +539,8 @@ _SHARED_CHANGES = st.sampled_from(
         {"anti_sway_bypass": False},
         {"payload_id": 9},
         {"payload_id": 0},
+        {"settle_request": True},
+        {"settle_request": False},
     ]
 )
 _AXIS_CHANGES = st.fixed_dictionaries(

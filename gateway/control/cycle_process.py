@@ -15,6 +15,11 @@ process, and the PLC's watchdog tripped). It imports no web framework. What cros
   the same block (``RecordSink``); no write that can block, so an API process that stalls
   loses at most the oldest records and the cycle never notices.
 
+Transitions solved from the swing estimate (``transition_planner``) are linear programs of
+tens of milliseconds: they run in a worker process of this one's (spawned, stepped aside
+from its CPU and priority, scipy imported there and never here), asked and polled without
+waiting; it ends with this process, or on its pipe's end of file when this one dies.
+
 Real-time hygiene (``realtime``) is applied first, so every thread started here inherits
 it, and ``gc.freeze`` once everything is built. A restarted process latches
 CYCLE_RESTARTED before its first cycle: it starts at rest with run off, and a move needs a
@@ -67,6 +72,7 @@ from gateway.control.metrics import CycleMetrics
 from gateway.control.shared_block import Block, metrics_view, ring_writer
 from gateway.control.supervisor import Supervisor
 from gateway.control.telemetry import Sample
+from gateway.control.transition_planner import ProcessPlanner
 from gateway.plc.link import PlcLink
 
 log = logging.getLogger(__name__)
@@ -124,7 +130,9 @@ class _Cycle:
 
 def _build(args: CycleArgs, block: Block) -> _Cycle:
     profile, plans = args.config.profile, args.config.plans
-    supervisor = Supervisor(profile, rope_full_scale(profile), payload_from_plc(profile), plans)
+    supervisor = Supervisor(
+        profile, rope_full_scale(profile), payload_from_plc(profile), plans, ProcessPlanner()
+    )
     if args.restarted_after is not None:
         supervisor.latch(FaultCode.CYCLE_RESTARTED, args.restarted_after)
     if args.payload_requested is not None:
@@ -221,6 +229,7 @@ async def _run(
         await cycle.loop.run(stop)
     finally:
         await cycle.link.close()
+        cycle.supervisor.planner.close()
 
 
 def main(conn: Connection, block: Block, args: CycleArgs) -> None:

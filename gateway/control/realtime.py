@@ -21,6 +21,7 @@ inherit them, so they run first thing in the process.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import gc
 import os
@@ -104,3 +105,20 @@ def freeze_heap(enabled: bool) -> str:
         return "off"
     gc.freeze()
     return f"frozen ({gc.get_freeze_count()} objects)"
+
+
+def step_aside() -> None:
+    """For a worker the cycle process spawns (the transition planner): it inherits the
+    cycle's CPU and SCHED_FIFO priority, and a solve at that priority on that CPU would
+    take the CPU from the cycle it serves. Normal scheduling, niced, and the CPUs the cycle
+    is not pinned to (all of them where it is pinned to none or to every one)."""
+    if hasattr(os, "sched_setscheduler"):
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    with contextlib.suppress(OSError):
+        os.nice(10)
+    if hasattr(os, "sched_setaffinity"):
+        everything = set(range(os.cpu_count() or 1))
+        others = everything - os.sched_getaffinity(0)
+        with contextlib.suppress(OSError):
+            os.sched_setaffinity(0, others or everything)

@@ -30,6 +30,7 @@ from typing import Protocol
 
 import numpy as np
 
+from gateway.control import realtime
 from gateway.physics.modal_plant import ModalPlant
 from gateway.physics.params import CraneParams
 from gateway.physics.transition_lp import (
@@ -39,7 +40,7 @@ from gateway.physics.transition_lp import (
     shortest,
 )
 
-WARM_UP_TIMEOUT_S = 30.0
+READY = "ready"  # the worker's first message: warmed up
 RESOLUTION = 0.03  # a minimum-time plan online: within 3 % of the shortest, fewer LPs
 
 
@@ -151,11 +152,13 @@ class InlinePlanner:
 
 
 def _serve(conn: multiprocessing.connection.Connection) -> None:
-    """The worker: warm up, say so, then answer requests until the pipe closes."""
+    """The worker: step aside from the cycle's CPU and priority, warm up, say so, then
+    answer requests until the pipe closes (the cycle process ended, or died)."""
     from gateway.physics.robust_lp import linprog
 
+    realtime.step_aside()
     linprog([1.0], bounds=[(0.0, 1.0)], method="highs")
-    conn.send("ready")
+    conn.send(READY)
     while True:
         try:
             request = conn.recv()
@@ -165,7 +168,12 @@ def _serve(conn: multiprocessing.connection.Connection) -> None:
 
 
 class ProcessPlanner:
-    """Requests to a spawned worker process over a pipe; ``poll`` never blocks."""
+    """Requests to a spawned worker process over a pipe; ``poll`` never blocks.
+
+    The cycle does not wait for the worker's warm-up (about a second: scipy's import):
+    requests sent before it is ready queue in the pipe, and their answers come late and
+    are dropped as any late answer is.
+    """
 
     def __init__(self) -> None:
         context = multiprocessing.get_context("spawn")
@@ -175,9 +183,7 @@ class ProcessPlanner:
         )
         self._process.start()
         child.close()
-        if not self._conn.poll(WARM_UP_TIMEOUT_S) or self._conn.recv() != "ready":
-            self.close()
-            raise RuntimeError("the transition planner process did not start")
+        self.ready = False
 
     @property
     def alive(self) -> bool:
@@ -190,11 +196,13 @@ class ProcessPlanner:
 
     def poll(self) -> list[PlanAnswer]:
         answers = []
-        try:
+        with contextlib.suppress(EOFError, OSError):  # a dead worker: nothing comes
             while self._conn.poll(0):
-                answers.append(self._conn.recv())
-        except (EOFError, OSError):
-            pass
+                message = self._conn.recv()
+                if message == READY:
+                    self.ready = True
+                else:
+                    answers.append(message)
         return answers
 
     def close(self) -> None:
