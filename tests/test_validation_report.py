@@ -21,6 +21,7 @@ def test_the_field_names_at_a_location_step_through_optionals_tuples_and_dicts()
         "rated_frequency_hz",
         "drive_max_frequency_hz",
         "ramp_time_s",
+        "response_s",
     }
     assert "hz_per_mps" in field_names_at(Profile, ("bridge", "inverter"))  # Optional
     assert "address" in field_names_at(Profile, ("plc", "modbus", "inputs", "entries", 0))

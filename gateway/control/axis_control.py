@@ -312,48 +312,55 @@ class AxisController:
     def _from_the_estimate(self, cycle: Cycle) -> None:
         """Adopt the planner's answer; ask for a plan where a command this cycle meets
         swing present (or ended a braking shape's run), or where the motion lagged."""
-        canceller, online, now = self.canceller, self.online, cycle.now
-        for answer in cycle.answers:
-            plan = canceller.take_answer(now, online, answer.request_id, answer.accel)
-            if plan is not None:  # checked again once it runs and the drive follows it
-                self.recheck_at = plan.start + canceller.delay_s + 2 * self.control.cycle_s
-        canceller.overdue(now)
+        self._take_answers(cycle)
         estimate = cycle.estimate
-        if not self._corrects() or estimate is None or canceller.pending is not None:
+        if not self._corrects() or estimate is None or self.canceller.pending is not None:
             return
-        if not online.in_transition(now):
+        if not self.online.in_transition(cycle.now):
             self.recheck_at, self.replans = None, 0
             return
         owed = self._owed_mps(cycle)
-        if abs(owed) > LAG_S * self.shaper.crane.a_max:
-            self.recheck_at = now  # the motion lags: checked once the drive follows again
-            return
-        if online.commanded_at == now:
-            swing = estimate.plant.swing_amplitude(estimate.modal)
-            if swing < math.radians(CANCEL_DEG) and online.folded_at != now:
-                return
-            kind = "cancel"
-        elif self.recheck_at is not None and now >= self.recheck_at:
-            self.recheck_at = None
-            leftover = end_residual(
-                estimate, online, now, self.direction, owed, self.canceller.delay_s
-            )
-            if leftover <= math.radians(REPLAN_DEG) or self.replans >= MAX_REPLANS:
-                return
-            self.replans += 1
-            kind = "replan"
-        else:
+        kind = self._why_plan(cycle, estimate, owed)
+        if kind is None:
             return
         if not estimate.trusted:
-            canceller.note(now, FaultCode.SWAY_ESTIMATE_UNTRUSTED)
+            self.canceller.note(cycle.now, FaultCode.SWAY_ESTIMATE_UNTRUSTED)
             return
         assert self.rope_used is not None
         braking = not self.shaper.transition(self.rope_used).monotone
-        asked = canceller.cancel_request(
-            now, online, estimate, self.direction, owed, kind, braking, self._v_max()
+        asked = self.canceller.cancel_request(
+            cycle.now, self.online, estimate, self.direction, owed, kind, braking, self._v_max()
         )
         if asked is not None:
             self._submit(*asked)
+
+    def _take_answers(self, cycle: Cycle) -> None:
+        canceller = self.canceller
+        for answer in cycle.answers:
+            plan = canceller.take_answer(cycle.now, self.online, answer.request_id, answer.accel)
+            if plan is not None:  # checked again once it runs and the drive follows it
+                self.recheck_at = plan.start + canceller.delay_s + 2 * self.control.cycle_s
+        canceller.overdue(cycle.now)
+
+    def _why_plan(self, cycle: Cycle, estimate: SwayEstimate, owed: float) -> str | None:
+        """ "cancel" (a command met swing present, or folded a braking shape), "replan"
+        (the transition will leave more than REPLAN_DEG), or None."""
+        now, online = cycle.now, self.online
+        if abs(owed) > LAG_S * self.shaper.crane.a_max:
+            self.recheck_at = now  # the motion lags: checked once the drive follows again
+            return None
+        if online.commanded_at == now:
+            swing = estimate.plant.swing_amplitude(estimate.modal)
+            folded = online.folded_at == now
+            return "cancel" if folded or swing >= math.radians(CANCEL_DEG) else None
+        if self.recheck_at is None or now < self.recheck_at:
+            return None
+        self.recheck_at = None
+        leftover = end_residual(estimate, online, now, self.direction, owed, self.canceller.delay_s)
+        if leftover <= math.radians(REPLAN_DEG) or self.replans >= MAX_REPLANS:
+            return None
+        self.replans += 1
+        return "replan"
 
     def _owed_mps(self, cycle: Cycle) -> float:
         """The velocity the drive still owes the setpoint (magnitude): the setpoint of now
