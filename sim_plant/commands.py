@@ -1,8 +1,8 @@
 """The operator's vocabulary: one set of commands for scenario files, the operator API and tests.
 
 A command is what a person at the crane does (press a button, hit the e-stop, turn the
-remote selector, hoist, have another payload hooked on) or what a test injects (a drive
-fault; a drive that runs faster than commanded, the other way or not at all:
+remote selector, press settle, hoist, have another payload hooked on) or what a test
+injects (a drive fault; a drive that runs faster than commanded, the other way or not at all:
 ``drive_speed_gain``). Scenario entries are the same commands with a time attached, so a
 scenario step and a REST call cannot mean different things.
 
@@ -44,6 +44,8 @@ CraneCommandName = Literal[
     "release_fault_reset",
     "bypass_on",
     "bypass_off",
+    "press_settle",
+    "release_settle",
     "end",
 ]
 AxisCommandName = Literal[
@@ -69,6 +71,8 @@ PANEL_SWITCHES: dict[str, tuple[str, bool]] = {
     "release_fault_reset": ("fault_reset_request", False),
     "bypass_on": ("anti_sway_bypass", True),
     "bypass_off": ("anti_sway_bypass", False),
+    "press_settle": ("settle_request", True),
+    "release_settle": ("settle_request", False),
 }
 AXIS_BUTTONS: dict[str, tuple[str, bool]] = {
     "press_forward": ("forward", True),
@@ -93,7 +97,9 @@ class SimpleCommand(BaseModel):
     """A command of the crane's own, without arguments. ``reset`` is the operator's reset
     pushbutton (one press, the PLC's own latches); ``press_fault_reset`` /
     ``release_fault_reset`` the pendant's gateway reset (its rising edge resets the gateway),
-    ``bypass_on`` / ``bypass_off`` the anti-sway bypass switch; ``end`` ends the simulation."""
+    ``bypass_on`` / ``bypass_off`` the anti-sway bypass switch; ``press_settle`` /
+    ``release_settle`` the pendant's settle button (held for hold-to-run, its rising edge
+    asks the gateway to damp the swing at rest); ``end`` ends the simulation."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 

@@ -79,6 +79,22 @@ class EncoderConfig(BaseModel):
     seed: Count = Field(default=0, ge=0, le=2**32 - 1, description="noise generator seed")
 
 
+class SwingSensorConfig(BaseModel):
+    """A swing sensor on every travel axis's plane: the hook rope's angle theta1 as a
+    rope-angle sensor or a trolley camera reports it, with white noise (seeded, one
+    generator per axis), a calibration offset, quantised and sampled every ``period_s``
+    (held between samples). Served where the map carries ``swing_angle_rad``; the
+    evaluation sensors (``theta1_rad``) stay the simulator's noiseless truth."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    noise_deg: Real = Bound(0, 10, "deg").field("standard deviation of white noise", 0.05)
+    offset_deg: Real = Bound(-10, 10, "deg").field("constant calibration error", 0.0)
+    resolution_deg: Real = Bound(0, 1, "deg", low_open=True).field("quantisation step", 0.01)
+    period_s: Real = Bound(0.001, 1, "s").field("a new reading this often, held between", 0.020)
+    seed: Count = Field(default=0, ge=0, le=2**32 - 1, description="noise generator seed")
+
+
 class PlcLogicConfig(BaseModel):
     """Supervision timings of the soft-PLC program."""
 
@@ -170,6 +186,7 @@ class SimConfig(BaseModel):
     )
     drive: DriveConfig = DriveConfig()
     encoder: EncoderConfig = EncoderConfig()
+    swing_sensor: SwingSensorConfig = SwingSensorConfig()
     plc: PlcLogicConfig = PlcLogicConfig()
     modbus: ModbusServerConfig = ModbusServerConfig()
     sinamics: SinamicsConfig = SinamicsConfig()
@@ -187,6 +204,7 @@ class SimConfig(BaseModel):
             ("record_period_s", self.record_period_s),
             ("plc.heartbeat_period_s", self.plc.heartbeat_period_s),
             ("drive.dead_time_s", self.drive.dead_time_s),
+            ("swing_sensor.period_s", self.swing_sensor.period_s),
         ]
         for name in self.axes:
             if name in (TROLLEY, "bridge"):

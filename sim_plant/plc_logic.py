@@ -81,6 +81,7 @@ class OperatorPanel:
     # the pendant's gateway controls, passed through to the gateway as they are
     fault_reset_request: bool = False
     anti_sway_bypass: bool = False
+    settle_request: bool = False
     axes: dict[AxisName, AxisPanel] = field(default_factory=dict)
 
 

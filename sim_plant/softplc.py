@@ -8,7 +8,8 @@ safe if that scan found their owner's heartbeat stale for the watchdog time, one
 the hoist drive's rope speed for the step, one plant step (trolley and rope together, so the
 swing sees the rope's motion), a waiting payload change (every 10 ms, once the crane is at
 rest: `sim_plant.rigging`), and the publication of the new inputs and sensors into the image
-(where the protocol servers read them). Simulated time is the tick count times the step,
+(where the protocol servers read them), each plane's swing sensor sampled first
+(`sim_plant.swing_sensor`). Simulated time is the tick count times the step,
 never a sum of floats.
 
 Two ways to run it:
@@ -71,6 +72,7 @@ from sim_plant.process_image import OutputAccess, ProcessImage, map_values
 from sim_plant.recorder import Recorder, Value
 from sim_plant.rigging import Rigging
 from sim_plant.scenario import Scenario
+from sim_plant.swing_sensor import SwingSensor
 
 # Ticks run back to back before the loop yields when it is behind (about 0.2 ms of work).
 _MAX_BATCH = 20
@@ -100,10 +102,11 @@ class AxisDrive(BaseModel):
 class TravelAxis:
     """One travel axis: its buttons, its drive and its plane's plant."""
 
-    def __init__(self, name: AxisName, plant: Plant, unit: DriveModel) -> None:
+    def __init__(self, name: AxisName, plant: Plant, unit: DriveModel, swing: SwingSensor) -> None:
         self.name = name
         self.plant = plant
         self.unit = unit  # the drive model the PLC talks to
+        self.swing = swing  # its plane's swing sensor (served where the map carries it)
         self.panel = AxisPanel()
 
     def state(self) -> AxisDrive:
@@ -128,6 +131,7 @@ class TravelAxis:
             go_to_target=panel.go_to_target,
             speed_reference=panel.speed_reference,
             target_position_m=panel.target_position_m,
+            swing_angle_rad=self.swing.reading_rad,
             **status,
         )
 
@@ -220,8 +224,9 @@ class SoftPlc:
                     0.0 if name == TROLLEY else self.config.axis(name).initial_position_m,
                 ),
                 make_drive(self.config, name),
+                SwingSensor(self.config.swing_sensor, self.config.step_s, seed),
             )
-            for name in (TROLLEY, *(planes or {}))
+            for seed, name in enumerate((TROLLEY, *(planes or {})), self.config.swing_sensor.seed)
         }
         if recorder is not None and recorder.axes != tuple(self.axes):
             raise ValueError(
@@ -410,6 +415,8 @@ class SoftPlc:
     def _publish(self) -> None:
         plant, plc, panel = self.plant, self.plc, self.panel
         words: dict[int, int] = {}  # drives' whole status words, served over the map's
+        for axis in self.axes.values():
+            axis.swing.sample(axis.plant.theta1)
         inputs = {
             name: axis.inputs(
                 {
@@ -430,6 +437,7 @@ class SoftPlc:
             payload_id=self.rigging.carried,
             fault_reset_request=panel.fault_reset_request,
             anti_sway_bypass=panel.anti_sway_bypass,
+            settle_request=panel.settle_request,
             plc_watchdog_tripped=plc.watchdog_tripped,
             axes=inputs,
         )

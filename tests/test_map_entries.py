@@ -307,7 +307,7 @@ def test_todays_maps_keep_their_blocks() -> None:
     modbus = load_profile(LAB_RIG).plc.modbus
     assert modbus is not None
     assert [(r.what, r.start, r.count) for r in input_reads(modbus)] == [("read inputs", 0, 10)]
-    assert [(r.what, r.start, r.count) for r in output_writes(modbus)] == [("write outputs", 10, 7)]
+    assert [(r.what, r.start, r.count) for r in output_writes(modbus)] == [("write outputs", 10, 8)]
 
 
 def test_too_many_requests_for_the_link_loss_time_are_refused() -> None:

@@ -194,7 +194,7 @@ async def test_a_single_register_write_merges_into_the_outputs(
 
 @pytest.mark.parametrize(
     ("address", "count"),
-    [(18, 2), (14, 4), (16, 4), (30, 1), (100, 1), (0, 30), (65535, 1)],
+    [(18, 2), (15, 4), (17, 4), (30, 1), (100, 1), (0, 30), (65535, 1)],
     ids=["gap", "outputs-into-gap", "after-outputs", "after-sensors", "far", "all", "last"],
 )
 async def test_addresses_outside_the_blocks_are_exception_2(
@@ -205,7 +205,7 @@ async def test_addresses_outside_the_blocks_are_exception_2(
 
 
 @pytest.mark.parametrize(
-    "address", [0, 5, 16, 20, 28], ids=["inputs", "in-inputs", "gap", "sensors", "end"]
+    "address", [0, 5, 18, 20, 28], ids=["inputs", "in-inputs", "gap", "sensors", "end"]
 )
 async def test_writes_outside_the_outputs_block_are_exception_2(
     image: ProcessImage, client: RawClient, address: int
@@ -331,7 +331,7 @@ async def test_two_requests_in_one_segment_are_both_answered(
     second_tid, _, second = await client.answer()
     assert (first_tid, second_tid) == (1, 2)
     assert registers_of(first) == encode_block(lab_map.inputs, signals_of_inputs(image.inputs))
-    assert second == struct.pack(">BHH", 16, 10, 7)
+    assert second == struct.pack(">BHH", 16, 10, 8)
     assert image.outputs == outputs
 
 

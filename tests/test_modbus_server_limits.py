@@ -127,7 +127,7 @@ async def test_the_output_owner_survives_a_flood_of_connections(
     flood = await connect_many(server.port, 300)
     await until(lambda: server.connections == ModbusServerConfig().max_connections)
     assert not await is_closed(gateway)
-    assert await gateway.ask(outputs_pdu(lab_map, heartbeat=2)) == struct.pack(">BHH", 16, 10, 7)
+    assert await gateway.ask(outputs_pdu(lab_map, heartbeat=2)) == struct.pack(">BHH", 16, 10, 8)
     assert image.outputs.heartbeat == 2 and image.access.owner == peer_of(gateway)
     for client in (*flood, gateway):
         await client.close()

@@ -519,5 +519,5 @@ def test_a_vendor_bridge_drive_needs_its_registers_in_the_bridge_blocks() -> Non
     )
     vendor = config.model_copy(update={"bridge": sinamics})
     assert register_problem(vendor, profile.plc.modbus) == (
-        "simulator.bridge.sinamics.stw1_register = 100 is outside the outputs block 50..55"
+        "simulator.bridge.sinamics.stw1_register = 100 is outside the outputs block 50..56"
     )

@@ -79,6 +79,12 @@ TABLE_NAMES: dict[Table, str] = {
 }
 
 
+def _clamped(value: float, raw_low: float, raw_high: float, scale: float, offset: float) -> float:
+    """``value`` (units) within the units of raw ``raw_low``..``raw_high``; NaN: the top."""
+    low, high = sorted((raw_low * scale + offset, raw_high * scale + offset))
+    return high if math.isnan(value) else min(max(value, low), high)
+
+
 def _check_float32(signal: str | None, value: float, scale: float) -> None:
     if abs(scaled(signal, value, scale)) > FLOAT32_MAX:
         raise ValueError(f"'{signal}': {value} is beyond the range of a 32-bit float")
@@ -289,6 +295,21 @@ class RegisterEntry(BaseModel):
         if self.raw is not None and not self.raw[0] <= raw <= self.raw[1]:
             raise ValueError(f"'{self.label}': {value} is {raw:g} raw, outside {list(self.raw)}")
         return raw
+
+    def saturated(self, value: float | int | bool) -> float:
+        """``value`` clamped to what the entry can carry, in units; one that is not a number
+        as the top of the range (a report such as a swing estimate: never read as small)."""
+        low: float
+        high: float
+        if self.type in ("float32", "float64"):
+            low, high = -FLOAT32_MAX, FLOAT32_MAX
+            if self.raw is not None:
+                low, high = max(low, self.raw[0]), min(high, self.raw[1])
+        else:
+            low, high = REGISTER_RANGES.get(self.type, (0, (1 << (self.bits or 1)) - 1))
+            if self.raw is not None:
+                low, high = max(low, math.ceil(self.raw[0])), min(high, math.floor(self.raw[1]))
+        return _clamped(float(value), low, high, *self.linear)
 
     def check_value(self, value: float) -> None:
         """Raise ValueError unless the codec can write ``value`` (in units) to this entry."""
@@ -658,6 +679,16 @@ class NodeEntry(BaseModel):
         """The integer an integer node holds for ``value``; ValueError if it does not fit."""
         bounds = NODE_RANGES[self.type]
         return scaled_integer(self.signal, value, self.scale, self.type, bounds, "node")
+
+    def saturated(self, value: float | int | bool) -> float:
+        """``value`` clamped to what the node can carry, in units; one that is not a number
+        as the full scale (see ``RegisterEntry.saturated``)."""
+        bounds = NODE_RANGES.get(self.type)
+        if bounds is not None:
+            low, high = float(bounds[0]), float(bounds[1])
+        else:
+            low, high = -FLOAT32_MAX, FLOAT32_MAX
+        return _clamped(float(value), low, high, self.scale, 0.0)
 
     def check_value(self, value: float) -> None:
         """Raise ValueError unless the codec can write ``value`` (in units) to this node."""

@@ -17,6 +17,7 @@ from asyncua import ua
 
 from gateway.plc.maps import NODE_RANGES, NodeEntry, OpcUaMap, OpcUaType, node_parts
 from gateway.plc.raw_values import scaled
+from gateway.plc.signal_names import saturates
 
 SignalValue = float | int | bool
 
@@ -76,9 +77,12 @@ def to_variant(entry: NodeEntry, value: SignalValue) -> ua.Variant:
     """The typed Variant for a signal value; ValueError if the node's type cannot hold it.
 
     Servers reject a Variant whose type differs from the node's (BadTypeMismatch), so the
-    type always comes from the map, never from the Python value.
+    type always comes from the map, never from the Python value. A report
+    (``signals.SATURATING``) is written at the node's limit where it does not fit.
     """
     variant_type = VARIANT_TYPES[entry.type]
+    if entry.type != "Boolean" and saturates(entry.signal):
+        value = entry.saturated(value)
     if entry.type == "Boolean":
         return ua.Variant(bool(value), variant_type)
     if entry.type in ("Double", "Float"):

@@ -24,6 +24,7 @@ from gateway.plc.maps import (
     Table,
     WordOrder,
 )
+from gateway.plc.signal_names import saturates
 
 SignalValues = dict[str, float | int | bool]
 _FLOATS = {"float32": ">f", "float64": ">d"}
@@ -92,8 +93,11 @@ def _encoded_words(entry: RegisterEntry, value: float | int | bool, order: WordO
 
 
 def _value_of(entry: RegisterEntry, values: SignalValues) -> float | int | bool:
+    """The value ``entry`` carries: its constant, or its signal's (a report saturated)."""
     value = entry.constant if entry.signal is None else values[entry.signal]
     assert value is not None  # RegisterEntry's check: a constant where there is no signal
+    if entry.signal is not None and saturates(entry.signal):
+        return entry.saturated(value)
     return value
 
 
@@ -120,7 +124,8 @@ def encode(
     order: WordOrder,
 ) -> list[int] | list[bool]:
     """``count`` registers or bits from address ``start`` for ``values``; unmapped ones are
-    0 (False), constants always written. ValueError if a value does not fit its entry."""
+    0 (False), constants always written. ValueError if a value does not fit its entry,
+    except a report's (``signals.SATURATING``), which is written at the entry's limit."""
     if table in BIT_TABLES:
         bits = [False] * count
         for entry in entries:

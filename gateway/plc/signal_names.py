@@ -24,6 +24,7 @@ from typing import Literal
 from pydantic import BaseModel
 
 from gateway.plc.signals import (
+    SATURATING,
     AxisInputs,
     AxisOutputs,
     AxisSensors,
@@ -104,6 +105,17 @@ def spell(axis: str | None, field: str) -> str:
     if axis == TROLLEY:
         return _TROLLEY_SPELLING.get(field, field)
     return f"{axis}_{field}"
+
+
+@functools.cache
+def saturates(name: str) -> bool:
+    """Whether map output ``name`` is a report written saturated (``signals.SATURATING``)
+    rather than a command refused where it does not fit."""
+    try:
+        key = parse(name, "outputs")
+    except ValueError:
+        return False
+    return key.field in SATURATING
 
 
 def axes_of(names: set[str] | list[str] | tuple[str, ...], kind: Kind) -> set[str]:

@@ -35,6 +35,10 @@ class AxisInputs(BaseModel):
     go_to_target: bool = False  # rising edge: shaped point-to-point move to the target
     speed_reference: float = 0.0  # fraction of v_max; 0 = full (a PLC that writes nothing)
     target_position_m: float = 0.0  # where go_to_target takes the axis
+    # A swing sensor's hook angle theta1, rad (a rope-angle sensor or a camera on the
+    # trolley), where the map carries one; None where it has none, so an estimator can
+    # tell "no sensor" from "hanging still".
+    swing_angle_rad: float | None = None
 
 
 class AxisOutputs(BaseModel):
@@ -50,6 +54,15 @@ class AxisOutputs(BaseModel):
     state: int = int(GatewayState.IDLE)
     planned_speed_mps: float = 0.0
     fault_code: int = 0
+    # The gateway's estimate of the axis plane's DMP swing amplitude, deg. A report, not a
+    # command: written saturated at what its register or node can hold (``SATURATING``).
+    swing_estimate_deg: float = 0.0
+
+
+# Outputs that report a measure rather than command the drive: a value beyond what the
+# map's register or node can hold is written as its full scale (and one that is not a
+# number as well), never refused, where a command that does not fit stops the write.
+SATURATING = frozenset({"swing_estimate_deg"})
 
 
 class AxisSensors(BaseModel):
@@ -76,6 +89,7 @@ class PlcInputs(BaseModel):
     payload_id: int = 0  # the payload on the hook (0: the profile's [crane]; recipes 1-15)
     fault_reset_request: bool = False  # the pendant's reset: acts on its rising edge
     anti_sway_bypass: bool = False  # plain ramp at a_max instead of the shaped profile
+    settle_request: bool = False  # the pendant's settle: acts on its rising edge at rest
     # The PLC's watchdog on the gateway's heartbeat tripped (maps that carry it: the trip
     # is named as such, not folded into the drive's fault bit). Maps without it leave False.
     plc_watchdog_tripped: bool = False
