@@ -31,7 +31,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from gateway.atomic_file import stage_text
 from gateway.codes import FAULT_TEXT, FaultCode, GatewayState
-from gateway.control.channel import Reset, Stop
+from gateway.control.channel import Reset, Settle, Stop
 from gateway.control.cycle_host import CycleHost, CycleProcessStatus
 from gateway.control.from_profile import payload_from_plc
 from gateway.control.io_image import io_tags
@@ -316,6 +316,10 @@ class GatewayService:
     def request_reset(self) -> None:
         """Clear a latched fault once its cause is gone (and pulse the PLC's fault reset)."""
         self._cycle.send(Reset())
+
+    def request_settle(self) -> None:
+        """Damp the swing present at rest (CycleUnavailable: no cycle runs)."""
+        self._cycle.send(Settle())
 
     def request_payload(self, payload_id: int) -> None:
         """Select the payload (taken at rest); PayloadSelectedByPlc if the PLC selects it."""

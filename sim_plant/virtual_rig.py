@@ -176,6 +176,12 @@ class VirtualRig:
         with self.lock:
             self.supervisor.request_reset()
 
+    def request_settle(self) -> None:
+        """The REST settle, as the cycle process applies it: at the next cycle, asked at
+        the cycle clock's now."""
+        with self.lock:
+            self.supervisor.request_settle(self.clock.now() - self.loop.started_at)
+
     def reconfigure(self, profile: Profile) -> None:
         """A profile change, as the cycle process takes it: refused (ValueError) mid-move."""
         with self.lock:

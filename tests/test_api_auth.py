@@ -31,6 +31,7 @@ CHANGES = [
     ("POST", "/api/v1/erl/jobs/nope/apply", None),
     ("POST", "/api/v1/stop", None),
     ("POST", "/api/v1/reset", None),
+    ("POST", "/api/v1/settle", None),
     ("PUT", "/api/v1/payload", {"id": 1}),
     ("DELETE", "/api/v1/session", None),
 ]

@@ -64,13 +64,14 @@ CHECKS = [
     ignored_auth,
 ]
 # A gateway whose control cycle is not running answers health and ready, and every command that
-# needs the cycle (stop, reset, payload), with its documented 503: those operations are
+# needs the cycle (stop, reset, settle, payload), with its documented 503: those operations are
 # held to every check but that one; a 500 there still fails status_code_conformance.
 WITHOUT_A_CYCLE = (
     "/api/v1/health",
     "/api/v1/ready",
     "/api/v1/stop",
     "/api/v1/reset",
+    "/api/v1/settle",
     "/api/v1/payload",
 )
 HEALTH_CHECKS = [check for check in CHECKS if check is not not_a_server_error]

@@ -2,7 +2,7 @@
 
 Reads stay open on the loopback-by-default listener (an operator's dashboard, Prometheus);
 anything that could change what the crane does needs a token whose role allows it
-(``gateway.tokens``): ``operator`` for stop, reset and payload selection
+(``gateway.tokens``): ``operator`` for stop, reset, settle and payload selection
 (``OPERATOR_PATHS``), ``engineer`` for everything else, so a route added later needs the
 most privileged role until someone decides otherwise. Tokens are compared as SHA-256
 digests with ``hmac.compare_digest``, so the time taken depends neither on where a wrong
@@ -54,7 +54,9 @@ __all__ = [
 ]
 
 API_PREFIX = "/api/v1"
-OPERATOR_PATHS = frozenset(f"{API_PREFIX}/{name}" for name in ("stop", "reset", "payload"))
+OPERATOR_PATHS = frozenset(
+    f"{API_PREFIX}/{name}" for name in ("stop", "reset", "settle", "payload")
+)
 SESSION_PATH = f"{API_PREFIX}/session"  # log in (POST), log out (DELETE): any role
 _bearer = HTTPBearer(auto_error=False, description="an API token (its role decides what it may)")
 _cookie = APIKeyCookie(

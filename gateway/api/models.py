@@ -195,5 +195,5 @@ class ResetRefused(BaseModel):
 class CommandAccepted(BaseModel):
     """A request the supervisor takes at its next cycle."""
 
-    command: Literal["stop", "reset", "payload"]
+    command: Literal["stop", "reset", "settle", "payload"]
     state: str = Field(description="gateway state when the request was queued")

@@ -8,7 +8,7 @@ crosses as the gateway checked it, a ``PlannedProfile`` (the validated profile a
 payload's plan, 13-18 kB pickled for the bundled profiles): the cycle process takes it as
 it arrives, without validating or planning it again.
 
-Gateway -> cycle: ``Stop``, ``Reset``, ``SelectPayload``, ``Reconfigure``, ``Shutdown``.
+Gateway -> cycle: ``Stop``, ``Reset``, ``Settle``, ``SelectPayload``, ``Reconfigure``, ``Shutdown``.
 Cycle -> gateway: ``Started`` once it cycles, ``StartFailed`` if it cannot, and one
 ``ReconfigureAnswer`` per ``Reconfigure``.
 """
@@ -33,6 +33,11 @@ class Reset:
 
 
 @dataclass(frozen=True)
+class Settle:
+    """Damp the swing present at rest (``Supervisor.request_settle``)."""
+
+
+@dataclass(frozen=True)
 class SelectPayload:
     """Plan for this payload from the next time the trolley is at rest."""
 
@@ -54,7 +59,7 @@ class Shutdown:
     """Stop cycling, write safe outputs once, close the link and exit."""
 
 
-Command = Stop | Reset | SelectPayload | Reconfigure | Shutdown
+Command = Stop | Reset | Settle | SelectPayload | Reconfigure | Shutdown
 
 
 @dataclass(frozen=True)

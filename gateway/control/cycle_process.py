@@ -54,6 +54,7 @@ from gateway.control.channel import (
     Report,
     Reset,
     SelectPayload,
+    Settle,
     Shutdown,
     Started,
     StartFailed,
@@ -193,6 +194,9 @@ def _serve_commands(
             case Reset():
                 with lock:
                     supervisor.request_reset()
+            case Settle():
+                with lock:
+                    supervisor.request_settle(cycle.loop.clock.now() - cycle.loop.started_at)
             case SelectPayload(payload_id=payload_id):
                 with lock:
                     supervisor.request_payload(payload_id)

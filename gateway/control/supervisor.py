@@ -225,6 +225,7 @@ class Supervisor:
         self._hoist_speed = HoistSpeedEstimator()
         self._stop_requested = False
         self._reset_requested = False
+        self.settle_requested = False  # REST's settle, for the cycle to take (request_settle)
         self._reset_until = -math.inf
         self._reset_pending = False  # a reset pulse runs: judge it when it ends
         self.resets_blocked = 0
@@ -300,6 +301,11 @@ class Supervisor:
 
     def request_reset(self) -> None:
         self._reset_requested = True
+
+    def request_settle(self, now: float) -> None:
+        """Damp the swing present at rest (REST's settle; the PLC's is ``settle_request``).
+        ``now``: when it was asked, on the cycle's clock."""
+        self.settle_requested = True
 
     def request_payload(self, payload_id: int) -> None:
         """Select the payload from REST (profiles whose PLC map carries no payload id)."""

@@ -1,11 +1,13 @@
-"""POST stop (decelerate with the anti-sway profile), POST reset (clear a latched fault) and
-PUT payload (select the payload where the PLC map carries no payload id).
+"""POST stop (decelerate with the anti-sway profile), POST reset (clear a latched fault),
+POST settle (damp the swing present at rest) and PUT payload (select the payload where the
+PLC map carries no payload id).
 
 All only queue a request that the supervisor takes at its next cycle (a payload change
 at rest), so they answer 202; 503 while no control cycle process runs (it is being
 restarted, and a request for the one that died would be lost or, for a reset, would
 acknowledge a restart before it happened). A reset that cannot clear the latched fault
-answers 409 naming the causes still present (``reset``).
+answers 409 naming the causes still present (``reset``); a settle asked while an axis moves
+or the gateway is not ready answers 409 with the reason (``settle``).
 """
 
 from __future__ import annotations
@@ -22,11 +24,12 @@ from gateway.api.context import Api
 from gateway.api.errors import invalid
 from gateway.api.models import CommandAccepted, PayloadSelection, ResetRefused
 from gateway.api.responses import CHANGES, problem
-from gateway.codes import FaultCode
+from gateway.codes import FaultCode, GatewayState
 from gateway.control.cycle_host import CycleUnavailable
 from gateway.control.present_causes import ACKNOWLEDGED_BY_RESET, PresentCause, describe
 from gateway.control.supervisor import RESET_PULSE_S, SupervisorStatus
-from gateway.service import PayloadSelectedByPlc
+from gateway.health import readiness
+from gateway.service import PayloadSelectedByPlc, ServiceSnapshot
 
 router = APIRouter(
     tags=["commands"],
@@ -39,7 +42,7 @@ def _unavailable(error: CycleUnavailable) -> HTTPException:
     return HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, str(error))
 
 
-def _accepted(api: Api, command: Literal["stop", "reset", "payload"]) -> CommandAccepted:
+def _accepted(api: Api, command: Literal["stop", "reset", "settle", "payload"]) -> CommandAccepted:
     state = api.service.snapshot().supervisor.state
     return CommandAccepted(command=command, state=state.name)
 
@@ -55,6 +58,50 @@ async def stop(api: Api, who: Caller) -> CommandAccepted:
             raise _unavailable(error) from None
     api.actions.command(who, "stop", "stop requested", old=before)
     return _accepted(api, "stop")
+
+
+@router.post(
+    "/settle",
+    status_code=status.HTTP_202_ACCEPTED,
+    response_model=CommandAccepted,
+    responses={409: problem("an axis is not at rest, or the gateway is not ready: the reason")},
+)
+async def settle(api: Api, who: Caller) -> CommandAccepted:
+    """Damp the swing present at rest with the shortest move inside the travel window.
+
+    Asked of the newest snapshot: every axis at rest (idle, setpoint 0) and the gateway
+    ready (cycle, link, no latched fault, remote enable on and the e-stop healthy), else
+    409 naming what is not, and nothing is sent. The cycle takes it as it takes the
+    pendant's settle button (``settle_request``); what it then moves is the cycle's
+    decision, shown in ``/state``.
+    """
+    snapshot = api.service.snapshot()
+    before = snapshot.supervisor.state.name
+    with api.actions.attempt(who, "command", "settle"):
+        refusal = _settle_refusal(snapshot)
+        if refusal is not None:
+            raise HTTPException(status.HTTP_409_CONFLICT, refusal)
+        try:
+            api.service.request_settle()
+        except CycleUnavailable as error:
+            raise _unavailable(error) from None
+    api.actions.command(who, "settle", "settle requested", old=before)
+    return _accepted(api, "settle")
+
+
+def _settle_refusal(snapshot: ServiceSnapshot) -> str | None:
+    """Why a settle cannot be asked now (None: it can): not ready, or not at rest."""
+    if not snapshot.process.running:
+        return None  # the send answers 503, as every command's does while restarting
+    reasons = readiness(snapshot).reasons
+    for axis, own in snapshot.supervisor.axes.items():
+        if own.state is GatewayState.DISABLED:
+            reasons.append(f"{axis} disabled (remote enable off or the e-stop not healthy)")
+        elif own.state is not GatewayState.FAULT and (
+            own.state is not GatewayState.IDLE or own.setpoint_mps != 0.0
+        ):
+            reasons.append(f"{axis} not at rest ({own.state.name.lower()})")
+    return "settle refused: " + "; ".join(reasons) if reasons else None
 
 
 # How long a reset waits for its pulse's verdict: the pulse, and a loaded host's delay of

@@ -373,7 +373,7 @@ function showSession(session, note) {
   const ends = loggedIn
     ? `Session ends after ${Math.round(session.idle_s / 60)} min with this page closed, ` +
       `${Math.round(session.lifetime_s / 3600)} h after the login at the latest.`
-    : "Not logged in: Stop and Fault reset need a login.";
+    : "Not logged in: Stop, Fault reset and Settle need a login.";
   $("session-status").textContent = note ? `${note} ${ends}` : ends;
 }
 
@@ -401,6 +401,7 @@ async function send(name) {
 function wireCommands() {
   $("btn-stop").addEventListener("click", () => send("stop"));
   $("btn-reset").addEventListener("click", () => send("reset"));
+  $("btn-settle").addEventListener("click", () => send("settle"));
   $("login-form").addEventListener("submit", async (event) => {
     event.preventDefault(); // the CSP forbids form submission; this form never navigates
     const value = $("token-input").value.trim();
