@@ -89,12 +89,15 @@ def map_values(
 ) -> SignalValues:
     """``image``'s values by their map names (``gateway.plc.signal_names``), every axis of
     ``axes`` included: one the image has no signals of yet (outputs before the gateway's
-    first write) reads as its model's defaults, as a PLC's zeroed memory would."""
+    first write) reads as its model's defaults, as a PLC's zeroed memory would, and so does
+    a value not there yet (a swing sensor's ``None`` before the plant's first sample): 0."""
     if isinstance(image, PlcInputs):
-        return signals_of_inputs(_with_axes(image, axes, AxisInputs))
-    if isinstance(image, PlcOutputs):
-        return signals_of_outputs(_with_axes(image, axes, AxisOutputs))
-    return signals_of_sensors(_with_axes(image, axes, AxisSensors))
+        values = signals_of_inputs(_with_axes(image, axes, AxisInputs))
+    elif isinstance(image, PlcOutputs):
+        values = signals_of_outputs(_with_axes(image, axes, AxisOutputs))
+    else:
+        values = signals_of_sensors(_with_axes(image, axes, AxisSensors))
+    return {name: 0.0 if value is None else value for name, value in values.items()}
 
 
 Image = TypeVar("Image", PlcInputs, PlcOutputs, PlantSensors)
