@@ -101,7 +101,7 @@ def _settle_refusal(snapshot: ServiceSnapshot) -> str | None:
             own.state is not GatewayState.IDLE or own.setpoint_mps != 0.0
         ):
             reasons.append(f"{axis} not at rest ({own.state.name.lower()})")
-    return "settle refused: " + "; ".join(reasons) if reasons else None
+    return "; ".join(reasons) or None
 
 
 # How long a reset waits for its pulse's verdict: the pulse, and a loaded host's delay of
