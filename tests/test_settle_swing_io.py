@@ -60,7 +60,9 @@ async def modbus_link(image: ProcessImage, modbus: ModbusMap) -> AsyncIterator[M
         await server.stop()
 
 
-@pytest.mark.parametrize("name", ["lab-rig-modbus", "lab-rig-2axis-modbus"])
+@pytest.mark.parametrize(
+    "name", ["lab-rig-modbus", "lab-rig-2axis-modbus", "industrial-example-modbus"]
+)
 async def test_modbus_settle_bit_estimate_registers_and_causes(name: str) -> None:
     found = profile(name)
     axes = found.axis_names
@@ -76,7 +78,9 @@ async def test_modbus_settle_bit_estimate_registers_and_causes(name: str) -> Non
         sent = outputs(axes, swing_estimate_deg=1.23, present_causes=0b101, heartbeat=1, **bridge)
         await link.write_outputs(sent)
         words = image.output_words
-        assert (words[16], words[17]) == (123, 0b101)
+        assert words[16] == 123
+        if "present_causes" in modbus_of(found).signals():
+            assert words[17] == 0b101
         assert image.outputs.axes["trolley"].swing_estimate_deg == pytest.approx(1.23)
         if "bridge" in axes:
             assert words[56] == 250
