@@ -448,6 +448,10 @@ def test_dashboard_shows_a_move_and_its_buttons_stop_and_reset(
     )
     until(page, log, "document.querySelector('#st-state').dataset.state === 'IDLE'")
     until(page, log, f"{text_of('#st-fault')} === 'none'")
+    # Settle beside them, with the same session: at rest and ready, the gateway takes it.
+    page.click("#btn-settle")
+    until(page, log, f"/^settle (?!…)/.test({text_of('#cmd-result')})")
+    assert page.inner_text("#cmd-result") == "settle accepted (state was IDLE)"
 
     # The event list shows the fault and its reset, with their times on the gateway's
     # clock in the browser's zone, and their severity in words (not by colour alone).
