@@ -14,6 +14,10 @@ travel axis's (`AXIS_COLUMNS`, each spelled as a map spells the axis's signals:
 - states, 0/1 unless noted: ``gateway_run``, ``gateway_state`` (code of docs/DESIGN.md section 6.3),
   ``forward``, ``reverse`` (operator buttons), ``estop_ok``, ``remote_enable``,
   ``drive_ready``, ``drive_fault``, ``watchdog_tripped``, ``hoist_moving``
+- ``swing_sensor_rad``: the swing sensor's reading (noise, quantisation and all;
+  ``sim_plant.swing_sensor``), beside theta1's truth
+- ``gateway_swing_estimate_deg``: the swing estimate as the gateway last wrote it, deg
+- ``settle_request``: the pendant's settle button, 0/1
 
 Rows are buffered in memory and written once a couple of seconds' worth are pending, and
 on ``close``: the run loop hands them to a worker thread (``flush_async``) so that disk
@@ -51,6 +55,9 @@ _LAYOUT: tuple[tuple[str, bool], ...] = (
     ("drive_fault", True),
     ("watchdog_tripped", False),
     ("hoist_moving", False),
+    ("swing_sensor_rad", True),
+    ("gateway_swing_estimate_deg", True),
+    ("settle_request", False),
 )
 CRANE_COLUMNS: tuple[str, ...] = tuple(name for name, per_axis in _LAYOUT if not per_axis)
 AXIS_COLUMNS: tuple[str, ...] = tuple(name for name, per_axis in _LAYOUT if per_axis)

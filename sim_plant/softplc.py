@@ -456,6 +456,7 @@ class SoftPlc:
             "remote_enable": inputs.remote_enable,
             "watchdog_tripped": self.plc.watchdog_tripped,
             "hoist_moving": inputs.hoist_moving,
+            "settle_request": inputs.settle_request,
         }
         setpoints = self.plc.signed_setpoints_hz(out)
         for name, axis in self.axes.items():
@@ -475,6 +476,8 @@ class SoftPlc:
                 "reverse": own.reverse,
                 "drive_ready": own.drive_ready,
                 "drive_fault": own.drive_fault,
+                "swing_sensor_rad": axis.swing.reading_rad,
+                "gateway_swing_estimate_deg": written.swing_estimate_deg,
             }
             row.update((spell(name, column), value) for column, value in columns.items())
         return row

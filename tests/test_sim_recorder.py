@@ -33,6 +33,9 @@ DOCUMENTED = [
     "drive_fault",
     "watchdog_tripped",
     "hoist_moving",
+    "swing_sensor_rad",
+    "gateway_swing_estimate_deg",
+    "settle_request",
 ]
 
 

@@ -3,19 +3,24 @@ button (operator API and scenario steps), in stepping mode."""
 
 from __future__ import annotations
 
+import csv
 import math
 import statistics
+from pathlib import Path
 
 import httpx
 import pytest
 from pydantic import ValidationError
 
 from gateway.profiles import load_profile
+from sim_plant.commands import parse_command
 from sim_plant.config import SimConfig, SwingSensorConfig
 from sim_plant.operator_api import create_app
+from sim_plant.recorder import Recorder
 from sim_plant.scenario import parse_scenario
 from sim_plant.softplc import SoftPlc
 from sim_plant.swing_sensor import SwingSensor
+from tests.image_support import outputs
 from tests.sim_support import REPO, lab_rig
 
 STEP = 0.001
@@ -119,3 +124,21 @@ async def test_the_settle_button_from_the_operator_api_and_a_scenario() -> None:
         held.append(sim.image.inputs.settle_request)
     # the action at t runs in the tick that starts at t: the step covering 0.50-0.51 s
     assert (held.index(True), held.index(False, 50)) == (50, 60), "pressed 0.5 s, released 0.6 s"
+
+
+def test_the_recording_has_the_reading_the_estimate_and_the_button(tmp_path: Path) -> None:
+    path = tmp_path / "run.csv"
+    config = SimConfig(swing_sensor=SwingSensorConfig(noise_deg=0.0, resolution_deg=0.01))
+    sim = SoftPlc(lab_rig(), config, recorder=Recorder(path))
+    sim.plant.theta1 = math.radians(0.5)
+    sim.image.accept_outputs(outputs(swing_estimate_deg=1.5, heartbeat=1))
+    sim.apply(parse_command({"do": "press_settle"}))
+    sim.step(0.1)
+    sim.recorder.close()  # type: ignore[union-attr]
+    with path.open(newline="") as file:
+        last = list(csv.DictReader(file))[-1]
+    assert float(last["gateway_swing_estimate_deg"]) == 1.5
+    assert last["settle_request"] == "1"
+    reading, truth = float(last["swing_sensor_rad"]), float(last["theta1_rad"])
+    # sampled in this very tick (every 20 ms), so only the 0.01 deg quantisation differs
+    assert reading != truth and abs(math.degrees(reading - truth)) <= 0.005 + 1e-6
