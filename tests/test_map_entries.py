@@ -20,7 +20,7 @@ from pydantic import ValidationError
 from gateway.codes import FaultCode
 from gateway.control.from_profile import rope_full_scale
 from gateway.control.supervisor import Supervisor
-from gateway.plc.maps import ModbusMap, RegisterEntry
+from gateway.plc.maps import ModbusMap, NodeEntry, RegisterEntry
 from gateway.plc.modbus_requests import (
     Request,
     input_reads,
@@ -28,6 +28,7 @@ from gateway.plc.modbus_requests import (
     requests_per_cycle,
     sensor_reads,
 )
+from gateway.plc.opcua_codec import to_variant
 from gateway.plc.register_codec import decode, encode, full_scale
 from gateway.profiles import ProfileError, load_profile, parse_profile
 from tests.image_support import as_map, inputs
@@ -334,3 +335,50 @@ def test_a_rope_reading_beyond_its_4_20_ma_range_is_the_rope_implausible_fault()
             image = inputs(rope_length_m=rope, plc_heartbeat=k, forward=k >= 10, **base)
             out = as_map(supervisor.step(k * 0.02, image))
         assert (out.fault_code, out.run) == (fault, fault is FaultCode.NONE), (counts, rope)
+
+
+def test_a_report_saturates_where_a_command_is_refused() -> None:
+    """The swing estimate is written at its register's limit; a setpoint that does not fit
+    its register stops the write (ValueError), as before."""
+    estimate = RegisterEntry(signal="swing_estimate_deg", address=16, type="uint16", scale=0.01)
+    for value, raw in ((1.234, 123), (655.35, 65535), (700.0, 65535), (math.nan, 65535)):
+        assert encode([estimate], "holding", 16, 1, {"swing_estimate_deg": value}, "ABCD") == [raw]
+    assert encode([estimate], "holding", 16, 1, {"swing_estimate_deg": -3.0}, "ABCD") == [0]
+    signed = RegisterEntry(signal="bridge_swing_estimate_deg", address=0, type="int16", scale=0.1)
+    assert encode([signed], "holding", 0, 1, {signed.label: -1e9}, "ABCD") == [0x8000]
+    counts = RegisterEntry(
+        signal="swing_estimate_deg", address=0, type="uint16", raw=(0, 27648), value=(0, 90)
+    )
+    assert encode([counts], "holding", 0, 1, {counts.label: 100.0}, "ABCD") == [27648]
+    setpoint = RegisterEntry(signal="frequency_setpoint_hz", address=10, scale=0.01)
+    with pytest.raises(ValueError, match="outside uint16"):
+        encode([setpoint], "holding", 10, 1, {"frequency_setpoint_hz": 700.0}, "ABCD")
+
+
+def test_the_lab_maps_carry_settle_and_the_estimate_where_the_design_says() -> None:
+    for name in ("lab-rig-modbus", "lab-rig-2axis-modbus", "industrial-example-modbus"):
+        modbus = load_profile(LAB_RIG.with_name(f"{name}.toml")).plc.modbus
+        assert modbus is not None
+        entries = {e.signal: e for _, b in modbus.all_blocks() for e in b.entries}
+        settle, estimate = entries["settle_request"], entries["swing_estimate_deg"]
+        assert (settle.at, settle.type, settle.bit) == (0, "bit", 10)
+        assert (estimate.at, estimate.type, estimate.scale) == (16, "uint16", 0.01)
+        if "present_causes" in entries:
+            assert entries["present_causes"].at == 17
+        if "bridge_swing_estimate_deg" in entries:
+            assert entries["bridge_swing_estimate_deg"].at == 56
+        assert "swing_angle_rad" not in entries, "the lab rig has no swing sensor"
+
+
+def test_a_report_saturates_on_an_integer_node_too() -> None:
+    node = NodeEntry(signal="swing_estimate_deg", node="Gw.Swing", type="UInt16", scale=0.01)
+    assert [to_variant(node, v).Value for v in (1.23, 700.0, math.nan, -1.0)] == [
+        123,
+        65535,
+        65535,
+        0,
+    ]
+    assert to_variant(NodeEntry(signal="swing_estimate_deg", node="Gw.S"), 700.0).Value == 700.0
+    setpoint = NodeEntry(signal="frequency_setpoint_hz", node="Gw.F", type="UInt16", scale=0.01)
+    with pytest.raises(ValueError, match="outside UInt16"):
+        to_variant(setpoint, 700.0)

@@ -32,6 +32,7 @@ _UNITS: tuple[tuple[str, str], ...] = (
     ("_mps", "m/s"),
     ("_hz", "Hz"),
     ("_rad", "rad"),
+    ("_deg", "deg"),
     ("_m", "m"),
     ("_s", "s"),
 )
