@@ -337,7 +337,8 @@ class Supervisor:
         self._reset_requested = True
 
     def request_settle(self, now: float) -> None:
-        """Damp the swing present at rest (REST's settle; the PLC's bit is its own edge)."""
+        """Damp the swing present at rest (REST's settle; the PLC's is ``settle_request``).
+        ``now``: when it was asked, on the cycle's clock."""
         self.settle_requested = True
 
     def request_payload(self, payload_id: int) -> None:
