@@ -122,7 +122,10 @@ class SoftPlcOpcUaServer(StopOnExit):
             for source in ("inputs", "sensors")
         }
         for entry, nodeid, source in self._published:
-            variant = to_variant(entry, values[source][entry.signal])
+            value = values[source].get(entry.signal)
+            if value is None:
+                continue  # a sensor not sampled yet: the node keeps what it has
+            variant = to_variant(entry, value)
             if self._last.get(nodeid) == variant.Value:
                 continue
             # a plain datetime, as asyncua passes itself (its ua.DateTime: a codec marker class)
@@ -213,7 +216,8 @@ async def _add_nodes(
             variable = await parent.add_variable(
                 entry_node_id(entry, namespaces, opcua_map.namespace),
                 ua.QualifiedName(leaf if path is not None else entry.signal, ns),
-                to_variant(entry, values[entry.signal]),
+                # a sensor not sampled yet is not in the image: the node starts at zero
+                to_variant(entry, values.get(entry.signal, 0.0)),
             )
             await variable.set_writable(writable)
 

@@ -42,14 +42,12 @@ LAB = load_profile(ROOT / "plc_profiles" / "lab-rig-modbus.toml")
 TWO_AXIS = ROOT / "plc_profiles" / "lab-rig-2axis-modbus.toml"
 DT = 0.02
 
-# The two map rows that make each axis's start wait for its drive (bit 10 is free in
-# both words of the two-axis map).
+# The two map rows that make each axis's start wait for its drive (register 0 is full:
+# the trolley's goes into the bridge's word, whose bits 10 and 11 are free).
 _ENABLED_ROWS = {
-    '  { signal = "go_to_target",       address = 0, type = "bit", bit = 9 },': (
-        '  { signal = "drive_enabled",      address = 0, type = "bit", bit = 10 },'
-    ),
     '  { signal = "bridge_go_to_target",       address = 40, type = "bit", bit = 9 },': (
-        '  { signal = "bridge_drive_enabled",      address = 40, type = "bit", bit = 10 },'
+        '  { signal = "bridge_drive_enabled",      address = 40, type = "bit", bit = 10 },\n'
+        '  { signal = "drive_enabled",             address = 40, type = "bit", bit = 11 },'
     ),
 }
 

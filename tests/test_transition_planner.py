@@ -111,8 +111,7 @@ def test_the_worker_process_answers_off_the_callers_cpu() -> None:
             time.sleep(0.01)
         assert planner.ready and answers[0].request_id == "bridge:1"
         assert leftover_deg(asked, answers[0]) < 1e-4
-        pid = planner._process.pid
-        assert pid is not None
+        pid = planner.pid
         assert os.sched_getscheduler(pid) == os.SCHED_OTHER
         assert os.getpriority(os.PRIO_PROCESS, pid) >= os.getpriority(os.PRIO_PROCESS, 0) + 10
     finally:

@@ -21,8 +21,10 @@ Two planners behind one interface:
 from __future__ import annotations
 
 import contextlib
-import multiprocessing
 import multiprocessing.connection
+import socket
+import subprocess
+import sys
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -151,7 +153,7 @@ class InlinePlanner:
         self._waiting.clear()
 
 
-def _serve(conn: multiprocessing.connection.Connection) -> None:
+def serve(conn: multiprocessing.connection.Connection) -> None:
     """The worker: step aside from the cycle's CPU and priority, warm up, say so, then
     answer requests until the pipe closes (the cycle process ended, or died)."""
     from gateway.physics.robust_lp import linprog
@@ -168,26 +170,33 @@ def _serve(conn: multiprocessing.connection.Connection) -> None:
 
 
 class ProcessPlanner:
-    """Requests to a spawned worker process over a pipe; ``poll`` never blocks.
+    """Requests to a worker process over a socket pair; ``poll`` never blocks.
 
-    The cycle does not wait for the worker's warm-up (about a second: scipy's import):
-    requests sent before it is ready queue in the pipe, and their answers come late and
-    are dropped as any late answer is.
+    The worker is a plain subprocess (``python -m gateway.control.planner_worker FD``),
+    not a multiprocessing child: the cycle process is itself a daemonic multiprocessing
+    process, which may not have children of its own. The cycle does not wait for the
+    worker's warm-up (about a second: scipy's import): requests sent before it is ready
+    queue in the socket, and their answers come late and are dropped as any late answer is.
     """
 
     def __init__(self) -> None:
-        context = multiprocessing.get_context("spawn")
-        self._conn, child = context.Pipe()
-        self._process = context.Process(
-            target=_serve, args=(child,), name="crane-gateway transition planner", daemon=True
+        mine, theirs = socket.socketpair()
+        self._process = subprocess.Popen(
+            [sys.executable, "-m", "gateway.control.planner_worker", str(theirs.fileno())],
+            pass_fds=(theirs.fileno(),),
+            stdin=subprocess.DEVNULL,
         )
-        self._process.start()
-        child.close()
+        theirs.close()
+        self._conn = multiprocessing.connection.Connection(mine.detach())
         self.ready = False
 
     @property
     def alive(self) -> bool:
-        return self._process.is_alive()
+        return self._process.poll() is None
+
+    @property
+    def pid(self) -> int:
+        return self._process.pid
 
     def submit(self, request: PlanRequest) -> None:
         # a dead worker answers nothing: the cycle keeps its setpoint and reports it late
@@ -206,8 +215,10 @@ class ProcessPlanner:
         return answers
 
     def close(self) -> None:
+        """Close the socket (the worker ends on its end of file), then make sure."""
         self._conn.close()
-        self._process.join(timeout=2.0)
-        if self._process.is_alive():
+        try:
+            self._process.wait(timeout=2.0)
+        except subprocess.TimeoutExpired:
             self._process.kill()
-            self._process.join(timeout=2.0)
+            self._process.wait(timeout=2.0)
