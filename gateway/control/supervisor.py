@@ -277,19 +277,18 @@ class Supervisor:
         self._configure_observers(profile)
 
     def _configure_observers(self, profile: Profile) -> None:
-        """Each axis's observer. One whose crane, model accuracy and motion signal stay is
-        kept, so a change of profile at rest does not forget a swing still going on."""
+        """Each axis's observer. One whose crane and motion signal stay is kept (with the
+        profile's model accuracy), so a change of profile at rest does not forget a swing
+        still going on."""
         previous = self.observers
         self.observers = {}
         for name, controller in self.axes.items():
             fresh = SwayObserver.for_axis(profile, name, _axis_crane(controller))
             kept = previous.get(name)
-            same = kept is not None and (kept.crane, kept.config, kept.source) == (
-                fresh.crane,
-                fresh.config,
-                fresh.source,
-            )
-            self.observers[name] = kept if same and kept is not None else fresh
+            if kept is not None and (kept.crane, kept.source) == (fresh.crane, fresh.source):
+                kept.retune(profile.observer)
+                fresh = kept
+            self.observers[name] = fresh
 
     def axis(self, name: AxisName) -> AxisController:
         return self.axes[name]

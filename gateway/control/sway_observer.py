@@ -172,6 +172,13 @@ class SwayObserver:
         hz_per_mps = profile.axis(axis).inverter.hz_per_mps
         return cls(crane, profile.observer, source, hz_per_mps)
 
+    def retune(self, config: ObserverConfig) -> None:
+        """Another stated model accuracy (a profile change at rest): the swing followed goes
+        on, its uncertainty grows at the new rate from now."""
+        self.config = config
+        if self._model is not None:
+            self._model = _model(self.crane, self._model.plant.l1, config.rope_accuracy)
+
     def carry(self, crane: CraneParams) -> None:
         """Another payload on the hook: another pendulum, whose swing starts unknown, from
         rest (the soft-PLC hangs a new payload still)."""

@@ -1,4 +1,4 @@
-"""GET config (the running profile), PUT and PATCH config/{crane,shaping,inverter,control}.
+"""GET config (the running profile), PUT and PATCH config/{crane,shaping,inverter,control,observer}.
 
 A PUT replaces that section of the profile with its body, like rewriting the table in
 the file: the body is the whole section, as GET config shows it. A field it leaves out
@@ -40,7 +40,14 @@ from gateway.api.context import Api
 from gateway.api.models import ConfigUpdated
 from gateway.api.responses import CHANGES, MOVING, NOT_SAVED, problem
 from gateway.physics.params import CraneParams
-from gateway.profiles import ControlConfig, EditMode, InverterConfig, Profile, ShapingConfig
+from gateway.profiles import (
+    ControlConfig,
+    EditMode,
+    InverterConfig,
+    ObserverConfig,
+    Profile,
+    ShapingConfig,
+)
 
 router = APIRouter(tags=["config"])
 PUT_SECTION: dict[str, Any] = {  # keyword arguments of router.put, each of its own type
@@ -62,6 +69,7 @@ SECTIONS: dict[str, type[BaseModel]] = {
     "shaping": ShapingConfig,
     "inverter": InverterConfig,
     "control": ControlConfig,
+    "observer": ObserverConfig,
 }
 
 
@@ -119,6 +127,13 @@ async def put_control(api: Api, who: Caller, body: ControlConfig) -> ConfigUpdat
     """Cycle and supervision times: the cycle's timing and the link keep running as they
     started until a restart; heartbeat timeout and hoist limits apply live."""
     return await _change(api, who, "control", _sent(body), "full")
+
+
+@router.put("/config/observer", **PUT_SECTION)
+async def put_observer(api: Api, who: Caller, body: ObserverConfig) -> ConfigUpdated:
+    """The sway observer's model accuracy and swing sensor noise: taken at rest, the swing
+    the observer follows carried over."""
+    return await _change(api, who, "observer", _sent(body), "full")
 
 
 def merge_patch_type(request: Request) -> None:
