@@ -699,7 +699,13 @@ def test_status_lines_read_clearly_where_the_lab_rig_hardly_goes(page) -> None:
                 going: w.targetLine(toTarget).text,
                 none: w.targetLine(moving).text,
                 absent: [w.speedReferenceLine(still, 0.176), w.bypassLine(still),
-                         w.targetLine(still)].map(line => line.text),
+                         w.targetLine(still), w.swayLine(undefined)].map(line => line.text),
+                swinging: w.swayLine({ known: true, trusted: true, amplitude_deg: 1.23,
+                                       uncertainty_deg: 0.2, sensor: false }),
+                untrusted: w.swayLine({ known: true, trusted: false, amplitude_deg: 1.23,
+                                        uncertainty_deg: 2.5, sensor: false }),
+                still: w.swayLine({ known: true, trusted: true, amplitude_deg: 0.001,
+                                    uncertainty_deg: 0.0, sensor: false }).text,
             };
         }"""
     )
@@ -710,9 +716,12 @@ def test_status_lines_read_clearly_where_the_lab_rig_hardly_goes(page) -> None:
     assert words["speedref"] == {"text": "50 % of full speed (0.088 m/s)", "level": "warn"}
     assert words["full"] == "100 % of full speed (0.176 m/s)"
     assert words["bypass"]["text"].startswith("BYPASSED") and words["bypass"]["level"] == "warn"
+    assert words["swinging"] == {"text": "load swinging about 1.2 deg", "level": ""}
+    assert words["untrusted"] == {"text": "swing estimate not trusted (±2.5 deg)", "level": "warn"}
+    assert words["still"] == "load hanging still"
     assert words["noBypass"] == "on"
     assert words["going"] == "going to 2.350 m" and words["none"].startswith("none")
-    assert words["absent"] == ["—", "—", "—"]  # a gateway without the PLC-side controls
+    assert words["absent"] == ["—", "—", "—", "—"]  # a gateway without the PLC-side controls
 
     shown = page.evaluate(
         """async () => {

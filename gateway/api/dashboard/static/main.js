@@ -39,6 +39,7 @@ import {
   linkLine,
   presentLine,
   speedReferenceLine,
+  swayLine,
   targetLine,
 } from "./wording.js";
 
@@ -180,6 +181,7 @@ function showState(snapshot) {
   show($("st-speedref"), speedReferenceLine(s, limits?.v_max));
   show($("st-target"), targetLine(s));
   show($("st-bypass"), bypassLine(s));
+  show($("st-sway"), swayLine(s.axes?.trolley?.sway));
   $("st-method").textContent = methodText(s.method);
   $("st-setpoint").textContent = `${fmt(s.setpoint_mps, 3)} / ${fmt(s.target_mps, 3)} m/s`;
   const used = s.rope_length_used_m == null ? "" : ` (move planned at ${fmt(s.rope_length_used_m, 3)} m)`;
@@ -260,6 +262,7 @@ function showAxis(axis, status, faultText) {
   $(`st-${axis}-setpoint`).textContent =
     `${fmt(status.setpoint_mps, 3)} / ${fmt(status.target_mps, 3)} m/s`;
   $(`st-${axis}-method`).textContent = status.method;
+  show($(`st-${axis}-sway`), swayLine(status.sway));
 }
 
 async function pollState() {

@@ -55,6 +55,28 @@ export function refusalLine(text) {
 }
 
 const ABSENT = { text: "—", level: "" };
+const STILL_DEG = 0.05; // below this the load hangs still, as far as an operator can see
+
+/**
+ * The sway observer's estimate of one axis's plane (GET state's `axes[axis].sway`): what
+ * the load does, or that the estimate is not to be relied on; "—" on an older gateway.
+ */
+export function swayLine(sway) {
+  if (!sway) {
+    return ABSENT;
+  }
+  if (!sway.known) {
+    return { text: "swing unknown (no valid rope length)", level: "warn" };
+  }
+  if (!sway.trusted) {
+    return { text: `swing estimate not trusted (±${sway.uncertainty_deg.toFixed(1)} deg)`, level: "warn" };
+  }
+  if (sway.amplitude_deg < STILL_DEG) {
+    return { text: "load hanging still", level: "ok" };
+  }
+  const sensed = sway.sensor ? ", swing sensor" : "";
+  return { text: `load swinging about ${sway.amplitude_deg.toFixed(1)} deg${sensed}`, level: "" };
+}
 
 /** "100 % of full speed"; "—" where the gateway does not report it. */
 export function speedReferenceLine(status, vMax) {
