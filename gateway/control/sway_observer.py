@@ -36,9 +36,11 @@ a Kalman filter on the four modal states corrects the estimate, with the same mo
 process noise and ``sensor_noise_deg`` as the reading's; the uncertainty is then two standard
 deviations of its error.
 
-The open-loop step is plain floats (a few multiplications and four trigonometric calls a
-cycle; numpy's per-call cost would be tens of microseconds on 2x2 arrays); only the Kalman
-covariance uses numpy. No I/O and no clock: every call takes the cycle's time.
+The step and the Kalman filter are plain floats (a few multiplications and four
+trigonometric calls a cycle, about a hundred multiplications with the filter): numpy's
+per-call overhead on 2x2 and 4x4 arrays costs more than the arithmetic
+(``bench/observer_error.py``). numpy serves only where the plant is evaluated again. No
+I/O and no clock: every call takes the cycle's time.
 """
 
 from __future__ import annotations
@@ -60,13 +62,18 @@ from gateway.profiles import ObserverConfig, Profile
 REPLAN_REL = 0.005  # rope moved by this much of itself: evaluate the modes again
 TRUST_FLOOR_DEG = 0.01  # an uncertainty below this is negligible whatever the swing
 MODEL_FLOOR_RAD = 1e-6  # process noise per step that keeps the filter from freezing
+# The model's phase drift is deterministic, not the random walk a Kalman filter assumes: at
+# its own size per step the filter follows it late (0.19-0.23 deg of error on a 3.7 deg
+# swing, 10 % rope error, reporting 0.09). Weighted 16 (4x its spread) the error halves and
+# the reported uncertainty covers it (bench/observer_error.py, docs/benchmarks.md).
+DRIFT_WEIGHT = 16.0
 
 
 @dataclass(frozen=True)
 class SwayEstimate:
     """One axis's estimate at one cycle: the modal state and what it means."""
 
-    modal: FloatArray  # (2, 2): rows mode, [eta, eta'] (rad, rad/s) at ``plant``'s l1
+    state: tuple[float, float, float, float]  # [eta1, eta1', eta2, eta2'] (rad, rad/s)
     plant: ModalPlant | None  # None: no model yet (no valid rope length)
     hook_deg: float
     payload_deg: float
@@ -79,6 +86,13 @@ class SwayEstimate:
     @property
     def known(self) -> bool:
         return self.plant is not None
+
+    @property
+    def modal(self) -> FloatArray:
+        """The modal state (2, 2) at ``plant``'s l1: rows mode, [eta, eta'] (rad, rad/s),
+        as ``ModalPlant`` and the transition LP take it."""
+        eta1, deta1, eta2, deta2 = self.state
+        return np.array([[eta1, deta1], [eta2, deta2]])
 
     def view(self) -> SwayState:
         return SwayState(
@@ -157,7 +171,7 @@ class SwayObserver:
         self._v: float | None = None  # the speed at that time (filtered)
         self._x = [0.0, 0.0, 0.0, 0.0]  # [eta1, eta1', eta2, eta2']
         self._error = [0.0, 0.0]  # open-loop error envelope per mode, rad
-        self._cov: FloatArray | None = None  # 4x4 Kalman covariance, with a sensor
+        self._cov: list[list[float]] | None = None  # 4x4 Kalman covariance, with a sensor
         self._sensor = False
         self.estimate = self._estimate(0.0)
 
@@ -266,9 +280,9 @@ class SwayObserver:
             drift = model.omega_error[i] * dt * amplitude
             pushed = model.gain_error[i] * abs(forced) * 2.0 * abs(math.sin(0.5 * w * dt))
             self._error[i] = min(self._error[i] + drift + pushed, 2.0 * amplitude + pushed)
-            q[i] = drift * drift + pushed * pushed + MODEL_FLOOR_RAD**2
+            q[i] = DRIFT_WEIGHT * drift * drift + pushed * pushed + MODEL_FLOOR_RAD**2
         if self._cov is not None:
-            self._cov = _predict(self._cov, model, dt, q)
+            _predict(self._cov, model, dt, q)
 
     def _correct(self, angle: float | None) -> bool:
         """The Kalman update with the sensor's hook angle; False without a reading."""
@@ -277,16 +291,17 @@ class SwayObserver:
             return False
         if self._cov is None:
             self._cov = _initial_covariance(model, self._error)
-        h = np.array([model.hook[0], 0.0, model.hook[1], 0.0])
-        noise = math.radians(self.config.sensor_noise_deg) ** 2
-        ph = self._cov @ h
-        gain = ph / (h @ ph + noise)
-        x = np.array(self._x)
-        x += gain * (angle - h @ x)
-        self._x = [float(v) for v in x]
-        # Joseph form: stays symmetric positive definite in floats
-        keep = np.eye(4) - np.outer(gain, h)
-        self._cov = keep @ self._cov @ keep.T + noise * np.outer(gain, gain)
+        cov, x = self._cov, self._x
+        h0, h2 = model.hook
+        ph = [h0 * row[0] + h2 * row[2] for row in cov]  # P H' (= (H P)', P symmetric)
+        spread = h0 * ph[0] + h2 * ph[2] + math.radians(self.config.sensor_noise_deg) ** 2
+        innovation = angle - (h0 * x[0] + h2 * x[2])
+        gain = [v / spread for v in ph]
+        for r in range(4):
+            x[r] += gain[r] * innovation
+        for r in range(4):
+            for c in range(r, 4):
+                cov[r][c] = cov[c][r] = cov[r][c] - 0.5 * (gain[r] * ph[c] + gain[c] * ph[r])
         return True
 
     def _hoisted(self, before: float, after: float) -> None:
@@ -321,7 +336,7 @@ class SwayObserver:
             t = np.zeros((4, 4))
             t[np.ix_([0, 2], [0, 2])] = shape
             t[np.ix_([1, 3], [1, 3])] = shape
-            self._cov = t @ self._cov @ t.T
+            self._cov = (t @ np.array(self._cov) @ t.T).tolist()
         self._model = new
 
     # -- what it means -----------------------------------------------------------------------
@@ -329,32 +344,33 @@ class SwayObserver:
     def _estimate(self, ahead_s: float, trusted: bool = True) -> SwayEstimate:
         """The estimate of the state ``ahead_s`` after the last reading (free swing)."""
         model = self._model
-        x = self._x
-        modal = np.array([[x[0], x[1]], [x[2], x[3]]])
         if model is None:
-            return SwayEstimate(modal, None, 0.0, 0.0, 0.0, 0.0, False, self.source, False)
+            return SwayEstimate(
+                (0.0, 0.0, 0.0, 0.0), None, 0.0, 0.0, 0.0, 0.0, False, self.source, False
+            )
+        eta1, deta1, eta2, deta2 = self._x
+        w1, w2 = model.omega
         if ahead_s > 0.0:
-            modal = model.plant.free(modal, ahead_s)
-        shapes = model.plant.shapes
-        hook = shapes[0, 0] * modal[0, 0] + shapes[0, 1] * modal[1, 0]
-        payload = modal[0, 0] + modal[1, 0]  # each mode's DMP reading is 1 per unit
-        amplitudes = [math.hypot(modal[i, 0], modal[i, 1] / model.omega[i]) for i in (0, 1)]
-        amplitude = amplitudes[0] + amplitudes[1]
+            c1, s1 = math.cos(w1 * ahead_s), math.sin(w1 * ahead_s)
+            c2, s2 = math.cos(w2 * ahead_s), math.sin(w2 * ahead_s)
+            eta1, deta1 = eta1 * c1 + deta1 * s1 / w1, deta1 * c1 - eta1 * w1 * s1
+            eta2, deta2 = eta2 * c2 + deta2 * s2 / w2, deta2 * c2 - eta2 * w2 * s2
+        hook = model.hook[0] * eta1 + model.hook[1] * eta2
+        payload = eta1 + eta2  # each mode's DMP reading is 1 per unit
+        amplitude = math.hypot(eta1, deta1 / w1) + math.hypot(eta2, deta2 / w2)
         if self._cov is not None:
             cov = self._cov
-            spread = sum(
-                cov[2 * i, 2 * i] + cov[2 * i + 1, 2 * i + 1] / model.omega[i] ** 2 for i in (0, 1)
-            )
-            uncertainty = 2.0 * math.sqrt(max(float(spread), 0.0))
+            spread = cov[0][0] + cov[1][1] / w1**2 + cov[2][2] + cov[3][3] / w2**2
+            uncertainty = 2.0 * math.sqrt(max(spread, 0.0))
         else:
             uncertainty = self._error[0] + self._error[1]
         amplitude_deg, uncertainty_deg = math.degrees(amplitude), math.degrees(uncertainty)
         trusted = trusted and uncertainty_deg <= max(amplitude_deg, TRUST_FLOOR_DEG)
         return SwayEstimate(
-            modal,
+            (eta1, deta1, eta2, deta2),
             model.plant,
-            math.degrees(float(hook)),
-            math.degrees(float(payload)),
+            math.degrees(hook),
+            math.degrees(payload),
             amplitude_deg,
             uncertainty_deg,
             trusted,
@@ -363,21 +379,29 @@ class SwayObserver:
         )
 
 
-def _predict(cov: FloatArray, model: _Model, dt: float, q: list[float]) -> FloatArray:
-    """P <- F P F' + Q with F the two modes' exact step (block diagonal)."""
-    f = np.zeros((4, 4))
-    noise = np.zeros((4, 4))
+def _predict(cov: list[list[float]], model: _Model, dt: float, q: list[float]) -> None:
+    """P <- F P F' + Q in place, F the two modes' exact step (block diagonal: each row
+    and column pair of a mode turned by its 2x2 block), in plain floats."""
+    blocks = []
     for i in (0, 1):
         w = model.omega[i]
         c, s = math.cos(w * dt), math.sin(w * dt)
-        f[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] = ((c, s / w), (-w * s, c))
-        noise[2 * i, 2 * i] = q[i]
-        noise[2 * i + 1, 2 * i + 1] = q[i] * w * w
-    predicted: FloatArray = f @ cov @ f.T + noise
-    return predicted
+        blocks.append((2 * i, c, s / w, -w * s))
+    for at, c, s_w, ws in blocks:  # F P: rows
+        top, bottom = cov[at], cov[at + 1]
+        cov[at] = [c * a + s_w * b for a, b in zip(top, bottom, strict=True)]
+        cov[at + 1] = [ws * a + c * b for a, b in zip(top, bottom, strict=True)]
+    for row in cov:  # (F P) F': columns
+        for at, c, s_w, ws in blocks:
+            a, b = row[at], row[at + 1]
+            row[at], row[at + 1] = c * a + s_w * b, ws * a + c * b
+    for i in (0, 1):
+        w = model.omega[i]
+        cov[2 * i][2 * i] += q[i]
+        cov[2 * i + 1][2 * i + 1] += q[i] * w * w
 
 
-def _initial_covariance(model: _Model, error: list[float]) -> FloatArray:
+def _initial_covariance(model: _Model, error: list[float]) -> list[list[float]]:
     """The first sensor reading's prior: the open-loop error envelope as a spread (with a
     floor of a tenth of a degree, so that a sensor at rest still converges quickly)."""
     floor = math.radians(0.1)
@@ -385,5 +409,4 @@ def _initial_covariance(model: _Model, error: list[float]) -> FloatArray:
     for i in (0, 1):
         spread = max(error[i], floor) ** 2
         diag += [spread, spread * model.omega[i] ** 2]
-    cov: FloatArray = np.diag(diag)
-    return cov
+    return [[diag[r] if r == c else 0.0 for c in range(4)] for r in range(4)]
