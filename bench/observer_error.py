@@ -8,9 +8,12 @@
    v_max, 1 s cruise, a stop at 3 a_max) excites the swing; the observer reads the speed
    quantised to 1 mm/s every 20 ms, open loop and with a swing sensor (hook angle, 0.1 deg
    noise, seeded). Printed 1, 5 and 20 s after the stop: the envelope's error (the
-   estimate's swing amplitude against the simulator's, % of the simulator's) and the
-   angle's (the largest |payload angle error| over the next period, % of the envelope),
-   the uncertainty the observer reports and whether it trusts itself.
+   estimate's swing amplitude against the simulator's, % of the simulator's), the angle's
+   (the envelope of the error itself: the real state in the model's modes minus the
+   estimate, the largest angle error the two can reach, % of the swing's envelope), the
+   uncertainty the observer reports (deg, its bound on that error) and whether it trusts
+   itself. The move leaves 2.7 deg (lab rig, 0.31 m) to 3.7 deg (1.3 m), 8.2 deg on the
+   industrial example at 8 m.
 2. The input filter: a first-order filter on the measured speed (0 = none, the default)
    against the lag it adds, nominal plant.
 3. Cost per update (a micro-benchmark): the observer's open-loop update, with the Kalman
@@ -60,12 +63,23 @@ def move(crane: CraneParams, duration_s: float) -> tuple[np.ndarray, float]:
 
 
 def real_swing(crane: CraneParams, l1: float, v: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The real pendulum every cycle: hook angle, payload angle, envelope, and the state
+    [theta1, theta2, theta1', theta2'] (4, n)."""
     history = simulate(DmpModel.for_lengths(crane, [l1]), v, H)
     th1, th2 = history.theta1[:, 0], history.theta2[:, 0]
     w1, w2 = np.gradient(th1, H)[::PER], np.gradient(th2, H)[::PER]
     th1, th2 = th1[::PER], th2[::PER]
-    envelope = modal_dmp_amplitudes(crane, np.full(th1.size, l1), np.vstack([th1, th2, w1, w2]))
-    return th1, th1 + th2, envelope.sum(axis=1)
+    state = np.vstack([th1, th2, w1, w2])
+    envelope = modal_dmp_amplitudes(crane, np.full(th1.size, l1), state)
+    return th1, th1 + th2, envelope.sum(axis=1), state
+
+
+def error_envelope(model: ModalPlant, estimate: tuple[float, ...], real: np.ndarray) -> float:
+    """The envelope of the estimate's error (rad): the real state in the model's modes,
+    minus the estimate, each mode's error swinging at its own frequency (the quantity
+    the observer's uncertainty bounds)."""
+    error = model.modal_state(real) - np.array([estimate[:2], estimate[2:]])
+    return float(np.hypot(error[:, 0], error[:, 1] / model.omega).sum())
 
 
 def run_observer(
@@ -74,7 +88,7 @@ def run_observer(
     v: np.ndarray,
     hook: np.ndarray | None,
     speed_filter_s: float = 0.0,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[tuple[float, ...]]]:
     config = ObserverConfig(sensor_noise_deg=NOISE_DEG)
     observer = SwayObserver(crane, config, "speed", speed_filter_s=speed_filter_s)
     rng = random.Random(7)
@@ -83,11 +97,11 @@ def run_observer(
         angle = None if hook is None else hook[k] + math.radians(rng.gauss(0.0, NOISE_DEG))
         reading = AxisInputs(speed_mps=round(speed * 1000) / 1000, swing_angle_rad=angle)
         e = observer.update(k * CYCLE, reading, l1, 0.0)
-        rows.append((e.payload_deg, e.amplitude_deg, e.uncertainty_deg, e.trusted))
+        rows.append((e.payload_deg, e.amplitude_deg, e.uncertainty_deg, e.trusted, e.state))
     payload, amplitude, uncertainty, trusted = (
-        np.array(column) for column in zip(*rows, strict=True)
+        np.array(column) for column in list(zip(*rows, strict=True))[:4]
     )
-    return payload, amplitude, uncertainty, trusted
+    return payload, amplitude, uncertainty, trusted, [row[4] for row in rows]
 
 
 def model_error(quick: bool) -> None:
@@ -106,17 +120,16 @@ def model_error(quick: bool) -> None:
     for name, crane, l1 in cases:
         for factor in (1.0, 0.9, 1.1):
             v, stopped = move(crane, 30.0)
-            hook, payload, envelope = real_swing(crane, l1 * factor, v)
+            hook, _payload, envelope, state = real_swing(crane, l1 * factor, v)
+            model = ModalPlant.at(crane, l1)
             for sensed in (False, True):
                 est = run_observer(crane, l1, v, hook if sensed else None)
                 cells = []
                 for after in AFTER_S:
                     k = round((stopped + after) / CYCLE)
-                    period = round(2 * math.pi / ModalPlant.at(crane, l1).omega[0] / CYCLE)
                     env = math.degrees(envelope[k])
                     env_error = abs(est[1][k] - env) / env * 100
-                    window = slice(k, k + period)
-                    angle_error = np.abs(est[0][window] - np.degrees(payload[window])).max()
+                    angle_error = math.degrees(error_envelope(model, est[4][k], state[:, k]))
                     cells.append(
                         f"{'':>7} {env_error:>4.0f} {angle_error / env * 100:>4.0f} "
                         f"{est[2][k]:>4.1f} {'y' if est[3][k] else 'n':>2}"
@@ -134,7 +147,7 @@ def input_filter() -> None:
     print(f"{'l1 m':>5} {'filter s':>8} {'envelope err %':>14} {'angle err % of env':>18}")
     for l1 in (0.31, 1.3):
         v, stopped = move(lab, 30.0)
-        _hook, payload, envelope = real_swing(lab, l1, v)
+        _hook, payload, envelope, _state = real_swing(lab, l1, v)
         after = slice(round((stopped + 5) / CYCLE), round((stopped + 25) / CYCLE))
         env = np.degrees(envelope[after])
         for tau in (0.0, 0.02, 0.04, 0.1):
@@ -144,11 +157,15 @@ def input_filter() -> None:
             print(f"{l1:>5.2f} {tau:>8.2f} {env_error:>14.2f} {angle_error:>18.2f}")
 
 
-def per_call_us(call, count: int) -> float:
-    start = time.perf_counter()
-    for k in range(count):
-        call(k)
-    return (time.perf_counter() - start) / count * 1e6
+def per_call_us(call, count: int, repeats: int = 5) -> float:
+    """The best of ``repeats`` runs (a loaded host only ever adds to a run)."""
+    best = math.inf
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for k in range(count):
+            call(k)
+        best = min(best, (time.perf_counter() - start) / count * 1e6)
+    return best
 
 
 def cost() -> None:
