@@ -17,7 +17,7 @@
 2. The input filter: a first-order filter on the measured speed (0 = none, the default)
    against the lag it adds, nominal plant.
 3. Cost per update (a micro-benchmark): the observer's open-loop update, with the Kalman
-   correction, and a supervisor cycle without and with the observers, on the lab rig;
+   correction, and a supervisor cycle with the observers' share of it, on the lab rig;
    baseline in the same run: the modal step written with numpy (``ModalPlant.step``).
 """
 

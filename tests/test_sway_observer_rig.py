@@ -59,11 +59,17 @@ CRANES = {
 }
 
 
-@pytest.mark.parametrize("crane", ["lab 1.3 m", "industrial 8 m"])
-async def test_estimate_follows_an_unshaped_move(crane: str) -> None:
+@pytest.mark.parametrize(("crane", "bypass"), [("lab 1.3 m", True), ("industrial 8 m", False)])
+async def test_estimate_follows_an_unshaped_move(crane: str, bypass: bool) -> None:
+    """Unshaped: the PLC's anti-sway bypass (a plain a_max ramp) on the lab rig, the method
+    "none" (a speed step, the drive's own ramp) on the industrial example."""
     make, l1 = CRANES[crane]
-    async with rig_at(unshaped(make()), l1) as rig:
+    profile = make() if bypass else unshaped(make())
+    async with rig_at(profile, l1) as rig:
+        if bypass:
+            rig.operate("bypass_on")
         await press_until_cruising(rig)
+        assert rig.status.axes["trolley"].bypass is bypass
         await rig.run_for(1.0)
         rig.release("forward")
         await rig.run_until(lambda: idle(rig), 20, "at rest")
