@@ -16,7 +16,10 @@
    industrial example at 8 m.
 2. The input filter: a first-order filter on the measured speed (0 = none, the default)
    against the lag it adds, nominal plant.
-3. Cost per update (a micro-benchmark): the observer's open-loop update, with the Kalman
+3. Hoisting: a swing set going at 1.3 m, the hook hoisted to 0.5 m at 0.1 m/s, on the
+   simulator's nonlinear plant (rope-rate terms included); baseline in the same run: the
+   observer without the hook's angular momentum kept between readings.
+4. Cost per update (a micro-benchmark): the observer's open-loop update, with the Kalman
    correction, and a supervisor cycle with the observers' share of it, on the lab rig;
    baseline in the same run: the modal step written with numpy (``ModalPlant.step``).
 """
@@ -44,6 +47,7 @@ from gateway.physics.modes import modal_dmp_amplitudes  # noqa: E402
 from gateway.physics.params import CraneParams  # noqa: E402
 from gateway.plc.signals import AxisInputs, PlcInputs  # noqa: E402
 from gateway.profiles import ObserverConfig, load_profile  # noqa: E402
+from sim_plant.plant import Plant  # noqa: E402
 
 H = 0.001
 CYCLE = 0.020
@@ -157,6 +161,38 @@ def input_filter() -> None:
             print(f"{l1:>5.2f} {tau:>8.2f} {env_error:>14.2f} {angle_error:>18.2f}")
 
 
+class _WithoutMomentum(SwayObserver):
+    """The baseline: the rope's change only re-evaluates the modes."""
+
+    def _hoisted(self, before: float, after: float) -> None:
+        return None
+
+
+def hoisting() -> None:
+    lab = load_profile(REPO / "plc_profiles" / "lab-rig-modbus.toml").crane
+    print("\n3. Hoisting 1.3 -> 0.5 m at 0.1 m/s under a swing (nonlinear plant)")
+    print(f"{'observer':<34} {'worst envelope err %':>20} {'end: real deg':>13} {'est deg':>8}")
+    v, _stopped = move(lab, 25.0)
+    for name, kind in (
+        ("l1^2 theta1' kept (the observer)", SwayObserver),
+        ("modes re-evaluated only (baseline)", _WithoutMomentum),
+    ):
+        plant = Plant(lab, 1.3)
+        observer = kind(lab, ObserverConfig(), "speed")
+        worst = 0.0
+        for k in range(round(25.0 / CYCLE) + 1):
+            rope = max(0.5, 1.3 - 0.1 * max(0.0, k * CYCLE - 4.0))
+            for i in range(PER if k else 0):
+                speed = float(v[(k - 1) * PER + i + 1])
+                plant.step(speed, H, (rope - plant.rope_length_m) / H)
+            reading = AxisInputs(speed_mps=round(plant.speed_mps * 1000) / 1000)
+            e = observer.update(k * CYCLE, reading, round(plant.rope_length_m, 3), 0.0)
+            real = math.degrees(plant.swing_amplitude_rad())
+            if k * CYCLE > 4.0:
+                worst = max(worst, abs(e.amplitude_deg / real - 1))
+        print(f"{name:<34} {worst * 100:>20.1f} {real:>13.2f} {e.amplitude_deg:>8.2f}")
+
+
 def per_call_us(call, count: int, repeats: int = 5) -> float:
     """The best of ``repeats`` runs (a loaded host only ever adds to a run)."""
     best = math.inf
@@ -215,7 +251,7 @@ def cost() -> None:
         ("supervisor cycle (observer included)", per_call_us(cycle, 5000)),
         ("  of it the observers", per_call_us(observers_only, count)),
     ]
-    print("\n3. Cost per call, lab rig, one axis (this host, as loaded now)")
+    print("\n4. Cost per call, lab rig, one axis (this host, as loaded now)")
     for name, us in rows:
         print(f"{name:<38} {us:>8.1f} us")
 
@@ -227,6 +263,7 @@ def main() -> int:
     print(f"load average {' '.join(f'{x:.1f}' for x in __import__('os').getloadavg())}")
     model_error(args.quick)
     input_filter()
+    hoisting()
     cost()
     return 0
 
