@@ -25,19 +25,26 @@ thing at another length. An implausible rope reading keeps the last good length;
 first good one (and after a payload change: another pendulum) there is no model and the
 estimate restarts from rest (``known`` False).
 
+Hoisting also pumps the swing (the rope pulls the hook radially, so the hook's angular
+momentum about the trolley, l1^2 theta1', is kept while l1 changes): applied between
+readings, the ratios of the rope readings telescope and the encoder's noise does not
+accumulate.
+
 Open loop the estimate drifts with model error: a frequency off by dw turns the estimated
-phase by dw per second against the real one. ``uncertainty`` bounds the error envelope per
-mode, growing by dw * amplitude each second plus the input gain's error on each motion, dw
-and the gain's error evaluated from the profile's ``[observer] rope_accuracy``. Once the
-uncertainty reaches the swing itself (a phase error of about 60 deg, where the error vector
-is as long as the swing) a correction acting on the estimate could add swing rather than
-remove it: ``trusted`` goes False. Where the PLC has a swing sensor (the hook angle theta1),
+phase by dw per second against the real one, and the motion excites a mode by a gain and
+in a shape that are off as well. ``uncertainty`` is that spread itself: two more sets of
+modes, at the rope length times 1 -+ ``[observer] rope_accuracy``, propagated from the same
+motion, and the envelope of their difference from the estimate (in the estimate's modes,
+each mode's difference swinging at its frequency) the uncertainty. Once it reaches the
+swing itself (a phase error of about 60 deg, where the error is as long as the swing) a
+correction acting on the estimate could add swing rather than remove it: ``trusted`` goes
+False. Where the PLC has a swing sensor (the hook angle theta1),
 a Kalman filter on the four modal states corrects the estimate, with the same model error as
 process noise and ``sensor_noise_deg`` as the reading's; the uncertainty is then two standard
 deviations of its error.
 
-The step and the Kalman filter are plain floats (a few multiplications and four
-trigonometric calls a cycle, about a hundred multiplications with the filter): numpy's
+The steps and the Kalman filter are plain floats (a few multiplications and four
+trigonometric calls per set of modes a cycle, about a hundred more with the filter): numpy's
 per-call overhead on 2x2 and 4x4 arrays costs more than the arithmetic
 (``bench/observer_error.py``). numpy serves only where the plant is evaluated again. No
 I/O and no clock: every call takes the cycle's time.
@@ -60,13 +67,9 @@ from gateway.plc.signals import AxisInputs
 from gateway.profiles import ObserverConfig, Profile
 
 REPLAN_REL = 0.005  # rope moved by this much of itself: evaluate the modes again
+DEGENERATE = 1e-9  # a rope accuracy below this brackets nothing: no spread to propagate
 TRUST_FLOOR_DEG = 0.01  # an uncertainty below this is negligible whatever the swing
 MODEL_FLOOR_RAD = 1e-6  # process noise per step that keeps the filter from freezing
-# The model's phase drift is deterministic, not the random walk a Kalman filter assumes: at
-# its own size per step the filter follows it late (0.19-0.23 deg of error on a 3.7 deg
-# swing, 10 % rope error, reporting 0.09). Weighted 16 (4x its spread) the error halves and
-# the reported uncertainty covers it (bench/observer_error.py, docs/benchmarks.md).
-DRIFT_WEIGHT = 16.0
 
 
 @dataclass(frozen=True)
@@ -109,41 +112,92 @@ class SwayEstimate:
 
 @dataclass(frozen=True)
 class _Model:
-    """The plant at one rope length, with what the observer needs of it as plain floats."""
+    """The plant at one rope length, with what the steps need of it as plain floats."""
 
     plant: ModalPlant
     omega: tuple[float, float]
     gain: tuple[float, float]  # beta / omega^2: the displaced rest angle per m/s^2
-    omega_error: tuple[float, float]  # rad/s, from the stated rope accuracy
-    gain_error: tuple[float, float]  # relative
-    hook: tuple[float, float]  # theta1 per unit modal coordinate
+    shapes: tuple[float, float, float, float]  # row-major: theta1, theta2 per unit eta
     inverse: tuple[float, float, float, float]  # the shapes' inverse, row-major
 
+    @classmethod
+    def at(cls, crane: CraneParams, l1: float) -> _Model:
+        plant = ModalPlant.at(crane, l1)
+        omega = (float(plant.omega[0]), float(plant.omega[1]))
+        gain = (float(plant.beta[0]) / omega[0] ** 2, float(plant.beta[1]) / omega[1] ** 2)
+        (s00, s01), (s10, s11) = plant.shapes.tolist()
+        (i00, i01), (i10, i11) = np.linalg.inv(plant.shapes).tolist()
+        return cls(plant, omega, gain, (s00, s01, s10, s11), (i00, i01, i10, i11))
 
-def _model(crane: CraneParams, l1: float, accuracy: float) -> _Model:
-    plant = ModalPlant.at(crane, l1)
-    omega = (float(plant.omega[0]), float(plant.omega[1]))
-    gain = (float(plant.beta[0]) / omega[0] ** 2, float(plant.beta[1]) / omega[1] ** 2)
-    omega_error, gain_error = [0.0, 0.0], [0.0, 0.0]
-    for factor in (1.0 - accuracy, 1.0 + accuracy):
-        if accuracy == 0.0:
-            break
-        off = ModalPlant.at(crane, l1 * factor)
+    def angles(self, x: list[float]) -> tuple[float, float, float, float]:
+        """[eta1, eta1', eta2, eta2'] -> [theta1, theta2, theta1', theta2']."""
+        s00, s01, s10, s11 = self.shapes
+        return (
+            s00 * x[0] + s01 * x[2],
+            s10 * x[0] + s11 * x[2],
+            s00 * x[1] + s01 * x[3],
+            s10 * x[1] + s11 * x[3],
+        )
+
+    def modal(self, q: tuple[float, float, float, float]) -> list[float]:
+        """[theta1, theta2, theta1', theta2'] -> [eta1, eta1', eta2, eta2']."""
+        i00, i01, i10, i11 = self.inverse
+        return [
+            i00 * q[0] + i01 * q[1],
+            i00 * q[2] + i01 * q[3],
+            i10 * q[0] + i11 * q[1],
+            i10 * q[2] + i11 * q[3],
+        ]
+
+
+class _Modes:
+    """One set of the two modes, at the rope length read times ``factor``."""
+
+    def __init__(self, crane: CraneParams, l1: float, factor: float) -> None:
+        self.crane, self.factor = crane, factor
+        self.model = _Model.at(crane, l1 * factor)
+        self.x = [0.0, 0.0, 0.0, 0.0]  # [eta1, eta1', eta2, eta2']
+
+    def follow(self, l1: float) -> None:
+        """Evaluate the modes again once the rope moved, the physical state carried over."""
+        length = l1 * self.factor
+        if abs(length - self.model.plant.l1) > REPLAN_REL * self.model.plant.l1:
+            angles = self.model.angles(self.x)
+            self.model = _Model.at(self.crane, length)
+            self.x = self.model.modal(angles)
+
+    def step(self, accel: float, dt: float) -> None:
+        """One exact ZOH step of both modes."""
+        model, x = self.model, self.x
         for i in (0, 1):
-            omega_error[i] = max(omega_error[i], abs(float(off.omega[i]) - omega[i]))
-            off_gain = float(off.beta[i]) / float(off.omega[i]) ** 2
-            gain_error[i] = max(gain_error[i], abs(off_gain / gain[i] - 1.0))
-    hook = (float(plant.shapes[0, 0]), float(plant.shapes[0, 1]))
-    inverse = np.linalg.inv(plant.shapes)
-    return _Model(
-        plant,
-        omega,
-        gain,
-        (omega_error[0], omega_error[1]),
-        (gain_error[0], gain_error[1]),
-        hook,
-        (float(inverse[0, 0]), float(inverse[0, 1]), float(inverse[1, 0]), float(inverse[1, 1])),
-    )
+            w = model.omega[i]
+            c, s = math.cos(w * dt), math.sin(w * dt)
+            forced = model.gain[i] * accel
+            eta, deta = x[2 * i] - forced, x[2 * i + 1]
+            x[2 * i] = eta * c + deta * s / w + forced
+            x[2 * i + 1] = -eta * w * s + deta * c
+
+    def hoisted(self, before: float, after: float) -> None:
+        """The rope went from ``before`` to ``after``: the hook's angular momentum about the
+        trolley (l1^2 theta1') stays; the payload's own rate is not touched by it."""
+        th1, th2, hook, payload = self.model.angles(self.x)
+        payload += hook
+        hook *= (before / after) ** 2
+        self.x = self.model.modal((th1, th2, hook, payload - hook))
+
+    def amplitudes(self) -> tuple[float, float]:
+        x, (w1, w2) = self.x, self.model.omega
+        return math.hypot(x[0], x[1] / w1), math.hypot(x[2], x[3] / w2)
+
+    def spread(self, other: _Modes) -> tuple[float, float]:
+        """The envelope of ``other``'s difference from these modes, per mode of these (rad,
+        each mode's difference swinging at its frequency)."""
+        there = self.model.modal(other.model.angles(other.x))
+        x, (w1, w2) = self.x, self.model.omega
+        return (
+            math.hypot(there[0] - x[0], (there[1] - x[1]) / w1),
+            math.hypot(there[2] - x[2], (there[3] - x[3]) / w2),
+        )
 
 
 class SwayObserver:
@@ -164,13 +218,12 @@ class SwayObserver:
         self.source: SwaySource = source
         self.hz_per_mps = hz_per_mps
         self.speed_filter_s = speed_filter_s
-        self._model: _Model | None = None
+        self._modes: _Modes | None = None  # the estimate's
+        self._bracket: list[_Modes] = []  # at the rope length -+ the stated accuracy
         self._l1: float | None = None  # the last good rope length
         self._l1_read: float | None = None  # the one the state was last propagated with
         self._t: float | None = None  # the time the state is at (the last reading's)
         self._v: float | None = None  # the speed at that time (filtered)
-        self._x = [0.0, 0.0, 0.0, 0.0]  # [eta1, eta1', eta2, eta2']
-        self._error = [0.0, 0.0]  # open-loop error envelope per mode, rad
         self._cov: list[list[float]] | None = None  # 4x4 Kalman covariance, with a sensor
         self._sensor = False
         self.estimate = self._estimate(0.0)
@@ -188,10 +241,10 @@ class SwayObserver:
 
     def retune(self, config: ObserverConfig) -> None:
         """Another stated model accuracy (a profile change at rest): the swing followed goes
-        on, its uncertainty grows at the new rate from now."""
+        on, its spread starts again from the estimate."""
         self.config = config
-        if self._model is not None:
-            self._model = _model(self.crane, self._model.plant.l1, config.rope_accuracy)
+        if self._modes is not None:
+            self._bracket = self._bracket_of(self._modes)
 
     def carry(self, crane: CraneParams) -> None:
         """Another payload on the hook: another pendulum, whose swing starts unknown, from
@@ -202,12 +255,23 @@ class SwayObserver:
 
     def reset(self) -> None:
         """No model: the estimate restarts from rest at the next valid rope length."""
-        self._model = None
+        self._modes = None
+        self._bracket = []
         self._l1 = self._l1_read = None
-        self._x = [0.0, 0.0, 0.0, 0.0]
-        self._error = [0.0, 0.0]
         self._cov = None
         self.estimate = self._estimate(0.0)
+
+    def _bracket_of(self, modes: _Modes) -> list[_Modes]:
+        """The sets at the rope -+ the stated accuracy, starting from ``modes``' swing."""
+        accuracy = self.config.rope_accuracy
+        if accuracy < DEGENERATE:
+            return []
+        bracket = []
+        for factor in (1.0 - accuracy, 1.0 + accuracy):
+            other = _Modes(self.crane, modes.model.plant.l1, factor)
+            other.x = other.model.modal(modes.model.angles(modes.x))
+            bracket.append(other)
+        return bracket
 
     # -- the cycle ---------------------------------------------------------------------------
 
@@ -222,10 +286,11 @@ class SwayObserver:
             self._t = now
             self._v = None
             return self.estimate
-        if self._model is None:
-            self._model = _model(self.crane, self._l1, self.config.rope_accuracy)
-        elif abs(self._l1 - self._model.plant.l1) > REPLAN_REL * self._model.plant.l1:
-            self._rebuild(self._l1)
+        if self._modes is None:
+            self._modes = _Modes(self.crane, self._l1, 1.0)
+            self._bracket = self._bracket_of(self._modes)
+        else:
+            self._follow(self._l1)
         if inputs is None:
             # No reading: the state stays at the last one's time; the next reading's speed
             # change spans the gap. Meanwhile the swing shown is the free one from there.
@@ -263,36 +328,48 @@ class SwayObserver:
         self._v = speed
         return ((speed - last_v) / dt if dt > 0.0 else 0.0), dt
 
+    def _follow(self, l1: float) -> None:
+        modes = self._modes
+        assert modes is not None
+        before = modes.model
+        modes.follow(l1)
+        for other in self._bracket:
+            other.follow(l1)
+        if self._cov is not None and modes.model is not before:
+            shape = np.linalg.solve(modes.model.plant.shapes, before.plant.shapes)
+            t = np.zeros((4, 4))
+            t[np.ix_([0, 2], [0, 2])] = shape  # eta_new per eta_old, and the same for rates
+            t[np.ix_([1, 3], [1, 3])] = shape
+            self._cov = (t @ np.array(self._cov) @ t.T).tolist()
+
+    def _hoisted(self, before: float, after: float) -> None:
+        assert self._modes is not None
+        for modes in (self._modes, *self._bracket):
+            modes.hoisted(before, after)
+
     def _propagate(self, accel: float, dt: float) -> None:
-        """One exact ZOH step of both modes; the error envelope and covariance with it."""
-        model = self._model
-        assert model is not None
-        x = self._x
-        q = [0.0, 0.0]
-        for i in (0, 1):
-            w = model.omega[i]
-            c, s = math.cos(w * dt), math.sin(w * dt)
-            forced = model.gain[i] * accel
-            eta, deta = x[2 * i] - forced, x[2 * i + 1]
-            x[2 * i] = eta * c + deta * s / w + forced
-            x[2 * i + 1] = -eta * w * s + deta * c
-            amplitude = math.hypot(x[2 * i], x[2 * i + 1] / w)
-            drift = model.omega_error[i] * dt * amplitude
-            pushed = model.gain_error[i] * abs(forced) * 2.0 * abs(math.sin(0.5 * w * dt))
-            self._error[i] = min(self._error[i] + drift + pushed, 2.0 * amplitude + pushed)
-            q[i] = DRIFT_WEIGHT * drift * drift + pushed * pushed + MODEL_FLOOR_RAD**2
+        """One step of every set of modes, and of the covariance with a sensor."""
+        modes = self._modes
+        assert modes is not None
+        modes.step(accel, dt)
+        for other in self._bracket:
+            other.step(accel, dt)
         if self._cov is not None:
-            _predict(self._cov, model, dt, q)
+            # the process noise: how far the model's error moves the state in one step,
+            # per mode (the bracket starts each step from the corrected estimate)
+            grown = [modes.spread(other) for other in self._bracket] or [(0.0, 0.0)]
+            q = [max(g[i] for g in grown) ** 2 + MODEL_FLOOR_RAD**2 for i in (0, 1)]
+            _predict(self._cov, modes.model, dt, q)
 
     def _correct(self, angle: float | None) -> bool:
         """The Kalman update with the sensor's hook angle; False without a reading."""
-        model = self._model
-        if angle is None or not math.isfinite(angle) or model is None:
+        modes = self._modes
+        if angle is None or not math.isfinite(angle) or modes is None:
             return False
         if self._cov is None:
-            self._cov = _initial_covariance(model, self._error)
-        cov, x = self._cov, self._x
-        h0, h2 = model.hook
+            self._cov = _initial_covariance(modes, self._spreads())
+        cov, x = self._cov, modes.x
+        h0, h2 = modes.model.shapes[0], modes.model.shapes[1]
         ph = [h0 * row[0] + h2 * row[2] for row in cov]  # P H' (= (H P)', P symmetric)
         spread = h0 * ph[0] + h2 * ph[2] + math.radians(self.config.sensor_noise_deg) ** 2
         innovation = angle - (h0 * x[0] + h2 * x[2])
@@ -302,60 +379,39 @@ class SwayObserver:
         for r in range(4):
             for c in range(r, 4):
                 cov[r][c] = cov[c][r] = cov[r][c] - 0.5 * (gain[r] * ph[c] + gain[c] * ph[r])
+        # the bracket starts again from the corrected swing: should the sensor stop, the
+        # spread grows from here
+        angles = modes.model.angles(x)
+        for other in self._bracket:
+            other.x = other.model.modal(angles)
         return True
 
-    def _hoisted(self, before: float, after: float) -> None:
-        """The rope went from ``before`` to ``after`` since the last reading. The rope pulls
-        the hook towards the trolley, so the hook's angular momentum about it (l1^2 theta1')
-        stays; the payload's own rate is not touched by it. Over a hoist the ratios of the
-        readings telescope: the rope encoder's noise does not accumulate."""
-        model = self._model
-        assert model is not None
-        s00, s01 = model.hook
-        s10, s11 = model.plant.shapes[1, 0], model.plant.shapes[1, 1]
-        i00, i01, i10, i11 = model.inverse
-        x = self._x
-        hook = s00 * x[1] + s01 * x[3]
-        payload = hook + s10 * x[1] + s11 * x[3]
-        hook *= (before / after) ** 2
-        relative = payload - hook
-        x[1] = float(i00 * hook + i01 * relative)
-        x[3] = float(i10 * hook + i11 * relative)
-
-    def _rebuild(self, l1: float) -> None:
-        """The plant at the new rope length, the physical state carried over."""
-        old = self._model
-        assert old is not None
-        new = _model(self.crane, l1, self.config.rope_accuracy)
-        modal = np.array([[self._x[0], self._x[1]], [self._x[2], self._x[3]]])
-        carried = new.plant.modal_state(old.plant.angles(modal))
-        self._x = [float(carried[0, 0]), float(carried[0, 1]), float(carried[1, 0])]
-        self._x.append(float(carried[1, 1]))
-        if self._cov is not None:
-            shape = np.linalg.solve(new.plant.shapes, old.plant.shapes)  # eta_new per eta_old
-            t = np.zeros((4, 4))
-            t[np.ix_([0, 2], [0, 2])] = shape
-            t[np.ix_([1, 3], [1, 3])] = shape
-            self._cov = (t @ np.array(self._cov) @ t.T).tolist()
-        self._model = new
+    def _spreads(self) -> tuple[float, float]:
+        """The open-loop uncertainty per mode: the bracket's largest envelope off the
+        estimate."""
+        modes = self._modes
+        assert modes is not None
+        spreads = [modes.spread(other) for other in self._bracket] or [(0.0, 0.0)]
+        return max(s[0] for s in spreads), max(s[1] for s in spreads)
 
     # -- what it means -----------------------------------------------------------------------
 
     def _estimate(self, ahead_s: float, trusted: bool = True) -> SwayEstimate:
         """The estimate of the state ``ahead_s`` after the last reading (free swing)."""
-        model = self._model
-        if model is None:
+        modes = self._modes
+        if modes is None:
             return SwayEstimate(
                 (0.0, 0.0, 0.0, 0.0), None, 0.0, 0.0, 0.0, 0.0, False, self.source, False
             )
-        eta1, deta1, eta2, deta2 = self._x
+        model = modes.model
+        eta1, deta1, eta2, deta2 = modes.x
         w1, w2 = model.omega
         if ahead_s > 0.0:
             c1, s1 = math.cos(w1 * ahead_s), math.sin(w1 * ahead_s)
             c2, s2 = math.cos(w2 * ahead_s), math.sin(w2 * ahead_s)
             eta1, deta1 = eta1 * c1 + deta1 * s1 / w1, deta1 * c1 - eta1 * w1 * s1
             eta2, deta2 = eta2 * c2 + deta2 * s2 / w2, deta2 * c2 - eta2 * w2 * s2
-        hook = model.hook[0] * eta1 + model.hook[1] * eta2
+        hook = model.shapes[0] * eta1 + model.shapes[1] * eta2
         payload = eta1 + eta2  # each mode's DMP reading is 1 per unit
         amplitude = math.hypot(eta1, deta1 / w1) + math.hypot(eta2, deta2 / w2)
         if self._cov is not None:
@@ -363,7 +419,7 @@ class SwayObserver:
             spread = cov[0][0] + cov[1][1] / w1**2 + cov[2][2] + cov[3][3] / w2**2
             uncertainty = 2.0 * math.sqrt(max(spread, 0.0))
         else:
-            uncertainty = self._error[0] + self._error[1]
+            uncertainty = sum(self._spreads())
         amplitude_deg, uncertainty_deg = math.degrees(amplitude), math.degrees(uncertainty)
         trusted = trusted and uncertainty_deg <= max(amplitude_deg, TRUST_FLOOR_DEG)
         return SwayEstimate(
@@ -401,12 +457,12 @@ def _predict(cov: list[list[float]], model: _Model, dt: float, q: list[float]) -
         cov[2 * i + 1][2 * i + 1] += q[i] * w * w
 
 
-def _initial_covariance(model: _Model, error: list[float]) -> list[list[float]]:
-    """The first sensor reading's prior: the open-loop error envelope as a spread (with a
-    floor of a tenth of a degree, so that a sensor at rest still converges quickly)."""
+def _initial_covariance(modes: _Modes, spreads: tuple[float, float]) -> list[list[float]]:
+    """The first sensor reading's prior: the open-loop spread per mode (a tenth of a
+    degree at least, so that a sensor at rest still converges quickly)."""
     floor = math.radians(0.1)
     diag = []
     for i in (0, 1):
-        spread = max(error[i], floor) ** 2
-        diag += [spread, spread * model.omega[i] ** 2]
+        variance = max(spreads[i], floor) ** 2
+        diag += [variance, variance * modes.model.omega[i] ** 2]
     return [[diag[r] if r == c else 0.0 for c in range(4)] for r in range(4)]
