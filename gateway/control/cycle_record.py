@@ -82,6 +82,8 @@ AXIS_FIELDS: tuple[tuple[str, str], ...] = (
     ("theta1_deg", "d"),  # optional
     ("theta2_deg", "d"),  # optional
     ("dmp_deg", "d"),  # optional
+    ("swing_estimate_deg", "d"),
+    ("swing_trusted", "B"),
     # the status's (bypass ... target_position_m are the sample's as well)
     ("status_state", "B"),
     ("fault", "B"),
@@ -96,7 +98,7 @@ AXIS_FIELDS: tuple[tuple[str, str], ...] = (
     ("target_position_m", "d"),  # optional
     ("v_max_mps", "d"),
     ("present_causes", "H"),  # those of the crane's present causes that are this axis's
-    # the sway observer's estimate (the sample's swing estimate is its amplitude)
+    # the sway observer's estimate
     ("sway_hook_deg", "d"),
     ("sway_payload_deg", "d"),
     ("sway_amplitude_deg", "d"),
@@ -230,8 +232,8 @@ class RecordLayout:
                 speed_reference=block["speed_reference"],
                 positioning=bool(block["positioning"]),
                 target_position_m=block["target_position_m"],
-                swing_estimate_deg=block["sway_amplitude_deg"],
-                swing_trusted=bool(block["sway_flags"] & 1),
+                swing_estimate_deg=block["swing_estimate_deg"],
+                swing_trusted=bool(block["swing_trusted"]),
             )
         return make_sample(
             seq,
@@ -419,6 +421,8 @@ def _axis_block(sample: AxisSample, status: AxisStatus, present_mask: int) -> li
         "theta1_deg": sample.theta1_deg,
         "theta2_deg": sample.theta2_deg,
         "dmp_deg": sample.dmp_deg,
+        "swing_estimate_deg": sample.swing_estimate_deg,
+        "swing_trusted": sample.swing_trusted,
         "status_state": int(status.state),
         "fault": int(status.fault),
         "refusal": int(status.refusal),
