@@ -14,12 +14,13 @@ import random
 import numpy as np
 import pytest
 
+from gateway.control.supervisor import Supervisor
 from gateway.control.sway_observer import SwayObserver
 from gateway.physics.integrate import simulate
 from gateway.physics.model import DmpModel
 from gateway.physics.modes import modal_dmp_amplitudes
 from gateway.physics.params import CraneParams
-from gateway.plc.signals import AxisInputs
+from gateway.plc.signals import AxisInputs, PlcInputs
 from gateway.profiles import ObserverConfig, ProfileError, load_profile, update_profile_file
 from sim_plant.plant import Plant
 from tests.sim_support import REPO
@@ -230,3 +231,24 @@ def test_bad_observer_settings_are_refused_naming_the_field(
     target.write_bytes((REPO / "plc_profiles" / "lab-rig-modbus.toml").read_bytes())
     with pytest.raises(ProfileError, match=field.replace(".", r"\.")):
         update_profile_file(target, {"observer": values})
+
+
+def test_the_supervisor_observes_every_cycle_and_writes_the_estimate_out() -> None:
+    """Driven by readings alone (the PLC's own drive moved the trolley, the gateway has a
+    fault latched: the e-stop is open), the estimate follows and is written to the PLC."""
+    profile = load_profile(REPO / "plc_profiles" / "lab-rig-modbus.toml")
+    supervisor = Supervisor(profile)
+    v = unshaped_stop(LAB, 6.0)
+    direct = SwayObserver(LAB, profile.observer, "speed")
+    for k, speed in enumerate(v[::PER_CYCLE]):
+        axis = AxisInputs(drive_ready=True, speed_mps=round(speed * 1000) / 1000)
+        reading = PlcInputs(
+            estop_ok=False, rope_length_m=1.0, plc_heartbeat=k, axes={"trolley": axis}
+        )
+        outputs = supervisor.step(k * CYCLE, reading)
+        expected = direct.update(k * CYCLE, axis, 1.0, 0.0)
+    assert supervisor.fault.name == "ESTOP"
+    sway = supervisor.status.axes["trolley"].sway
+    assert sway.source == "speed" and sway.known
+    assert outputs.axes["trolley"].swing_estimate_deg == sway.amplitude_deg > 1.0
+    assert abs(sway.amplitude_deg - expected.amplitude_deg) < 1e-9

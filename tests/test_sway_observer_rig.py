@@ -105,9 +105,9 @@ async def test_estimate_follows_hoisting() -> None:
         assert abs(rig.plant().rope_length_m - 0.5) < 0.01
 
 
-async def test_estimate_shows_on_the_plc_outputs_and_stays_at_rest() -> None:
-    """At rest with nothing moved the estimate is zero and trusted; after a swing the
-    output field the PLC map may carry has the envelope."""
+async def test_estimate_is_zero_at_rest_and_trusted_just_after_a_move() -> None:
+    """At rest with nothing moved the estimate is zero and trusted; just after an
+    unshaped move it has the swing, and its phase is still known."""
     async with rig_at(unshaped(lab_rig("modbus")), 1.0) as rig:
         sway = rig.status.axes["trolley"].sway
         assert sway.known and sway.trusted and sway.amplitude_deg < 1e-6
