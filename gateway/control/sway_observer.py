@@ -38,14 +38,15 @@ motion, and the envelope of their difference from the estimate (in the estimate'
 each mode's difference swinging at its frequency) the uncertainty. Once it reaches the
 swing itself (a phase error of about 60 deg, where the error is as long as the swing) a
 correction acting on the estimate could add swing rather than remove it: ``trusted`` goes
-False. Where the PLC has a swing sensor (the hook angle theta1),
-a Kalman filter on the four modal states corrects the estimate, with the same model error as
-process noise and ``sensor_noise_deg`` as the reading's; the uncertainty is then two standard
-deviations of its error.
+False. Where the PLC has a swing sensor (the hook angle theta1), a Kalman filter on the
+four modal states corrects the estimate, with the bracket's growth in each step as process
+noise and ``sensor_noise_deg`` as the reading's; the uncertainty is then two standard
+deviations of its covariance (which takes the model's systematic drift for noise, and so
+reads lower than the error a rope 10 % off leaves: docs/DESIGN.md section 4.10).
 
 The steps and the Kalman filter are plain floats (a few multiplications and four
-trigonometric calls per set of modes a cycle, about a hundred more with the filter): numpy's
-per-call overhead on 2x2 and 4x4 arrays costs more than the arithmetic
+trigonometric calls per set of modes a cycle, about a hundred more with the filter):
+``ModalPlant.step`` in numpy takes longer for one set than this update for all three
 (``bench/observer_error.py``). numpy serves only where the plant is evaluated again. No
 I/O and no clock: every call takes the cycle's time.
 """
