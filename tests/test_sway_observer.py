@@ -252,3 +252,22 @@ def test_the_supervisor_observes_every_cycle_and_writes_the_estimate_out() -> No
     assert sway.source == "speed" and sway.known
     assert outputs.axes["trolley"].swing_estimate_deg == sway.amplitude_deg > 1.0
     assert abs(sway.amplitude_deg - expected.amplitude_deg) < 1e-9
+
+
+def test_a_profile_change_at_rest_keeps_the_swing_and_takes_the_new_accuracy() -> None:
+    profile = load_profile(REPO / "plc_profiles" / "lab-rig-modbus.toml")
+    supervisor = Supervisor(profile)
+    v = unshaped_stop(LAB, 6.0)
+    for k, speed in enumerate(v[::PER_CYCLE]):
+        axis = AxisInputs(drive_ready=True, speed_mps=round(speed * 1000) / 1000)
+        reading = PlcInputs(
+            estop_ok=True, rope_length_m=1.0, plc_heartbeat=k, axes={"trolley": axis}
+        )
+        supervisor.step(k * CYCLE, reading)
+    before = supervisor.observers["trolley"].estimate
+    exact = profile.model_copy(update={"observer": ObserverConfig(rope_accuracy=0.0)})
+    supervisor.reconfigure(exact)
+    kept = supervisor.observers["trolley"]
+    assert kept.config.rope_accuracy == 0.0 and kept.estimate.amplitude_deg == before.amplitude_deg
+    after = kept.update(6.0 + CYCLE, AxisInputs(), 1.0, 0.0)
+    assert before.uncertainty_deg > 0.1 and after.uncertainty_deg == 0.0 and after.trusted
