@@ -59,11 +59,17 @@ CRANES = {
 }
 
 
-@pytest.mark.parametrize("crane", ["lab 1.3 m", "industrial 8 m"])
-async def test_estimate_follows_an_unshaped_move(crane: str) -> None:
+@pytest.mark.parametrize(("crane", "bypass"), [("lab 1.3 m", True), ("industrial 8 m", False)])
+async def test_estimate_follows_an_unshaped_move(crane: str, bypass: bool) -> None:
+    """Unshaped: the PLC's anti-sway bypass (a plain a_max ramp) on the lab rig, the method
+    "none" (a speed step, the drive's own ramp) on the industrial example."""
     make, l1 = CRANES[crane]
-    async with rig_at(unshaped(make()), l1) as rig:
+    profile = make() if bypass else unshaped(make())
+    async with rig_at(profile, l1) as rig:
+        if bypass:
+            rig.operate("bypass_on")
         await press_until_cruising(rig)
+        assert rig.status.axes["trolley"].bypass is bypass
         await rig.run_for(1.0)
         rig.release("forward")
         await rig.run_until(lambda: idle(rig), 20, "at rest")
@@ -99,9 +105,9 @@ async def test_estimate_follows_hoisting() -> None:
         assert abs(rig.plant().rope_length_m - 0.5) < 0.01
 
 
-async def test_estimate_shows_on_the_plc_outputs_and_stays_at_rest() -> None:
-    """At rest with nothing moved the estimate is zero and trusted; after a swing the
-    output field the PLC map may carry has the envelope."""
+async def test_estimate_is_zero_at_rest_and_trusted_just_after_a_move() -> None:
+    """At rest with nothing moved the estimate is zero and trusted; just after an
+    unshaped move it has the swing, and its phase is still known."""
     async with rig_at(unshaped(lab_rig("modbus")), 1.0) as rig:
         sway = rig.status.axes["trolley"].sway
         assert sway.known and sway.trusted and sway.amplitude_deg < 1e-6
