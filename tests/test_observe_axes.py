@@ -174,7 +174,13 @@ def test_per_axis_gauges_carry_an_axis_label_one_series_per_axis_of_the_crane() 
     per_axis = {key for key in exposition(one) if key[0].startswith("crane_axis_")}
     assert per_axis == {
         series(f"crane_axis_{family}", crane="rig-1", axis="trolley")
-        for family in ("state", "fault_code", "setpoint_meters_per_second")
+        for family in (
+            "state",
+            "fault_code",
+            "setpoint_meters_per_second",
+            "swing_estimate_degrees",
+            "swing_uncertainty_degrees",
+        )
     }
     text = generate_latest(two.registry).decode()
     assert {"# TYPE crane_axis_state gauge", "# TYPE crane_axis_fault_code gauge"} <= set(
