@@ -5,7 +5,8 @@ Every method plans its transitions for a load hanging still. Where the observer
 motion lagged the plan (the drive held its speed, a late cycle), the rest of the
 transition is solved again from the estimate as one LP (``gateway.physics.transition_lp``:
 the initial modal state on the right-hand side), off the cycle's loop
-(``transition_planner``). The request is for a moment ``LEAD_S`` ahead: until then the
+(``transition_planner``). The request is for a moment a lead ahead (``LEAD_S`` and the
+longer leads of the searches that take more LPs): until then the
 setpoint follows what the method planned (so a button still reaches the setpoint at
 once), the state at that moment is predicted from the estimate and the setpoint in
 between, and an answer that arrives in time takes over there (``OnlineShaper.adopt``).
@@ -39,7 +40,12 @@ from gateway.physics.params import CraneParams
 from gateway.shaping.online import OnlineShaper
 from gateway.shaping.velocity_plan import VelocityPlan
 
-LEAD_S = 0.3  # request to takeover: a search of 10-20 LPs with the worker's hop fits
+# Request to takeover, by what the planner has to do (measured on a loaded 2-core host,
+# docs/benchmarks.md): the method's shape plus a correction is 1-3 LPs (30-100 ms); a
+# minimum-time plan (a braking method's, a settle move's two directions) 8-25 LPs.
+LEAD_S = 0.3
+MIN_TIME_LEAD_S = 0.6
+SETTLE_LEAD_S = 1.0
 CANCEL_DEG = 0.01  # swing below this at a transition's start is left to the method
 REPLAN_DEG = 0.01  # a transition predicted to end with more is solved again
 SETTLE_DEG = 0.005  # a settle request with less swing than this has nothing to do
@@ -217,7 +223,8 @@ class SwayCanceller:
         or None where it has ended by then (nothing to take over). The plan may use the
         whole 0 .. v_max: a window of only the step's own speeds leaves a transition that
         starts near its target no room to cancel anything."""
-        start = now + self.dt * math.ceil(LEAD_S / self.dt - 1e-9)
+        lead = MIN_TIME_LEAD_S if braking_method else LEAD_S
+        start = now + self.dt * math.ceil(lead / self.dt - 1e-9)
         if online.end_of_transitions() <= start:
             return None
         plant = estimate.plant
@@ -244,9 +251,9 @@ class SwayCanceller:
     def settle_request(
         self, now: float, estimate: SwayEstimate, window: tuple[float, float], v_max: float
     ) -> list[tuple[str, PlanRequestSpec]]:
-        """Both directions' settle moves from the free swing ``LEAD_S`` ahead, the window
-        relative to the position now (the shorter feasible answer is taken)."""
-        start = now + self.dt * math.ceil(LEAD_S / self.dt - 1e-9)
+        """Both directions' settle moves from the free swing ``SETTLE_LEAD_S`` ahead, the
+        window relative to the position now (the shorter feasible answer is taken)."""
+        start = now + self.dt * math.ceil(SETTLE_LEAD_S / self.dt - 1e-9)
         plant = estimate.plant
         free = plant.free(np.asarray(estimate.modal, dtype=np.float64), start - now + self.delay_s)
         specs = []

@@ -4,9 +4,9 @@ A transition that cancels the sway present, a replan after the drive lagged and 
 move are each one linear program (``gateway.physics.transition_lp``): milliseconds per LP
 and a few to a few dozen LPs per search, plus scipy's import (about a second and 45 MB).
 None of that may run in the cycle's loop, so the cycle *submits* a request for a moment a
-little ahead (``sway_cancel.LEAD_S``), keeps writing the setpoint it has, and *polls*
-each cycle without waiting; an answer that comes in time takes over at that moment, a
-late one is dropped.
+little ahead (``sway_cancel.LEAD_S`` and its longer leads), keeps writing the setpoint it
+has, and *polls* each cycle without waiting; an answer that comes in time takes over at
+that moment, a late one is dropped.
 
 Two planners behind one interface:
 
