@@ -109,3 +109,70 @@ def test_fused_pso_kernel_equals_simulation_plus_fitness_functions(fitness: str)
     swing = simulate(DmpModel.for_lengths(CRANE, l1), v, h, position=pos)
     reference = FITNESS[fitness](swing.t, swing.dmp_angle, h)
     assert objective(x)[:, 0] == pytest.approx(reference, rel=1e-10)
+
+
+def _left_in_mode(starts: np.ndarray, widths: np.ndarray, omega: float) -> float:
+    """|integral of exp(-i omega t)| over the blocks: what a unit-acceleration pulse leaves
+    in an undamped mode of frequency omega (its velocity amplitude), in closed form."""
+    ends = starts + widths
+    return float(abs(np.sum(np.exp(-1j * omega * ends) - np.exp(-1j * omega * starts)) / omega))
+
+
+@pytest.mark.parametrize("on_over_period", [0.3, 0.8, 1.0, 1.158, 1.7, 2.0, 3.4])
+def test_a_cut_pulse_is_on_for_its_on_time_and_leaves_the_mode_at_rest(
+    on_over_period: float,
+) -> None:
+    """The cut of `zv` tables: disjoint blocks at one acceleration, as long on in total as
+    the pulse, nothing left in the mode; no longer than the ZV halves (T/2 + on/2, where
+    they do not overlap) nor than the next whole number of periods."""
+    from gateway.physics.two_pulse import mode_null_blocks
+
+    period = 1.3
+    on = on_over_period * period
+    starts, widths = mode_null_blocks(on, period)
+    used = widths > 0
+    starts, widths = starts[used], widths[used]
+    assert widths.sum() == pytest.approx(on, rel=1e-12)
+    assert np.all(starts[1:] >= starts[:-1] + widths[:-1] - 1e-12)  # in order, disjoint
+    assert _left_in_mode(starts, widths, 2 * np.pi / period) <= 1e-12 * on
+    length = float(np.max(starts + widths))
+    assert length <= np.ceil(on_over_period - 1e-9) * period + 1e-12
+    if on <= period:
+        assert length == pytest.approx(0.5 * (period + on), rel=1e-12)
+    else:  # shorter than halves that do not overlap, an odd number of half periods apart
+        apart = (2 * np.ceil((on / period - 1) / 2) + 1) * period / 2
+        assert apart >= on / 2 and length < apart + 0.5 * on
+
+
+def test_the_fused_kernel_drives_cut_pulses_as_the_shaper_builds_them() -> None:
+    """Particles of a `zv` solve: the kernel's fitness equals simulate() + fitness.py on
+    the TransitionShape of the same cut pulses (industrial example, 2 and 5 m)."""
+    from gateway.physics.erl_solve import particle_fitness
+    from gateway.physics.fitness import FITNESS
+    from gateway.physics.integrate import simulate
+    from gateway.physics.model import DmpModel
+    from gateway.profiles import load_profile
+    from gateway.shaping.methods import _pair_shape
+
+    crane = load_profile("plc_profiles/industrial-example-modbus.toml").crane
+    settings = ErlSolveSettings(second_mode="zv")
+    l1 = np.array([2.0, 5.0])
+    x = np.array([[[1.334, 5.9]], [[1.5, 8.7]]])
+    objective, _ = particle_fitness(crane, l1, settings)
+    h = settings.step_s
+    t = np.arange(round(settings.horizon_s / h) + 1) * h
+    period2 = 2 * linear_modes(crane, l1).half_periods[:, 1]
+    from gateway.physics.two_pulse import exact_pulses
+
+    shapes = [
+        _pair_shape(exact_pulses(x[j, 0, 1], x[j, 0, 0], crane.g), float(period2[j]))
+        for j in range(2)
+    ]
+    v = np.stack([crane.v_max * s.values(t) for s in shapes], 1)
+    pos = np.stack([crane.v_max * s.displacements(t) for s in shapes], 1)
+    swing = simulate(DmpModel.for_lengths(crane, l1), v, h, position=pos)
+    assert max(s.peak_acceleration() * crane.v_max for s in shapes) == pytest.approx(
+        crane.v_max / (2 * 1.334)
+    )
+    reference = FITNESS["itae"](swing.t, swing.dmp_angle, h)
+    assert objective(x)[:, 0] == pytest.approx(reference, rel=1e-10)

@@ -33,7 +33,14 @@ from gateway.physics.model import DmpModel, FloatArray
 from gateway.physics.modes import linear_modes
 from gateway.physics.params import CraneParams
 from gateway.physics.pso import PENALTY, PsoSettings, minimise
-from gateway.physics.two_pulse import PulsePair, exact_pulses, paper_pulses
+from gateway.physics.two_pulse import (
+    PulsePair,
+    exact_pulses,
+    first_pulse_end,
+    mode_null_blocks,
+    pair_blocks,
+    paper_pulses,
+)
 
 Relation = Literal["exact", "paper"]
 NEAR_MISS = 0.02  # of a second-mode period, see linear_guess
@@ -69,19 +76,29 @@ def search_box(crane: CraneParams, l1: FloatArray) -> tuple[FloatArray, FloatArr
     return lower, upper
 
 
-def _admissible(crane: CraneParams, pulses: PulsePair) -> NDArray[np.bool_]:
-    """Algorithm 1's feasibility, plus the drive's acceleration limit."""
-    return pulses.feasible & (pulses.accel * crane.v_max <= crane.a_max * (1 + 1e-12))
+def _admissible(
+    crane: CraneParams, pulses: PulsePair, starts: FloatArray, widths: FloatArray
+) -> NDArray[np.bool_]:
+    """Algorithm 1's feasibility, the drive's acceleration limit, and a first pulse that
+    ends before the second starts (cut pulses are longer than their on-time; overlapping,
+    they would add up to twice the acceleration)."""
+    return (
+        pulses.feasible
+        & (pulses.accel * crane.v_max <= crane.a_max * (1 + 1e-12))
+        & (first_pulse_end(starts, widths) <= pulses.start2 * (1 + 1e-12))
+    )
 
 
-def second_mode_split(crane: CraneParams, l1: ArrayLike, second_mode: SecondMode) -> FloatArray:
-    """How far apart the two halves of each pulse start: half a second-mode period for
-    ``zv`` (a ZV step on the second mode: its two halves cancel that mode whatever the
-    pulse length), 0 for ``pulse``."""
-    lengths = np.atleast_1d(np.asarray(l1, dtype=np.float64))
+def second_mode_period(
+    crane: CraneParams, l1: ArrayLike, second_mode: SecondMode
+) -> FloatArray | None:
+    """The second mode's period each pulse is cut for (``zv``: the pulse then cancels that
+    mode whatever its length, see ``two_pulse.mode_null_blocks``), or None (``pulse``: one
+    rectangle per pulse, its length left to cancel the mode)."""
     if second_mode == "pulse":
-        return np.zeros_like(lengths)
-    return linear_modes(crane, lengths).half_periods[:, 1]
+        return None
+    lengths = np.atleast_1d(np.asarray(l1, dtype=np.float64))
+    return 2.0 * linear_modes(crane, lengths).half_periods[:, 1]
 
 
 def particle_fitness(
@@ -92,30 +109,34 @@ def particle_fitness(
     kind = kernels.FITNESS_KINDS.index(settings.fitness)
     h = settings.step_s
     n_steps = round(settings.horizon_s / h)
-    split = second_mode_split(crane, l1, settings.second_mode)
+    period2 = second_mode_period(crane, l1, settings.second_mode)
+
+    def blocks(x: FloatArray) -> tuple[PulsePair, FloatArray, FloatArray]:
+        pulses = pulses_for(x[..., 1], x[..., 0], crane.g)
+        per = None if period2 is None else np.broadcast_to(period2[:, None], x.shape[:-1])
+        return pulses, *pair_blocks(pulses, per)
 
     def feasible(x: FloatArray) -> NDArray[np.bool_]:
-        return _admissible(crane, pulses_for(x[..., 1], x[..., 0], crane.g))
+        return _admissible(crane, *blocks(x))
 
     def objective(x: FloatArray) -> FloatArray:
         n_problems, n_particles, _ = x.shape
-        pulses = pulses_for(x[..., 1].ravel(), x[..., 0].ravel(), crane.g)
-        ok = _admissible(crane, pulses)
+        pulses, starts, widths = blocks(x)
+        ok = _admissible(crane, pulses, starts, widths)
         # Infeasible particles get the penalty; they are simulated at rest to keep the batch.
-        gain = np.where(ok, pulses.accel * crane.v_max, 0.0)
+        gain = np.where(ok, pulses.accel * crane.v_max, 0.0).ravel()
+        n_blocks = starts.shape[-1]
         model = DmpModel.for_lengths(crane, np.repeat(l1, n_particles))
         fit = kernels.pulse_pair_fitness(
             model.coeffs,
-            np.where(ok, pulses.width1, 0.0),
-            np.where(ok, pulses.start2, 0.0),
-            np.where(ok, pulses.width2, 0.0),
-            np.repeat(split, n_particles),
+            np.ascontiguousarray(np.where(ok[..., None], starts, 0.0).reshape(-1, n_blocks)),
+            np.ascontiguousarray(np.where(ok[..., None], widths, 0.0).reshape(-1, n_blocks)),
             gain,
             h,
             n_steps,
             kind,
         )
-        return np.where(ok, fit, PENALTY).reshape(n_problems, n_particles)
+        return np.where(ok, fit.reshape(n_problems, n_particles), PENALTY)
 
     return objective, feasible
 
@@ -134,8 +155,10 @@ def linear_guess(
     Paper relation: its residual vanishes only in the limit alpha -> pi (t_beta -> 0, one
     ramp lasting a whole equivalent period), which Algorithm 1 excludes; the guess sits 1 %
     inside.
-    Split pulses (``zv``): the split cancels the second mode, so the shortest pulse the
-    drive allows is the guess.
+    Cut pulses (``zv``): the cut cancels the second mode at any on-time, so the guess is
+    the shortest on-time the drive allows, or, where that cut pulse ends later than a
+    whole number of periods at least as long, those periods (one block: the lab rig's
+    shortest ropes).
     """
     modes = linear_modes(crane, l1)
     l_v = crane.g / modes.omega1**2
@@ -145,7 +168,10 @@ def linear_guess(
     period2 = 2.0 * np.pi / modes.omega2
     t_min = crane.v_max / (2.0 * crane.a_max)
     if second_mode == "zv":
-        return np.stack([np.minimum(np.full_like(l_v, t_min), half_period_v), l_v], axis=1)
+        starts, widths = mode_null_blocks(np.full_like(l_v, t_min), period2)
+        whole = np.ceil(t_min / period2 - 1e-9) * period2
+        shortest = np.where(whole <= np.max(starts + widths, axis=-1), whole, t_min)
+        return np.stack([np.minimum(shortest, half_period_v), l_v], axis=1)
     whole_periods = np.maximum(np.ceil(t_min / period2 - NEAR_MISS), 1.0)
     t_alpha = np.maximum(whole_periods * period2, t_min)
     return np.stack([np.minimum(t_alpha, half_period_v), l_v], axis=1)

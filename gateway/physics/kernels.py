@@ -124,33 +124,37 @@ FITNESS_KINDS = ("itae", "iae", "ise", "itse")
 
 
 @nb.njit(cache=True, parallel=True)
-def pulse_pair_fitness(coeffs, width1, start2, width2, split, gain, h, n_steps, kind):
-    """Fitness of theta1 + theta2 for each column driven by its own two-pulse profile.
+def pulse_pair_fitness(coeffs, starts, widths, gain, h, n_steps, kind):
+    """Fitness of theta1 + theta2 for each column driven by its own pulse profile.
 
-    The PSO's hot loop, fused: the trolley motion of pulse 1 on [0, width1] and pulse 2 on
-    [start2, start2 + width2] (velocity gain * rise) is evaluated analytically per step,
-    each pulse split into two halves ``split`` apart (0: not split, the paper's profile),
-    the step's linear acceleration matched to it as in integrate.py, RK4 advanced, and the
+    The PSO's hot loop, fused: the trolley motion of the column's rectangles (block b on
+    [starts[j, b], starts[j, b] + widths[j, b]] at acceleration gain[j]; width 0 = unused;
+    ``two_pulse.pair_blocks`` builds them) is evaluated analytically per step, the step's
+    linear acceleration matched to it as in integrate.py, RK4 advanced, and the
     trapezoid-rule fitness (``FITNESS_KINDS[kind]``) accumulated, without materialising
     any (time x batch) array. Tests check it against simulate() + fitness.py.
     """
     n = coeffs.shape[0]
+    n_blocks = starts.shape[1]
     out = np.empty(n)
     for j in nb.prange(n):
         c = coeffs[j]
-        w1_, s2_, w2_, sp_, g_ = width1[j], start2[j], width2[j], split[j], 0.5 * gain[j]
+        g_ = gain[j]
         t1 = t2 = w1 = w2 = 0.0
         v0 = 0.0
         x0 = 0.0
         total = 0.0
         for k in range(n_steps):
             t_next = (k + 1) * h
-            ra, xa = _ramp(t_next, 0.0, w1_)
-            rb, xb = _ramp(t_next, s2_, w2_)
-            rc, xc = _ramp(t_next, sp_, w1_)
-            rd, xd = _ramp(t_next, s2_ + sp_, w2_)
-            v1 = g_ * (ra + rb + rc + rd)
-            x1 = g_ * (xa + xb + xc + xd)
+            rise = 0.0
+            area = 0.0
+            for b in range(n_blocks):
+                if widths[j, b] > 0.0:
+                    r, x = _ramp(t_next, starts[j, b], widths[j, b])
+                    rise += r
+                    area += x
+            v1 = g_ * rise
+            x1 = g_ * area
             am = (v1 - v0) / h
             sp = 6.0 * (h * 0.5 * (v0 + v1) - (x1 - x0)) / (h * h)
             v0, x0 = v1, x1

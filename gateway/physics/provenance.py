@@ -36,7 +36,15 @@ SAME_REL = 1e-9
 # The shape each table key's method builds from its table, numbered: a change of what a
 # method does with the same table (braking allowed, pulses at the full a_max) raises it,
 # and a table stamped with an older number is refused as stale, like a changed crane.
-SHAPE_VERSIONS: dict[str, int] = {"erl": 1, "erl_paper": 1, "robust": 1}
+# `erl` tables with cut pulses (second_mode = "zv") have their own entry (``shape_key``):
+# 2 = each pulse cut into blocks at the full a_max (1 = halves at a_max / 2).
+SHAPE_VERSIONS: dict[str, int] = {"erl": 1, "erl_zv": 2, "erl_paper": 1, "robust": 1}
+
+
+def shape_key(key: str, second_mode: str | None = None) -> str:
+    """The SHAPE_VERSIONS entry of table ``key``: an `erl` table's cut pulses have their
+    own, so a change of the cut stales the tables that use it and no others."""
+    return f"{key}_zv" if key == "erl" and second_mode == "zv" else key
 
 
 class ResidualCheck(BaseModel):

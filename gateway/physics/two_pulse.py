@@ -9,6 +9,10 @@ on the single pendulum; it is kept so the paper's method can be compared as publ
 
 The functions broadcast over numpy arrays so the PSO evaluates a whole swarm at once, and
 take plain floats for the shaper: one implementation for both uses.
+
+``pair_blocks`` gives the pulses as rectangles at the pair's acceleration: one per pulse, or,
+for cranes whose second mode no whole pulse length cancels within a_max (tables with
+``second_mode = "zv"``), each pulse cut into the blocks of ``mode_null_blocks``.
 """
 
 from __future__ import annotations
@@ -69,6 +73,75 @@ def paper_pulses(l_v: ArrayLike, t_alpha: ArrayLike, g: float) -> PulsePair:
         accel=accel,
         feasible=feasible,
     )
+
+
+NULL_PHASE_ITERATIONS = 52  # bisection on a phase in [0, 2 pi]: to 1.4e-15 rad
+
+
+def mode_null_blocks(on_time: ArrayLike, period: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """Starts and widths (..., B) of the shortest pulse that is on (at one fixed acceleration)
+    for ``on_time`` in total and leaves a mode of ``period`` at rest; unused blocks have
+    width 0.
+
+    In the mode's phase (theta = omega t), a pulse on over the set S leaves the mode at rest
+    iff the integral of exp(-i theta) over S vanishes. With S inside [0, Theta],
+    Theta = 2 pi k + phi, that integral over the whole of [0, Theta] has magnitude
+    2 |sin(phi / 2)|, and the gaps G = [0, Theta] minus S must cancel it. The phases in
+    [0, phi] occur k + 1 times in [0, Theta], the others k times, and for a given measure the
+    gaps cancel most by sitting at the same phase in every period: a gap of half-width w
+    centred on phase phi / 2 in each of the k + 1 periods, sin(w) = sin(phi / 2) / (k + 1)
+    (the centre phi / 2 is where the cancelling direction points). So the on-time is
+    L(phi) = 2 pi k + phi - 2 (k + 1) w(phi), which rises with phi from 2 pi k to
+    2 pi (k + 1): phi is found by bisection, and no shorter pulse within the acceleration
+    exists. k = 0 is the ZV step on the mode (two halves of the pulse half a period apart,
+    phi = pi + L / 2); a whole number of periods has no gap (the unsplit pulse).
+    The blocks: [0, phi/2 - w], then between consecutive gaps, then [2 pi k + phi/2 + w,
+    2 pi k + phi]: symmetric about the middle, k + 2 in all.
+    """
+    on, per = np.broadcast_arrays(
+        np.asarray(on_time, dtype=np.float64), np.asarray(period, dtype=np.float64)
+    )
+    omega = 2.0 * np.pi / per
+    on_phase = omega * on
+    k = np.floor(on_phase / (2.0 * np.pi) + 1e-12)
+    lo, hi = np.zeros_like(on_phase), np.full_like(on_phase, 2.0 * np.pi)
+    for _ in range(NULL_PHASE_ITERATIONS):
+        mid = 0.5 * (lo + hi)
+        reached = 2.0 * np.pi * k + mid - 2.0 * (k + 1) * np.arcsin(np.sin(0.5 * mid) / (k + 1))
+        up = reached >= on_phase
+        hi, lo = np.where(up, mid, hi), np.where(up, lo, mid)
+    phi, kk = hi[..., None], k[..., None]
+    w = np.arcsin(np.sin(0.5 * phi) / (kk + 1))
+    j = np.arange(int(k.max(initial=0.0)) + 2, dtype=np.float64)
+    starts = np.where(j == 0, 0.0, 2.0 * np.pi * (j - 1) + 0.5 * phi + w)
+    ends = np.where(j == kk + 1, 2.0 * np.pi * kk + phi, 2.0 * np.pi * j + 0.5 * phi - w)
+    used = j <= kk + 1
+    widths = np.where(used, np.maximum(ends - starts, 0.0), 0.0)
+    return np.where(used, starts, 0.0) / omega[..., None], widths / omega[..., None]
+
+
+def pair_blocks(pulses: PulsePair, period2: ArrayLike | None) -> tuple[FloatArray, FloatArray]:
+    """Both pulses as rectangles at ``pulses.accel``: starts and widths (..., B).
+
+    ``period2`` None: each pulse one rectangle. Otherwise each pulse is cut into the blocks
+    of ``mode_null_blocks`` for the second mode's period, so that it cancels that mode at
+    any pulse length; the second pulse's blocks follow ``start2`` as the whole pulse does,
+    which keeps the first mode cancelled too (pulses half its period apart, same shape).
+    """
+    if period2 is None:
+        starts = np.stack(np.broadcast_arrays(np.zeros_like(pulses.start2), pulses.start2), -1)
+        return starts, np.stack([pulses.width1, pulses.width2], axis=-1)
+    starts, widths = mode_null_blocks(np.stack([pulses.width1, pulses.width2]), period2)
+    return (
+        np.concatenate([starts[0], starts[1] + np.asarray(pulses.start2)[..., None]], axis=-1),
+        np.concatenate([widths[0], widths[1]], axis=-1),
+    )
+
+
+def first_pulse_end(starts: FloatArray, widths: FloatArray) -> FloatArray:
+    """Where the first pulse's last block ends, from ``pair_blocks`` (its first half)."""
+    half = starts.shape[-1] // 2
+    return np.max(starts[..., :half] + widths[..., :half], axis=-1)
 
 
 def _ramp_and_area(t: FloatArray, start: FloatArray | float, width: FloatArray):

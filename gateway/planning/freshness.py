@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from gateway.payloads import Payload
 from gateway.physics.erl_table import ErlTable
-from gateway.physics.provenance import changed_field, shape_change
+from gateway.physics.provenance import changed_field, shape_change, shape_key
 from gateway.physics.robust_spec import RobustSpec
 from gateway.physics.robust_table import RobustTable
 from gateway.profiles import Profile, ProfileError
@@ -40,7 +40,8 @@ def table_problem(payload: Payload, key: str, robust_spec: RobustSpec | None = N
         return "no record of the crane it was solved for (an older solve)"
     if table.provenance.payload_id != payload.id:
         return f"solved for payload {table.provenance.payload_id}, serves payload {payload.id}"
-    if (reshaped := shape_change(key, table.provenance)) is not None:
+    second_mode = table.second_mode if isinstance(table, ErlTable) else None
+    if (reshaped := shape_change(shape_key(key, second_mode), table.provenance)) is not None:
         return reshaped
     change = changed_field(table.provenance.crane, payload.crane)
     return None if change is None else f"crane or payload changed: {change}"

@@ -8,12 +8,16 @@ new point is solved by a swarm that starts from both neighbours' optima (continu
 the dimensionless l_v / (g / omega1^2) and t_alpha / T2 that vary slowly along a branch),
 so one table stays on one branch of the landscape where it can.
 
-Where no pulse length fits (on the 2-8 m example crane: between about 2.65 and 3.15 m a
-pulse of one second-mode period needs more than a_max and one of two periods is longer
-than the half period the exact relation allows, measured 0.07 deg at best), refinement
-cannot help and the table is solved again with split pulses (``second_mode = "zv"``),
-which cancel the second mode at any pulse length. A table that still misses the target
-is not written: the solve fails and says where and by how much.
+Cut pulses (``second_mode = "zv"``) are tried first: each pulse is cut into blocks at the
+full a_max that cancel the second mode at any on-time (``two_pulse.mode_null_blocks``), the
+shortest pulse that does so, so the transition is the shortest the two-pulse structure
+allows (industrial example 1.02-1.10x the two-mode limit, lab rig 1.03-1.09x, where whole
+pulses took 1.15-1.20x and 1.01-1.18x). Whole pulses (``"pulse"``: one rectangle per pulse,
+its length a whole number of second-mode periods) are the fallback; they cannot serve
+every crane (on the 2-8 m example crane between about 2.65 and 3.15 m one second-mode
+period needs more than a_max and two are longer than the half period the exact relation
+allows, measured 0.07 deg at best). A table that misses the target either way is not
+written: the solve fails and says where and by how much.
 
 The paper's relation leaves 0.015-0.036 deg by construction; its table is for
 ``compare`` only, so it is checked and refined like the others and its residual recorded,
@@ -35,7 +39,7 @@ from gateway.physics.erl_table import ErlTable, Fitness, SecondMode
 from gateway.physics.model import FloatArray
 from gateway.physics.modes import linear_modes
 from gateway.physics.params import CraneParams
-from gateway.physics.provenance import SHAPE_VERSIONS, ResidualCheck, TableProvenance
+from gateway.physics.provenance import SHAPE_VERSIONS, ResidualCheck, TableProvenance, shape_key
 from gateway.physics.pso import PsoSettings
 from gateway.physics.robust_table import RobustTable
 from gateway.planning.residual_check import TARGET_RATIO, dense_lengths, step_residuals
@@ -186,7 +190,7 @@ def solve_checked_table(
     grid: tuple[float, ...],
     settings: TableSolveSettings,
     say: Progress = lambda _text: None,
-    second_modes: tuple[SecondMode, ...] = ("pulse", "zv"),
+    second_modes: tuple[SecondMode, ...] = ("zv", "pulse"),
 ) -> ErlTable:
     """A table for ``crane`` that passed its check, with its provenance attached.
 
@@ -236,7 +240,9 @@ def stamp(
         payload_id=payload_id,
         check=check,
         solver=f"crane-gateway {gateway_version()}",
-        shape=SHAPE_VERSIONS[key],
+        shape=SHAPE_VERSIONS[
+            shape_key(key, table.second_mode if isinstance(table, ErlTable) else None)
+        ],
         solved_at=datetime.now(UTC).isoformat(timespec="seconds"),
     )
     return table.model_copy(update={"provenance": provenance})

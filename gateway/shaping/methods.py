@@ -14,11 +14,17 @@ import math
 
 import numpy as np
 
-from gateway.physics.erl_solve import second_mode_split
 from gateway.physics.erl_table import ErlTable
 from gateway.physics.modes import linear_modes
 from gateway.physics.params import CraneParams
-from gateway.physics.two_pulse import PulsePair, exact_pulses, paper_pulses
+from gateway.physics.two_pulse import (
+    PulsePair,
+    exact_pulses,
+    first_pulse_end,
+    mode_null_blocks,
+    pair_blocks,
+    paper_pulses,
+)
 from gateway.shaping.shape import Segment, TransitionShape, rectangles
 
 
@@ -50,18 +56,25 @@ class Shaper(abc.ABC):
         return abs(dv) >= self.crane.v_max * (1 - 1e-9)
 
 
-def _pair_shape(pair: PulsePair, split: float) -> TransitionShape:
-    """The two pulses, each split into halves ``split`` apart when split > 0."""
+def _pair_shape(pair: PulsePair, period2: float | None) -> TransitionShape:
+    """The two pulses as rectangles at the pair's acceleration, each cut for the second
+    mode's ``period2`` where given (``two_pulse.pair_blocks``); ValueError where the first
+    pulse would overlap the second (twice the acceleration there)."""
     accel = float(pair.accel)
-    w1, s2, w2 = float(pair.width1), float(pair.start2), float(pair.width2)
-    if split <= 0.0:
-        return rectangles([0.0, s2], [w1, w2], [accel * w1, accel * w2])
-    halves = [0.5 * accel * w1, 0.5 * accel * w1, 0.5 * accel * w2, 0.5 * accel * w2]
-    return rectangles([0.0, split, s2, s2 + split], [w1, w1, w2, w2], halves)
+    starts, widths = pair_blocks(pair, period2)
+    if float(first_pulse_end(starts, widths)) > float(pair.start2) * (1 + 1e-9):
+        raise ValueError("the first pulse ends after the second starts")
+    kept = [(float(s), float(w)) for s, w in zip(starts, widths, strict=True) if w > 1e-12]
+    return rectangles([s for s, _ in kept], [w for _, w in kept], [accel * w for _, w in kept])
 
 
 class ErlShaper(Shaper):
-    """The ERL two-pulse profile with l_v and t_alpha looked up in a solved table."""
+    """The ERL two-pulse profile with l_v and t_alpha looked up in a solved table.
+
+    Tables solved with ``second_mode = "zv"`` cut each pulse of on-time t_alpha into the
+    blocks that cancel the second mode at the drive's full acceleration v / (2 t_alpha)
+    (``two_pulse.mode_null_blocks``), the shape the table's PSO optimised.
+    """
 
     def __init__(self, crane: CraneParams, table: ErlTable, relation: str) -> None:
         super().__init__(crane)
@@ -69,10 +82,18 @@ class ErlShaper(Shaper):
         self.relation = relation
         self.name = "erl" if relation == "exact" else "erl-paper"
         self._pulses = exact_pulses if relation == "exact" else paper_pulses
-        # The second mode's half period over the table's range, once: smooth in l1, so
+        # The second mode's period over the table's range, once: smooth in l1, so
         # interpolated per step instead of an eigenproblem in the cycle.
         self._grid = np.linspace(table.l1[0], table.l1[-1], 128)
-        self._half_period2 = linear_modes(crane, self._grid).half_periods[:, 1]
+        self._period2 = 2.0 * linear_modes(crane, self._grid).half_periods[:, 1]
+        self._full: tuple[float, tuple[float, float, float]] | None = None
+
+    def _second_period(self, l1: float) -> float:
+        return float(np.interp(l1, self._grid, self._period2))
+
+    def _cut_for(self, l1: float) -> float | None:
+        """The period the table's pulses are cut for, None where they are whole."""
+        return self._second_period(l1) if self.table.second_mode == "zv" else None
 
     def transition(self, l1: float) -> TransitionShape:
         point = self.table.lookup(l1)
@@ -88,29 +109,34 @@ class ErlShaper(Shaper):
                 f"ERL table at l1 = {l1:.3f} m asks for {accel:.3f} m/s^2, more than the "
                 f"drive's a_max {self.crane.a_max} m/s^2"
             )
-        split = float(second_mode_split(self.crane, l1, self.table.second_mode)[0])
-        return _pair_shape(pair, split)
+        try:
+            return _pair_shape(pair, self._cut_for(l1))
+        except ValueError as error:
+            raise ValueError(f"ERL table at l1 = {l1:.3f} m: {error}") from None
 
     def transition_for(self, l1: float, dv: float) -> TransitionShape:
         """A step smaller than v_max at the drive's full a_max (exact relation only).
 
         The tabled l_v stays (it is the first mode's equivalent pendulum, which does not
         depend on the step), and the two pulses stay half its period apart, which nulls it
-        for any pulse shape. What the table's pulse length also did was null the second
-        mode (on the lab rig it is two second-mode periods, on cranes solved with
-        ``second_mode = "zv"`` the pulse halves are split by half a period); a shorter
-        pulse must do so on its own, so of two pulses that null the second mode for any
-        step, and the scaled table shape, the shortest is taken:
+        for any pulse shape. What the table's pulse also did was null the second mode (on
+        the lab rig its length is two second-mode periods, on cranes solved with
+        ``second_mode = "zv"`` it is cut into blocks that cancel it); a shorter pulse must
+        do so on its own, so of two pulses that null the second mode for any step, and the
+        scaled table shape, the shortest is taken:
 
         - pulses of a whole number k of second-mode periods, k the least that keeps
           dv / (2 k T2) <= a_max;
-        - each pulse split in halves T2 / 2 apart (a ZV step on the second mode) of
-          dv / 4 a_max, where the halves do not overlap.
+        - each pulse of on-time dv / (2 a_max) cut in halves T2 / 2 apart (a ZV step on
+          the second mode), where that on-time is at most T2 (the halves do not overlap).
 
-        Every shape taken rises at least as fast as the table's at every moment (checked on
-        both example cranes): steps commanded while others run get the table shape
-        (``OnlineShaper``), and a later step that never overtakes an earlier one keeps the
-        setpoint between the targets.
+        Every shape taken rises at least as fast as the table's at every moment: whole
+        periods k never exceed the table pulse's on-time, so they rise faster until done;
+        halves at a_max start where the table's first blocks start and rise faster
+        (checked on three cranes; pulses cut into more than two blocks can fall behind a
+        table's, so a smaller step is never cut that way). Steps commanded while others
+        run get the table shape (``OnlineShaper``), and a later step that never overtakes
+        an earlier one keeps the setpoint between the targets.
 
         The paper's printed relation does not null the first mode even on a single
         pendulum, so its PSO-tuned table is only scaled (``erl-paper`` keeps the default).
@@ -118,8 +144,8 @@ class ErlShaper(Shaper):
         faster = self._faster_pulses(l1, dv)
         if faster is None:
             return self.transition(l1)
-        _, l_v, width, split = faster
-        return _pair_shape(exact_pulses(l_v, width, self.crane.g), split)
+        _, l_v, width, period2 = faster
+        return _pair_shape(exact_pulses(l_v, width, self.crane.g), period2)
 
     def duration_for(self, l1: float, dv: float) -> float:
         if self.relation != "exact":
@@ -128,32 +154,45 @@ class ErlShaper(Shaper):
         return self._full_duration(l1)[0] if faster is None else faster[0]
 
     def _full_duration(self, l1: float) -> tuple[float, float, float]:
-        """The table shape's duration in closed form, its first and second half periods."""
+        """The table shape's duration, its first half period and second-mode period (the
+        last rope length's, kept: the positioning planner asks at one length many times)."""
+        if self._full is not None and self._full[0] == l1:
+            return self._full[1]
         point = self.table.lookup(l1)
         half_period1 = math.pi * math.sqrt(point.l_v / self.crane.g)
-        half_period2 = float(np.interp(l1, self._grid, self._half_period2))
-        table_split = half_period2 if self.table.second_mode == "zv" else 0.0
-        return half_period1 + point.t_alpha + table_split, half_period1, half_period2
+        period2 = self._second_period(l1)
+        pulse = point.t_alpha
+        if self.table.second_mode == "zv":
+            starts, widths = mode_null_blocks(point.t_alpha, period2)
+            pulse = float(np.max(starts + widths))
+        found = (half_period1 + pulse, half_period1, period2)
+        self._full = (l1, found)
+        return found
 
-    def _faster_pulses(self, l1: float, dv: float) -> tuple[float, float, float, float] | None:
-        """(duration, l_v, pulse width, split) of the fastest pulses for a step of |dv|,
-        None where the table's own shape is as fast (durations in closed form: the
-        positioning planner asks for many)."""
+    def _faster_pulses(
+        self, l1: float, dv: float
+    ) -> tuple[float, float, float, float | None] | None:
+        """(duration, l_v, pulse on-time, period cut for) of the fastest pulses for a step
+        of |dv|, None where the table's own shape is as fast (durations in closed form:
+        the positioning planner asks for many)."""
         if self.relation != "exact" or self._is_full_step(dv):
             return None
         step, a_max = abs(dv), self.crane.a_max
-        full, half_period1, half_period2 = self._full_duration(l1)
+        full, half_period1, period2 = self._full_duration(l1)
         l_v = self.table.lookup(l1).l_v
-        whole = max(1, math.ceil(step / (2.0 * a_max * 2.0 * half_period2) - 1e-9))
-        candidates = [(whole * 2.0 * half_period2, 0.0)]
-        halves = step / (4.0 * a_max)
-        if halves <= half_period2:  # halves that overlap rise slower than the table shape
-            candidates.append((halves, half_period2))
+        whole = max(1, math.ceil(step / (2.0 * a_max * period2) - 1e-9))
+        # (on-time, period cut for, pulse length)
+        candidates: list[tuple[float, float | None, float]] = [
+            (whole * period2, None, whole * period2)
+        ]
+        on_time = step / (2.0 * a_max)
+        if on_time <= period2:  # halves that would overlap rise slower than the table shape
+            candidates.append((on_time, period2, 0.5 * (period2 + on_time)))
         best = None
-        for width, split in candidates:
-            duration = half_period1 + width + split
-            if width <= half_period1 and duration < full and (best is None or duration < best[0]):
-                best = (duration, l_v, width, split)
+        for width, cut, length in candidates:
+            duration = half_period1 + length
+            if length <= half_period1 and duration < full and (best is None or duration < best[0]):
+                best = (duration, l_v, width, cut)
         return best
 
 
