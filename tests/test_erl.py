@@ -176,3 +176,37 @@ def test_the_fused_kernel_drives_cut_pulses_as_the_shaper_builds_them() -> None:
     )
     reference = FITNESS["itae"](swing.t, swing.dmp_angle, h)
     assert objective(x)[:, 0] == pytest.approx(reference, rel=1e-10)
+
+
+def test_cut_pulse_erl_is_within_a_tenth_of_the_two_mode_limit_on_the_industrial_example() -> None:
+    """The shipped industrial table (cut pulses): at 2 / 5 / 8 m the transition reaches
+    the drive's a_max, never brakes, takes at most 1.10x the two-mode minimum time (the
+    transition LP, braking allowed) and leaves what its table's check promised."""
+    from gateway.physics.modal_plant import ModalPlant
+    from gateway.physics.transition_lp import TransitionProblem, shortest
+    from gateway.planning.residual_check import step_residuals
+    from gateway.profiles import load_profile
+    from gateway.shaping.methods import ErlShaper
+
+    profile = load_profile("plc_profiles/industrial-example-modbus.toml")
+    crane, table = profile.crane, profile.erl
+    assert table is not None and table.second_mode == "zv" and table.provenance is not None
+    shaper = ErlShaper(crane, table, "exact")
+    lengths = np.array([2.0, 5.0, 8.0])
+    for l1 in lengths:
+        shape = shaper.transition(float(l1))
+        assert shape.monotone
+        assert shape.peak_acceleration() * crane.v_max == pytest.approx(crane.a_max, rel=1e-3)
+        problem = TransitionProblem(
+            ModalPlant.at(crane, float(l1)),
+            0.01,
+            crane.a_max,
+            0.0,
+            crane.v_max,
+            0.0,
+            crane.v_max,
+            np.zeros((2, 2)),
+        )
+        assert shape.duration <= 1.10 * shortest(problem, 2000).duration_s
+    residuals = step_residuals(crane, shaper, lengths)
+    assert residuals.ratio.max() <= table.provenance.check.target_ratio
