@@ -22,19 +22,33 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from gateway.physics.erl_solve import PAPER_GRID, ErlSolveSettings, particle_fitness, solve_table
+from gateway.physics.erl_table import ErlTable, SecondMode
 from gateway.physics.integrate import stage_accelerations
 from gateway.physics.params import CraneParams
 from gateway.physics.two_pulse import exact_pulses, pulse_motion
+from gateway.planning import table_solve
 from gateway.planning.solve_tables import crane_grid
 from gateway.planning.table_solve import TableSolveSettings, solve_checked_table
 from gateway.profiles import load_profile
 
-CHECKED_CRANES = ("plc_profiles/lab-rig-modbus.toml", "plc_profiles/industrial-example-modbus.toml")
+CHECKED_CRANES = (
+    "plc_profiles/lab-rig-modbus.toml",
+    "plc_profiles/industrial-example-modbus.toml",
+    "tests/profiles/warehouse-foreign-modbus.toml",
+    "tests/profiles/mill-crane-modbus.toml",
+    "tests/profiles/gantry-modbus.toml",
+)
+STAGES = {"solve_table": "pso", "solve_points": "refine", "step_residuals": "check"}
 CHECKED_TARGET_S = 10.0
 
 
@@ -83,7 +97,12 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--profile", default="plc_profiles/lab-rig-modbus.toml")
     parser.add_argument("--sample", type=int, default=40, help="particles for the baseline")
+    parser.add_argument(
+        "--checked-only", action="store_true", help="only the solve + check of every crane"
+    )
     args = parser.parse_args()
+    if args.checked_only:
+        return 0 if checked_solves() else 1
     crane = load_profile(args.profile).crane
     settings = ErlSolveSettings()
 
@@ -147,30 +166,89 @@ def main() -> int:
     return 0 if (met and checked_solves()) else 1
 
 
+@dataclass
+class SolveTimes:
+    """Where one checked solve spent its time (wall clock, s)."""
+
+    pso: float = 0.0
+    refine: float = 0.0
+    check: float = 0.0
+    particle_steps: int = 0
+
+
+@contextmanager
+def timed_stages(times: SolveTimes) -> Iterator[None]:
+    """Time ``table_solve``'s three stages by wrapping the functions it calls."""
+    originals = {name: getattr(table_solve, name) for name in STAGES}
+
+    def wrap(name: str, stage: str) -> Callable[..., Any]:
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            started = time.perf_counter()
+            try:
+                return originals[name](*args, **kwargs)
+            finally:
+                setattr(times, stage, getattr(times, stage) + time.perf_counter() - started)
+                if stage != "check":
+                    settings = args[2]
+                    n_steps = round(settings.horizon_s / settings.step_s)
+                    lengths = len(args[1])
+                    swarm = settings.pso.particles * (settings.pso.iterations + 1)
+                    times.particle_steps += lengths * swarm * n_steps
+
+        return timed
+
+    for name, stage in STAGES.items():
+        setattr(table_solve, name, wrap(name, stage))
+    try:
+        yield
+    finally:
+        for name, original in originals.items():
+            setattr(table_solve, name, original)
+
+
+def one_solve(
+    crane: CraneParams, second_modes: tuple[SecondMode, ...]
+) -> tuple[float, SolveTimes, ErlTable]:
+    times = SolveTimes()
+    with timed_stages(times):
+        started = time.perf_counter()
+        table = solve_checked_table(
+            crane, 0, crane_grid(crane, None), TableSolveSettings(), second_modes=second_modes
+        )
+        elapsed = time.perf_counter() - started
+    return elapsed, times, table
+
+
 def checked_solves() -> bool:
-    """`erl solve` of payload 0's exact table, with its check, on each crane of its range."""
+    """`erl solve` of payload 0's `erl` table, with its check, on each crane over its range;
+    the baseline is the same solve with whole pulses tried first (the previous default)."""
     print(
-        f"\n{'solve + check (exact relation, payload 0)':<44} {'total s':>9} {'points':>7} "
-        f"{'second mode':>11} {'worst ratio':>12} {'worst deg':>10}"
+        f"\n{'solve + check (`erl`, payload 0)':<34} {'total s':>8} {'PSO s':>6} {'refine':>6} "
+        f"{'check':>6} {'M steps':>8} {'points':>6} {'cut':>4} {'ratio':>9}  "
+        f"{'baseline s':>10} {'points':>6} {'cut':>4}"
     )
     all_met = True
     for path in CHECKED_CRANES:
         profile = load_profile(path)
         crane = profile.crane
-        started = time.perf_counter()
-        table = solve_checked_table(crane, 0, crane_grid(crane, None), TableSolveSettings())
-        elapsed = time.perf_counter() - started
+        elapsed, times, table = one_solve(crane, ("zv", "pulse"))
+        base_s, _, base = one_solve(crane, ("pulse", "zv"))
         assert table.provenance is not None
         check = table.provenance.check
         met = elapsed <= CHECKED_TARGET_S and check.worst_ratio <= check.target_ratio
         all_met &= met
-        label = f"{profile.name} [{crane.l1_min:g}, {crane.l1_max:g}] m"
+        label = f"{profile.name.removesuffix('-modbus')} [{crane.l1_min:g}, {crane.l1_max:g}] m"
         print(
-            f"{label:<44} {elapsed:>9.2f} {len(table.l1):>7} {table.second_mode:>11} "
-            f"{check.worst_ratio:>12.2e} {check.worst_residual_deg:>10.5f}"
-            f"  {'MET' if met else 'NOT MET'}"
+            f"{label:<34} {elapsed:>8.2f} {times.pso:>6.2f} {times.refine:>6.2f} "
+            f"{times.check:>6.2f} {times.particle_steps / 1e6:>8.1f} {len(table.l1):>6} "
+            f"{table.second_mode == 'zv'!s:>4} {check.worst_ratio:>9.2e}  {base_s:>10.2f} "
+            f"{len(base.l1):>6} {base.second_mode == 'zv'!s:>4}  {'MET' if met else 'NOT MET'}"
         )
-    print(f"target: solve + check <= {CHECKED_TARGET_S:g} s, worst ratio <= 3e-4 on both cranes")
+    print(
+        f"target: solve + check <= {CHECKED_TARGET_S:g} s per table, worst ratio <= "
+        f"{TableSolveSettings().step_ratio:.1e} (each step) on every crane; load average "
+        f"{os.getloadavg()[0]:.1f} at the end"
+    )
     return all_met
 
 

@@ -92,7 +92,9 @@ def test_paper_polynomial_is_available_for_comparison() -> None:
 
 @pytest.mark.parametrize("fitness", ["itae", "iae", "ise", "itse"])
 def test_fused_pso_kernel_equals_simulation_plus_fitness_functions(fitness: str) -> None:
-    """The PSO's fused kernel and the general integrator + fitness.py agree."""
+    """The PSO's fused kernel and the general integrator + fitness.py agree: to the
+    square of what the pulses leave swinging (the kernel carries the free swing after the
+    transition on the linear modes; these particles leave tenths of a degree)."""
     from gateway.physics.erl_solve import particle_fitness
     from gateway.physics.fitness import FITNESS
     from gateway.physics.integrate import simulate
@@ -108,7 +110,7 @@ def test_fused_pso_kernel_equals_simulation_plus_fitness_functions(fitness: str)
     v, pos = pulse_motion(t, exact_pulses(x[:, 0, 1], x[:, 0, 0], CRANE.g), CRANE.v_max)
     swing = simulate(DmpModel.for_lengths(CRANE, l1), v, h, position=pos)
     reference = FITNESS[fitness](swing.t, swing.dmp_angle, h)
-    assert objective(x)[:, 0] == pytest.approx(reference, rel=1e-10)
+    assert objective(x)[:, 0] == pytest.approx(reference, rel=1e-5)
 
 
 def _left_in_mode(starts: np.ndarray, widths: np.ndarray, omega: float) -> float:
@@ -175,7 +177,7 @@ def test_the_fused_kernel_drives_cut_pulses_as_the_shaper_builds_them() -> None:
         crane.v_max / (2 * 1.334)
     )
     reference = FITNESS["itae"](swing.t, swing.dmp_angle, h)
-    assert objective(x)[:, 0] == pytest.approx(reference, rel=1e-10)
+    assert objective(x)[:, 0] == pytest.approx(reference, rel=1e-5)
 
 
 def test_cut_pulse_erl_is_within_a_tenth_of_the_two_mode_limit_on_the_industrial_example() -> None:
@@ -210,3 +212,33 @@ def test_cut_pulse_erl_is_within_a_tenth_of_the_two_mode_limit_on_the_industrial
         assert shape.duration <= 1.10 * shortest(problem, 2000).duration_s
     residuals = step_residuals(crane, shaper, lengths)
     assert residuals.ratio.max() <= table.provenance.check.target_ratio
+
+
+def test_near_its_optimum_the_kernel_is_the_nonlinear_model_to_rounding() -> None:
+    """What the swarm compares at the end: the shipped industrial table's own answer at
+    5 m leaves a thousandth of a degree, so the free swing's linear tail is exact to far
+    below what separates two particles (same check as above, 1e-9)."""
+    from gateway.physics.erl_solve import particle_fitness
+    from gateway.physics.fitness import FITNESS
+    from gateway.physics.integrate import simulate
+    from gateway.physics.model import DmpModel
+    from gateway.physics.two_pulse import exact_pulses
+    from gateway.profiles import load_profile
+    from gateway.shaping.methods import _pair_shape
+
+    profile = load_profile("plc_profiles/industrial-example-modbus.toml")
+    crane, table = profile.crane, profile.erl
+    assert table is not None
+    point = table.lookup(5.0)
+    settings = ErlSolveSettings(second_mode="zv")
+    objective, _ = particle_fitness(crane, np.array([5.0]), settings)
+    h = settings.step_s
+    t = np.arange(round(settings.horizon_s / h) + 1) * h
+    period2 = 2 * float(linear_modes(crane, [5.0]).half_periods[0, 1])  # as the solve has it
+    shape = _pair_shape(exact_pulses(point.l_v, point.t_alpha, crane.g), period2)
+    v = crane.v_max * shape.values(t)[:, None]
+    pos = crane.v_max * shape.displacements(t)[:, None]
+    swing = simulate(DmpModel.for_lengths(crane, [5.0]), v, h, position=pos)
+    reference = FITNESS["itae"](swing.t, swing.dmp_angle, h)
+    x = np.array([[[point.t_alpha, point.l_v]]])
+    assert objective(x)[:, 0] == pytest.approx(reference, rel=1e-9)

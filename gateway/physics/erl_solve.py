@@ -101,6 +101,17 @@ def second_mode_period(
     return 2.0 * linear_modes(crane, lengths).half_periods[:, 1]
 
 
+def free_swing_tail(crane: CraneParams, l1: FloatArray) -> FloatArray:
+    """(P, 8) per rope length: omega1, omega2, each mode's DMP reading (theta1 + theta2 per
+    unit modal coordinate) and the rows of the inverse mode-shape matrix, for the kernel's
+    free swing after the transition (``kernels.pulse_pair_fitness``)."""
+    modes = linear_modes(crane, l1)
+    inverse = np.linalg.inv(modes.shapes)
+    return np.concatenate(
+        [modes.omega, modes.shapes.sum(axis=1), inverse.reshape(len(l1), 4)], axis=1
+    )
+
+
 def particle_fitness(
     crane: CraneParams, l1: FloatArray, settings: ErlSolveSettings
 ) -> tuple[Callable[[FloatArray], FloatArray], Callable[[FloatArray], NDArray[np.bool_]]]:
@@ -110,6 +121,7 @@ def particle_fitness(
     h = settings.step_s
     n_steps = round(settings.horizon_s / h)
     period2 = second_mode_period(crane, l1, settings.second_mode)
+    tail = free_swing_tail(crane, l1)
 
     def blocks(x: FloatArray) -> tuple[PulsePair, FloatArray, FloatArray]:
         pulses = pulses_for(x[..., 1], x[..., 0], crane.g)
@@ -132,6 +144,7 @@ def particle_fitness(
             np.ascontiguousarray(np.where(ok[..., None], starts, 0.0).reshape(-1, n_blocks)),
             np.ascontiguousarray(np.where(ok[..., None], widths, 0.0).reshape(-1, n_blocks)),
             gain,
+            np.repeat(tail, n_particles, axis=0),
             h,
             n_steps,
             kind,

@@ -124,7 +124,7 @@ FITNESS_KINDS = ("itae", "iae", "ise", "itse")
 
 
 @nb.njit(cache=True, parallel=True)
-def pulse_pair_fitness(coeffs, starts, widths, gain, h, n_steps, kind):
+def pulse_pair_fitness(coeffs, starts, widths, gain, tail, h, n_steps, kind):
     """Fitness of theta1 + theta2 for each column driven by its own pulse profile.
 
     The PSO's hot loop, fused: the trolley motion of the column's rectangles (block b on
@@ -132,7 +132,16 @@ def pulse_pair_fitness(coeffs, starts, widths, gain, h, n_steps, kind):
     ``two_pulse.pair_blocks`` builds them) is evaluated analytically per step, the step's
     linear acceleration matched to it as in integrate.py, RK4 advanced, and the
     trapezoid-rule fitness (``FITNESS_KINDS[kind]``) accumulated, without materialising
-    any (time x batch) array. Tests check it against simulate() + fitness.py.
+    any (time x batch) array.
+
+    Once the last block has ended the trolley runs at constant speed and what swings is
+    the transition's leftover, free: from that step on it is propagated exactly on the
+    linear modes (``tail`` (N, 8): omega1, omega2, each mode's DMP reading, the inverse
+    mode shapes' rows; ``erl_solve.free_swing_tail``), two rotations per step instead of
+    an RK4 step. The nonlinear model differs from that by the square of the leftover's
+    amplitude (relative), which is what the swarm drives to nothing; the transition itself,
+    where the angles are degrees, stays nonlinear. Tests check it against simulate() +
+    fitness.py.
     """
     n = coeffs.shape[0]
     n_blocks = starts.shape[1]
@@ -140,11 +149,20 @@ def pulse_pair_fitness(coeffs, starts, widths, gain, h, n_steps, kind):
     for j in nb.prange(n):
         c = coeffs[j]
         g_ = gain[j]
+        end = 0.0
+        for b in range(n_blocks):
+            if widths[j, b] > 0.0:
+                end = max(end, starts[j, b] + widths[j, b])
+        steps = end / h - 1e-9  # the first step boundary at or after the end
+        k_end = int(steps)
+        if k_end < steps:
+            k_end += 1
+        k_end = min(n_steps, max(k_end, 0))
         t1 = t2 = w1 = w2 = 0.0
         v0 = 0.0
         x0 = 0.0
         total = 0.0
-        for k in range(n_steps):
+        for k in range(k_end):
             t_next = (k + 1) * h
             rise = 0.0
             area = 0.0
@@ -159,15 +177,29 @@ def pulse_pair_fitness(coeffs, starts, widths, gain, h, n_steps, kind):
             sp = 6.0 * (h * 0.5 * (v0 + v1) - (x1 - x0)) / (h * h)
             v0, x0 = v1, x1
             t1, t2, w1, w2 = rk4_advance(t1, t2, w1, w2, am - sp, am, am + sp, c, h)
-            e = t1 + t2
-            if kind == 0:
-                f = t_next * abs(e)
-            elif kind == 1:
-                f = abs(e)
-            elif kind == 2:
-                f = e * e
-            else:
-                f = t_next * e * e
-            total += (0.5 if k == n_steps - 1 else 1.0) * f
+            total += (0.5 if k == n_steps - 1 else 1.0) * _fitness_term(t_next, t1 + t2, kind)
+        om1, om2 = tail[j, 0], tail[j, 1]
+        q1 = tail[j, 4] * t1 + tail[j, 5] * t2
+        q2 = tail[j, 6] * t1 + tail[j, 7] * t2
+        p1 = (tail[j, 4] * w1 + tail[j, 5] * w2) / om1
+        p2 = (tail[j, 6] * w1 + tail[j, 7] * w2) / om2
+        c1, s1 = math.cos(om1 * h), math.sin(om1 * h)
+        c2, s2 = math.cos(om2 * h), math.sin(om2 * h)
+        for k in range(k_end, n_steps):
+            q1, p1 = q1 * c1 + p1 * s1, p1 * c1 - q1 * s1
+            q2, p2 = q2 * c2 + p2 * s2, p2 * c2 - q2 * s2
+            e = tail[j, 2] * q1 + tail[j, 3] * q2
+            total += (0.5 if k == n_steps - 1 else 1.0) * _fitness_term((k + 1) * h, e, kind)
         out[j] = total * h
     return out
+
+
+@nb.njit(cache=True, inline="always")
+def _fitness_term(t, e, kind):
+    if kind == 0:
+        return t * abs(e)
+    if kind == 1:
+        return abs(e)
+    if kind == 2:
+        return e * e
+    return t * e * e

@@ -17,7 +17,10 @@ for cranes whose second mode no whole pulse length cancels within a_max (tables 
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -78,6 +81,32 @@ def paper_pulses(l_v: ArrayLike, t_alpha: ArrayLike, g: float) -> PulsePair:
 NULL_PHASE_ITERATIONS = 52  # bisection on a phase in [0, 2 pi]: to 1.4e-15 rad
 
 
+def _on_phase_of(phi: Any, k: Any, asin: Callable[[Any], Any], sin: Callable[[Any], Any]) -> Any:
+    """L(phi) of ``mode_null_blocks``: the on-time, in phase, of the cut pulse ending at
+    2 pi k + phi (numpy arrays or plain floats, by the functions given)."""
+    return 2.0 * math.pi * k + phi - 2.0 * (k + 1) * asin(sin(0.5 * phi) / (k + 1))
+
+
+def _null_phase(on_phase: FloatArray, k: FloatArray) -> FloatArray:
+    """phi with L(phi) = on_phase, by bisection (L rises with phi on [0, 2 pi])."""
+    if on_phase.size == 1:  # the shaper's one pulse: plain floats, 30x less than numpy here
+        target, periods = float(on_phase.flat[0]), float(k.flat[0])
+        low, high = 0.0, 2.0 * math.pi
+        for _ in range(NULL_PHASE_ITERATIONS):
+            mid = 0.5 * (low + high)
+            if _on_phase_of(mid, periods, math.asin, math.sin) >= target:
+                high = mid
+            else:
+                low = mid
+        return np.full_like(on_phase, high)
+    lo, hi = np.zeros_like(on_phase), np.full_like(on_phase, 2.0 * np.pi)
+    for _ in range(NULL_PHASE_ITERATIONS):
+        mid = 0.5 * (lo + hi)
+        up = _on_phase_of(mid, k, np.arcsin, np.sin) >= on_phase
+        hi, lo = np.where(up, mid, hi), np.where(up, lo, mid)
+    return hi
+
+
 def mode_null_blocks(on_time: ArrayLike, period: ArrayLike) -> tuple[FloatArray, FloatArray]:
     """Starts and widths (..., B) of the shortest pulse that is on (at one fixed acceleration)
     for ``on_time`` in total and leaves a mode of ``period`` at rest; unused blocks have
@@ -104,13 +133,7 @@ def mode_null_blocks(on_time: ArrayLike, period: ArrayLike) -> tuple[FloatArray,
     omega = 2.0 * np.pi / per
     on_phase = omega * on
     k = np.floor(on_phase / (2.0 * np.pi) + 1e-12)
-    lo, hi = np.zeros_like(on_phase), np.full_like(on_phase, 2.0 * np.pi)
-    for _ in range(NULL_PHASE_ITERATIONS):
-        mid = 0.5 * (lo + hi)
-        reached = 2.0 * np.pi * k + mid - 2.0 * (k + 1) * np.arcsin(np.sin(0.5 * mid) / (k + 1))
-        up = reached >= on_phase
-        hi, lo = np.where(up, mid, hi), np.where(up, lo, mid)
-    phi, kk = hi[..., None], k[..., None]
+    phi, kk = _null_phase(on_phase, k)[..., None], k[..., None]
     w = np.arcsin(np.sin(0.5 * phi) / (kk + 1))
     j = np.arange(int(k.max(initial=0.0)) + 2, dtype=np.float64)
     starts = np.where(j == 0, 0.0, 2.0 * np.pi * (j - 1) + 0.5 * phi + w)

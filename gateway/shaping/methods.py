@@ -82,14 +82,16 @@ class ErlShaper(Shaper):
         self.relation = relation
         self.name = "erl" if relation == "exact" else "erl-paper"
         self._pulses = exact_pulses if relation == "exact" else paper_pulses
-        # The second mode's period over the table's range, once: smooth in l1, so
-        # interpolated per step instead of an eigenproblem in the cycle.
-        self._grid = np.linspace(table.l1[0], table.l1[-1], 128)
-        self._period2 = 2.0 * linear_modes(crane, self._grid).half_periods[:, 1]
         self._full: tuple[float, tuple[float, float, float]] | None = None
+        self._period: tuple[float, float] | None = None
 
     def _second_period(self, l1: float) -> float:
-        return float(np.interp(l1, self._grid, self._period2))
+        """The second mode's period at ``l1``, exactly as the solve had it (interpolated,
+        it moves the blocks enough to leave 1 % more than the table's leftover), kept for
+        the last rope length (the positioning planner asks at one length many times)."""
+        if self._period is None or self._period[0] != l1:
+            self._period = (l1, 2.0 * float(linear_modes(self.crane, [l1]).half_periods[0, 1]))
+        return self._period[1]
 
     def _cut_for(self, l1: float) -> float | None:
         """The period the table's pulses are cut for, None where they are whole."""
