@@ -101,9 +101,9 @@ def _null_phase(on_phase: FloatArray, k: FloatArray) -> FloatArray:
         return np.full_like(on_phase, high)
     lo, hi = np.zeros_like(on_phase), np.full_like(on_phase, 2.0 * np.pi)
     for _ in range(NULL_PHASE_ITERATIONS):
-        mid = 0.5 * (lo + hi)
-        up = _on_phase_of(mid, k, np.arcsin, np.sin) >= on_phase
-        hi, lo = np.where(up, mid, hi), np.where(up, lo, mid)
+        middle = 0.5 * (lo + hi)
+        up = _on_phase_of(middle, k, np.arcsin, np.sin) >= on_phase
+        hi, lo = np.where(up, middle, hi), np.where(up, lo, middle)
     return hi
 
 
