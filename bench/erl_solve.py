@@ -31,7 +31,13 @@ from typing import Any
 
 import numpy as np
 
-from gateway.physics.erl_solve import PAPER_GRID, ErlSolveSettings, particle_fitness, solve_table
+from gateway.physics.erl_solve import (
+    PAPER_GRID,
+    ErlSolveSettings,
+    fitness_horizon,
+    particle_fitness,
+    solve_table,
+)
 from gateway.physics.erl_table import ErlTable, SecondMode
 from gateway.physics.integrate import stage_accelerations
 from gateway.physics.params import CraneParams
@@ -190,7 +196,7 @@ def timed_stages(times: SolveTimes) -> Iterator[None]:
                 setattr(times, stage, getattr(times, stage) + time.perf_counter() - started)
                 if stage != "check":
                     settings = args[2]
-                    n_steps = round(settings.horizon_s / settings.step_s)
+                    n_steps = round(fitness_horizon(args[0], settings) / settings.step_s)
                     lengths = len(args[1])
                     swarm = settings.pso.particles * (settings.pso.iterations + 1)
                     times.particle_steps += lengths * swarm * n_steps

@@ -149,7 +149,7 @@ def test_a_cut_pulse_is_on_for_its_on_time_and_leaves_the_mode_at_rest(
 def test_the_fused_kernel_drives_cut_pulses_as_the_shaper_builds_them() -> None:
     """Particles of a `zv` solve: the kernel's fitness equals simulate() + fitness.py on
     the TransitionShape of the same cut pulses (industrial example, 2 and 5 m)."""
-    from gateway.physics.erl_solve import particle_fitness
+    from gateway.physics.erl_solve import fitness_horizon, particle_fitness
     from gateway.physics.fitness import FITNESS
     from gateway.physics.integrate import simulate
     from gateway.physics.model import DmpModel
@@ -162,7 +162,7 @@ def test_the_fused_kernel_drives_cut_pulses_as_the_shaper_builds_them() -> None:
     x = np.array([[[1.334, 5.9]], [[1.5, 8.7]]])
     objective, _ = particle_fitness(crane, l1, settings)
     h = settings.step_s
-    t = np.arange(round(settings.horizon_s / h) + 1) * h
+    t = np.arange(round(fitness_horizon(crane, settings) / h) + 1) * h
     period2 = 2 * linear_modes(crane, l1).half_periods[:, 1]
     from gateway.physics.two_pulse import exact_pulses
 
@@ -218,7 +218,7 @@ def test_near_its_optimum_the_kernel_is_the_nonlinear_model_to_rounding() -> Non
     """What the swarm compares at the end: the shipped industrial table's own answer at
     5 m leaves a thousandth of a degree, so the free swing's linear tail is exact to far
     below what separates two particles (same check as above, 1e-9)."""
-    from gateway.physics.erl_solve import particle_fitness
+    from gateway.physics.erl_solve import fitness_horizon, particle_fitness
     from gateway.physics.fitness import FITNESS
     from gateway.physics.integrate import simulate
     from gateway.physics.model import DmpModel
@@ -233,7 +233,7 @@ def test_near_its_optimum_the_kernel_is_the_nonlinear_model_to_rounding() -> Non
     settings = ErlSolveSettings(second_mode="zv")
     objective, _ = particle_fitness(crane, np.array([5.0]), settings)
     h = settings.step_s
-    t = np.arange(round(settings.horizon_s / h) + 1) * h
+    t = np.arange(round(fitness_horizon(crane, settings) / h) + 1) * h
     period2 = 2 * float(linear_modes(crane, [5.0]).half_periods[0, 1])  # as the solve has it
     shape = _pair_shape(exact_pulses(point.l_v, point.t_alpha, crane.g), period2)
     v = crane.v_max * shape.values(t)[:, None]

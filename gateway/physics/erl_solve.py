@@ -52,7 +52,7 @@ class ErlSolveSettings:
     relation: Relation = "exact"
     fitness: Fitness = "itae"
     second_mode: SecondMode = "pulse"
-    horizon_s: float = 10.0
+    horizon_s: float = 10.0  # at least; see fitness_horizon
     step_s: float = 0.01
     pso: PsoSettings = field(default_factory=PsoSettings)
     physics_seed: bool = True
@@ -101,6 +101,21 @@ def second_mode_period(
     return 2.0 * linear_modes(crane, lengths).half_periods[:, 1]
 
 
+def fitness_horizon(crane: CraneParams, settings: ErlSolveSettings) -> float:
+    """How long after the press a particle's fitness integrates: ``horizon_s``, or longer
+    where the crane's longest transition would leave the swarm less than a first-mode
+    period of the swing it leaves (long ropes: on the 3-20 m gantry of tests/profiles a
+    transition lasts up to 8 s; judged over 10 s its table missed the target near 20 m by
+    1.5x, over 16 s by 1.06x, over 21 s it holds). The bound on a transition is half the
+    first-mode period (the pulses' spacing) plus a pulse of the drive's shortest on-time
+    and one second-mode period (``mode_null_blocks``). The lab rig keeps 10 s.
+    """
+    modes = linear_modes(crane, np.array([crane.l1_max]))
+    period1, period2 = 2.0 * np.pi / modes.omega[0]
+    longest = 0.5 * period1 + crane.v_max / (2.0 * crane.a_max) + period2
+    return max(settings.horizon_s, float(np.ceil(longest + period1)))
+
+
 def free_swing_tail(crane: CraneParams, l1: FloatArray) -> FloatArray:
     """(P, 8) per rope length: omega1, omega2, each mode's DMP reading (theta1 + theta2 per
     unit modal coordinate) and the rows of the inverse mode-shape matrix, for the kernel's
@@ -119,7 +134,7 @@ def particle_fitness(
     pulses_for = exact_pulses if settings.relation == "exact" else paper_pulses
     kind = kernels.FITNESS_KINDS.index(settings.fitness)
     h = settings.step_s
-    n_steps = round(settings.horizon_s / h)
+    n_steps = round(fitness_horizon(crane, settings) / h)
     period2 = second_mode_period(crane, l1, settings.second_mode)
     tail = free_swing_tail(crane, l1)
 
