@@ -1,6 +1,7 @@
 """Steps smaller than v_max (speed-reference changes, short positioning moves): each at the
 drive's a_max where the method allows it, never slower than the full step, calm on the
-nonlinear model; and the positioning plan's distance. Lab rig and an industrial crane."""
+nonlinear model; and the positioning plan's distance. Lab rig, industrial example and
+warehouse crane."""
 
 from __future__ import annotations
 
@@ -18,10 +19,15 @@ from gateway.shaping.online import OnlineShaper
 from gateway.shaping.positioning import PEAK_RESOLUTION, lag, plan_point_to_point
 from gateway.shaping.registry import make_shaper
 
-PROFILES = Path(__file__).resolve().parents[1] / "plc_profiles"
+REPO = Path(__file__).resolve().parents[1]
+# Whole pulses (lab rig) and cut pulses (the others: two and three blocks per pulse).
 CRANES = {
-    name: load_profile(PROFILES / f"{name}.toml")
-    for name in ("lab-rig-modbus", "industrial-example-modbus")
+    path.stem: load_profile(path)
+    for path in (
+        REPO / "plc_profiles" / "lab-rig-modbus.toml",
+        REPO / "plc_profiles" / "industrial-example-modbus.toml",
+        REPO / "tests" / "profiles" / "warehouse-foreign-modbus.toml",
+    )
 }
 FRACTIONS = (0.25, 0.5, 0.75)
 

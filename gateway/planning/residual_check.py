@@ -79,11 +79,26 @@ def _step_swing(crane: CraneParams, shaper: Shaper, lengths: FloatArray) -> Floa
     )
 
 
-def step_residuals(crane: CraneParams, shaper: Shaper, lengths: FloatArray) -> StepResiduals:
-    """Shaped and unshaped residuals at ``lengths``, integrated in one batch each."""
+def step_residuals(
+    crane: CraneParams,
+    shaper: Shaper,
+    lengths: FloatArray,
+    unshaped: dict[float, float] | None = None,
+) -> StepResiduals:
+    """Shaped and unshaped residuals at ``lengths``, integrated in one batch each.
+
+    ``unshaped`` (rope length -> residual, rad) keeps the unshaped step's residuals between
+    calls for one crane: it does not depend on the table, and a refinement round checks
+    mostly the lengths the previous round did.
+    """
     lengths = np.asarray(lengths, dtype=np.float64)
+    known = {} if unshaped is None else unshaped
+    missing = np.array([x for x in lengths if float(x) not in known])
+    if len(missing):
+        swing = _step_swing(crane, NoShaper(crane), missing)
+        known.update(zip(missing.tolist(), swing.tolist(), strict=True))
     return StepResiduals(
         l1=lengths,
         shaped=_step_swing(crane, shaper, lengths),
-        unshaped=_step_swing(crane, NoShaper(crane), lengths),
+        unshaped=np.array([known[float(x)] for x in lengths]),
     )

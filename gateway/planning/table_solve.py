@@ -139,6 +139,7 @@ def _solve_and_refine(
     second_mode: SecondMode,
     refine: bool,
     say: Progress,
+    unshaped: dict[float, float],
 ) -> _Attempt:
     pso = ErlSolveSettings(
         relation=settings.relation,
@@ -153,7 +154,9 @@ def _solve_and_refine(
     for round_no in range(settings.max_rounds + 1):
         points = np.asarray(table.l1)
         lengths = dense_lengths(points, settings.between)
-        residuals = step_residuals(crane, ErlShaper(crane, table, settings.relation), lengths)
+        residuals = step_residuals(
+            crane, ErlShaper(crane, table, settings.relation), lengths, unshaped
+        )
         worst = residuals.worst()
         check = _Attempt(
             table,
@@ -200,7 +203,7 @@ def solve_checked_table(
     for l1 in grid:
         crane.check_rope_length(l1)
     if settings.relation == "paper":
-        attempt = _solve_and_refine(crane, grid, settings, "pulse", refine=True, say=say)
+        attempt = _solve_and_refine(crane, grid, settings, "pulse", True, say, {})
         if not np.isfinite(attempt.worst_ratio):
             raise TableCheckFailed(
                 f"the paper's relation has no feasible profile between its grid points at "
@@ -210,8 +213,9 @@ def solve_checked_table(
             attempt.table, attempt.check(settings.step_ratio), crane, payload_id, "erl_paper"
         )
     tried = []
+    unshaped: dict[float, float] = {}  # the unshaped step's residuals, shared by the attempts
     for second_mode in second_modes:
-        attempt = _solve_and_refine(crane, grid, settings, second_mode, refine=True, say=say)
+        attempt = _solve_and_refine(crane, grid, settings, second_mode, True, say, unshaped)
         if attempt.worst_ratio <= settings.step_ratio:
             return stamp(
                 attempt.table, attempt.check(settings.step_ratio), crane, payload_id, "erl"
