@@ -160,20 +160,23 @@ def test_cli_json_carries_the_same_table(capsys) -> None:
 def test_cli_on_the_industrial_crane_with_tables_solved_here(
     capsys, industrial_solved: SolvedProfile
 ) -> None:
-    """The example crane ships unsolved; its erl table (the paper's relation has no
-    feasible profile everywhere on it) is solved into a copy, by the README's `erl solve`
-    once a session (tests/conftest.py), then the table is printed (`compare` only reads)."""
+    """The example crane's tables solved into a copy, by the README's `erl solve` once a
+    session (tests/conftest.py), then the table is printed (`compare` only reads). The
+    paper's relation is listed where the solve could write its table (feasible between
+    the grid points), and named as left out where it could not."""
     assert industrial_solved.code == 0, industrial_solved.err
     profile = industrial_solved.path
     code, out, _ = run(capsys, "compare", "--profile", str(profile), "--l1", "5", "--mismatch")
     assert code == 0
     assert "payload 0 (6 m beam)" in out and "0 -> 0.8 m/s step" in out
-    assert "note: erl-paper: left out" in out
+    paper = ["erl-paper"] if load_profile(profile).erl_paper is not None else []
+    assert ("note: erl-paper: left out" in out) == (not paper)
     code, out, _ = run(
         capsys, "compare", "--profile", str(profile), "--l1", "5", "--mismatch", "--format", "json"
     )
     table = MismatchTable.model_validate(json.loads(out))
-    assert [m.method for m in table.methods] == ["erl", "zv-zv", "smoother", "trapezoid", "none"]
+    methods = ["erl", *paper, "zv-zv", "smoother", "trapezoid", "none"]
+    assert [m.method for m in table.methods] == methods
     ratio = residual(table, "erl", "nominal") / residual(table, "none", "nominal")
     assert ratio <= 3e-4  # the table check's target holds on the nominal plant
     assert residual(table, "erl", "l1 x0.9") > 100 * residual(table, "erl", "nominal")
