@@ -3,19 +3,25 @@
 The solve: 10 rope lengths (the paper's grid), 50 particles x 50 iterations, ITAE over
 T = 10 s on the nonlinear model, RK4 at 10 ms; 51 swarm evaluations of 500 particles.
 The baseline integrates the same particles with the same stage accelerations in plain
-Python floats, one particle at a time; it is timed on a sample of particles and scaled
-to the full solve's particle count (the cost per particle is the same for every
-particle), and its fitness is checked against the kernel's so both do the same work.
+Python floats over the whole 10 s, one particle at a time; it is timed on a sample of
+particles and scaled to the full solve's particle count (the cost per particle is the same
+for every particle). The kernel carries the free swing after the transition on the
+linear modes, so its fitness differs from the baseline's by the square of what a particle
+leaves swinging (the sample's random particles leave tenths of a degree); the agreement
+is printed.
 
-Then the whole `erl solve` of one table as a user runs it, PSO plus the check between the
-grid points plus any refinement, for the lab rig and for the industrial example crane
-(2-8 m ropes), each on its own range.
+Then the whole `erl solve` of payload 0's `erl` table as a user runs it, PSO plus the
+check between the grid points plus any refinement, on five cranes over their own ranges:
+the lab rig, the industrial example, the warehouse crane, and the mill crane and gantry
+of tests/profiles, with the time by stage (PSO, refinement swarms, checks) and the work
+(million particle-steps of the fitness horizon). The baseline in the same run is the
+same solve with whole pulses tried before cut ones (the previous order).
 
 Targets (docs/DESIGN.md section 8): PSO solve under 5 s and at least 50x faster than the
-baseline; solve plus check within 10 s for both cranes, the checked residual <= 3e-4 of
-the unshaped step's everywhere.
+baseline; solve plus check within 10 s per table on every crane, the checked residual
+<= 1.5e-4 of the unshaped step's everywhere (a press and its release: 3e-4).
 
-    python bench/erl_solve.py [--sample 40]
+    python bench/erl_solve.py [--sample 40] [--checked-only]
 """
 
 from __future__ import annotations
