@@ -24,11 +24,12 @@ from gateway.bounds import (
     Real,
 )
 from gateway.physics.erl_table import ErlTable
+from gateway.physics.optimal_table import OptimalTable
 from gateway.physics.params import CraneParams
 from gateway.physics.robust_table import RobustTable
 
 MAX_PAYLOAD_ID = 15  # four bits of the PLC's status word
-Table = ErlTable | RobustTable
+Table = ErlTable | RobustTable | OptimalTable
 
 
 class RecipeAxis(BaseModel):
@@ -43,6 +44,7 @@ class RecipeAxis(BaseModel):
     erl: ErlTable | None = None
     erl_paper: ErlTable | None = None
     robust: RobustTable | None = None
+    optimal: OptimalTable | None = None
 
 
 class PayloadRecipe(BaseModel):
@@ -61,6 +63,7 @@ class PayloadRecipe(BaseModel):
     erl: ErlTable | None = None
     erl_paper: ErlTable | None = None
     robust: RobustTable | None = None
+    optimal: OptimalTable | None = None
     bridge: RecipeAxis | None = Field(
         default=None,
         description="the bridge plane on a two-axis crane; without it, payload 0's extent "
@@ -106,7 +109,7 @@ class PayloadRecipe(BaseModel):
             (own.v_max if own is not None else None) or travel.v_max,
             (own.a_max if own is not None else None) or travel.a_max,
         )
-        tables = {key: getattr(own, key, None) for key in ("erl", "erl_paper", "robust")}
+        tables = {key: getattr(own, key, None) for key in ("erl", "erl_paper", "robust", "optimal")}
         return Payload(self.id, self.name, plane, tables, f"{location}{at}")
 
 

@@ -39,6 +39,7 @@ from gateway.bounds import (
 )
 from gateway.payloads import Payload, PayloadRecipe, plane_crane
 from gateway.physics.erl_table import ErlTable
+from gateway.physics.optimal_table import OptimalTable
 from gateway.physics.params import CraneParams
 from gateway.physics.robust_spec import RobustSpec
 from gateway.physics.robust_table import RobustTable
@@ -265,6 +266,7 @@ class TravelAxisConfig(BaseModel):
     erl: ErlTable | None = Field(default=None, description="the axis plane's ERL table")
     erl_paper: ErlTable | None = None
     robust: RobustTable | None = None
+    optimal: OptimalTable | None = None
 
 
 @dataclass(frozen=True)
@@ -315,6 +317,7 @@ class Profile(BaseModel):
         default=None, description="ERL table solved with the paper's printed relation (compare)"
     )
     robust: RobustTable | None = Field(default=None, description="the `robust` method's table")
+    optimal: OptimalTable | None = Field(default=None, description="the `optimal` method's table")
     payloads: tuple[PayloadRecipe, ...] = Field(
         default=(), description="payloads 1-15 besides payload 0, each with its own tables"
     )

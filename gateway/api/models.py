@@ -13,6 +13,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from gateway.control.present_causes import PresentCause
 from gateway.control.telemetry import Sample
+from gateway.payloads import Table
 from gateway.physics.erl_table import ErlTable
 from gateway.physics.params import CraneParams
 from gateway.planning.solve_tables import SolveRequest
@@ -154,7 +155,7 @@ class ErlJobStatus(BaseModel):
     state: JobState
     progress: JobProgress
     request: ErlSolveRequest = Field(description="with the grid actually solved")
-    result: dict[str, ErlTable | None] | None = Field(
+    result: dict[str, Table | None] | None = Field(
         default=None,
         description="when done: profile location ('erl', 'payloads.0.erl') -> table "
         "(null: applying removes that table, see the job's progress message)",

@@ -89,6 +89,13 @@ def register(commands: argparse._SubParsersAction) -> None:
         "robust or it already has robust tables)",
     )
     solve.add_argument(
+        "--optimal",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="solve the optimal method's tables too (default: when the profile's method is "
+        "optimal or it already has optimal tables)",
+    )
+    solve.add_argument(
         "--target-ratio",
         type=float,
         default=TARGET_RATIO,
@@ -232,6 +239,7 @@ def run_erl_solve(args: argparse.Namespace) -> int:
             payload_id=args.payload,
             target_ratio=args.target_ratio,
             robust=args.robust,
+            optimal=args.optimal,
             axis=args.axis,
         )
     except ValidationError as error:
@@ -263,6 +271,16 @@ def print_table(location: str, table: dict[str, Any]) -> None:
         print(f"[{location}] {len(table['l1'])} rope lengths; {found} (nominal plant)")
         for l1, duration in zip(table["l1"], table["duration_s"], strict=True):
             print(f"  l1 {l1:.3f} m  transition {duration:.2f} s")
+        return
+    if location.endswith("optimal"):
+        print(f"[{location}] {len(table['l1'])} rope lengths; {found}")
+        for l1, duration, limit in zip(
+            table["l1"], table["duration_s"], table["limit_s"], strict=True
+        ):
+            print(
+                f"  l1 {l1:.3f} m  transition {duration:.2f} s  limit {limit:.2f} s "
+                f"({duration / limit:.3f}x)"
+            )
         return
     role = "" if location.endswith("erl") else " (comparison only, not held to a target)"
     print(

@@ -30,6 +30,8 @@ from typing import Any
 from gateway.api.models import ErlJobStatus, ErlSolveRequest, JobProgress, JobState
 from gateway.jobs import solve_worker
 from gateway.physics.erl_table import ErlTable
+from gateway.physics.optimal_table import OptimalTable
+from gateway.physics.robust_table import RobustTable
 from gateway.planning.solve_tables import payloads_to_solve
 from gateway.profiles import Profile
 
@@ -66,7 +68,7 @@ class ErlJob:
         end = self.finished if self.finished is not None else time.monotonic()
         result = (
             {
-                key: None if t is None else ErlTable.model_validate(t)
+                key: None if t is None else _table_model(key).model_validate(t)
                 for key, t in self.tables.items()
             }
             if self.state == "done"
@@ -113,6 +115,15 @@ def _reap(process: BaseProcess) -> int | None:
     return process.exitcode
 
 
+def _table_model(location: str) -> type[ErlTable | RobustTable | OptimalTable]:
+    """The table class a profile location ('payloads.0.robust') holds."""
+    models: dict[str, type[ErlTable | RobustTable | OptimalTable]] = {
+        "robust": RobustTable,
+        "optimal": OptimalTable,
+    }
+    return models.get(location.rsplit(".", 1)[-1], ErlTable)
+
+
 class ErlJobRunner:
     def __init__(self, on_done: Callable[[ErlJob], Awaitable[None]] | None = None) -> None:
         self._on_done = on_done
@@ -132,7 +143,9 @@ class ErlJobRunner:
         if active is not None:
             raise JobBusy(f"ERL solve job {active.id} is still {active.state}")
         total = sum(
-            len(request.relations) + request.wants_robust(profile, axis)
+            len(request.relations)
+            + request.wants_robust(profile, axis)
+            + request.wants_optimal(profile, axis)
             for axis, _ in payloads_to_solve(profile, request)
         )
         job = ErlJob(id=uuid.uuid4().hex[:12], request=request, profile=profile, total=total)

@@ -102,7 +102,8 @@ def refine_grid(
     """Solve ``grid`` and halve every interval whose midpoint misses, up to MAX_REFINEMENTS.
 
     ``solve(l1, hint_s)`` solves and keeps one rope length and returns its duration (hint:
-    a duration near the answer, None for the first), ``build()`` makes the table of everything solved so far,
+    a duration near the answer, None for the first), ``build()`` makes the table of
+    everything solved so far,
     ``passes(table, l1)`` checks the table at one rope length and ``duration_at`` gives
     the hint for a new midpoint. Grid points are solved in increasing order, each hinted
     by its left neighbour's duration. ValueError naming the intervals where halving does

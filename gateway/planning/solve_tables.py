@@ -21,6 +21,7 @@ from gateway.physics.erl_solve import Relation
 from gateway.physics.erl_table import Fitness
 from gateway.physics.params import CraneParams
 from gateway.physics.pso import PsoSettings
+from gateway.planning.optimal_solve import solve_checked_optimal
 from gateway.planning.residual_check import TARGET_RATIO
 from gateway.planning.robust_solve import solve_checked_robust
 from gateway.planning.table_solve import (
@@ -74,6 +75,11 @@ class SolveRequest(BaseModel):
         description="solve the `robust` table too (an LP per rope length, 1-2 min per payload "
         "on the lab rig); default: when the profile's method is robust or it has robust tables",
     )
+    optimal: bool | None = Field(
+        default=None,
+        description="solve the `optimal` table too (an LP search per rope length, 5-30 s per "
+        "payload); default: when the profile's method is optimal or it has optimal tables",
+    )
 
     @field_validator("grid")
     @classmethod
@@ -91,6 +97,12 @@ class SolveRequest(BaseModel):
             return self.robust
         has_robust = any(p.table("robust") is not None for p in profile.all_payloads(axis))
         return profile.axis(axis).shaping.method == "robust" or has_robust
+
+    def wants_optimal(self, profile: Profile, axis: AxisName) -> bool:
+        if self.optimal is not None:
+            return self.optimal
+        has_optimal = any(p.table("optimal") is not None for p in profile.all_payloads(axis))
+        return profile.axis(axis).shaping.method == "optimal" or has_optimal
 
     def axes(self, profile: Profile) -> tuple[AxisName, ...]:
         """The axes to solve; SolveError naming ``axis`` for one the crane lacks."""
@@ -221,4 +233,9 @@ def _solve_payload(
             say=tagged,
         )
         solved[location] = robust.model_dump(mode="json", exclude_none=True)
+        on_table(location)
+    if request.wants_optimal(profile, axis):
+        location = f"{payload.location}optimal"
+        optimal = solve_checked_optimal(payload.crane, payload.id, grid, say=tagged)
+        solved[location] = optimal.model_dump(mode="json", exclude_none=True)
         on_table(location)

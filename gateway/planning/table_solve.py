@@ -34,6 +34,7 @@ from gateway.physics.erl_solve import ErlSolveSettings, Relation, solve_points, 
 from gateway.physics.erl_table import ErlTable, Fitness, SecondMode
 from gateway.physics.model import FloatArray
 from gateway.physics.modes import linear_modes
+from gateway.physics.optimal_table import OptimalTable
 from gateway.physics.params import CraneParams
 from gateway.physics.provenance import SHAPE_VERSIONS, ResidualCheck, TableProvenance
 from gateway.physics.pso import PsoSettings
@@ -223,7 +224,7 @@ def solve_checked_table(
     )
 
 
-Stampable = TypeVar("Stampable", ErlTable, RobustTable)
+Stampable = TypeVar("Stampable", ErlTable, RobustTable, OptimalTable)
 
 
 def stamp(

@@ -21,6 +21,7 @@ from gateway.shaping.methods import (
     TrapezoidShaper,
     ZvZvShaper,
 )
+from gateway.shaping.optimal_shaper import OptimalShaper
 from gateway.shaping.robust_shaper import RobustShaper
 
 
@@ -28,7 +29,7 @@ from gateway.shaping.robust_shaper import RobustShaper
 class Method:
     name: str
     label: str
-    table: str | None  # the profile table it plans from ("erl", "erl_paper", "robust")
+    table: str | None  # the profile table it plans from ("erl", "erl_paper", "robust", ...)
     build: Callable[[CraneParams, Any], Shaper]
 
 
@@ -45,6 +46,12 @@ METHODS: dict[str, Method] = {
             lambda c, t: ErlShaper(c, t, "paper"),
         ),
         Method("robust", "robust over the profile's uncertainty set", "robust", RobustShaper),
+        Method(
+            "optimal",
+            "minimum time, both modes nulled (braking allowed)",
+            "optimal",
+            OptimalShaper,
+        ),
         Method("zv-zv", "ZV-ZV input shaper (eq. 14)", None, lambda c, _: ZvZvShaper(c)),
         Method(
             "smoother", "Huang's command smoother (eq. 15)", None, lambda c, _: SmootherShaper(c)
@@ -75,6 +82,6 @@ def make_shaper(name: str, crane: CraneParams, **tables: Any) -> Shaper:
         if table is None:
             raise MissingTable(
                 f"method '{name}' needs a solved {method.table} table: run `crane-gateway erl "
-                f"solve`{' --robust' if name == 'robust' else ''}"
+                f"solve`{f' --{name}' if name in ('robust', 'optimal') else ''}"
             )
     return method.build(crane, table)
