@@ -95,19 +95,18 @@ def refine_grid(
     grid: Sequence[float],
     solve: Callable[[float, float | None], float],
     build: Callable[[], Table],
-    passes: Callable[[Table, float], bool],
+    passes: Callable[[Table, float, float], bool],
     duration_at: Callable[[Table, float], float],
     what: str,
 ) -> Table:
-    """Solve ``grid`` and halve every interval whose midpoint misses, up to MAX_REFINEMENTS.
+    """Solve ``grid`` and halve every interval that misses its check, up to MAX_REFINEMENTS.
 
     ``solve(l1, hint_s)`` solves and keeps one rope length and returns its duration (hint:
-    a duration near the answer, None for the first), ``build()`` makes the table of
-    everything solved so far,
-    ``passes(table, l1)`` checks the table at one rope length and ``duration_at`` gives
-    the hint for a new midpoint. Grid points are solved in increasing order, each hinted
-    by its left neighbour's duration. ValueError naming the intervals where halving does
-    not help.
+    a duration near the answer, None for the first); ``build()`` makes the table of
+    everything solved so far; ``passes(table, a, b)`` checks the table inside the interval
+    [a, b]; ``duration_at`` gives the hint for a new midpoint. Grid points are solved in
+    increasing order, each hinted by its left neighbour's duration. ValueError naming the
+    intervals where halving does not help.
     """
     lengths = list(dict.fromkeys(sorted(float(x) for x in grid)))
     if len(lengths) < 2:
@@ -121,7 +120,7 @@ def refine_grid(
         points = sorted(lengths)
         missed = []
         for a, b in itertools.pairwise(points):
-            if (a, b) in passed or passes(table, 0.5 * (a + b)):
+            if (a, b) in passed or passes(table, a, b):
                 passed.add((a, b))
             else:
                 missed.append((a, b))

@@ -59,6 +59,8 @@ SLACK = 0.015
 TARGET_DEG = 0.0005  # per transition, nonlinear model, ideal drive
 MAX_LIMIT_RATIO = 1.03
 CHECK_SUBSTEPS = 5  # RK4 steps per sample when a transition is checked on the nonlinear model
+# where each interval is checked besides its midpoint: where the table's own check looks
+INTERIOR = (0.2, 0.4, 0.6, 0.8)
 VELOCITY_ROUNDING = 1e-6  # 7 significant digits per sample, summed over a few hundred
 ACCEL_ROUNDING = 1e-6
 
@@ -255,6 +257,14 @@ class CheckedLength:
         return self.duration_s / self.limit_s
 
 
+def nulled_residual_deg(crane: CraneParams, lookup: OptimalLookup, l1: float) -> float:
+    """The nonlinear residual of the table's transition at ``l1``; inf where it refuses."""
+    try:
+        return nonlinear_residual_deg(crane, l1, lookup.at(l1))
+    except ValueError:
+        return math.inf
+
+
 def check_length(
     crane: CraneParams, lookup: OptimalLookup, l1: float, limit: float | None = None
 ) -> CheckedLength:
@@ -278,9 +288,10 @@ def solve_optimal_table(
     target_deg: float = TARGET_DEG,
     progress: Callable[[int], None] | None = None,
 ) -> OptimalTable:
-    """Solve the table on ``grid``; halve every interval whose midpoint misses ``target_deg``
-    on the nonlinear model or MAX_LIMIT_RATIO of the limit there. ``progress(done)`` counts
-    solved rope lengths."""
+    """Solve the table on ``grid``; halve every interval where the transition misses
+    ``target_deg`` on the nonlinear model (at its midpoint and the INTERIOR points) or
+    MAX_LIMIT_RATIO of the limit (at its midpoint). ``progress(done)`` counts solved rope
+    lengths."""
     for length in grid:
         crane.check_rope_length(length)
     solved: dict[float, OptimalPoint] = {}
@@ -295,9 +306,15 @@ def solve_optimal_table(
         lengths = sorted(solved)
         return _table([solved[x] for x in lengths])
 
-    def passes(table: OptimalTable, l1: float) -> bool:
-        found = check_length(crane, OptimalLookup(crane, table), l1)
-        return found.residual_deg <= target_deg and found.ratio <= MAX_LIMIT_RATIO
+    def passes(table: OptimalTable, low: float, high: float) -> bool:
+        lookup = OptimalLookup(crane, table)
+        middle = check_length(crane, lookup, 0.5 * (low + high))
+        if not (middle.residual_deg <= target_deg and middle.ratio <= MAX_LIMIT_RATIO):
+            return False
+        return all(
+            nulled_residual_deg(crane, lookup, low + f * (high - low)) <= target_deg
+            for f in INTERIOR
+        )
 
     return refine_grid(
         grid,

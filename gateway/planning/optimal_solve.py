@@ -10,6 +10,8 @@ to the per-transition target; and, for this method, each transition's duration h
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from gateway.physics.optimal_table import (
@@ -42,12 +44,8 @@ def solve_checked_optimal(
     )
     shaper = OptimalShaper(crane, table)
     lengths = dense_lengths(np.asarray(table.l1), CHECK_BETWEEN)
-    residuals = step_residuals(crane, shaper, lengths)
-    durations = [shaper.transition(float(l1)).duration for l1 in lengths]
-    ratios = [
-        duration / limit_s(crane, float(l1), duration / (1 + table.slack))
-        for l1, duration in zip(lengths, durations, strict=True)
-    ]
+    residuals = step_residuals(crane, shaper, lengths)  # inf where a lookup refuses
+    ratios = [_limit_ratio(crane, shaper, float(l1)) for l1 in lengths]
     worst = int(np.argmax(residuals.shaped))
     check = ResidualCheck(
         points=len(lengths),
@@ -73,3 +71,12 @@ def solve_checked_optimal(
             f"{lengths[slowest]:.3f} m, more than {MAX_LIMIT_RATIO}x; nothing written"
         )
     return stamp(table, check, crane, payload_id, "optimal")
+
+
+def _limit_ratio(crane: CraneParams, shaper: OptimalShaper, l1: float) -> float:
+    """The transition's duration at ``l1`` over the two-mode limit searched there."""
+    try:
+        duration = shaper.transition(l1).duration
+    except ValueError:
+        return math.inf
+    return duration / limit_s(crane, l1, duration / (1 + shaper.table.slack))
