@@ -20,6 +20,7 @@ import pytest
 from pydantic import ValidationError
 
 from gateway import cli
+from gateway.analysis.compare import compare, format_table
 from gateway.physics.erl_table import RopeLengthOutOfRange
 from gateway.physics.integrate import simulate
 from gateway.physics.modal_plant import ModalPlant
@@ -28,8 +29,9 @@ from gateway.physics.optimal_table import OptimalTable
 from gateway.physics.params import CraneParams
 from gateway.physics.transition_lp import TransitionProblem, shortest
 from gateway.planning.freshness import table_problem
+from gateway.planning.mismatch import PlantSet, mismatch_table
 from gateway.planning.optimal_solve import solve_checked_optimal
-from gateway.profiles import load_profile
+from gateway.profiles import Profile, load_profile
 from gateway.shaping.optimal_shaper import OptimalShaper
 from gateway.shaping.plan import press_hold_release
 from gateway.shaping.registry import make_shaper
@@ -53,12 +55,18 @@ def crane_of(name: str) -> CraneParams:
     return payload.crane
 
 
+Solved = tuple[CraneParams, OptimalTable, Profile]
+
+
 @pytest.fixture(scope="module", params=sorted(PROFILES))
-def solved(request: pytest.FixtureRequest) -> tuple[CraneParams, OptimalTable]:
+def solved(request: pytest.FixtureRequest) -> Solved:
+    """The crane's table on the upper half of its range (where minimum-time transitions
+    brake), and its profile carrying the table."""
     crane = crane_of(request.param)
-    # the upper half of the range, where the minimum-time transitions brake
     grid = (round(0.5 * (crane.l1_min + crane.l1_max), 6), crane.l1_max)
-    return crane, solve_checked_optimal(crane, 0, grid)
+    table = solve_checked_optimal(crane, 0, grid)
+    profile = load_profile(PROFILES[request.param]).model_copy(update={"optimal": table})
+    return crane, table, profile
 
 
 def residual_deg(crane: CraneParams, l1: float, t: np.ndarray, v: np.ndarray, end: float) -> float:
@@ -85,11 +93,11 @@ def two_mode_limit(crane: CraneParams, l1: float, near_s: float) -> float:
 
 
 def test_every_checked_length_is_within_the_limit_ratio_and_the_residual(
-    solved: tuple[CraneParams, OptimalTable],
+    solved: Solved,
 ) -> None:
     """Grid points and between them: <= 1.03x the limit, <= 0.0005 deg after a v_max step,
     |a| <= a_max, 0 <= v <= v_max, braking where that is shorter."""
-    crane, table = solved
+    crane, table, _ = solved
     shaper = OptimalShaper(crane, table)
     grid = np.asarray(table.l1)
     between = 0.5 * (grid[1:] + grid[:-1])
@@ -107,10 +115,10 @@ def test_every_checked_length_is_within_the_limit_ratio_and_the_residual(
     assert brakes  # at the limit the long ropes' transitions brake
 
 
-def test_a_press_hold_release_ends_calm(solved: tuple[CraneParams, OptimalTable]) -> None:
+def test_a_press_hold_release_ends_calm(solved: Solved) -> None:
     """Released after the acceleration has ended: each transition's leftover <= the target,
     so the stop leaves at most their sum; the planned velocity stays in 0 .. v_max."""
-    crane, table = solved
+    crane, table, _ = solved
     l1 = 0.4 * table.range[0] + 0.6 * table.range[1]
     shaper = make_shaper("optimal", crane, optimal=table)
     hold = shaper.transition(l1).duration + 1.3
@@ -123,8 +131,32 @@ def test_a_press_hold_release_ends_calm(solved: tuple[CraneParams, OptimalTable]
     assert residual_deg(crane, l1, t, v, end) <= 2 * TARGET_DEG
 
 
-def test_lookup_outside_the_table_is_refused(solved: tuple[CraneParams, OptimalTable]) -> None:
-    crane, table = solved
+def test_compare_and_mismatch_list_optimal_against_the_limit(
+    solved: Solved,
+) -> None:
+    """`compare` runs optimal with the rest and prints each transition over the limit;
+    `compare --mismatch` swings it on the plant set with the others."""
+    crane, table, profile = solved
+    l1 = float(np.mean(table.range))
+    comparison = compare(profile, l1)
+    row = next(r for r in comparison.rows if r.method == "optimal")
+    limit = two_mode_limit(crane, l1, row.transition_s / 1.03)
+    assert comparison.limit_s == pytest.approx(limit, abs=1e-9)
+    assert row.transition_s <= 1.03 * limit
+    assert row.residual_dmp_deg <= 2 * TARGET_DEG and row.max_accel <= crane.a_max * (1 + 1e-6)
+    [line] = [x for x in format_table(comparison).splitlines() if x.startswith("optimal ")]
+    assert line.split()[1:3] == [f"{row.transition_s:.3f}", f"{row.transition_s / limit:.3f}"]
+    payload = profile.payload(0)
+    assert payload is not None
+    mismatch = mismatch_table(payload, l1, PlantSet(m2_factor=(1.0, 1.0)))
+    listed = {m.method: m for m in mismatch.methods}
+    assert listed["optimal"].transition_s == pytest.approx(row.transition_s)
+    assert listed["optimal"].residual_deg[0] <= TARGET_DEG  # the nominal plant
+    assert mismatch.limit_s == comparison.limit_s
+
+
+def test_lookup_outside_the_table_is_refused(solved: Solved) -> None:
+    crane, table, _ = solved
     shaper = OptimalShaper(crane, table)
     with pytest.raises(RopeLengthOutOfRange, match="optimal table"):
         shaper.transition(table.range[1] + 0.05)

@@ -1,7 +1,9 @@
 """The paper's comparison (Tables 2 and 4, Figure 7) on the nonlinear model, every method.
 
 Each method runs the same press-hold-release cycle as the paper's experiments: accelerate
-to v_max, cruise 6 s, decelerate to rest, at one rope length.
+to v_max, cruise 6 s, decelerate to rest, at one rope length. Each transition is set
+against the two-mode limit there (both modes nulled on the linear model, |a| <= a_max,
+braking allowed: what no method can beat; ``transition_lp``, 10 ms steps).
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ from dataclasses import dataclass
 from gateway.analysis.metrics import MoveMetrics, SimulatedMove, measure, plan_cycle, simulate_moves
 from gateway.payloads import Payload
 from gateway.physics.erl_table import PAPER_RANGE, paper_table
+from gateway.physics.optimal_table import limit_s
 from gateway.plc.signal_names import AxisName
 from gateway.profiles import Profile
 from gateway.shaping.methods import ErlShaper, Shaper
@@ -26,6 +29,7 @@ class Comparison:
     moves: list[SimulatedMove]
     labels: list[str]
     notes: list[str]
+    limit_s: float  # the two-mode minimum-time limit of a v_max step at l1
     axis: AxisName = "trolley"
 
 
@@ -87,23 +91,33 @@ def compare(
         for (label, shaper), move in zip(named, moves, strict=True)
     ]
     labels = [label for label, _ in named]
-    return Comparison(l1=l1, rows=rows, moves=moves, labels=labels, notes=notes, axis=axis)
+    return Comparison(
+        l1=l1,
+        rows=rows,
+        moves=moves,
+        labels=labels,
+        notes=notes,
+        limit_s=limit_s(crane, l1),
+        axis=axis,
+    )
 
 
 def format_table(comparison: Comparison) -> str:
     """Fixed-width text table, one row per method."""
     header = (
-        f"{'method':<16} {'t_trans s':>9} {'t_op s':>7} {'a_max':>7} {'dist m':>7} "
+        f"{'method':<16} {'t_trans s':>9} {'/limit':>6} {'t_op s':>7} {'a_max':>7} {'dist m':>7} "
         f"{'max DMP°':>9} {'max hook°':>9} {'res DMP°':>9} {'res hook°':>9}"
     )
     lines = [
-        f"{comparison.axis}, rope length l1 = {comparison.l1:.3f} m, cruise {PAPER_CRUISE_S:g} s",
+        f"{comparison.axis}, rope length l1 = {comparison.l1:.3f} m, cruise {PAPER_CRUISE_S:g} s, "
+        f"two-mode limit {comparison.limit_s:.3f} s (braking allowed)",
         header,
     ]
     for row in comparison.rows:
         accel = "step" if row.max_accel == float("inf") else f"{row.max_accel:.3f}"
         lines.append(
-            f"{row.method:<16} {row.transition_s:>9.3f} {row.operation_s:>7.2f} {accel:>7} "
+            f"{row.method:<16} {row.transition_s:>9.3f} "
+            f"{row.transition_s / comparison.limit_s:>6.3f} {row.operation_s:>7.2f} {accel:>7} "
             f"{row.displacement_m:>7.3f} {row.max_dmp_deg:>9.3f} {row.max_hook_deg:>9.3f} "
             f"{row.residual_dmp_deg:>9.4f} {row.residual_hook_deg:>9.4f}"
         )

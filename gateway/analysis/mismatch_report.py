@@ -38,6 +38,17 @@ def format_mismatch(table: MismatchTable) -> str:
         f"{'transition s':<{label_width}}  "
         + " ".join(f"{m.transition_s:>{w}.3f}" for m, w in zip(table.methods, widths, strict=True))
     )
+    lines.append(
+        f"{'/ limit':<{label_width}}  "
+        + " ".join(
+            f"{m.transition_s / table.limit_s:>{w}.3f}"
+            for m, w in zip(table.methods, widths, strict=True)
+        )
+    )
+    lines.append(
+        f"two-mode limit at {table.l1:.3f} m: {table.limit_s:.3f} s (nominal plant, both modes "
+        "nulled, |a| <= a_max, braking allowed)"
+    )
     lines.extend(f"worst {m.method}: {m.worst_plant}" for m in table.methods)
     lines.extend(f"note: {note}" for note in table.notes)
     return "\n".join(lines)

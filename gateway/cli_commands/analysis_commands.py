@@ -193,6 +193,7 @@ def run_compare(args: argparse.Namespace) -> int:
             json.dumps(
                 {
                     "axis": comparison.axis,
+                    "limit_s": comparison.limit_s,
                     "rows": [row.model_dump() for row in comparison.rows],
                     "notes": comparison.notes,
                 },

@@ -28,6 +28,7 @@ from gateway.analysis.compare import comparison_shapers
 from gateway.payloads import Payload
 from gateway.physics.integrate import simulate
 from gateway.physics.model import DmpModel
+from gateway.physics.optimal_table import limit_s
 from gateway.physics.params import CraneParams
 from gateway.physics.robust_spec import RobustSpec
 from gateway.planning.residual_check import CHECK_STEP_S, WINDOW_S
@@ -150,6 +151,7 @@ class MismatchTable(BaseModel):
 
     l1: float
     v_max: float
+    limit_s: float = Field(description="the two-mode minimum-time limit of the step at l1, s")
     payload_id: int
     payload_name: str
     plant_set: PlantSet
@@ -198,6 +200,7 @@ def mismatch_table(payload: Payload, l1: float, plant_set: PlantSet | None = Non
     return MismatchTable(
         l1=l1,
         v_max=crane.v_max,
+        limit_s=limit_s(crane, l1),
         payload_id=payload.id,
         payload_name=payload.name,
         plant_set=plant_set,
