@@ -7,22 +7,27 @@ no feasible table.
 
 Part 1, per rope length (the `erl` table's grid and 3 points inside every interval):
 every method runs press -> cruise 10 s -> release with the ideal drive; printed are the
-transition time, peak acceleration, residual DMP swing after the acceleration and after
-the stop (max |theta1 + theta2| over the 10 s after the velocity stops changing) and the
-worse of the two as a ratio of the unshaped step's residual at that length (the `none`
-row's, after its acceleration). The paper's own method (`erl-paper` with its PSO table) is
-the baseline row where the payload has its table.
+transition time, the two-mode limit there (both modes nulled on the linear model, |a| <=
+a_max, braking allowed: ``transition_lp``, 10 ms steps) and the ratio, peak
+acceleration, residual DMP swing after the acceleration and after the stop (max |theta1 +
+theta2| over the 10 s after the velocity stops changing) and the worse of the two as a
+ratio of the unshaped step's residual at that length (the `none` row's, after its
+acceleration). The paper's own method (`erl-paper` with its PSO table) is the baseline row
+where the payload has its table.
 
 Part 2, model mismatch at the ends and the middle of the range: each method planned for
 the profile's crane, swung on the plants of gateway.planning.mismatch.PlantSet.
 
 Targets (docs/DESIGN.md section 8): `erl` residual <= 3e-4 of the unshaped step's at every
 length checked (0.001 deg on the lab rig), acceleration within a_max, each transition no
-longer than the paper's method at the same length where that method has a table. Part 2
+longer than the paper's method at the same length where that method has a table; where
+the payload has an `optimal` table (``--optimal`` solves one), `optimal` within 1.03x the
+limit and <= 0.0005 deg after each transition at every length. Part 2
 has no target yet (the robust method's will be <= 0.01 deg on that set); its worst per
 method is summarised with the smoother's, the slow method that shrugs mismatch off.
 
     python bench/antisway.py [--profile plc_profiles/lab-rig-modbus.toml] [--payload 0]
+        [--robust] [--optimal]
 """
 
 from __future__ import annotations
@@ -40,7 +45,7 @@ from gateway.analysis.compare import comparison_shapers
 from gateway.analysis.metrics import MoveMetrics, measure, plan_cycle, simulate_moves
 from gateway.analysis.mismatch_report import format_mismatch
 from gateway.payloads import Payload
-from gateway.physics.robust_lp import minimum_time
+from gateway.physics.optimal_table import MAX_LIMIT_RATIO, TARGET_DEG, limit_s
 from gateway.planning.freshness import table_problem
 from gateway.planning.mismatch import MismatchTable, PlantSet, mismatch_table
 from gateway.planning.residual_check import TARGET_RATIO, dense_lengths
@@ -55,25 +60,29 @@ BASELINE = "erl-paper"
 
 
 def payload_with_tables(
-    profile_path: str, payload_id: int, robust: bool
+    profile_path: str, payload_id: int, robust: bool, optimal: bool = False
 ) -> tuple[Payload, list[str]]:
     """The payload, with its tables solved into a temporary copy if it has no current erl
-    table (or, with ``robust``, no robust table); and what was done, for the report."""
+    table (or, with ``robust`` / ``optimal``, to solve those too); and what was done, for
+    the report."""
     profile = load_profile(profile_path)
     payload = _payload(profile, payload_id)
     erl_ok = payload.table("erl") is not None and table_problem(payload, "erl") is None
-    if erl_ok and not robust:
+    if erl_ok and not robust and not optimal:
         return payload, []
     why = "no erl table" if payload.table("erl") is None else table_problem(payload, "erl")
     with tempfile.TemporaryDirectory(prefix="antisway-") as tmp:
         copy = Path(tmp) / Path(profile_path).name
         shutil.copy(profile_path, copy)
         done = []
-        if robust:
+        if robust or optimal:
             started = time.perf_counter()
-            request = SolveRequest(relation="exact", payload_id=payload_id, robust=True)
+            request = SolveRequest(
+                relation="exact", payload_id=payload_id, robust=robust, optimal=optimal
+            )
             update_profile_file(copy, solve_tables(load_profile(copy), request).tables)
-            done.append(f"payload {payload_id}: erl and robust solved in {_since(started)}")
+            which = " and ".join(["erl"] + ["robust"] * robust + ["optimal"] * optimal)
+            done.append(f"payload {payload_id}: {which} solved in {_since(started)}")
             return _payload(load_profile(copy), payload_id), done
         done.append(f"payload {payload_id}: {why}; solving into a temporary copy")
         for relation in ("exact", "paper"):
@@ -108,6 +117,10 @@ class LengthRows:
     on_grid: bool
     rows: dict[str, MoveMetrics]
     infeasible: dict[str, str]
+    limit_s: float  # the two-mode limit of the v_max step here
+
+    def over_limit(self, method: str) -> float:
+        return self.rows[method].transition_s / self.limit_s
 
     @property
     def unshaped(self) -> float:
@@ -138,16 +151,18 @@ def measure_lengths(payload: Payload, lengths: np.ndarray, grid: np.ndarray) -> 
         rows: dict[float, dict[str, MoveMetrics]] = {l1: {} for l1 in infeasible}
         for (label, shaper, l1), move in zip(keys, moves, strict=True):
             rows[l1][label] = measure(shaper, crane, l1, move)
-        measured.extend(
-            LengthRows(l1, bool(np.any(np.isclose(l1, grid))), rows[l1], infeasible[l1])
-            for l1 in rows
-        )
+        for l1 in rows:
+            hint = measured[-1].limit_s if measured else None
+            on_grid = bool(np.any(np.isclose(l1, grid)))
+            limit = limit_s(crane, l1, hint)
+            measured.append(LengthRows(l1, on_grid, rows[l1], infeasible[l1], limit))
     return measured
 
 
 def print_lengths(measured: list[LengthRows]) -> None:
     print(
-        f"{'l1 m':>6} {'grid':>4}  {'method':<16} {'t_trans s':>9} {'a_max':>7} "
+        f"{'l1 m':>6} {'grid':>4}  {'method':<16} {'t_trans s':>9} {'limit s':>7} "
+        f"{'/limit':>6} {'a_max':>7} "
         f"{'res acc°':>9} {'res stop°':>9} {'max DMP°':>8} {'res/step':>9}"
     )
     for length in measured:
@@ -164,7 +179,8 @@ def print_lengths(measured: list[LengthRows]) -> None:
             accel = "step" if r.max_accel == float("inf") else f"{r.max_accel:.3f}"
             tag = " (baseline)" if label == BASELINE else ""
             print(
-                f"{length.l1:>6.3f} {on_grid:>4}  {label:<16} {r.transition_s:>9.3f} {accel:>7} "
+                f"{length.l1:>6.3f} {on_grid:>4}  {label:<16} {r.transition_s:>9.3f} "
+                f"{length.limit_s:>7.3f} {length.over_limit(label):>6.3f} {accel:>7} "
                 f"{r.cruise_residual_dmp_deg:>9.5f} {r.residual_dmp_deg:>9.5f} "
                 f"{r.max_dmp_deg:>8.3f} {length.ratio(label):>9.2e}{tag}"
             )
@@ -193,6 +209,25 @@ def target_failures(measured: list[LengthRows], a_max: float) -> list[str]:
                 f"l1 {l1:.3f}: erl transition {erl.transition_s:.3f} s longer than the "
                 f"paper's {baseline.transition_s:.3f} s"
             )
+        failures.extend(_optimal_failures(length, a_max))
+    return failures
+
+
+def _optimal_failures(length: LengthRows, a_max: float) -> list[str]:
+    """`optimal`'s targets at one length, where the payload has its table."""
+    where = f"l1 {length.l1:.3f}: optimal"
+    if "optimal" in length.infeasible:
+        return [f"{where} cannot plan: {length.infeasible['optimal']}"]
+    row = length.rows.get("optimal")
+    if row is None:
+        return []
+    failures = []
+    if length.over_limit("optimal") > MAX_LIMIT_RATIO:
+        failures.append(f"{where} takes {length.over_limit('optimal'):.3f}x the limit")
+    if row.cruise_residual_dmp_deg > TARGET_DEG:
+        failures.append(f"{where} leaves {row.cruise_residual_dmp_deg:.5f} deg after a transition")
+    if row.max_accel > a_max * (1 + 1e-6):
+        failures.append(f"{where} acceleration {row.max_accel:.4f} > a_max")
     return failures
 
 
@@ -200,12 +235,14 @@ def print_summary(
     measured: list[LengthRows], tables: list[MismatchTable], failures: list[str]
 ) -> None:
     has_baseline = any(BASELINE in length.rows for length in measured)
-    methods = ["erl", *([BASELINE] if has_baseline else []), "none"]
+    present = {label for length in measured for label in length.rows}
+    methods = [m for m in ("erl", BASELINE, "robust", "optimal", "none") if m in present]
     print("summary (per-length cycles)" + "".join(f"{m:>14}" for m in methods))
     figures: dict[str, list[float]] = {
         "worst residual DMP (deg)": [],
         "worst res / unshaped step": [],
         "longest transition (s)": [],
+        "worst t / limit": [],
     }
     for method in methods:
         lengths = [length for length in measured if method in length.rows]
@@ -215,6 +252,7 @@ def print_summary(
         )
         figures["worst res / unshaped step"].append(max(x.ratio(method) for x in lengths))
         figures["longest transition (s)"].append(max(r.transition_s for r in rows))
+        figures["worst t / limit"].append(max(x.over_limit(method) for x in lengths))
     for title, values in figures.items():
         print(f"  {title:<25}" + "".join(f"{value:>14.5g}" for value in values))
     if has_baseline:
@@ -225,9 +263,15 @@ def print_summary(
         )
         print(f"  {'worst t_erl / t_paper':<25}{speed:>14.3f}")
     timed = ", t_erl <= t_paper" if has_baseline else " (no erl-paper table to time against)"
+    optimal = (
+        f"; optimal <= {MAX_LIMIT_RATIO}x the limit, <= {TARGET_DEG} deg per transition"
+        if "optimal" in present
+        else ""
+    )
     print(
         f"  target: erl residual <= {TARGET_RATIO:.0e} of the unshaped step at "
-        f"{len(measured)} rope lengths, a <= a_max{timed}: {'MET' if not failures else 'NOT MET'}"
+        f"{len(measured)} rope lengths, a <= a_max{timed}{optimal}: "
+        f"{'MET' if not failures else 'NOT MET'}"
     )
     for failure in failures:
         print("  - " + failure)
@@ -252,9 +296,15 @@ def main() -> int:
         help="solve the payload's robust table into a temporary copy first (1-3 min), so "
         "`robust` is measured with the rest",
     )
+    parser.add_argument(
+        "--optimal",
+        action="store_true",
+        help="solve the payload's optimal table into a temporary copy first (5-40 s), so "
+        "`optimal` is measured with the rest",
+    )
     args = parser.parse_args()
     started = time.perf_counter()
-    payload, solved = payload_with_tables(args.profile, args.payload, args.robust)
+    payload, solved = payload_with_tables(args.profile, args.payload, args.robust, args.optimal)
     crane = payload.crane
     erl_table = payload.table("erl")
     assert erl_table is not None
@@ -282,13 +332,8 @@ def main() -> int:
     plants = PlantSet.of_spec(load_profile(args.profile).shaping.robust)
     tables = [mismatch_table(payload, l1, plants) for l1 in mismatch_lengths]
     print(f"part 2: model mismatch in {time.perf_counter() - simulated:.1f} s\n")
-    for table, l1 in zip(tables, mismatch_lengths, strict=True):
-        limit = minimum_time(crane, l1)
-        print(format_mismatch(table))
-        print(
-            f"baseline: minimum-time limit at {l1:.3f} m (nominal plant, zero residual in both "
-            f"linear modes within a_max): {limit.duration_s:.2f} s\n"
-        )
+    for table in tables:
+        print(format_mismatch(table) + "\n")
 
     failures = target_failures(measured, crane.a_max)
     print_summary(measured, tables, failures)
