@@ -134,7 +134,7 @@ class LengthRows:
 
 def measure_lengths(payload: Payload, lengths: np.ndarray, grid: np.ndarray) -> list[LengthRows]:
     crane = payload.crane
-    measured = []
+    measured: list[LengthRows] = []
     for start in range(0, len(lengths), LENGTHS_PER_BATCH):
         plans, keys = [], []
         infeasible: dict[float, dict[str, str]] = {}
