@@ -16,6 +16,7 @@ Outside the grid a lookup is refused (``RopeLengthOutOfRange``), as for the ERL 
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TypeVar
@@ -48,6 +49,31 @@ class SampledTransition:
     def velocities(self) -> FloatArray:
         """Velocity per unit step at each cell's end (n,)."""
         return np.cumsum(self.accel * np.diff(self.edges))
+
+
+def check_grid(
+    l1: Sequence[float],
+    duration_s: Sequence[float],
+    accel: Sequence[Sequence[float]],
+    step_s: float,
+) -> None:
+    """ValueError unless the grid increases and each point's samples are finite, last its
+    duration and add up to a unit velocity step (what a stored table must hold)."""
+    if not len(l1) == len(duration_s) == len(accel):
+        raise ValueError("l1, duration_s and accel must have the same length")
+    if any(b <= a for a, b in itertools.pairwise(l1)):
+        raise ValueError("l1 must be strictly increasing")
+    for length, duration, samples in zip(l1, duration_s, accel, strict=True):
+        where = f"accel at l1 = {length} m"
+        if abs(len(samples) * step_s - duration) > 1e-6 * duration:
+            raise ValueError(
+                f"{where}: {len(samples)} samples of {step_s} s do not last "
+                f"duration_s = {duration} s"
+            )
+        if not all(math.isfinite(a) for a in samples):
+            raise ValueError(f"{where}: samples must be finite")
+        if abs(sum(samples) * step_s - 1.0) > 1e-5:
+            raise ValueError(f"{where}: samples must add up to a unit velocity step")
 
 
 def unit_samples(samples: Sequence[float], step_s: float) -> FloatArray:

@@ -31,6 +31,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from gateway.physics.blend_table import (
     SampledTransition,
     blend_samples,
+    check_grid,
     compact,
     neighbours,
     refine_grid,
@@ -88,26 +89,16 @@ class OptimalTable(BaseModel):
 
     @model_validator(mode="after")
     def _grid_consistent(self) -> Self:
-        if not len(self.l1) == len(self.limit_s) == len(self.duration_s) == len(self.accel):
-            raise ValueError("l1, limit_s, duration_s and accel must have the same length")
-        if any(b <= a for a, b in zip(self.l1, self.l1[1:], strict=False)):
-            raise ValueError("l1 must be strictly increasing")
+        check_grid(self.l1, self.duration_s, self.accel, self.step_s)
+        if len(self.limit_s) != len(self.l1):
+            raise ValueError("l1 and limit_s must have the same length")
         for l1, limit, duration, samples in zip(
             self.l1, self.limit_s, self.duration_s, self.accel, strict=True
         ):
             where = f"accel at l1 = {l1} m"
-            if abs(len(samples) * self.step_s - duration) > 1e-6 * duration:
-                raise ValueError(
-                    f"{where}: {len(samples)} samples of {self.step_s} s do not last "
-                    f"duration_s = {duration} s"
-                )
             if not limit <= duration * (1 + 1e-9):
                 raise ValueError(f"{where}: duration_s {duration} is shorter than limit_s {limit}")
-            if not all(math.isfinite(a) for a in samples):
-                raise ValueError(f"{where}: samples must be finite")
             v = np.cumsum(samples) * self.step_s
-            if abs(v[-1] - 1.0) > 1e-5:
-                raise ValueError(f"{where}: samples must add up to a unit velocity step")
             if v.min() < -VELOCITY_ROUNDING or v.max() > 1.0 + VELOCITY_ROUNDING:
                 raise ValueError(f"{where}: the velocity leaves 0 .. the step along the way")
         return self
@@ -205,31 +196,25 @@ def solve_point(
     crane: CraneParams, l1: float, hint_s: float | None = None, slack: float = SLACK
 ) -> OptimalPoint:
     """The limit at ``l1`` and the (1 + slack) plan refined on the nonlinear model."""
-    plant = ModalPlant.at(crane, l1)
-    problem = TransitionProblem(
-        plant, STEP_S, crane.a_max, 0.0, crane.v_max, 0.0, crane.v_max, np.zeros((2, 2))
-    )
-    hint = None if hint_s is None else max(1, round(hint_s / STEP_S))
-    limit = shortest(problem, max_steps(crane, l1), hint=hint)
-    n = math.ceil(len(limit.accel) * (1.0 + slack))
-    accel = solve_steps(problem, n)
-    lps = limit.lps + 1
+    problem = _step_problem(crane, l1)
+    limit = _limit(problem, crane, hint_s)
+    accel = solve_steps(problem, math.ceil(len(limit.accel) * (1.0 + slack)))
     if accel is None:  # cannot happen: the limit's plan padded with rest is a solution
-        accel, n = limit.accel, len(limit.accel)
-    swing = problem.plant.swing_amplitude(residual(plant, problem.modal0, STEP_S, accel))
-    plan = refine_nonlinear(crane, problem, TransitionPlan(STEP_S, 0.0, accel, swing, lps))
+        accel = limit.accel
+    swing = problem.plant.swing_amplitude(residual(problem.plant, problem.modal0, STEP_S, accel))
+    start = TransitionPlan(STEP_S, 0.0, accel, swing, limit.lps + 1)
+    plan = refine_nonlinear(crane, problem, start)
     return OptimalPoint(l1, limit.duration_s, plan.accel / crane.v_max, plan.lps)
-
-
-def max_steps(crane: CraneParams, l1: float) -> int:
-    """A bound on the limit's length: a ramp at a_max and four first-mode periods."""
-    period = ModalPlant.at(crane, l1).period_s()
-    return math.ceil((crane.v_max / crane.a_max + 4.0 * period) / STEP_S)
 
 
 def limit_s(crane: CraneParams, l1: float, hint_s: float | None = None) -> float:
     """The two-mode minimum-time limit of a 0 -> v_max step at ``l1`` (10 ms steps)."""
-    problem = TransitionProblem(
+    return _limit(_step_problem(crane, l1), crane, hint_s).duration_s
+
+
+def _step_problem(crane: CraneParams, l1: float) -> TransitionProblem:
+    """0 -> v_max from rest, 0 <= v <= v_max, braking allowed."""
+    return TransitionProblem(
         ModalPlant.at(crane, l1),
         STEP_S,
         crane.a_max,
@@ -239,8 +224,13 @@ def limit_s(crane: CraneParams, l1: float, hint_s: float | None = None) -> float
         crane.v_max,
         np.zeros((2, 2)),
     )
+
+
+def _limit(problem: TransitionProblem, crane: CraneParams, hint_s: float | None) -> TransitionPlan:
+    """The shortest plan; the search's bound: a ramp at a_max and four first-mode periods."""
+    bound = math.ceil((crane.v_max / crane.a_max + 4.0 * problem.plant.period_s()) / STEP_S)
     hint = None if hint_s is None else max(1, round(hint_s / STEP_S))
-    return shortest(problem, max_steps(crane, l1), hint=hint).duration_s
+    return shortest(problem, bound, hint=hint)
 
 
 @dataclass(frozen=True)
