@@ -115,6 +115,17 @@ def test_every_checked_length_is_within_the_limit_ratio_and_the_residual(
     assert brakes  # at the limit the long ropes' transitions brake
 
 
+def test_no_rope_length_asks_for_more_than_a_max(solved: Solved) -> None:
+    """Densely over the table (lookups only): the shape's rectangles touch without
+    overlapping, so a braking run and the next never add up for an instant."""
+    crane, table, _ = solved
+    shaper = OptimalShaper(crane, table)
+    for l1 in np.linspace(*table.range, 41):
+        assert shaper.transition(float(l1)).peak_acceleration() * crane.v_max <= crane.a_max * (
+            1 + 1e-6
+        ), l1
+
+
 def test_a_press_hold_release_ends_calm(solved: Solved) -> None:
     """Released after the acceleration has ended: each transition's leftover <= the target,
     so the stop leaves at most their sum; the planned velocity stays in 0 .. v_max."""

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from gateway.physics.model import FloatArray
 from gateway.physics.optimal_table import OptimalLookup, OptimalTable
 from gateway.physics.params import CraneParams
 from gateway.shaping.methods import Shaper
@@ -41,6 +42,16 @@ class OptimalShaper(Shaper):
         busy = accel[starts] != 0.0
         return rectangles(
             edges[starts[busy]].tolist(),
-            (edges[stops[busy]] - edges[starts[busy]]).tolist(),
+            _widths(edges[starts[busy]], edges[stops[busy]]),
             areas[busy].tolist(),
         )
+
+
+def _widths(starts: FloatArray, stops: FloatArray) -> list[float]:
+    """stop - start, shortened by an ulp where start + width would pass stop: two runs
+    that touch must not overlap by a rounding, where a braking run and the next one would
+    add up to twice a_max for an instant."""
+    widths = stops - starts
+    while np.any(past := starts + widths > stops):
+        widths[past] = np.nextafter(widths[past], 0.0)
+    return widths.tolist()
