@@ -3,8 +3,8 @@
 Each grid point is the transition LP (``transition_lp``) of a 0 -> v_max step from rest:
 the two-mode limit is found first, then the plan at (1 + slack) times its length (the
 least total |a|, which the slack lets brake less) is refined on the nonlinear model until
-that ends at rest too. The LP search takes 0.2-0.5 s per rope length, far too long for the
-control loop, so the profile stores the answers and the cycle looks them up.
+that ends at rest too. The LP search takes 0.3-2 s per rope length on this 2-core host,
+far too long for the control loop, so the profile stores the answers and the cycle looks them up.
 
 Between grid points the neighbours are blended in normalised time (``blend_table``): that
 keeps |a| <= a_max and 0 <= v <= v_max but, for profiles that switch between the bounds,
@@ -13,9 +13,9 @@ smallest change of its unsaturated cells (weighted by how far each is from a_max
 where it is at a_max) that puts both linear modes, at this rope length, where the
 neighbours' refined profiles put theirs (the part that cancels what the nonlinear model
 adds, interpolated), with the velocity step unchanged. That is a 5 x 5 linear solve at
-lookup, and it leaves 1e-5 deg where the plain blend left 1e-2. A correction that would
-need more than the headroom is refused, and the solve's between-grid check halves the
-interval (``refine_grid``).
+lookup, and it leaves 1e-5 deg where the plain blend left 1e-2 (lab rig, 0.31-0.5 m). A
+correction that would need more than the headroom is refused, and the solve's between-grid
+check halves the interval (``refine_grid``).
 """
 
 from __future__ import annotations
@@ -54,8 +54,10 @@ from gateway.physics.transition_lp import (
 
 STEP_S = 0.01
 # Measured on the lab rig, the industrial example and the warehouse crane (10-point grids):
-# 2 % over the limit's length leaves the correction between grid points enough headroom,
-# and the blend with the rounding to whole steps stays within 1.03x the limit.
+# 1.5 % over the limit's length leaves the correction between grid points enough headroom
+# (it uses up to a third of a_max on the free cells), and with the rounding to whole steps
+# the transitions stay within 1.014-1.022x the 10 ms limit, so within 1.03x of a limit
+# searched on a finer step too (at most 0.6 % shorter at 1.66 s).
 SLACK = 0.015
 TARGET_DEG = 0.0005  # per transition, nonlinear model, ideal drive
 MAX_LIMIT_RATIO = 1.03
