@@ -122,10 +122,10 @@ class SoftPlcOpcUaServer(StopOnExit):
             for source in ("inputs", "sensors")
         }
         for entry, nodeid, source in self._published:
-            value = values[source].get(entry.signal)
-            if value is None:
+            reading = values[source].get(entry.signal)
+            if reading is None:
                 continue  # a sensor not sampled yet: the node keeps what it has
-            variant = to_variant(entry, value)
+            variant = to_variant(entry, reading)
             if self._last.get(nodeid) == variant.Value:
                 continue
             # a plain datetime, as asyncua passes itself (its ua.DateTime: a codec marker class)
