@@ -64,6 +64,11 @@ class ShapingConfig(BaseModel):
         description="transitions start from the swing estimate: sway present at a start is "
         "cancelled, a transition the drive lagged is solved again (false: as planned)",
     )
+    settle_hold_to_run: bool = Field(
+        default=False,
+        description="a settle move runs only while the PLC holds its settle bit (released: "
+        "a shaped stop; REST cannot hold it, so it cannot settle)",
+    )
 
 
 class InverterConfig(BaseModel):

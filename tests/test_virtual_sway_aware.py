@@ -168,3 +168,23 @@ async def test_an_answer_after_its_moment_is_dropped_and_reported() -> None:
         await rig.run_until(lambda: state(rig, "trolley") is GatewayState.CRUISING, 15, "cruise")
         assert rig.supervisor.axes["trolley"].canceller.adopted == 0
         assert swing_deg(rig) > 0.5 * before  # not cancelled: as planned, nothing worse
+
+
+async def test_settle_hold_to_run_runs_only_while_the_plc_holds_its_bit() -> None:
+    """Where the profile asks for hold-to-run: REST cannot hold a bit, so its settle is
+    refused; the pendant's bit starts it, and letting go stops it (a shaped stop)."""
+    profile = crane("lab-modbus")
+    shaping = profile.shaping.model_copy(update={"settle_hold_to_run": True})
+    async with VirtualRig(profile.model_copy(update={"shaping": shaping})) as rig:
+        await estop_from_cruise(rig)
+        with rig.lock:
+            rig.supervisor.request_settle(rig.time_s)
+        await rig.run_for(0.1)
+        assert rig.status.axes["trolley"].refusal is FaultCode.SETTLE_REFUSED
+        assert state(rig, "trolley") is GatewayState.IDLE
+        rig.operate("press_settle")
+        await rig.run_until(lambda: rig.supervisor.axes["trolley"].speed_mps > 0.02, 3, "moving")
+        rig.operate("release_settle")
+        await rig.run_for(rig.cycle_s * 2)
+        assert state(rig, "trolley") is GatewayState.STOPPING
+        await rig.run_until(lambda: idle(rig), 5, "at rest after the stop")

@@ -102,6 +102,7 @@ class Shared:
     remote_enable: bool
     stop_requested: bool
     settle_requested: bool = False  # the PLC's settle bit rose, or REST asked
+    settle_held: bool = False  # the PLC's settle bit is on (hold-to-run)
 
 
 @dataclass
@@ -490,6 +491,7 @@ class AxisController:
             or self._stop(cycle)
             or not (cycle.rope_ok and inputs.drive_ready)
             or abs(inputs.speed_mps) > SETTLE_STANDSTILL_MPS  # still coasting to rest
+            or (self.settings.shaping.settle_hold_to_run and not cycle.shared.settle_held)
         ):
             return FaultCode.SETTLE_REFUSED
         return FaultCode.NONE
@@ -497,7 +499,8 @@ class AxisController:
     def _settling_event(self, cycle: Cycle) -> AxisEvent:
         """A settle move: stopped by a stop or a press; at rest again once its plan has
         run, or at once if neither direction's plan came (in time)."""
-        if self._stop(cycle) or cycle.pressed:
+        released = self.settings.shaping.settle_hold_to_run and not cycle.shared.settle_held
+        if self._stop(cycle) or cycle.pressed or released:
             return AxisEvent.STOP
         canceller, now = self.canceller, cycle.now
         if not canceller.settle_requests:

@@ -597,6 +597,7 @@ class Supervisor:
             remote_enable=inputs.remote_enable,
             stop_requested=self._stop_requested or self._api_lost,
             settle_requested=self.settle_requested or self._settle_edge,
+            settle_held=inputs.settle_request,
         )
 
     # -- outputs --------------------------------------------------------------------------------
