@@ -23,9 +23,9 @@ from gateway.physics.params import CraneParams
 from gateway.physics.transition_lp import (
     TransitionInfeasible,
     TransitionProblem,
-    refine_nonlinear,
     shortest,
 )
+from gateway.physics.transition_refine import refine_nonlinear
 
 LAB = CraneParams(
     l_h=0.86, l_p=0.48, m1=0.4, m2=5.5, l1_min=0.31, l1_max=1.30, v_max=0.176, a_max=0.15

@@ -16,21 +16,8 @@ import math
 import numba as nb
 import numpy as np
 
-COEFFS = (
-    "a11",
-    "c11",
-    "a12",
-    "c12",
-    "a21",
-    "c21",
-    "m22",
-    "b1",
-    "k1",
-    "r_lh",
-    "lh",
-    "g_lh",
-    "rg_lh",
-)
+from gateway.physics.coefficients import COEFFS
+
 A11, C11, A12, C12, A21, C21, M22, B1, K1, R_LH, LH, G_LH, RG_LH = range(len(COEFFS))
 
 

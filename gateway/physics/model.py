@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from gateway.physics import kernels
+from gateway.physics.coefficients import COEFFS
 from gateway.physics.params import CraneParams
 
 FloatArray = NDArray[np.float64]
@@ -28,7 +28,7 @@ FloatArray = NDArray[np.float64]
 class DmpModel:
     """Coefficients of eqs. (3)-(4) for rope lengths ``l1`` (shape (N,)).
 
-    Mass matrix entries M_ij = a_ij + c_ij cos(theta2) (M22 constant); see kernels.COEFFS.
+    Mass matrix entries M_ij = a_ij + c_ij cos(theta2) (M22 constant); see ``coefficients.COEFFS``.
     ``l_h``, ``g`` and ``mass_ratio`` hold one value per column, so that one batch can
     integrate different cranes side by side (``for_plants``: a plan on perturbed plants).
     """
@@ -37,7 +37,7 @@ class DmpModel:
     l_h: FloatArray
     g: FloatArray
     mass_ratio: FloatArray
-    coeffs: FloatArray  # (N, len(kernels.COEFFS))
+    coeffs: FloatArray  # (N, len(COEFFS))
 
     @classmethod
     def for_lengths(cls, params: CraneParams, l1: ArrayLike) -> DmpModel:
@@ -75,7 +75,7 @@ class DmpModel:
             "g_lh": g * lh,
             "rg_lh": r * g * lh,
         }
-        coeffs = np.ascontiguousarray(np.stack([columns[k] for k in kernels.COEFFS], axis=1))
+        coeffs = np.ascontiguousarray(np.stack([columns[k] for k in COEFFS], axis=1))
         return cls(l1=l1, l_h=lh, g=g, mass_ratio=r, coeffs=coeffs)
 
     @property
@@ -83,11 +83,13 @@ class DmpModel:
         return int(self.l1.shape[0])
 
     def coefficient(self, name: str) -> FloatArray:
-        return self.coeffs[:, kernels.COEFFS.index(name)]
+        return self.coeffs[:, COEFFS.index(name)]
 
     def derivative(self, state: FloatArray, accel: ArrayLike) -> FloatArray:
         """d/dt of state = [theta1, theta2, dtheta1, dtheta2] (shape (4, N))."""
         state = np.asarray(state, dtype=np.float64)
+        from gateway.physics import kernels  # numba: only where the model is integrated
+
         accel_cols = np.broadcast_to(np.asarray(accel, dtype=np.float64), (self.size,))
         rates = kernels.batch_rates(
             np.ascontiguousarray(state[:2]),

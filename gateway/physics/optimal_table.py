@@ -46,11 +46,11 @@ from gateway.physics.provenance import TableProvenance
 from gateway.physics.transition_lp import (
     TransitionPlan,
     TransitionProblem,
-    refine_nonlinear,
     residual,
     shortest,
     solve_steps,
 )
+from gateway.physics.transition_refine import refine_nonlinear
 
 STEP_S = 0.01
 # Measured on the lab rig, the industrial example and the warehouse crane (10-point grids):

@@ -22,21 +22,26 @@ it never runs in the control cycle's loop (``gateway.control.transition_planner`
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy import sparse
 
-from gateway.physics.integrate import simulate
 from gateway.physics.modal_plant import ModalPlant
-from gateway.physics.model import DmpModel, FloatArray
-from gateway.physics.params import CraneParams
-from gateway.physics.robust_lp import linprog
+from gateway.physics.model import FloatArray
 
 # What the LP's own tolerances may leave: HiGHS's feasibility tolerance is 1e-7 on rows of
 # the order of the inputs, so the equality rows in radians are met to ~1e-7 rad (6e-6 deg).
 ACCEL_ROUNDING = 1e-9
-NONLINEAR_SUBSTEPS = 4  # RK4 steps per LP step when the nonlinear model checks a plan
+
+
+def linprog(*args: Any, **kwargs: Any) -> Any:
+    """scipy's ``optimize.linprog`` (HiGHS), imported on the first LP: the planner's worker
+    imports this module and nothing of the nonlinear model (numba's kernels, 40 MB)."""
+    from scipy.optimize import linprog as scipy_linprog
+
+    return scipy_linprog(*args, **kwargs)
 
 
 class TransitionInfeasible(ValueError):
@@ -241,58 +246,6 @@ def shortest(
         residual_rad=problem.plant.swing_amplitude(final),
         lps=lps,
     )
-
-
-def nonlinear_final(
-    crane: CraneParams, problem: TransitionProblem, accel: FloatArray
-) -> FloatArray:
-    """The state the nonlinear model (eqs. 3-4) ends in, in the rows of ``final_rows``."""
-    plant, h = problem.plant, problem.dt / NONLINEAR_SUBSTEPS
-    v = problem.v0 + np.r_[0.0, np.cumsum(np.repeat(accel, NONLINEAR_SUBSTEPS)) * h]
-    start = plant.angles(np.asarray(problem.modal0, dtype=np.float64))
-    history = simulate(DmpModel.for_lengths(crane, [plant.l1]), v, h, initial_state=start)
-    modal = plant.modal_state(history.final_state[:, 0])
-    return np.r_[modal[:, 0], modal[:, 1] / plant.omega]
-
-
-def refine_nonlinear(
-    crane: CraneParams,
-    problem: TransitionProblem,
-    plan: TransitionPlan,
-    base: FloatArray | None = None,
-    rounds: int = 3,
-) -> TransitionPlan:
-    """The plan's length, solved again until the nonlinear model ends at rest too.
-
-    At the limit the nonlinear model keeps what its terms add to the linear one (0.0012 deg
-    on the industrial example, 2 m); that leftover changes little with a small change of
-    the accelerations, so a few rounds of "cancel what the last plan left over" (a
-    constant on the LP's right-hand side) remove it. A round that finds no solution, or
-    leaves more, ends the refinement with the best plan so far.
-    """
-    n, best = len(plan.accel), plan
-    left = plant_swing(problem.plant, nonlinear_final(crane, problem, plan.accel))
-    for _ in range(rounds):
-        linear = problem.plant.final_rows(problem.dt * np.arange(n + 1, dtype=np.float64))
-        reached = linear @ best.accel + problem.plant.free_final(
-            np.asarray(problem.modal0, dtype=np.float64), problem.dt * n
-        )
-        # what the nonlinear terms add, cancelled by asking the linear rows for its negative
-        offset = reached - nonlinear_final(crane, problem, best.accel)
-        accel = solve_steps(replace(problem, final_offset=offset), n, base)
-        if accel is None:
-            break
-        now = plant_swing(problem.plant, nonlinear_final(crane, problem, accel))
-        if now >= left:
-            break
-        left = now
-        best = TransitionPlan(problem.dt, problem.v0, accel, now, best.lps + 1)
-    return best
-
-
-def plant_swing(plant: ModalPlant, rows: FloatArray) -> float:
-    """|mode 1| + |mode 2| of the DMP swing for a state in the rows of ``final_rows``."""
-    return float(np.hypot(rows[:2], rows[2:]).sum())
 
 
 def first_feasible(
