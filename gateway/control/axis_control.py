@@ -327,10 +327,15 @@ class AxisController:
         if not estimate.trusted:
             self.canceller.note(cycle.now, FaultCode.SWAY_ESTIMATE_UNTRUSTED)
             return
-        assert self.rope_used is not None
-        braking = not self.shaper.transition(self.rope_used).monotone
         asked = self.canceller.cancel_request(
-            cycle.now, self.online, estimate, self.direction, owed, kind, braking, self._v_max()
+            cycle.now,
+            self.online,
+            estimate,
+            self.direction,
+            owed,
+            kind,
+            self.shaper.brakes,
+            self._v_max(),
         )
         if asked is not None:
             self._submit(*asked)

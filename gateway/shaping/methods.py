@@ -33,6 +33,9 @@ class Shaper(abc.ABC):
 
     name: str
     anti_sway: bool = True
+    # Its shapes may brake (not monotone): the online shaper never sums two of them, and a
+    # transition taken over mid-way is solved for the minimum time, not around the shape.
+    brakes: bool = False
 
     def __init__(self, crane: CraneParams) -> None:
         self.crane = crane

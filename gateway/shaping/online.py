@@ -149,7 +149,7 @@ class OnlineShaper:
         """Freeze the setpoint at its value at ``t`` and step from there to ``v_target``:
         with the method's shape after a plan of its own method, else (a braking shape ran)
         at a_max."""
-        braking_ran = not self._plans or not self.shaper.transition(l1).monotone
+        braking_ran = not self._plans or self.shaper.brakes
         self.folded_at = t
         v_now = self.peek(t)
         self._base, self._active, self._plans = v_now, [], []

@@ -25,6 +25,8 @@ from gateway.shaping.shape import TransitionShape, rectangles
 class OptimalShaper(Shaper):
     """Minimum-time transitions looked up in a solved table; refuses lengths outside it."""
 
+    brakes = True
+
     name = "optimal"
 
     def __init__(self, crane: CraneParams, table: OptimalTable) -> None:

@@ -28,6 +28,8 @@ ACCEL_ROUNDING = 1e-6
 class RobustShaper(Shaper):
     """Robust transitions looked up in a solved table; refuses lengths outside it."""
 
+    brakes = True  # its LP may brake where that is shorter
+
     name = "robust"
 
     def __init__(self, crane: CraneParams, table: RobustTable) -> None:
