@@ -206,6 +206,7 @@ async def test_a_put_that_leaves_out_fields_the_file_sets_is_422_naming_them(
             "rated_frequency_hz",
             "drive_max_frequency_hz",
             "ramp_time_s",
+            "response_s",
         )
     }
     assert "PATCH" in answer.json()["detail"][0]["msg"]

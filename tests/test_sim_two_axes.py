@@ -379,6 +379,8 @@ BRIDGE_COLUMNS = (
     "bridge_reverse",
     "bridge_drive_ready",
     "bridge_drive_fault",
+    "bridge_swing_sensor_rad",
+    "bridge_gateway_swing_estimate_deg",
 )
 
 
