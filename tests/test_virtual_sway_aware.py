@@ -188,3 +188,36 @@ async def test_settle_hold_to_run_runs_only_while_the_plc_holds_its_bit() -> Non
         await rig.run_for(rig.cycle_s * 2)
         assert state(rig, "trolley") is GatewayState.STOPPING
         await rig.run_until(lambda: idle(rig), 5, "at rest after the stop")
+
+
+async def position_by(rig: VirtualRig, distance_m: float) -> float:
+    """A go-to-target move of ``distance_m`` from here; how far from the target it ended."""
+    target = rig.plant("trolley").position_m + distance_m
+    rig.axis_command("target", position_m=target)
+    await rig.run_for(0.2)
+    rig.press("go_to_target")
+    await rig.run_until(lambda: rig.status.axes["trolley"].positioning, 0.5, "positioning")
+    await rig.run_until(
+        lambda: not rig.status.axes["trolley"].positioning and idle(rig), 30, "positioned"
+    )
+    rig.release("go_to_target")
+    return rig.plant("trolley").position_m - target
+
+
+@pytest.mark.parametrize("name", ("lab-modbus", "warehouse"))
+async def test_a_positioning_move_from_a_swinging_load_still_ends_on_its_target(name: str) -> None:
+    """A positioning move is not corrected (its stop is timed to end on the target, and a
+    correction changes the distance): it ends within its 5 mm, as without the swing."""
+    async with VirtualRig(crane(name)) as rig:
+        rig.operate("bypass_on")
+        rig.operate("speed_reference", fraction=BYPASSED_REFERENCE[name])
+        await press_until_cruising(rig)
+        rig.release("forward")
+        await rig.run_until(lambda: idle(rig), 15, "at rest after the bypassed move")
+        rig.operate("bypass_off")
+        rig.operate("speed_reference", fraction=0.0)
+        await rig.run_for(0.5)
+        assert swing_deg(rig) > 0.5
+        missed = await position_by(rig, 1.5)
+        assert abs(missed) <= 0.005
+        assert rig.supervisor.axes["trolley"].canceller.adopted == 0

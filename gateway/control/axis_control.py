@@ -308,7 +308,15 @@ class AxisController:
     # -- transitions from the swing estimate (``sway_cancel``) ----------------------------
 
     def _corrects(self) -> bool:
-        return self.shaper.anti_sway and self.settings.shaping.cancel_present_sway
+        """Whether transitions start from the estimate here. Not on a positioning move: a
+        correction changes how far the trolley goes, and the move's stop is timed to end
+        on its target within 5 mm (a correction that kept the target needs the stop
+        planned to a position, not a time)."""
+        return (
+            self.shaper.anti_sway
+            and self.settings.shaping.cancel_present_sway
+            and self.positioning is None
+        )
 
     def _from_the_estimate(self, cycle: Cycle) -> None:
         """Adopt the planner's answer; ask for a plan where a command this cycle meets
