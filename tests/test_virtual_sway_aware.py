@@ -221,3 +221,43 @@ async def test_a_positioning_move_from_a_swinging_load_still_ends_on_its_target(
         missed = await position_by(rig, 1.5)
         assert abs(missed) <= 0.005
         assert rig.supervisor.axes["trolley"].canceller.adopted == 0
+
+
+async def release_mid_acceleration(rig: VirtualRig) -> tuple[list[float], float]:
+    """Press, release 0.6 s into the acceleration; the setpoints from the release on (one
+    per cycle) and the swing once at rest."""
+    await rig.run_until(lambda: idle(rig), 5, "idle")
+    rig.press("forward")
+    await rig.run_for(0.6)
+    rig.release("forward")
+    setpoints = []
+    while not idle(rig):
+        await rig.run_for(rig.cycle_s)
+        setpoints.append(rig.supervisor.axes["trolley"].speed_mps)
+        assert len(setpoints) < 1000, "never at rest"
+    return setpoints, swing_deg(rig)
+
+
+@pytest.mark.parametrize("method", ("optimal", "robust"))
+async def test_a_braking_method_released_mid_acceleration_is_solved_from_the_state(
+    method: str,
+) -> None:
+    """Shapes that brake are never summed: the release folds the setpoint and ramps down
+    at once (within two cycles, never outside 0 .. v_max), and the planner's minimum-time
+    plan from the state there takes over and ends calm."""
+    profile = crane("lab-modbus")
+    shaping = profile.shaping.model_copy(update={"method": method})
+    profile = profile.model_copy(update={"shaping": shaping})
+    async with VirtualRig(profile.model_copy(update={"shaping": shaping})) as rig:
+        setpoints, left = await release_mid_acceleration(rig)
+        assert rig.supervisor.axes["trolley"].canceller.adopted >= 1
+    off = profile.model_copy(
+        update={"shaping": shaping.model_copy(update={"cancel_present_sway": False})}
+    )
+    async with VirtualRig(off) as rig:
+        _, left_unplanned = await release_mid_acceleration(rig)
+    v_max = profile.crane.v_max
+    assert setpoints[1] < setpoints[0]  # the release reached the setpoint
+    assert min(setpoints) >= 0.0 and max(setpoints) <= v_max + 1e-9
+    assert left_unplanned > 0.1  # the ramp alone leaves swing
+    assert left <= 0.05
