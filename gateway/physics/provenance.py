@@ -36,7 +36,7 @@ SAME_REL = 1e-9
 # The shape each table key's method builds from its table, numbered: a change of what a
 # method does with the same table (braking allowed, pulses at the full a_max) raises it,
 # and a table stamped with an older number is refused as stale, like a changed crane.
-SHAPE_VERSIONS: dict[str, int] = {"erl": 1, "erl_paper": 1, "robust": 1}
+SHAPE_VERSIONS: dict[str, int] = {"erl": 1, "erl_paper": 1, "robust": 2}
 
 
 class ResidualCheck(BaseModel):

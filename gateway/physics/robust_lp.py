@@ -1,11 +1,12 @@
 """Robust minimum-time transitions: a linear program over acceleration samples.
 
 A transition is a piecewise-constant acceleration a_k on steps of ``spec.step_s`` (per unit
-velocity step: sum(a_k) dt = 1, 0 <= a_k v_max <= a_max). On the linear model the residual
-of each mode of each plant is a complex linear functional of the samples
-(``robust_plants``), so "residual <= tolerance on every plant of the set" is a set of convex
-constraints, and the shortest duration is found by a search on the number of samples with
-one LP per candidate (HiGHS via scipy's linprog).
+velocity step: sum(a_k) dt = 1, |a_k| v_max <= a_max, and the velocity stays within 0 .. 1
+of the step on the way): the LP brakes wherever that is shorter (docs/DESIGN.md section
+4.8 says by how much). On the linear model the residual of each mode of each plant is a
+complex linear functional of the samples (``robust_plants``), so "residual <= tolerance on
+every plant of the set" is a set of convex constraints, and the shortest duration is found
+by a search on the number of samples with one LP per candidate (HiGHS via scipy's linprog).
 
 The residual of a plant is bounded by |mode 1 amplitude| + |mode 2 amplitude|, the largest
 value the DMP angle theta1 + theta2 reaches once the two modes drift into phase. A modulus
@@ -129,8 +130,13 @@ class _CuttingPlanes:
         self.added = other.added
 
     def _lp(self, n: int) -> FloatArray | None:
-        """Samples minimising the set's worst gauge under the rows so far; None if > 1."""
-        a_ub = np.zeros((len(self.rows), n + 1))
+        """Samples minimising the set's worst gauge under the rows so far; None if > 1.
+
+        Variables [a (n), v (n), h]: |a| <= a_max / v_max (braking allowed), v the velocity
+        at each sample's end (0 <= v <= 1, the step reached at the end), h the set's worst
+        gauge in its bound.
+        """
+        a_ub = np.zeros((len(self.rows), 2 * n + 1))
         b_ub = np.zeros(len(self.rows))
         for f, family in enumerate(self.families):
             mine = np.flatnonzero(self.rows[:, 0] == f)
@@ -143,16 +149,18 @@ class _CuttingPlanes:
             ).real
             limit = self.shrink * family.bound
             if family.worst_case:
-                a_ub[mine, n] = -limit  # row <= limit * h, h minimised
+                a_ub[mine, -1] = -limit  # row <= limit * h, h minimised
             else:
                 b_ub[mine] = limit
         result = linprog(
-            np.r_[np.zeros(n), 1.0],
+            np.r_[np.zeros(2 * n), 1.0],
             a_ub if len(a_ub) else None,
             b_ub if len(b_ub) else None,
-            np.r_[np.full(n, self.dt), 0.0][None, :],
-            [1.0],
-            [(0.0, self.accel_limit)] * n + [(0.0, None)],
+            _velocity_rows(n, self.dt),
+            np.zeros(n),
+            [(-self.accel_limit, self.accel_limit)] * n
+            + [(0.0, 1.0)] * (n - 1)
+            + [(1.0, 1.0), (0.0, None)],
             method="highs",
         )
         if result.status == 2 or (result.status == 0 and result.x[-1] > 1.0 + SLACK):
@@ -163,7 +171,7 @@ class _CuttingPlanes:
             self._idle = np.where(result.ineqlin.residual > SLACK, self._idle + 1, 0)
             keep = self._idle < ROW_PATIENCE
             self.rows, self._idle = self.rows[keep], self._idle[keep]
-        return np.clip(result.x[:n], 0.0, self.accel_limit)
+        return np.clip(result.x[:n], -self.accel_limit, self.accel_limit)
 
     def solve(self, n: int) -> FloatArray | None:
         """Samples (n,) that keep every family within its bound, or None if there are none."""
@@ -187,6 +195,19 @@ class _CuttingPlanes:
             self._idle = np.r_[self._idle, np.zeros(len(new), dtype=np.int64)]
             self.added += len(new)
         raise RuntimeError(f"robust LP: no convergence after {MAX_ROUNDS} rounds of cuts")
+
+
+def _velocity_rows(n: int, dt: float) -> Any:
+    """v_k - v_k-1 - dt a_k = 0 over the variables [a (n), v (n), h], v_0 = 0: the velocity
+    (per unit step) at each sample's end, three nonzeros a row where a triangular cumulative
+    sum would be dense. scipy.sparse is imported here for the reason ``linprog`` is."""
+    from scipy import sparse
+
+    eye = sparse.identity(n, format="csr")
+    return sparse.hstack(
+        [-dt * eye, eye - sparse.eye(n, k=-1, format="csr"), sparse.csr_matrix((n, 1))],
+        format="csr",
+    )
 
 
 def max_duration_s(crane: CraneParams, l1: float, spec: RobustSpec) -> float:
@@ -248,7 +269,8 @@ def _shortest(
     dt = spec.step_s
     n_floor = _fewest_samples(crane, dt)
     n_cap = int(max_duration_s(crane, l1, spec) / dt + 1e-9)
-    families = sample_set(crane, l1, spec, max(n_cap, n_floor), NOMINAL_AIM * _nominal(spec))
+    aim = NOMINAL_AIM if shrink < 1.0 else 1.0  # the relaxation has no margin to leave
+    families = sample_set(crane, l1, spec, max(n_cap, n_floor), aim * _nominal(spec))
     planes = _CuttingPlanes(families, crane.a_max / crane.v_max, dt, shrink)
     guess_s = 0.5 * (n_floor + n_cap) * dt if hint_s is None else hint_s
     start = _coarse_start(planes, crane, n_cap * dt, guess_s) or round(guess_s / dt)
@@ -363,12 +385,15 @@ def solve_robust(
 
 
 def robust_lower_bound(crane: CraneParams, l1: float, spec: RobustSpec) -> RobustProfile:
-    """The same problem relaxed: each |z| <= r replaced by the *circumscribed* polygon.
+    """The same problem relaxed: each |z| <= r replaced by the *circumscribed* polygon, and
+    the nominal plant held to its tolerance itself rather than NOMINAL_AIM of it.
 
-    No piecewise-constant profile on the same step can keep the sampled plants within the
-    tolerance in less time, and the sample is part of the set, so the ratio of
-    ``solve_robust``'s duration to this one bounds how far the polygon and the cutting
-    planes leave the answer from the set's own minimum time (on that step).
+    No piecewise-constant profile on the same step (braking allowed, as in the solve) can
+    keep the sampled plants within the tolerances in less time, and the sample is part of
+    the set, so the ratio of ``solve_robust``'s duration to this one bounds how far the
+    polygon, the aim and the cutting planes leave the answer from the set's own minimum
+    time (on that step). With ``nominal_tolerance_deg`` = ``tolerance_deg`` it is the
+    box's own limit, the nominal plant only one plant of the set.
     """
     return _shortest(crane, l1, spec, 1.0, None)
 
@@ -413,10 +438,11 @@ def _diagnose(crane: CraneParams, l1: float, spec: RobustSpec, n_cap: int, n_flo
 
 
 def minimum_time(crane: CraneParams, l1: float, step_s: float = 0.01) -> RobustProfile:
-    """The minimum-time limit: zero residual in both modes of the nominal plant only.
+    """The monotone minimum-time limit: zero residual in both modes of the nominal plant.
 
-    What no profile with 0 <= a <= a_max on this step can beat, and the reference the price
-    of robustness is measured against (docs/DESIGN.md section 4.8 quotes it for 10 ms steps).
+    What no profile with 0 <= a <= a_max on this step can beat (docs/DESIGN.md section 4.8
+    quotes it for 10 ms steps); with braking allowed the limit is
+    ``transition_lp.shortest``'s, up to 3 % shorter on the lab rig.
     """
     started = time.perf_counter()
     crane.check_rope_length(l1)

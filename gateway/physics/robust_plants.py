@@ -168,9 +168,10 @@ class StaticPlants:
 
     Evaluating tens of thousands of plants exactly would cost plants x samples complex
     exponentials per LP round. The screen evaluates F on a fine frequency table per mode and
-    interpolates linearly; |F''| <= (T/2)^2 (a(t) >= 0 with unit area), so the interpolation
-    error is at most sqrt(2) delta^2 (T/2)^2 / 8, which is added before a plant counts as a
-    candidate. Candidates are then evaluated exactly: the screen only saves work.
+    interpolates linearly; |F''| <= (T/2)^2 A with A = integral |a(t)| dt (the unit area when
+    a(t) >= 0, more where the profile brakes), so the interpolation error is at most
+    sqrt(2) delta^2 (T/2)^2 A / 8, which is added before a plant counts as a candidate.
+    Candidates are then evaluated exactly: the screen only saves work.
     """
 
     omega: FloatArray  # (P, 2)
@@ -198,6 +199,8 @@ class StaticPlants:
     ) -> tuple[ComplexArray, FloatArray]:
         """Interpolated residuals (P, 2) and a bound on their error per plant (P,).
 
+        The table's error is per unit of integral |a| dt, the bound on |F''| it rests on.
+
         ``reuse``: the edges are the regular steps of this many samples, whose table serves
         every LP round of one candidate duration.
         """
@@ -222,7 +225,8 @@ class StaticPlants:
             z[:, j] = self.gain[:, j] * (
                 np.interp(w, grids[j], spectrum.real) + 1j * np.interp(w, grids[j], spectrum.imag)
             )
-        return z, np.abs(self.gain).sum(axis=1) * error
+        total = float(np.abs(accel) @ np.diff(edges))
+        return z, np.abs(self.gain).sum(axis=1) * error * total
 
     def _peaks(self, values: FloatArray) -> NDArray[np.bool_]:
         parts, start = [], 0

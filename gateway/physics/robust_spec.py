@@ -57,10 +57,11 @@ class RobustSpec(BaseModel):
         description="residual DMP swing allowed on every plant of the set, v_max step, deg",
     )
     nominal_tolerance_deg: float = Field(
-        default=0.001,
+        default=0.0005,
         gt=0.0,
         allow_inf_nan=False,
-        description="residual DMP swing allowed on the nominal crane, v_max step, deg",
+        description="residual DMP swing allowed on the nominal crane, v_max step, deg: half "
+        "of 0.001 deg, because a full move's two transitions may leave theirs in phase",
     )
     step_s: float = Field(
         default=0.02,

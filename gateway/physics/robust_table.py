@@ -4,10 +4,12 @@ The LP (``robust_lp``) is far too slow for the control loop, so it runs offline 
 rope lengths and the profile stores the answers. Between grid points the two neighbours are
 blended in normalised time u = t / T: s(u) = (1 - w) s_i(u) + w s_i+1(u), and the duration
 T = (1 - w) T_i + w T_i+1. The blend's acceleration is a convex combination of the
-neighbours' (weights (1 - w) T_i / T and w T_i+1 / T), so it stays within 0 .. a_max, and it
-reaches the velocity step exactly. It is not itself a solution of the LP, so the solve
-checks every interval's midpoint (the set on the dense linear sample, the nominal crane on
-the nonlinear model) and refines the grid where the blend misses the tolerance.
+neighbours' (weights (1 - w) T_i / T and w T_i+1 / T), so it stays within -a_max .. a_max
+where they brake; its velocity is a convex combination of theirs at the same u, so it stays
+within 0 .. v_max (the step) along the way, and it reaches the step exactly. It is not
+itself a solution of the LP, so the solve checks every interval's midpoint (the set on the
+dense linear sample, the nominal crane on the nonlinear model) and refines the grid where
+the blend misses the tolerance.
 
 Outside the grid a lookup is refused (``RopeLengthOutOfRange``), as for the ERL table.
 """
@@ -91,10 +93,15 @@ class RobustTable(BaseModel):
                     f"{where}: {len(samples)} samples of {self.step_s} s do not last "
                     f"duration_s = {duration} s"
                 )
-            if not all(math.isfinite(a) and a >= 0 for a in samples):
-                raise ValueError(f"{where}: samples must be finite and non-negative")
-            if abs(sum(samples) * self.step_s - 1.0) > 1e-5:
+            if not all(math.isfinite(a) for a in samples):
+                raise ValueError(f"{where}: samples must be finite")
+            velocity = np.cumsum(samples) * self.step_s
+            if abs(velocity[-1] - 1.0) > 1e-5:
                 raise ValueError(f"{where}: samples must add up to a unit velocity step")
+            if velocity.min() < -1e-5 or velocity.max() > 1.0 + 1e-5:
+                raise ValueError(
+                    f"{where}: the velocity must stay within 0 .. 1 of the step on the way"
+                )
         return self
 
     @property

@@ -3,9 +3,9 @@
 The profiles come from a solved ``RobustTable`` (``gateway.physics.robust_table``): per unit
 velocity step, piecewise-constant accelerations on the table's sample step, blended between
 grid rope lengths. The shaper only turns a looked-up transition into constant-acceleration
-rectangles; runs of equal samples become one rectangle, idle samples none, so a profile
-of a few hundred samples is a few dozen segments (``TransitionShape`` evaluates any number
-in O(log n) anyway).
+rectangles; runs of equal samples become one rectangle, idle samples none (a braking sample
+is a rectangle of negative area), so a profile of a few hundred samples is a few dozen
+segments (``TransitionShape`` evaluates any number in O(log n) anyway).
 
 A step smaller than v_max is the full profile scaled: the table holds minimum-time profiles
 for the full step only, and a profile for another step is a new linear program over the
@@ -36,7 +36,7 @@ class RobustShaper(Shaper):
 
     def transition(self, l1: float) -> TransitionShape:
         found = self.table.lookup(l1)
-        peak = float(found.accel.max()) * self.crane.v_max
+        peak = float(np.abs(found.accel).max()) * self.crane.v_max
         if peak > self.crane.a_max * (1 + ACCEL_ROUNDING):
             raise ValueError(
                 f"robust table at l1 = {l1:.3f} m asks for {peak:.3f} m/s^2, more than the "
@@ -48,7 +48,7 @@ class RobustShaper(Shaper):
         starts = np.r_[0, change]
         stops = np.r_[change, len(accel)]
         areas = np.add.reduceat(accel * np.diff(edges), starts)
-        busy = accel[starts] > 0.0
+        busy = accel[starts] != 0.0
         return rectangles(
             edges[starts[busy]].tolist(),
             (edges[stops[busy]] - edges[starts[busy]]).tolist(),
