@@ -35,6 +35,7 @@ from gateway.shaping.online import OnlineShaper
 from gateway.shaping.plan import Command, plan_commands
 from gateway.shaping.robust_shaper import RobustShaper
 from gateway.shaping.shape import TransitionShape, rectangles
+from tests.robust_support import worst_full_move_deg
 
 LAB = CraneParams(
     l_h=0.86, l_p=0.48, m1=0.4, m2=5.5, l1_min=0.31, l1_max=1.30, v_max=0.176, a_max=0.15
@@ -74,7 +75,7 @@ def random_plants(spec: RobustSpec, count: int, seed: int) -> list[dict[str, flo
 
 def sampled_shape(profile: RobustProfile) -> TransitionShape:
     dt = profile.step_s
-    busy = np.flatnonzero(profile.accel > 0)
+    busy = np.flatnonzero(profile.accel != 0)
     return rectangles((busy * dt).tolist(), [dt] * len(busy), (profile.accel[busy] * dt).tolist())
 
 
@@ -158,9 +159,10 @@ def test_one_error_at_a_time_reproduces_the_design_durations(l1: float, expected
 
 
 def check_profile(crane, spec, l1, profile, h, seed) -> tuple[float, float]:
-    assert np.all(profile.accel >= 0)
-    assert np.all(profile.accel * crane.v_max <= crane.a_max * (1 + 1e-9))
-    assert profile.accel.sum() * profile.step_s == pytest.approx(1.0, abs=1e-9)
+    assert np.all(np.abs(profile.accel) * crane.v_max <= crane.a_max * (1 + 1e-9))
+    velocity = np.cumsum(profile.accel) * profile.step_s  # per unit step, braking allowed
+    assert velocity[-1] == pytest.approx(1.0, abs=1e-9)
+    assert velocity.min() >= -1e-9 and velocity.max() <= 1.0 + 1e-9
     shape = sampled_shape(profile)
     nominal = nonlinear_residual_deg(crane, l1, shape, h)
     worst = max(
@@ -322,6 +324,23 @@ def test_table_blend_between_grid_points_meets_the_tolerance(
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("which", ["lab", "industrial"])
+def test_a_full_move_leaves_no_more_than_the_nominal_promise(
+    which, lab_table, industrial_table
+) -> None:
+    """Accelerate, cruise, decelerate: two transitions whose leftovers may meet in phase.
+    Each is held to half of 0.001 deg on the nominal plant, so the move stays within it,
+    at the grid points and between them."""
+    crane, table, h = {
+        "lab": (LAB, lab_table, 0.005),
+        "industrial": (INDUSTRIAL, industrial_table, 0.01),
+    }[which]
+    shaper = RobustShaper(crane, table)
+    for l1 in (table.l1[0], 0.5 * (table.l1[0] + table.l1[1])):
+        assert worst_full_move_deg(crane, l1, shaper.transition(l1), h) <= 0.001
+
+
+@pytest.mark.slow
 def test_table_lookup_refuses_outside_and_hits_the_grid_exactly(lab_table) -> None:
     with pytest.raises(RopeLengthOutOfRange):
         lab_table.lookup(1.05)
@@ -344,13 +363,18 @@ def test_table_round_trips_through_toml_compactly(lab_table) -> None:
 
 @pytest.mark.slow
 def test_robust_shaper_online_equals_offline_and_rises_to_one(lab_table) -> None:
+    """The blend brakes (its shape is not monotone) and stays within 0 .. 1 of the step;
+    the online sum of overlapping transitions equals the offline plan's (whether such a
+    sum stays within 0 .. v_max is no longer this shape's promise: see
+    test_robust_method's online test)."""
     shaper = RobustShaper(LAB, lab_table)
     assert shaper.name == "robust"
     shape = shaper.transition(1.2)
     t = np.linspace(-0.5, shape.duration + 0.5, 2001)
     s = shape.values(t)
     assert s[0] == 0.0 and s[-1] == pytest.approx(1.0, abs=1e-12)
-    assert np.all(np.diff(s) >= -1e-15)
+    assert not shape.monotone and np.min(np.diff(s)) < 0  # it brakes where that is shorter
+    assert s.min() >= -1e-12 and s.max() <= 1.0 + 1e-12
     commands = [Command(0.0, LAB.v_max), Command(1.3, 0.0), Command(2.9, LAB.v_max)]
     plan = plan_commands(shaper, commands, 1.2, 0.02, t_end=12.0)
     online = OnlineShaper(shaper)
