@@ -147,12 +147,17 @@ def test_minimum_time_limit_matches_design_and_leaves_no_swing(l1: float, expect
     assert nonlinear_residual_deg(LAB, l1, shape, 0.005) < 2e-4
 
 
-@pytest.mark.parametrize(("l1", "expected"), [(0.31, 2.62), (0.77, 3.02), (1.0, 3.20), (1.3, 3.42)])
-def test_one_error_at_a_time_reproduces_the_design_durations(l1: float, expected: float) -> None:
-    """The 2.62 .. 3.42 s of docs/DESIGN.md section 4.8 hold for the set's axes, not for the
-    whole box."""
+@pytest.mark.parametrize(("l1", "monotone"), [(0.31, 2.62), (0.77, 3.02), (1.0, 3.20), (1.3, 3.42)])
+def test_one_error_at_a_time_brakes_to_beat_the_design_durations(
+    l1: float, monotone: float
+) -> None:
+    """docs/DESIGN.md section 4.8's 2.62 .. 3.42 s for the set's axes were measured with
+    0 <= a: the LP may brake, and it does wherever that is shorter (2-9 % here)."""
     profile = solve_robust(LAB, l1, RobustSpec(vary="one_at_a_time"))
-    assert profile.duration_s == pytest.approx(expected, abs=0.05)
+    assert profile.duration_s < monotone - 0.05
+    assert profile.accel.min() < 0.0
+    velocity = np.cumsum(profile.accel) * profile.step_s
+    assert velocity.min() >= -1e-9 and velocity.max() <= 1.0 + 1e-9
 
 
 # --- robust profiles on the nonlinear model ------------------------------------------------
@@ -218,7 +223,7 @@ def test_industrial_profile_beats_the_smoother_at_its_own_worst_residual(
 
 @pytest.mark.slow
 def test_infeasible_specs_name_the_part_that_is_too_wide() -> None:
-    wide_mass = RobustSpec(vary="one_at_a_time", m2_factor=(0.25, 4.0), max_duration_periods=1.2)
+    wide_mass = RobustSpec(vary="one_at_a_time", m2_factor=(0.25, 4.0), max_duration_periods=1.1)
     with pytest.raises(RobustInfeasible, match="too wide in m2_factor"):
         solve_robust(LAB, 1.0, wide_mass)
     tiny = RobustSpec(
@@ -356,7 +361,7 @@ def test_table_round_trips_through_toml_compactly(lab_table) -> None:
     text = tomlkit.dumps({"robust": lab_table.model_dump(exclude_none=True)})
     again = RobustTable.model_validate(tomlkit.loads(text).unwrap()["robust"])
     assert again == lab_table
-    assert len(text) < 12 * sum(len(a) for a in lab_table.accel)  # ~7 digits a sample
+    assert len(text) < 13 * sum(len(a) for a in lab_table.accel)  # 7 digits, sign, separator
     with pytest.raises(ValidationError, match="provenance"):
         RobustTable.model_validate({**lab_table.model_dump(), "provenance": "x"})
 

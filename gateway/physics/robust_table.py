@@ -142,7 +142,10 @@ class RobustTable(BaseModel):
         mid = 0.5 * (u[1:] + u[:-1])
         own_a, own_b = a[(mid * len(a)).astype(int)], b[(mid * len(b)).astype(int)]
         accel = ((1.0 - w) * t_a * own_a + w * t_b * own_b) / duration
-        return RobustTransition(u * duration, accel)
+        edges = u * duration
+        # the rounded edges move each cell by ~1e-12 s; braking samples do not telescope
+        # that away, so the step is made exact again
+        return RobustTransition(edges, accel / float(accel @ np.diff(edges)))
 
 
 def _blend_within(crane: CraneParams, table: RobustTable, l1: float, spec: RobustSpec) -> bool:
