@@ -134,7 +134,7 @@ def test_an_infeasible_set_is_refused_naming_what_is_too_wide(
     text = robust_profile.read_text(encoding="utf-8")
     impossible = tmp_path / "tight.toml"
     impossible.write_text(
-        text + "\n[shaping.robust]\ntolerance_deg = 0.0002\nnominal_tolerance_deg = 0.0001\n",
+        text + "\n[shaping.robust]\nmax_duration_periods = 1.3\n",  # the box needs ~1.45
         encoding="utf-8",
     )
     before = impossible.read_bytes()
