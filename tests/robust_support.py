@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import tomlkit
 
 from gateway.physics.integrate import simulate
 from gateway.physics.model import DmpModel
@@ -41,3 +42,13 @@ def worst_full_move_deg(crane: CraneParams, l1: float, shape: TransitionShape, h
     period = 2.0 * math.pi / float(linear_modes(crane, [l1]).omega1[0])
     cruises = period * (1.0 + np.arange(8) / 8.0)
     return max(full_move_residual_deg(crane, l1, shape, float(c), h) for c in cruises)
+
+
+def without_robust_tables(text: str) -> str:
+    """A profile's text without its solved robust tables (top level and per payload): for
+    tests that re-solve a changed crane's ERL tables and need not wait for the robust LP."""
+    document = tomlkit.parse(text)
+    document.pop("robust", None)
+    for payload in document.get("payloads", []):
+        payload.pop("robust", None)
+    return tomlkit.dumps(document)

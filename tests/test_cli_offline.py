@@ -119,6 +119,7 @@ def test_erl_solve_writes_the_table_and_keeps_the_comments(capsys, tmp_path) -> 
         "exact",
         "--fitness",
         "iae",
+        "--no-robust",  # the robust tables stay current; their LPs take minutes
     )
     assert code == 0
     solved = load_profile(profile)

@@ -230,7 +230,7 @@ def test_check_refuses_a_table_solved_for_another_crane(capsys, tmp_path) -> Non
     code, out, _ = run(capsys, "check", "--profile", str(target))
     assert code == ExitCode.CONFIG
     stale = [line for line in out.splitlines() if "crane or payload changed" in line]
-    assert {line.split(":")[1].strip() for line in stale} == {"erl", "erl_paper"}
+    assert {line.split(":")[1].strip() for line in stale} == {"erl", "erl_paper", "robust"}
 
 
 def test_check_passes_a_bundled_profile_ready_to_run(capsys) -> None:

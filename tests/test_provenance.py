@@ -12,6 +12,7 @@ from gateway.control.payload_plans import plan_profile
 from gateway.physics.provenance import SHAPE_VERSIONS
 from gateway.planning.freshness import StaleTable, check_tables_current
 from gateway.profiles import load_profile
+from tests.robust_support import without_robust_tables
 
 LAB_RIG = Path(__file__).resolve().parents[1] / "plc_profiles" / "lab-rig-modbus.toml"
 CRANE_EDITS = [
@@ -34,8 +35,9 @@ def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
 
 
 def edited(tmp_path: Path, old: str, new: str) -> Path:
-    """The lab-rig profile with the first ``old`` (in [crane] or the recipe) changed."""
-    text = LAB_RIG.read_text(encoding="utf-8")
+    """The lab-rig profile with the first ``old`` (in [crane] or the recipe) changed (its
+    robust tables left out: a re-solve would wait minutes for their LPs)."""
+    text = without_robust_tables(LAB_RIG.read_text(encoding="utf-8"))
     assert old in text
     path = tmp_path / "rig.toml"
     path.write_text(text.replace(old, new, 1), encoding="utf-8")

@@ -122,9 +122,15 @@ class RobustTable(BaseModel):
         return self._blend(i, w)
 
     def _unit(self, i: int) -> FloatArray:
-        """Grid point i's samples, scaled to reach exactly 1 again after the rounding."""
-        samples = np.asarray(self.accel[i])
-        return samples / (samples.sum() * self.step_s)
+        """Grid point i's samples, corrected to reach exactly 1 again after the rounding.
+
+        The correction is added to the busy samples rather than scaling them all: a braking
+        profile's samples cancel, so its sum's rounding error relative to each sample is
+        larger than a monotone one's, and scaling would push samples at a_max above it."""
+        samples = np.asarray(self.accel[i], dtype=np.float64)
+        busy = samples != 0.0
+        missing = 1.0 - float(samples.sum()) * self.step_s
+        return samples + np.where(busy, missing / (np.count_nonzero(busy) * self.step_s), 0.0)
 
     def _blend(self, i: int, w: float) -> RobustTransition:
         """Grid points i and i + 1 blended with weight w on i + 1, in normalised time."""
