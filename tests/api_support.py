@@ -31,6 +31,7 @@ from gateway.demo.runner import at_rest, clear_start_up_fault
 from gateway.demo.simulator import SimulatorProcess
 from gateway.jobs.solve_jobs import ErlJob, ErlJobRunner
 from gateway.service import GatewayService
+from tests.robust_support import without_robust_tables
 from tests.sim_support import LAB_RIG_MODBUS, REPO, until
 
 LAB_RIG_2AXIS = REPO / "plc_profiles" / "lab-rig-2axis-modbus.toml"
@@ -78,11 +79,12 @@ class SoftPlcProcess:
         shutil.rmtree(self._folder, ignore_errors=True)
 
 
-def profile_copy(folder: Path, port: int) -> Path:
-    """The lab-rig Modbus profile (comments and all) pointed at ``port``."""
+def profile_copy(folder: Path, port: int, robust_tables: bool = True) -> Path:
+    """The lab-rig Modbus profile (comments and all) pointed at ``port``; without its solved
+    robust tables where ``robust_tables`` is False."""
     target = folder / "lab-rig-modbus.toml"
-    shutil.copy(LAB_RIG_MODBUS, target)
-    document = tomlkit.parse(target.read_text(encoding="utf-8"))
+    text = LAB_RIG_MODBUS.read_text(encoding="utf-8")
+    document = tomlkit.parse(text if robust_tables else without_robust_tables(text))
     document["plc"]["modbus"]["port"] = port  # type: ignore[index]
     target.write_text(tomlkit.dumps(document), encoding="utf-8")
     return target
@@ -102,11 +104,14 @@ def gateway_state(service: GatewayService) -> GatewayState:
     return service.snapshot().supervisor.state
 
 
-def offline_service(folder: Path) -> GatewayService:
+def offline_service(folder: Path, robust_tables: bool = True) -> GatewayService:
     """A gateway service on a copy of the lab-rig profile that is never started: its profile
-    and supervisor exist, its cycle and PLC link do not (enough for what needs no crane)."""
+    and supervisor exist, its cycle and PLC link do not (enough for what needs no crane).
+    ``robust_tables`` False leaves the profile's solved robust tables out (a changed robust
+    set is then not refused as stale)."""
     profile = folder / "rig.toml"
-    profile.write_bytes(LAB_RIG_MODBUS.read_bytes())
+    text = LAB_RIG_MODBUS.read_text(encoding="utf-8")
+    profile.write_text(text if robust_tables else without_robust_tables(text), encoding="utf-8")
     return GatewayService(profile)
 
 
@@ -181,15 +186,18 @@ async def started_service(profile: Path) -> AsyncIterator[GatewayService]:
 
 @asynccontextmanager
 async def rig(
-    folder: Path, token: str | None = TOKEN, two_axis: bool = False
+    folder: Path, token: str | None = TOKEN, two_axis: bool = False, robust_tables: bool = True
 ) -> AsyncIterator[Rig]:
     """Soft-PLC + gateway service + app, all real, all stopped at the end; ``two_axis``: the
-    gateway on the two-axis lab profile (``two_axis_profile_copy``)."""
+    gateway on the two-axis lab profile (``two_axis_profile_copy``); ``robust_tables``
+    False: the lab rig's profile without its solved robust tables (``profile_copy``)."""
     plc = SoftPlcProcess(two_axis)
     await asyncio.to_thread(plc.start)
     try:
-        copy = two_axis_profile_copy if two_axis else profile_copy
-        profile = copy(folder, plc.port)
+        if two_axis:
+            profile = two_axis_profile_copy(folder, plc.port)
+        else:
+            profile = profile_copy(folder, plc.port, robust_tables)
         async with (
             started_service(profile) as service,
             running_app(service, token, folder) as (app, client),

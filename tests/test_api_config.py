@@ -26,6 +26,14 @@ async def gw(tmp_path: Path) -> AsyncIterator[Rig]:
         yield running
 
 
+@pytest.fixture
+async def gw_erl_only(tmp_path: Path) -> AsyncIterator[Rig]:
+    """The rig without the lab rig's robust tables: a crane change would re-solve them too
+    (minutes of LPs), which the solve job's test does not need."""
+    async with rig(tmp_path, robust_tables=False) as running:
+        yield running
+
+
 async def crane_with(gw: Rig, **changes: float) -> dict[str, float]:
     crane = (await gw.client.get("/api/v1/config")).json()["crane"]
     return {**crane, **changes}
@@ -141,8 +149,11 @@ async def test_a_crane_change_that_leaves_a_table_stale_is_refused_naming_the_fi
     assert gw.service.profile.crane.m2 == 5.5
 
 
-async def test_a_crane_change_solved_and_applied_by_a_job_reaches_the_cycle(gw: Rig) -> None:
+async def test_a_crane_change_solved_and_applied_by_a_job_reaches_the_cycle(
+    gw_erl_only: Rig,
+) -> None:
     """The way out of a stale table over REST: solve for the proposed crane, apply on pass."""
+    gw = gw_erl_only
     before = load_profile(gw.profile)
     crane = await crane_with(gw, m2=6.0)
     started = await gw.client.post(

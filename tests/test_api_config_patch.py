@@ -140,21 +140,23 @@ async def test_null_removes_a_key_where_the_model_has_a_default_else_422(gw: Gat
     assert gw.service.profile_path.read_bytes() == before
 
 
-async def test_nested_tables_merge_key_by_key(gw: Gateway) -> None:
-    answer = await gw.client.patch(
-        "/api/v1/config/shaping",
-        json={"robust": {"m2_factor": [0.8, 1.5]}},
-        headers=MERGE,
-    )
-    assert answer.status_code == 200, answer.text
-    shaping = gw.service.profile.shaping
-    assert shaping.method == "erl" and shaping.robust.m2_factor == (0.8, 1.5)
-    again = await gw.client.patch(
-        "/api/v1/config/shaping", json={"robust": {"vary": "one_at_a_time"}}, headers=MERGE
-    )
-    assert again.status_code == 200, again.text
-    robust = gw.service.profile.shaping.robust
-    assert (robust.m2_factor, robust.vary) == ((0.8, 1.5), "one_at_a_time")
+async def test_nested_tables_merge_key_by_key(tmp_path: Path) -> None:
+    """On the lab rig without its robust tables: with them, the changed set is refused as
+    stale (tests/test_robust_method.py)."""
+    service = offline_service(tmp_path, robust_tables=False)
+    async with running_app(service, TOKEN, tmp_path) as (_app, client):
+        answer = await client.patch(
+            "/api/v1/config/shaping", json={"robust": {"m2_factor": [0.8, 1.5]}}, headers=MERGE
+        )
+        assert answer.status_code == 200, answer.text
+        shaping = service.profile.shaping
+        assert shaping.method == "erl" and shaping.robust.m2_factor == (0.8, 1.5)
+        again = await client.patch(
+            "/api/v1/config/shaping", json={"robust": {"vary": "one_at_a_time"}}, headers=MERGE
+        )
+        assert again.status_code == 200, again.text
+        robust = service.profile.shaping.robust
+        assert (robust.m2_factor, robust.vary) == ((0.8, 1.5), "one_at_a_time")
 
 
 @pytest.mark.parametrize(
