@@ -3,8 +3,10 @@ same run.
 
 Per rope length: the nominal two-mode limit (one plant, both linear modes at rest, |a| <=
 a_max, braking allowed: the baseline no method can beat on the nominal plant), the box's
-own limit (the LP relaxed with circumscribed polygons, the nominal plant only one plant of
-the set: no profile on the same step keeps the set within its tolerance sooner), the robust
+limit (the LP relaxed with circumscribed polygons, braking allowed: no profile on the same
+step keeps the set within its tolerance and the nominal plant within its own sooner) and
+the same with the nominal plant only one plant of the set (what the nominal tolerance
+costs), the robust
 transition the LP solves (braking where that is shorter), its worst residual over the set
 (linear) and on the nominal plant (nonlinear); the profile's shipped robust table at the
 same length (what the gateway runs): its duration and a full move through it (accelerate,
@@ -71,16 +73,18 @@ def main() -> int:
         + "\n"
     )
     header = (
-        f"{'l1 m':>6} {'2-mode s':>8} {'box s':>6} {'robust s':>8} {'/box':>6} {'table s':>7} "
+        f"{'l1 m':>6} {'2-mode s':>8} {'set s':>6} {'box s':>6} {'robust s':>8} {'/box':>6} "
+        f"{'table s':>7} "
         f"{'/box':>6} {'set deg':>8} {'nom deg':>8} {'move deg':>8} {'a/a_max':>7} "
         f"{'smooth s':>8} {'smooth deg':>10} {'equal s':>7} {'speed-up':>8} {'solve s':>7}"
     )
     print(header)
     failures: list[str] = []
-    box_spec = spec.model_copy(update={"nominal_tolerance_deg": spec.tolerance_deg})
+    set_only = spec.model_copy(update={"nominal_tolerance_deg": spec.tolerance_deg})
     for l1 in lengths:
         two_mode = two_mode_limit_s(crane, l1)
-        box = robust_lower_bound(crane, l1, box_spec).duration_s
+        box = robust_lower_bound(crane, l1, spec).duration_s
+        set_s = robust_lower_bound(crane, l1, set_only).duration_s
         started = time.perf_counter()
         robust = solve_robust(crane, l1, spec)
         solve_s = time.perf_counter() - started
@@ -106,7 +110,7 @@ def main() -> int:
             checks["full move residual"] = moved <= FULL_MOVE_DEG
         table_ratio = "-" if shaper is None else f"{float(table_s) / box:.3f}"
         print(
-            f"{l1:>6.3f} {two_mode:>8.2f} {box:>6.2f} {robust.duration_s:>8.2f} "
+            f"{l1:>6.3f} {two_mode:>8.2f} {set_s:>6.2f} {box:>6.2f} {robust.duration_s:>8.2f} "
             f"{robust.duration_s / box:>6.3f} {table_s:>7} {table_ratio:>6} "
             f"{robust.worst_residual_deg:>8.4f} {robust.nominal_nonlinear_deg:>8.5f} {move:>8} "
             f"{peak:>7.3f} {smoother_s:>8.2f} {smoother_deg:>10.4f} {equal.duration_s:>7.2f} "
@@ -114,8 +118,9 @@ def main() -> int:
         )
         failures += [f"l1 {l1:.3f} m: {name}" for name, ok in checks.items() if not ok]
     print(
-        "\n2-mode: nominal two-mode limit (braking allowed, 10 ms samples; baseline); box: the "
-        "set's own limit (relaxation, same 20 ms step); table: the profile's table at l1; "
+        "\n2-mode: nominal two-mode limit (braking allowed, 10 ms samples; baseline); set: the "
+        "set's own limit, the nominal plant one of its plants; box: the limit with the nominal "
+        "tolerance too (relaxation, same 20 ms step); table: the profile's table at l1; "
         "move: full move through it, nominal plant, nonlinear; equal: robust at the "
         "smoother's worst residual; solve: one LP search"
     )
