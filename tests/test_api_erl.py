@@ -41,8 +41,8 @@ async def offline(tmp_path: Path) -> AsyncIterator[httpx.AsyncClient]:
 async def test_solve_job_reports_progress_and_its_table_is_applied(gw: Rig) -> None:
     client = gw.client
     first_seq = gw.service.telemetry.next_seq()
-    started = await client.post(
-        "/api/v1/erl/solve", json={"grid": GRID, "relation": "exact"}, headers=AUTH
+    started = await client.post(  # the robust tables stay current: their LPs take minutes
+        "/api/v1/erl/solve", json={"grid": GRID, "relation": "exact", "robust": False}, headers=AUTH
     )
     assert started.status_code == 202, started.text
     job = started.json()
