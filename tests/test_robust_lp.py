@@ -194,13 +194,15 @@ def test_industrial_profile_meets_the_tolerance_on_random_plants(industrial_prof
 @pytest.mark.slow
 def test_lab_rig_profile_beats_the_smoother_and_is_near_the_sets_own_limit(lab_profiles) -> None:
     """At equal or smaller worst residual: the smoother (2 first-mode periods) leaves more
-    than 0.01 deg on this set itself. The set's own limit is bounded from below by the
-    relaxation with circumscribed polygons."""
+    than 0.01 deg on this set itself. The set's own limit (braking allowed) is bounded from
+    below by the relaxation with circumscribed polygons."""
     profile = lab_profiles[1.3]
     assert smoother_worst_deg(LAB, 1.3, LAB_SPEC) >= LAB_SPEC.tolerance_deg
     assert 2 * smoother_period(LAB, 1.3) / profile.duration_s >= 1.3
     bound = robust_lower_bound(LAB, 1.3, LAB_SPEC)
-    assert profile.duration_s <= 1.1 * bound.duration_s
+    assert profile.duration_s <= 1.03 * bound.duration_s
+    # the box's limit with braking measured on an independent model (issue 19): 4.02 s
+    assert profile.duration_s <= 1.03 * 4.02
 
 
 @pytest.mark.slow
