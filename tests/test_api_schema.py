@@ -40,7 +40,9 @@ def api_schema(folder: Path) -> schemathesis.BaseSchema:
     collection (its fixture-based loader does not work with pytest 9: it sets
     ``node._nodeid``, which pytest no longer has).
     """
-    app = create_app(offline_service(folder), TOKEN, folder)
+    # without the robust tables: 130 KB of them in every profile answer and edit would
+    # multiply the time each example takes, and they change no operation's schema
+    app = create_app(offline_service(folder, robust_tables=False), TOKEN, folder)
     app.state.api.jobs = UnsolvedJobs()
     loaded = schemathesis.openapi.from_asgi("/openapi.json", app)
     return loaded.exclude(path="/api/v1/telemetry/stream")
