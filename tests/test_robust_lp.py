@@ -35,6 +35,7 @@ from gateway.shaping.online import OnlineShaper
 from gateway.shaping.plan import Command, plan_commands
 from gateway.shaping.robust_shaper import RobustShaper
 from gateway.shaping.shape import TransitionShape, rectangles
+from tests.robust_support import worst_full_move_deg
 
 LAB = CraneParams(
     l_h=0.86, l_p=0.48, m1=0.4, m2=5.5, l1_min=0.31, l1_max=1.30, v_max=0.176, a_max=0.15
@@ -74,7 +75,7 @@ def random_plants(spec: RobustSpec, count: int, seed: int) -> list[dict[str, flo
 
 def sampled_shape(profile: RobustProfile) -> TransitionShape:
     dt = profile.step_s
-    busy = np.flatnonzero(profile.accel > 0)
+    busy = np.flatnonzero(profile.accel != 0)
     return rectangles((busy * dt).tolist(), [dt] * len(busy), (profile.accel[busy] * dt).tolist())
 
 
@@ -146,21 +147,27 @@ def test_minimum_time_limit_matches_design_and_leaves_no_swing(l1: float, expect
     assert nonlinear_residual_deg(LAB, l1, shape, 0.005) < 2e-4
 
 
-@pytest.mark.parametrize(("l1", "expected"), [(0.31, 2.62), (0.77, 3.02), (1.0, 3.20), (1.3, 3.42)])
-def test_one_error_at_a_time_reproduces_the_design_durations(l1: float, expected: float) -> None:
-    """The 2.62 .. 3.42 s of docs/DESIGN.md section 4.8 hold for the set's axes, not for the
-    whole box."""
+@pytest.mark.parametrize(("l1", "monotone"), [(0.31, 2.62), (0.77, 3.02), (1.0, 3.20), (1.3, 3.42)])
+def test_one_error_at_a_time_brakes_to_beat_the_design_durations(
+    l1: float, monotone: float
+) -> None:
+    """docs/DESIGN.md section 4.8's 2.62 .. 3.42 s for the set's axes were measured with
+    0 <= a: the LP may brake, and it does wherever that is shorter (2-9 % here)."""
     profile = solve_robust(LAB, l1, RobustSpec(vary="one_at_a_time"))
-    assert profile.duration_s == pytest.approx(expected, abs=0.05)
+    assert profile.duration_s < monotone - 0.05
+    assert profile.accel.min() < 0.0
+    velocity = np.cumsum(profile.accel) * profile.step_s
+    assert velocity.min() >= -1e-9 and velocity.max() <= 1.0 + 1e-9
 
 
 # --- robust profiles on the nonlinear model ------------------------------------------------
 
 
 def check_profile(crane, spec, l1, profile, h, seed) -> tuple[float, float]:
-    assert np.all(profile.accel >= 0)
-    assert np.all(profile.accel * crane.v_max <= crane.a_max * (1 + 1e-9))
-    assert profile.accel.sum() * profile.step_s == pytest.approx(1.0, abs=1e-9)
+    assert np.all(np.abs(profile.accel) * crane.v_max <= crane.a_max * (1 + 1e-9))
+    velocity = np.cumsum(profile.accel) * profile.step_s  # per unit step, braking allowed
+    assert velocity[-1] == pytest.approx(1.0, abs=1e-9)
+    assert velocity.min() >= -1e-9 and velocity.max() <= 1.0 + 1e-9
     shape = sampled_shape(profile)
     nominal = nonlinear_residual_deg(crane, l1, shape, h)
     worst = max(
@@ -187,13 +194,15 @@ def test_industrial_profile_meets_the_tolerance_on_random_plants(industrial_prof
 @pytest.mark.slow
 def test_lab_rig_profile_beats_the_smoother_and_is_near_the_sets_own_limit(lab_profiles) -> None:
     """At equal or smaller worst residual: the smoother (2 first-mode periods) leaves more
-    than 0.01 deg on this set itself. The set's own limit is bounded from below by the
-    relaxation with circumscribed polygons."""
+    than 0.01 deg on this set itself. The set's own limit (braking allowed) is bounded from
+    below by the relaxation with circumscribed polygons."""
     profile = lab_profiles[1.3]
     assert smoother_worst_deg(LAB, 1.3, LAB_SPEC) >= LAB_SPEC.tolerance_deg
     assert 2 * smoother_period(LAB, 1.3) / profile.duration_s >= 1.3
     bound = robust_lower_bound(LAB, 1.3, LAB_SPEC)
-    assert profile.duration_s <= 1.1 * bound.duration_s
+    assert profile.duration_s <= 1.03 * bound.duration_s
+    # the box's limit with braking measured on an independent model (issue 19): 4.02 s
+    assert profile.duration_s <= 1.03 * 4.02
 
 
 @pytest.mark.slow
@@ -216,7 +225,7 @@ def test_industrial_profile_beats_the_smoother_at_its_own_worst_residual(
 
 @pytest.mark.slow
 def test_infeasible_specs_name_the_part_that_is_too_wide() -> None:
-    wide_mass = RobustSpec(vary="one_at_a_time", m2_factor=(0.25, 4.0), max_duration_periods=1.2)
+    wide_mass = RobustSpec(vary="one_at_a_time", m2_factor=(0.25, 4.0), max_duration_periods=1.1)
     with pytest.raises(RobustInfeasible, match="too wide in m2_factor"):
         solve_robust(LAB, 1.0, wide_mass)
     tiny = RobustSpec(
@@ -322,6 +331,23 @@ def test_table_blend_between_grid_points_meets_the_tolerance(
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("which", ["lab", "industrial"])
+def test_a_full_move_leaves_no_more_than_the_nominal_promise(
+    which, lab_table, industrial_table
+) -> None:
+    """Accelerate, cruise, decelerate: two transitions whose leftovers may meet in phase.
+    Each is held to half of 0.001 deg on the nominal plant, so the move stays within it,
+    at the grid points and between them."""
+    crane, table, h = {
+        "lab": (LAB, lab_table, 0.005),
+        "industrial": (INDUSTRIAL, industrial_table, 0.01),
+    }[which]
+    shaper = RobustShaper(crane, table)
+    for l1 in (table.l1[0], 0.5 * (table.l1[0] + table.l1[1])):
+        assert worst_full_move_deg(crane, l1, shaper.transition(l1), h) <= 0.001
+
+
+@pytest.mark.slow
 def test_table_lookup_refuses_outside_and_hits_the_grid_exactly(lab_table) -> None:
     with pytest.raises(RopeLengthOutOfRange):
         lab_table.lookup(1.05)
@@ -337,20 +363,25 @@ def test_table_round_trips_through_toml_compactly(lab_table) -> None:
     text = tomlkit.dumps({"robust": lab_table.model_dump(exclude_none=True)})
     again = RobustTable.model_validate(tomlkit.loads(text).unwrap()["robust"])
     assert again == lab_table
-    assert len(text) < 12 * sum(len(a) for a in lab_table.accel)  # ~7 digits a sample
+    assert len(text) < 13 * sum(len(a) for a in lab_table.accel)  # 7 digits, sign, separator
     with pytest.raises(ValidationError, match="provenance"):
         RobustTable.model_validate({**lab_table.model_dump(), "provenance": "x"})
 
 
 @pytest.mark.slow
 def test_robust_shaper_online_equals_offline_and_rises_to_one(lab_table) -> None:
+    """The blend brakes (its shape is not monotone) and stays within 0 .. 1 of the step;
+    the online sum of overlapping transitions equals the offline plan's (whether such a
+    sum stays within 0 .. v_max is no longer this shape's promise: see
+    test_robust_method's online test)."""
     shaper = RobustShaper(LAB, lab_table)
     assert shaper.name == "robust"
     shape = shaper.transition(1.2)
     t = np.linspace(-0.5, shape.duration + 0.5, 2001)
     s = shape.values(t)
     assert s[0] == 0.0 and s[-1] == pytest.approx(1.0, abs=1e-12)
-    assert np.all(np.diff(s) >= -1e-15)
+    assert not shape.monotone and np.min(np.diff(s)) < 0  # it brakes where that is shorter
+    assert s.min() >= -1e-12 and s.max() <= 1.0 + 1e-12
     commands = [Command(0.0, LAB.v_max), Command(1.3, 0.0), Command(2.9, LAB.v_max)]
     plan = plan_commands(shaper, commands, 1.2, 0.02, t_end=12.0)
     online = OnlineShaper(shaper)

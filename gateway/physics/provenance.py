@@ -38,7 +38,7 @@ SAME_REL = 1e-9
 # and a table stamped with an older number is refused as stale, like a changed crane.
 # `erl` tables with cut pulses (second_mode = "zv") have their own entry (``shape_key``):
 # 2 = each pulse cut into blocks at the full a_max (1 = halves at a_max / 2).
-SHAPE_VERSIONS: dict[str, int] = {"erl": 1, "erl_zv": 2, "erl_paper": 1, "robust": 1, "optimal": 1}
+SHAPE_VERSIONS: dict[str, int] = {"erl": 1, "erl_zv": 2, "erl_paper": 1, "robust": 2, "optimal": 1}
 
 
 def shape_key(key: str, second_mode: str | None = None) -> str:
