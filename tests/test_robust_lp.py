@@ -32,7 +32,7 @@ from gateway.physics.robust_lp import (
 from gateway.physics.robust_spec import RobustSpec
 from gateway.physics.robust_table import RobustTable, solve_robust_table
 from gateway.shaping.online import OnlineShaper
-from gateway.shaping.plan import Command, plan_commands
+from gateway.shaping.plan import Command, OverlappingBrakingShape, plan_commands
 from gateway.shaping.robust_shaper import RobustShaper
 from gateway.shaping.shape import TransitionShape, rectangles
 from tests.robust_support import worst_full_move_deg
@@ -371,9 +371,8 @@ def test_table_round_trips_through_toml_compactly(lab_table) -> None:
 @pytest.mark.slow
 def test_robust_shaper_online_equals_offline_and_rises_to_one(lab_table) -> None:
     """The blend brakes (its shape is not monotone) and stays within 0 .. 1 of the step;
-    the online sum of overlapping transitions equals the offline plan's (whether such a
-    sum stays within 0 .. v_max is no longer this shape's promise: see
-    test_robust_method's online test)."""
+    online, transitions one after another equal the offline plan's, which refuses to sum
+    overlapping ones (online they are solved again from the state)."""
     shaper = RobustShaper(LAB, lab_table)
     assert shaper.name == "robust"
     shape = shaper.transition(1.2)
@@ -382,7 +381,10 @@ def test_robust_shaper_online_equals_offline_and_rises_to_one(lab_table) -> None
     assert s[0] == 0.0 and s[-1] == pytest.approx(1.0, abs=1e-12)
     assert not shape.monotone and np.min(np.diff(s)) < 0  # it brakes where that is shorter
     assert s.min() >= -1e-12 and s.max() <= 1.0 + 1e-12
-    commands = [Command(0.0, LAB.v_max), Command(1.3, 0.0), Command(2.9, LAB.v_max)]
+    with pytest.raises(OverlappingBrakingShape):  # never summed: solved from the state
+        plan_commands(shaper, [Command(0.0, LAB.v_max), Command(1.3, 0.0)], 1.2, 0.02)
+    apart = shape.duration + 0.1
+    commands = [Command(0.0, LAB.v_max), Command(apart, 0.0), Command(2 * apart, LAB.v_max)]
     plan = plan_commands(shaper, commands, 1.2, 0.02, t_end=12.0)
     online = OnlineShaper(shaper)
     pending = list(commands)

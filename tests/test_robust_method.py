@@ -17,7 +17,7 @@ from gateway.control.supervisor import Supervisor
 from gateway.planning.freshness import StaleTable, check_tables_current
 from gateway.profiles import Profile, load_profile
 from gateway.shaping.online import OnlineShaper
-from gateway.shaping.plan import Command, plan_commands
+from gateway.shaping.plan import Command, OverlappingBrakingShape, plan_commands
 from gateway.shaping.registry import make_shaper
 from tests.image_support import as_map, followed, inputs
 from tests.robust_support import worst_full_move_deg
@@ -83,12 +83,12 @@ def test_a_changed_uncertainty_set_makes_the_robust_table_stale(robust_profile) 
     l1=st.floats(0.95, 1.05),
 )
 def test_the_online_shaper_serves_robust_like_any_method(robust_profile, times, l1) -> None:
-    """Press / release at random moments (mid-transition included): the online sum equals
-    the offline plan of the same commands and ends at rest. Where every command waits for
-    the transition before it to end, the setpoint stays within 0..v_max. A robust shape
-    brakes, so a sum of overlapping ones may leave that window: overlapping transitions
-    are to be solved again from the present state instead of summed (issue 19, item 5),
-    and only then does the window hold mid-transition too."""
+    """Press / release at random moments (mid-transition included): the setpoint stays
+    within 0..v_max all along and ends at rest. A robust shape brakes, so a command during
+    one is never summed with it: the setpoint folds there and steps with the shape for
+    the step alone (the planner then solves the rest from the state: tests of
+    ``sway_cancel``). Where every command waits for the transition before it to end, the
+    online setpoint is the offline plan of the same commands, which refuses the others."""
     profile = profile_of(robust_profile)
     v_max = profile.crane.v_max
     shaper = make_shaper("robust", profile.crane, **profile.payload(0).tables)
@@ -99,16 +99,22 @@ def test_the_online_shaper_serves_robust_like_any_method(robust_profile, times, 
         commands.append(Command(t, target))
         t += gap
     commands.append(Command(t, 0.0))
-    plan = plan_commands(shaper, commands, l1, 0.01)
     online = OnlineShaper(shaper)
     pending = list(commands)
-    for k, when in enumerate(plan.t):
+    grid = np.arange(0.0, t + 3.0 * shaper.transition(l1).duration, 0.01)
+    v = np.empty(len(grid))
+    for k, when in enumerate(grid):
         while pending and pending[0].t <= when + 1e-12:
             online.command(pending[0].t, pending.pop(0).v, l1)
-        v = online.setpoint(float(when))
-        assert not apart or -1e-12 <= v <= v_max + 1e-12
-        assert v == pytest.approx(plan.v[k], abs=1e-9)
-    assert plan.v[-1] == pytest.approx(0.0, abs=1e-12)
+        v[k] = online.setpoint(float(when))
+    assert v.min() >= -1e-12 and v.max() <= v_max + 1e-12
+    assert v[-1] == pytest.approx(0.0, abs=1e-12)
+    if apart:
+        plan = plan_commands(shaper, commands, l1, 0.01)
+        assert np.allclose(v[: len(plan.v)], plan.v, atol=1e-9)
+    else:
+        with pytest.raises(OverlappingBrakingShape):
+            plan_commands(shaper, commands, l1, 0.01)
 
 
 @pytest.mark.slow

@@ -225,7 +225,7 @@ async def test_a_positioning_move_from_a_swinging_load_still_ends_on_its_target(
 
 async def release_mid_acceleration(rig: VirtualRig) -> tuple[list[float], float]:
     """Press, release 0.6 s into the acceleration; the setpoints from the release on (one
-    per cycle) and the swing once at rest."""
+    per cycle) and the swing once the trolley is at rest."""
     await rig.run_until(lambda: idle(rig), 5, "idle")
     rig.press("forward")
     await rig.run_for(0.6)
@@ -235,6 +235,7 @@ async def release_mid_acceleration(rig: VirtualRig) -> tuple[list[float], float]
         await rig.run_for(rig.cycle_s)
         setpoints.append(rig.supervisor.axes["trolley"].speed_mps)
         assert len(setpoints) < 1000, "never at rest"
+    await rig.run_for(0.5)  # the drive's lag: the trolley comes to rest after its setpoint
     return setpoints, swing_deg(rig)
 
 
@@ -258,6 +259,6 @@ async def test_a_braking_method_released_mid_acceleration_is_solved_from_the_sta
         _, left_unplanned = await release_mid_acceleration(rig)
     v_max = profile.crane.v_max
     assert setpoints[1] < setpoints[0]  # the release reached the setpoint
-    assert min(setpoints) >= 0.0 and max(setpoints) <= v_max + 1e-9
+    assert min(setpoints) >= -1e-9 and max(setpoints) <= v_max + 1e-9
     assert left_unplanned > 0.1  # the ramp alone leaves swing
     assert left <= 0.05

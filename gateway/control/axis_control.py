@@ -363,14 +363,17 @@ class AxisController:
         if abs(owed) > LAG_S * self.shaper.crane.a_max:
             self.recheck_at = now  # the motion lags: checked once the drive follows again
             return None
+        delay = self.canceller.delay_s
         if online.commanded_at == now:
-            swing = estimate.plant.swing_amplitude(estimate.modal)
-            folded = online.folded_at == now
-            return "cancel" if folded or swing >= math.radians(CANCEL_DEG) else None
+            # what the transitions leave as planned: swing there at a start, or the swing
+            # of a braking transition a command cut short; not the swing any transition
+            # makes on its way, which its own shape (or the sum of monotone ones) cancels
+            leftover = end_residual(estimate, online, now, self.direction, owed, delay)
+            return "cancel" if leftover >= math.radians(CANCEL_DEG) else None
         if self.recheck_at is None or now < self.recheck_at:
             return None
         self.recheck_at = None
-        leftover = end_residual(estimate, online, now, self.direction, owed, self.canceller.delay_s)
+        leftover = end_residual(estimate, online, now, self.direction, owed, delay)
         if leftover <= math.radians(REPLAN_DEG) or self.replans >= MAX_REPLANS:
             return None
         self.replans += 1

@@ -44,6 +44,9 @@ from gateway.physics.transition_lp import (
 
 READY = "ready"  # the worker's first message: warmed up
 RESOLUTION = 0.03  # a minimum-time plan online: within 3 % of the shortest, fewer LPs
+# ... and then solved 10 % longer for the least total |a|: at the limit the plan is
+# bang-bang with braking pulses, which a drive's lag smooths into swing (measured)
+SLACK = 0.10
 
 
 @dataclass(frozen=True)
@@ -104,7 +107,9 @@ def solve(request: PlanRequest) -> PlanAnswer:
             base = np.array(request.base, dtype=np.float64)
             plan = first_feasible(problem, base, request.max_steps)
         else:
-            plan = shortest(problem, request.max_steps, hint=request.hint, resolution=RESOLUTION)
+            plan = shortest(
+                problem, request.max_steps, hint=request.hint, slack=SLACK, resolution=RESOLUTION
+            )
     except (TransitionInfeasible, ValueError) as refused:
         return PlanAnswer(
             request.request_id, None, str(refused), time.perf_counter() - began, 0, 0.0

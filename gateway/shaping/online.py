@@ -20,9 +20,10 @@ Two kinds of transition are never summed:
 
 - a shape that brakes (``TransitionShape.monotone`` False: ``optimal``, ``robust``): its
   sum with a later step can leave 0 .. v_max. A command while one runs folds the setpoint
-  at its present value and ramps from there at a_max (monotone, so within the targets,
-  and the button reaches the setpoint at once); the transition planner then solves the
-  rest from the present state as one problem (``gateway.control.sway_cancel``);
+  at its present value and steps from there with the method's shape for that step alone
+  (within 0 .. 1 of it, so between the two speeds; the button reaches the setpoint at
+  once); the transition planner then solves the rest from the present state as one
+  problem (``gateway.control.sway_cancel``);
 - a ``VelocityPlan`` (a transition solved from the present state): it *is* the setpoint
   from its start on (``adopt``). A command while it runs folds the same way, with the
   method's own shape for the step from the present value.
@@ -32,7 +33,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from gateway.shaping.methods import Shaper, TrapezoidShaper
+from gateway.shaping.methods import Shaper
 from gateway.shaping.shape import TransitionShape
 from gateway.shaping.velocity_plan import VelocityPlan
 
@@ -54,7 +55,6 @@ class OnlineShaper:
 
     def __init__(self, shaper: Shaper) -> None:
         self.shaper = shaper
-        self._ramp = TrapezoidShaper(shaper.crane)
         self._base = 0.0
         self._target = 0.0
         self._active: list[ActiveTransition] = []
@@ -146,10 +146,10 @@ class OnlineShaper:
         return t + shape.duration
 
     def _fold_and_step(self, t: float, v_target: float, l1: float) -> float:
-        """Freeze the setpoint at its value at ``t`` and step from there to ``v_target``:
-        with the method's shape after a plan of its own method, else (a braking shape ran)
-        at a_max."""
-        braking_ran = not self._plans or self.shaper.brakes
+        """Freeze the setpoint at its value at ``t`` and step from there to ``v_target``
+        with the method's shape for that step: alone, it stays between the two values
+        (every method's unit shape stays within 0 .. 1, braking or not); summed with what
+        ran, a braking one might not."""
         self.folded_at = t
         v_now = self.peek(t)
         self._base, self._active, self._plans = v_now, [], []
@@ -157,8 +157,7 @@ class OnlineShaper:
         self._target = v_target
         if dv == 0.0:
             return t
-        shaper = self._ramp if braking_ran else self.shaper
-        shape = shaper.transition_for(l1, dv)
+        shape = self.shaper.transition_for(l1, dv)
         self._active.append(ActiveTransition(t, dv, shape, t + shape.duration))
         return t + shape.duration
 
