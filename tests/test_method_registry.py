@@ -131,9 +131,9 @@ async def test_the_openapi_schema_and_the_dashboard_enumerate_every_row(
 def test_make_shaper_builds_every_row_and_its_step_ends_at_speed_within_a_max(
     name: str, crane: Path
 ) -> None:
-    """Every row builds from the shipped tables (the lab rig ships robust and optimal ones);
-    a table method whose table a shipped profile lacks (the industrial example's robust and
-    optimal: their solves take minutes here) is refused by name."""
+    """Every row builds from the shipped tables (the lab rig ships robust ones); a table
+    method whose table a shipped profile lacks (optimal: tests/test_optimal_method.py
+    solves it; the industrial example's robust: minutes here) is refused by name."""
     payload = payload_0(load_profile(crane))
     table = METHODS[name].table
     if table is not None and payload.table(table) is None:

@@ -12,11 +12,11 @@ from __future__ import annotations
 import contextlib
 import io
 import math
+import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
-import tomlkit
 from pydantic import ValidationError
 
 from gateway import cli
@@ -181,11 +181,7 @@ def test_erl_solve_optimal_writes_a_current_table_another_shape_is_stale(
     """`erl solve --optimal` writes the table, stamped shape 1; a table stamped 2 (a later
     shape of the method) is stale, 0 does not exist; `check` asks for the tables missing."""
     profile = tmp_path / "lab.toml"
-    shipped = tomlkit.parse(PROFILES["lab"].read_text(encoding="utf-8"))
-    for recipe in shipped["payloads"]:  # type: ignore[union-attr]
-        recipe.pop("optimal", None)  # the shipped tables: payload 1's is to be missing
-    shipped.pop("optimal", None)
-    profile.write_text(tomlkit.dumps(shipped), encoding="utf-8")
+    shutil.copy(PROFILES["lab"], profile)
     code = _cli(["erl", "solve", "--profile", str(profile), "--relation", "exact",
                  "--payload", "0", "--grid", "0.8,1.3", "--optimal"])  # fmt: skip
     assert code == 0

@@ -10,17 +10,21 @@ checked is what the state-aware planning did, not what the case happened to leav
 
 from __future__ import annotations
 
+import contextlib
+import io
 import math
+import shutil
 from pathlib import Path
 
 import pytest
 
+from gateway import cli
 from gateway.codes import FaultCode, GatewayState
 from gateway.control.transition_planner import InlinePlanner
 from gateway.physics.modal_plant import ModalPlant
 from gateway.profiles import Profile, load_profile
 from sim_plant.virtual_rig import VirtualRig
-from tests.virtual_support import idle, lab_rig, press_until_cruising, recover, state
+from tests.virtual_support import LAB_RIG, idle, lab_rig, press_until_cruising, recover, state
 
 WAREHOUSE = Path(__file__).resolve().parent / "profiles" / "warehouse-foreign-modbus.toml"
 CRANES = ("lab-modbus", "lab-opcua", "warehouse")
@@ -239,14 +243,28 @@ async def release_mid_acceleration(rig: VirtualRig) -> tuple[list[float], float]
     return setpoints, swing_deg(rig)
 
 
-@pytest.mark.parametrize("method", ("optimal", "robust"))
+@pytest.fixture(scope="module")
+def lab_with_optimal(tmp_path_factory: pytest.TempPathFactory) -> Profile:
+    """The lab rig with an optimal table for payload 0 around the simulator's 1 m rope
+    (the shipped profile carries none: crane-gateway erl solve --optimal makes it)."""
+    path = tmp_path_factory.mktemp("optimal") / "lab.toml"
+    shutil.copy(LAB_RIG["modbus"], path)
+    argv = ["erl", "solve", "--profile", str(path), "--relation", "exact", "--payload", "0"]
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+        assert cli.main([*argv, "--grid", "0.8,1.0,1.2", "--optimal", "--no-robust"]) == 0
+    return load_profile(path)
+
+
+@pytest.mark.parametrize("method", [pytest.param("optimal", marks=pytest.mark.slow), "robust"])
 async def test_a_braking_method_released_mid_acceleration_is_solved_from_the_state(
-    method: str,
+    method: str, request: pytest.FixtureRequest
 ) -> None:
-    """Shapes that brake are never summed: the release folds the setpoint and ramps down
-    at once (within two cycles, never outside 0 .. v_max), and the planner's minimum-time
-    plan from the state there takes over and ends calm."""
-    profile = crane("lab-modbus")
+    """Shapes that brake are never summed: the release folds the setpoint and steps down
+    from its value at once (within two cycles, never outside 0 .. v_max), and the
+    planner's minimum-time plan from the state there takes over and ends calm."""
+    profile = (
+        request.getfixturevalue("lab_with_optimal") if method == "optimal" else crane("lab-modbus")
+    )
     shaping = profile.shaping.model_copy(update={"method": method})
     profile = profile.model_copy(update={"shaping": shaping})
     async with VirtualRig(profile.model_copy(update={"shaping": shaping})) as rig:
