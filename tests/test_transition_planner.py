@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import math
 import os
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -117,3 +119,30 @@ def test_the_worker_process_answers_off_the_callers_cpu() -> None:
     finally:
         planner.close()
     assert not planner.alive
+
+
+SPAWNED_FROM_FIFO = """
+import os, sys
+try:
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+except PermissionError:
+    print("not permitted"); sys.exit(0)
+from gateway.control.transition_planner import ProcessPlanner
+planner = ProcessPlanner()
+print(os.sched_getscheduler(planner.pid) == os.SCHED_OTHER)
+planner.close()
+"""
+
+
+@pytest.mark.slow
+def test_a_worker_spawned_by_a_fifo_cycle_never_runs_at_its_priority() -> None:
+    """The cycle process runs at SCHED_FIFO: its worker is spawned at normal scheduling,
+    so not even its interpreter's start-up takes the cycle's CPU (checked at once after
+    the spawn, before the worker could have stepped aside itself)."""
+    done = subprocess.run(
+        [sys.executable, "-c", SPAWNED_FROM_FIFO], capture_output=True, text=True, timeout=60
+    )
+    assert done.returncode == 0, done.stderr
+    if done.stdout.strip() == "not permitted":
+        pytest.skip("SCHED_FIFO is not permitted here")
+    assert done.stdout.strip() == "True"

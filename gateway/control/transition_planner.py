@@ -22,8 +22,9 @@ from __future__ import annotations
 
 import contextlib
 import multiprocessing.connection
+import os
+import signal
 import socket
-import subprocess
 import sys
 import time
 from collections import deque
@@ -32,7 +33,6 @@ from typing import Protocol
 
 import numpy as np
 
-from gateway.control import realtime
 from gateway.physics.modal_plant import ModalPlant
 from gateway.physics.params import CraneParams
 from gateway.physics.transition_lp import (
@@ -159,11 +159,10 @@ class InlinePlanner:
 
 
 def serve(conn: multiprocessing.connection.Connection) -> None:
-    """The worker: step aside from the cycle's CPU and priority, warm up, say so, then
-    answer requests until the pipe closes (the cycle process ended, or died)."""
-    from gateway.physics.robust_lp import linprog
+    """The worker: warm up, say so, then answer requests until the socket closes (the
+    cycle process ended, or died)."""
+    from gateway.physics.transition_lp import linprog
 
-    realtime.step_aside()
     linprog([1.0], bounds=[(0.0, 1.0)], method="highs")
     conn.send(READY)
     while True:
@@ -179,29 +178,43 @@ class ProcessPlanner:
 
     The worker is a plain subprocess (``python -m gateway.control.planner_worker FD``),
     not a multiprocessing child: the cycle process is itself a daemonic multiprocessing
-    process, which may not have children of its own. The cycle does not wait for the
-    worker's warm-up (about a second: scipy's import): requests sent before it is ready
-    queue in the socket, and their answers come late and are dropped as any late answer is.
+    process, which may not have children of its own. It is spawned at normal scheduling
+    (``posix_spawn``'s scheduler): the cycle process runs at SCHED_FIFO on its CPU, and
+    a child that inherited that would take the CPU from the cycle for as long as its
+    interpreter and imports run (550-600 ms stalls, measured, before this). The cycle does
+    not wait for the worker's warm-up (about a second: scipy's import): requests sent
+    before it is ready queue in the socket, and their answers come late and are dropped as
+    any late answer is.
     """
 
     def __init__(self) -> None:
         mine, theirs = socket.socketpair()
-        self._process = subprocess.Popen(
-            [sys.executable, "-m", "gateway.control.planner_worker", str(theirs.fileno())],
-            pass_fds=(theirs.fileno(),),
-            stdin=subprocess.DEVNULL,
+        fd = theirs.fileno()
+        os.set_inheritable(fd, True)
+        argv = [sys.executable, "-m", "gateway.control.planner_worker", str(fd)]
+        self._pid = os.posix_spawn(
+            sys.executable,
+            argv,
+            os.environ,
+            file_actions=[(os.POSIX_SPAWN_OPEN, 0, os.devnull, os.O_RDONLY, 0)],
+            scheduler=(os.SCHED_OTHER, os.sched_param(0)),
         )
         theirs.close()
         self._conn = multiprocessing.connection.Connection(mine.detach())
+        self._exit: int | None = None
         self.ready = False
 
     @property
     def alive(self) -> bool:
-        return self._process.poll() is None
+        if self._exit is None:
+            pid, status = os.waitpid(self._pid, os.WNOHANG)
+            if pid:
+                self._exit = status
+        return self._exit is None
 
     @property
     def pid(self) -> int:
-        return self._process.pid
+        return self._pid
 
     def submit(self, request: PlanRequest) -> None:
         # a dead worker answers nothing: the cycle keeps its setpoint and reports it late
@@ -222,8 +235,11 @@ class ProcessPlanner:
     def close(self) -> None:
         """Close the socket (the worker ends on its end of file), then make sure."""
         self._conn.close()
-        try:
-            self._process.wait(timeout=2.0)
-        except subprocess.TimeoutExpired:
-            self._process.kill()
-            self._process.wait(timeout=2.0)
+        deadline = time.monotonic() + 2.0
+        while self.alive and time.monotonic() < deadline:
+            time.sleep(0.01)
+        if self.alive:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(self._pid, signal.SIGKILL)
+            os.waitpid(self._pid, 0)
+            self._exit = -signal.SIGKILL
