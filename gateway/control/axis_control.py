@@ -325,6 +325,8 @@ class AxisController:
         estimate = cycle.estimate
         if not self._corrects() or estimate is None or self.canceller.pending is not None:
             return
+        if not cycle.rope_ok:  # the model's rope length is not known now: nothing to act on
+            return
         if not self.online.in_transition(cycle.now):
             self.recheck_at, self.replans = None, 0
             return

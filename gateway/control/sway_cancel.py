@@ -56,7 +56,7 @@ MAX_PERIODS = 4.0  # the longest plan asked for, in first-mode periods
 LAG_S = 0.1
 MAX_REPLANS = 3  # per transition: each from a better estimate, never a loop
 RESIDUAL_STEP_S = 0.01  # the remaining setpoint sampled this fine for that prediction
-NOTICE_S = 2.0  # how long a report of the planner's stays on the PLC's fault code
+NOTICE_S = 1.0  # how long a report of the planner's stays on the PLC's fault code
 
 
 @dataclass(frozen=True)
