@@ -1,6 +1,7 @@
 """Shared helpers for the soft-PLC tests: the lab rig, a scripted stand-in for the gateway,
 the control timing of the loopback link tests, the soft-PLC's OPC UA server on a loopback
-port of its own, a port nobody serves, and the waits of the tests that poll."""
+port of its own, a port nobody serves, the waits of the tests that poll, and a probe of how
+long the event loop itself went unrun (what a bound on a reaction time must allow)."""
 
 from __future__ import annotations
 
@@ -222,3 +223,31 @@ async def until(
             raise AssertionError(f"not within {within} s: {what}")
         await asyncio.sleep(0.005)
     return time.monotonic() - start
+
+
+@dataclass
+class LoopLag:
+    """The longest a short sleep on the loop overslept while the probe ran: how long the
+    loop (or the whole process) went unscheduled, which a reaction seen on that loop may
+    rightly take longer by."""
+
+    worst_s: float = 0.0
+
+
+@contextlib.asynccontextmanager
+async def loop_lag(period_s: float = 0.005) -> AsyncIterator[LoopLag]:
+    lag = LoopLag()
+
+    async def probe() -> None:
+        while True:
+            asleep = time.monotonic()
+            await asyncio.sleep(period_s)
+            lag.worst_s = max(lag.worst_s, time.monotonic() - asleep - period_s)
+
+    task = asyncio.create_task(probe())
+    try:
+        yield lag
+    finally:
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task

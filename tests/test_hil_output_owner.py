@@ -16,7 +16,9 @@ import asyncio
 import os
 import signal
 import time
+from collections import Counter
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 from asyncua import Client, ua
@@ -28,6 +30,7 @@ from gateway.plc.register_codec import decode_block, encode_block
 from gateway.plc.signal_names import outputs_from_signals, signals_of_outputs
 from gateway.profiles import load_profile
 from tests.hil_support import idle, press_until_cruising, state, wait_until
+from tests.host_faults import rerun_after_host_stalls
 
 pytestmark = [pytest.mark.hil]
 
@@ -35,47 +38,46 @@ ROGUE_S, ROGUE_PERIOD_S = 1.0, 0.005
 WATCHDOG_S = 0.200  # the lab rig's soft-PLC watchdog
 
 
-@pytest.fixture(scope="module", params=["modbus", "opcua"])
-def rig(
-    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
-) -> Iterator[DemoRig]:
-    """One rig per transport for the module: the kill -9 test, which leaves it restarted
-    and latched, runs last on it."""
-    with DemoRig(request.param, tmp_path_factory.mktemp(request.param)) as started:
+@pytest.fixture(params=["modbus", "opcua"])
+def rig(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[DemoRig]:
+    """A rig per test: the kill -9 test leaves its rig restarted and latched, and a rogue
+    attempt a host stall spoiled is run again on a fresh one (`tests.host_faults`)."""
+    with DemoRig(request.param, tmp_path) as started:
         print(f"crane-sim serves {request.param} on 127.0.0.1:{started.port}")
         yield started
 
 
-async def modbus_rogue(rig: DemoRig) -> tuple[int, int]:
-    """(writes, refused with exception 6) of a second's rogue writes to registers 10-15."""
+async def modbus_rogue(rig: DemoRig) -> Counter[str]:
+    """How each of a second's rogue writes to registers 10-15 was answered (exception 6:
+    server device failure, the soft-PLC's refusal)."""
     plc = load_profile(rig.profile).plc
     assert plc is not None and plc.modbus is not None
     block = plc.modbus.outputs
     client = AsyncModbusTcpClient("127.0.0.1", port=rig.port)
     assert await client.connect()
-    writes = refused = 0
+    answers: Counter[str] = Counter()
     try:
         end = time.monotonic() + ROGUE_S
         while time.monotonic() < end:
+            writes = answers.total()
             signals = {"run": True, "frequency_setpoint_hz": 20.0, "heartbeat": 500 + writes}
             signals["fault_reset"] = writes % 2 == 0
             outputs = outputs_from_signals(signals)
             answer = await client.write_registers(
                 block.start, encode_block(block, signals_of_outputs(outputs))
             )
-            writes += 1
-            refused += answer.isError() and answer.exception_code == 6
+            answers[f"exception {answer.exception_code}" if answer.isError() else "written"] += 1
             await asyncio.sleep(ROGUE_PERIOD_S)
     finally:
         client.close()
-    return writes, refused
+    return answers
 
 
-async def opcua_rogue(rig: DemoRig) -> tuple[int, int]:
-    """(node writes, refused BadUserAccessDenied) of a second's anonymous session."""
+async def opcua_rogue(rig: DemoRig) -> Counter[str]:
+    """How each node write of a second's anonymous session was answered (its status)."""
     plc = load_profile(rig.profile).plc
     assert plc is not None and plc.opcua is not None
-    writes = refused = 0
+    answers: Counter[str] = Counter()
     async with Client(plc.opcua.endpoint) as client:
         ns = await client.get_namespace_index(plc.opcua.namespace)
 
@@ -84,6 +86,7 @@ async def opcua_rogue(rig: DemoRig) -> tuple[int, int]:
 
         end = time.monotonic() + ROGUE_S
         while time.monotonic() < end:
+            writes = answers.total()
             params = ua.WriteParameters()
             values = {
                 "FaultReset": ua.Variant(writes % 2 == 0, ua.VariantType.Boolean),
@@ -98,22 +101,32 @@ async def opcua_rogue(rig: DemoRig) -> tuple[int, int]:
                 for name, v in values.items()
             ]
             statuses = await client.uaclient.write(params)
-            writes += len(statuses)
-            refused += sum(s.value == ua.StatusCodes.BadUserAccessDenied for s in statuses)
+            answers.update(ua.StatusCode(s.value).name for s in statuses)
             await asyncio.sleep(ROGUE_PERIOD_S)
-    return writes, refused
+    return answers
 
 
+REFUSED = {"modbus": "exception 6", "opcua": "BadUserAccessDenied"}
+
+
+@rerun_after_host_stalls
 def test_a_rogue_writer_never_moves_the_trolley_while_the_gateway_beats(rig: DemoRig) -> None:
+    """A host stall past the watchdog loses the gateway its outputs, and a PLC without
+    users then lets the first beating writer claim them: that is the rule working, not
+    this test's subject, so such an attempt is run again (`tests.host_faults`)."""
     wait_until(lambda: idle(rig), 30, "gateway idle")
     before = rig.sim.state()
     errors_before = rig.service.snapshot().link.errors
     rogue = modbus_rogue if rig.protocol == "modbus" else opcua_rogue
-    writes, refused = asyncio.run(rogue(rig))
+    answers = asyncio.run(rogue(rig))
     after = rig.sim.state()
     moved = abs(after["inputs"]["trolley_position_m"] - before["inputs"]["trolley_position_m"])
-    print(f"{rig.protocol} rogue: {refused} of {writes} writes refused; trolley moved {moved} m")
-    assert writes > 20 and refused == writes
+    print(f"{rig.protocol} rogue: answered {dict(answers)}; trolley moved {moved} m")
+    assert answers.total() > 20 and set(answers) == {REFUSED[rig.protocol]}, (
+        dict(answers),
+        after["output_access"],
+        after["stalls"],
+    )
     assert moved == 0.0 and after["inputs"]["trolley_speed_mps"] == 0.0
     assert not after["outputs"]["run"] and not after["watchdog_tripped"]
     assert after["output_access"]["refused_writes"] >= before["output_access"]["refused_writes"]

@@ -49,6 +49,7 @@ from tests.sim_support import (
     LAB_RIG_OPCUA,
     LOOPBACK_CONTROL,
     endpoint_port,
+    loop_lag,
     opcua_server,
     port_nobody_serves,
     until,
@@ -357,10 +358,13 @@ async def test_a_closed_connection_is_lost_at_once_and_nothing_is_replayed(plc: 
     async with linked(plc) as link:
         await link.write_outputs(outputs(run=True, heartbeat=1))
         writes = plc.image.output_writes
-        cut = time.monotonic()
-        plc.relay.cut()
-        await until(lambda: link.lost, within=CONTROL.link_loss_s / 2)  # without a request
-        assert time.monotonic() - cut < CONTROL.link_loss_s / 2
+        async with loop_lag() as lag:
+            cut = time.monotonic()
+            plc.relay.cut()
+            await until(lambda: link.lost, within=CONTROL.link_loss_s)  # without a request
+            lost_s = time.monotonic() - cut
+        # at once, not by the link_loss_s timer: late only by what the loop went unrun
+        assert lost_s < CONTROL.link_loss_s / 2 + lag.worst_s, (lost_s, lag.worst_s)
         assert link.state is not LinkState.CONNECTED
         raises_without_waiting(link.write_outputs(outputs(run=True, heartbeat=2)))
         assert link.counters.reconnects == 0

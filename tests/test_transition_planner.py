@@ -8,7 +8,9 @@ real one the cycle process starts (spawned, stepped aside from the caller's CPU)
 from __future__ import annotations
 
 import math
+import multiprocessing.connection
 import os
+import socket
 import subprocess
 import sys
 import time
@@ -21,6 +23,7 @@ from gateway.control.transition_planner import (
     PlanAnswer,
     PlanRequest,
     ProcessPlanner,
+    serve,
     solve,
 )
 from gateway.physics.modal_plant import ModalPlant
@@ -119,6 +122,17 @@ def test_the_worker_process_answers_off_the_callers_cpu() -> None:
     finally:
         planner.close()
     assert not planner.alive
+
+
+def test_a_worker_whose_gateway_stopped_during_its_warm_up_ends_quietly() -> None:
+    """The gateway stopped before the worker said it was ready: the worker's READY meets a
+    closed socket, and that is its ordinary end, not a traceback on the gateway's stderr
+    (which carries the JSON log lines)."""
+    mine, theirs = socket.socketpair()
+    mine.close()
+    conn = multiprocessing.connection.Connection(theirs.detach())
+    serve(conn)  # returns: no BrokenPipeError
+    conn.close()
 
 
 SPAWNED_FROM_FIFO = """

@@ -9,11 +9,15 @@ spawned at normal scheduling, on the CPU the cycle is pinned to.
 from __future__ import annotations
 
 import multiprocessing.connection
+import signal
 import sys
 
 from gateway.control.realtime import step_aside
 
 if __name__ == "__main__":
+    # Ctrl-C in the gateway's terminal reaches the whole process group: the gateway
+    # stops in order and closes this worker's socket, which is how it ends.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     step_aside()
     from gateway.control.transition_planner import serve
 

@@ -160,17 +160,16 @@ class InlinePlanner:
 
 def serve(conn: multiprocessing.connection.Connection) -> None:
     """The worker: warm up, say so, then answer requests until the socket closes (the
-    cycle process ended, or died)."""
+    cycle process ended, or died). A close met while sending (the gateway stopped during
+    the warm-up, or while a solve ran) is the same ordinary end, not a traceback on the
+    gateway's stderr, which may be carrying JSON log lines."""
     from gateway.physics.transition_lp import linprog
 
     linprog([1.0], bounds=[(0.0, 1.0)], method="highs")
-    conn.send(READY)
-    while True:
-        try:
-            request = conn.recv()
-        except (EOFError, OSError):
-            return
-        conn.send(solve(request))
+    with contextlib.suppress(EOFError, OSError):  # BrokenPipeError among them
+        conn.send(READY)
+        while True:
+            conn.send(solve(conn.recv()))
 
 
 class ProcessPlanner:
@@ -196,7 +195,10 @@ class ProcessPlanner:
             sys.executable,
             argv,
             os.environ,
-            file_actions=[(os.POSIX_SPAWN_OPEN, 0, os.devnull, os.O_RDONLY, 0)],
+            file_actions=[
+                (os.POSIX_SPAWN_OPEN, 0, os.devnull, os.O_RDONLY, 0),
+                (os.POSIX_SPAWN_OPEN, 1, os.devnull, os.O_WRONLY, 0),  # stdout is the CLI's
+            ],
             scheduler=(os.SCHED_OTHER, os.sched_param(0)),
         )
         theirs.close()
