@@ -20,8 +20,8 @@ lateness p50/p99/p99.9/max, missed slots, overruns; what the load got; how long 
 process's interpreter was held at a time (a thread of it that wakes every millisecond).
 Target: p99 within 1.5x of the idle window's, no slot missed.
 
-Baseline in the same run: a bare 20 ms loop (sleep + spin to the deadline, no I/O, no
-work) in a process with the cycle's real-time settings (pinned to the last core,
+Baseline in the same run: a bare 20 ms loop (the cycle's wait for each deadline, no I/O,
+no work) in a process with the cycle's real-time settings (pinned to the last core,
 SCHED_FIFO where permitted): what this machine allows a cycle at all.
 """
 
@@ -51,7 +51,7 @@ from gateway.api.app import create_app
 from gateway.api.context import ApiContext
 from gateway.api.server import ApiServer
 from gateway.api.stream import MAX_CLIENTS, TelemetryStreams
-from gateway.clock import SPIN_S
+from gateway.clock import MONOTONIC
 from gateway.control.realtime import RealtimeConfig, pin, prioritise
 from gateway.demo.runner import DemoRig, at_rest, clear_start_up_fault, wait_for
 from gateway.demo.swing_report import load_recording
@@ -71,21 +71,22 @@ def percentiles(values: np.ndarray) -> str:
     return f"{p50:>7.3f} {p99:>8.3f} {p999:>8.3f} {values.max():>8.2f}"
 
 
-def _bare_loop(conn: Connection, cycles: int) -> None:
-    """Process entry point: the cycle's real-time settings, then sleep+spin, no work."""
-    config = RealtimeConfig()
-    granted = f"{pin(config.cpu)}, {prioritise(config.fifo_priority)}"
+async def _bare_waits(cycles: int) -> list[float]:
     lateness = []
-    start = time.monotonic()
+    start = MONOTONIC.now()
     for k in range(1, cycles + 1):
         deadline = start + k * CYCLE_S
-        remaining = deadline - time.monotonic()
-        if remaining > SPIN_S:
-            time.sleep(remaining - SPIN_S)
-        while time.monotonic() < deadline:
-            pass
+        await MONOTONIC.sleep_until(deadline)
         lateness.append((time.monotonic() - deadline) * 1e3)
-    conn.send((granted, lateness))
+    return lateness
+
+
+def _bare_loop(conn: Connection, cycles: int) -> None:
+    """Process entry point: the cycle's real-time settings, then the cycle's own wait for
+    each deadline (the timer fd on an event loop), no work."""
+    config = RealtimeConfig()
+    granted = f"{pin(config.cpu)}, {prioritise(config.fifo_priority)}"
+    conn.send((granted, asyncio.run(_bare_waits(cycles))))
 
 
 def bare_loop(cycles: int) -> tuple[str, np.ndarray]:
@@ -290,7 +291,7 @@ def timing(cycles: int, protocols: list[str]) -> bool:
     print(header)
     granted, bare = bare_loop(min(cycles, 3000))
     late_bare = int(np.sum(bare > CYCLE_S * 1e3))
-    print(f"{'baseline: bare sleep+spin':<28} {percentiles(bare)} {late_bare:>5}   ({granted})")
+    print(f"{'baseline: bare deadline waits':<28} {percentiles(bare)} {late_bare:>5}   ({granted})")
     met = True
     for protocol in protocols:
         for rps in (0.0, 200.0):
@@ -365,7 +366,7 @@ def isolation(seconds: float) -> bool:
     print(f"{'run':<40} {'cycles':>6} " + " ".join(f"{name:>{width}}" for name, width in columns))
     granted, bare = bare_loop(BARE_ISOLATION_CYCLES)
     missed_bare = int(np.sum(bare > CYCLE_S * 1e3))
-    label = "baseline: bare sleep+spin"
+    label = "baseline: bare deadline waits"
     print(f"{label:<40} {len(bare):>6} {percentiles(bare)} {missed_bare:>6}       ({granted})")
     others = os.sched_getaffinity(0) - {cycle_cpu()}
     workdir = Path(tempfile.mkdtemp(prefix="bench-isolation-"))

@@ -11,19 +11,20 @@ schedule (``sleep_until``, to the microsecond), a reconnecting link waits for a 
 pass (``sleep``, any later wake-up will do). A virtual clock moves time at the cycle's
 deadlines and lets a backoff wait for that.
 
-asyncio wakes a sleeper on a 1 ms grid (epoll's resolution), so the real clock sleeps until
-just before a deadline and spins the last ``SPIN_S`` on the monotonic clock; the cycle runs
-in a process of its own (``gateway.control.cycle_process``), so the spin costs nobody else
-a cycle.
+asyncio wakes a sleeper on a 1 ms grid (epoll's resolution), so the real clock waits for a
+deadline on a timer fd (``gateway.deadline_timer``), which the kernel fires to the
+microsecond, rather than spinning the last stretch (4.8 % of a core per crane at 20 ms:
+`bench/deadline_wait.py`).
 """
 
 from __future__ import annotations
 
 import asyncio
 import time
+import weakref
 from typing import Protocol
 
-SPIN_S = 0.0015  # the last stretch before a deadline is spun, not slept
+from gateway.deadline_timer import DeadlineTimer
 
 
 class Clock(Protocol):
@@ -40,17 +41,25 @@ class Clock(Protocol):
 
 
 class MonotonicClock:
-    """Wall time: ``time.monotonic``, asyncio's sleep, and a spin for the last stretch."""
+    """Wall time: ``time.monotonic``, a timer fd per waiter for deadlines, asyncio's sleep
+    for backoffs."""
+
+    def __init__(self) -> None:
+        # idle timers per loop: one for the cycle, more only while waits overlap
+        self._idle: weakref.WeakKeyDictionary[asyncio.AbstractEventLoop, list[DeadlineTimer]]
+        self._idle = weakref.WeakKeyDictionary()
 
     def now(self) -> float:
         return time.monotonic()
 
     async def sleep_until(self, deadline: float) -> None:
-        remaining = deadline - time.monotonic()
-        if remaining > SPIN_S:
-            await asyncio.sleep(remaining - SPIN_S)
-        while time.monotonic() < deadline:
-            pass
+        loop = asyncio.get_running_loop()
+        idle = self._idle.setdefault(loop, [])
+        timer = idle.pop() if idle else DeadlineTimer(loop)
+        try:
+            await timer.wait(deadline)
+        finally:
+            idle.append(timer)
 
     async def sleep(self, seconds: float) -> None:
         await asyncio.sleep(seconds)

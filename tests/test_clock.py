@@ -15,8 +15,8 @@ from tests.sim_support import lab_rig
 
 
 async def test_the_real_clock_wakes_at_the_deadline_never_before() -> None:
-    """The spin makes the wake-up exact to the microsecond on an idle host; a loaded one
-    adds preemption, so only 'never early' and a generous bound are asserted."""
+    """The timer fd wakes within tens of microseconds on an idle host; a loaded one adds
+    preemption, so only 'never early' and a generous bound are asserted."""
     for _ in range(10):
         deadline = MONOTONIC.now() + 0.005
         await MONOTONIC.sleep_until(deadline)
@@ -25,6 +25,24 @@ async def test_the_real_clock_wakes_at_the_deadline_never_before() -> None:
     start = MONOTONIC.now()
     await MONOTONIC.sleep(0.01)
     assert MONOTONIC.now() - start >= 0.01
+
+
+async def test_overlapping_waits_each_wake_at_their_own_deadline() -> None:
+    """Two tasks of one loop waiting at once (each its own timer), and a wait cancelled
+    before its deadline, whose timer must not wake the next waiter early."""
+    start = MONOTONIC.now()
+    cancelled = asyncio.create_task(MONOTONIC.sleep_until(start + 0.020))
+    await asyncio.sleep(0.005)
+    cancelled.cancel()
+    woke: dict[str, float] = {}
+
+    async def wait(name: str, after_s: float) -> None:
+        await MONOTONIC.sleep_until(start + after_s)
+        woke[name] = MONOTONIC.now() - start
+
+    await asyncio.gather(wait("long", 0.060), wait("short", 0.040))
+    assert 0.040 <= woke["short"] < woke["long"] and woke["long"] >= 0.060
+    assert cancelled.cancelled()
 
 
 async def test_the_plant_clock_steps_the_soft_plc_to_each_deadline() -> None:

@@ -14,11 +14,10 @@ Each change of the code written to the PLC is logged once; problems that recur e
 
 Deadlines are computed from the start time (start + k * cycle), never by sleeping a fixed
 period, so the cycle does not drift; ``gateway.clock`` says how a deadline is waited for
-(a sleep and a spin on the monotonic clock). Lateness against the schedule and overruns are
-measured every cycle, never assumed. Time is read from the ``clock`` given (the real one
-unless a test passes a virtual one), so the same loop runs against a simulated plant in
-virtual time. The cycle runs in a process of its own (``cycle_process``), so its spin costs
-nobody else a cycle.
+(a timer fd the event loop waits on with the PLC link's sockets). Lateness against the
+schedule and overruns are measured every cycle, never assumed. Time is read from the
+``clock`` given (the real one unless a test passes a virtual one), so the same loop runs
+against a simulated plant in virtual time.
 
 A cycle that was not scheduled (a host stall, SIGSTOP) for longer than the PLC's watchdog
 time (``plc_watchdog_s``) has let the gateway's heartbeat stand still long enough for the
