@@ -1,0 +1,151 @@
+"""The Sparkplug B publisher's parts without a broker: config and environment, report by
+exception with its deadbands, the bounded on-disk buffer, the sequence numbers."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from gateway.api.actions import Actions
+from gateway.audit import AuditLog
+from gateway.demo.runner import demo_profile
+from gateway.events import EventLog
+from gateway.north.commands import NorthCommands
+from gateway.north.crane_source import NorthCrane
+from gateway.north.sparkplug_buffer import BUFFER_FILE, BufferedReport, ReportBuffer
+from gateway.north.sparkplug_config import Deadbands, SparkplugConfig, with_environment
+from gateway.north.sparkplug_metrics import ExceptionReport, crane_values, metric_specs
+from gateway.north.sparkplug_node import SparkplugNode
+from gateway.service import GatewayService
+
+# -- config ---------------------------------------------------------------------------------
+
+
+def test_off_unless_configured_and_no_unknown_fields() -> None:
+    assert SparkplugConfig().enabled is False
+    assert SparkplugConfig().reset_enabled is False
+    with pytest.raises(ValueError, match="password"):
+        SparkplugConfig.model_validate({"password": "secret"})  # never a field of the file
+
+
+def test_environment_overrides_the_file_and_names_the_variable_it_refuses() -> None:
+    config = SparkplugConfig.model_validate({"host": "broker.site", "port": 1883})
+    env = {
+        "CRANE_GATEWAY_MQTT_HOST": "10.0.0.7",
+        "CRANE_GATEWAY_MQTT_PORT": "8883",
+        "CRANE_GATEWAY_MQTT_CA_FILE": "/etc/ssl/site-ca.pem",
+        "CRANE_GATEWAY_MQTT_USERNAME": "gateway",
+        "CRANE_GATEWAY_MQTT_PASSWORD_ENV": "SITE_MQTT_PASSWORD",
+    }
+    merged = with_environment(config, env)
+    assert (merged.host, merged.port, merged.username) == ("10.0.0.7", 8883, "gateway")
+    assert merged.tls is not None and merged.tls.ca_file == Path("/etc/ssl/site-ca.pem")
+    with pytest.raises(ValueError, match="SITE_MQTT_PASSWORD is not set"):
+        merged.password({})
+    assert merged.password({"SITE_MQTT_PASSWORD": "s3"}) == "s3"
+    with pytest.raises(ValueError, match=r"port \(from CRANE_GATEWAY_MQTT_PORT\)"):
+        with_environment(config, {"CRANE_GATEWAY_MQTT_PORT": "99999"})
+    with pytest.raises(ValueError, match=r"cert_file and tls\.key_file go together"):
+        with_environment(config, {"CRANE_GATEWAY_MQTT_CERT_FILE": "/etc/ssl/gw.pem"})
+    assert with_environment(config, {}) is config
+
+
+def test_password_from_a_file_read_at_each_connect(tmp_path: Path) -> None:
+    secret = tmp_path / "mqtt-password"
+    secret.write_text("first\n")
+    config = SparkplugConfig(password_file=secret)
+    assert config.password() == "first"
+    secret.write_text("rotated\n")
+    assert config.password() == "rotated"
+    with pytest.raises(ValueError, match="password_env or password_file"):
+        SparkplugConfig.model_validate({"password_env": "X", "password_file": str(secret)})
+
+
+# -- report by exception --------------------------------------------------------------------
+
+
+def test_deadbands_count_from_the_value_last_reported() -> None:
+    specs = metric_specs(["trolley"])
+    report = ExceptionReport(specs, Deadbands(speed_mps=0.005, rope_m=0.005, swing_deg=0.01))
+    speed, rope, state = "Axes/trolley/SetpointSpeed", "RopeLength", "State"
+    report.born({speed: 0.0, rope: 1.0, state: "IDLE"})
+    assert report.changes({speed: 0.004, rope: 1.004, state: "IDLE"}) == {}
+    # a slow drift: 0.004, then 0.006 from what was reported (0.0): reported
+    assert report.changes({speed: 0.006}) == {speed: 0.006}
+    assert report.changes({speed: 0.009}) == {}  # 0.003 from 0.006
+    assert report.changes({speed: 0.0}) == {speed: 0.0}  # back at rest: exactly 0 at once
+    assert report.changes({state: "ACCELERATING"}) == {state: "ACCELERATING"}
+    assert report.changes({rope: None}) == {rope: None}  # a reading lost: reported
+    assert report.changes({rope: 1.001}) == {rope: 1.001}
+    assert report.changes({"Not/A/Metric": 1}) == {}
+
+
+def test_aliases_are_the_birth_order_and_every_value_has_a_metric(tmp_path: Path) -> None:
+    service = GatewayService(demo_profile("modbus", tmp_path, 0, "lab-rig-2axis"))
+    values = crane_values(service.snapshot())  # before any cycle: the not-started record
+    names = [spec.name for spec in metric_specs(["trolley", "bridge"])]
+    assert len(set(names)) == len(names)
+    assert set(values) == set(names)
+    assert values["State"] == "DISABLED"
+
+
+# -- the buffer -----------------------------------------------------------------------------
+
+
+def report(i: int) -> BufferedReport:
+    return BufferedReport(device="crane-a", timestamp_ms=1_000 + i, values={"RopeLength": i})
+
+
+def test_buffer_keeps_order_across_a_restart_and_skips_a_torn_line(tmp_path: Path) -> None:
+    buffer = ReportBuffer(tmp_path, 1_000_000)
+    for i in range(50):
+        buffer.append(report(i))
+    with (tmp_path / BUFFER_FILE).open("a") as handle:
+        handle.write('{"device": "crane-a", "timest')  # a crash in the middle of a write
+    again = ReportBuffer(tmp_path, 1_000_000)
+    assert [r.timestamp_ms for r in again.records()] == [1_000 + i for i in range(50)]
+    again.append(report(50))
+    assert [r.timestamp_ms for r in ReportBuffer(tmp_path, 1_000_000).records()][-2:] == [
+        1_049,
+        1_050,
+    ]
+    again.clear()
+    assert len(ReportBuffer(tmp_path, 1_000_000)) == 0
+
+
+def test_buffer_bound_drops_the_oldest_and_counts_them(tmp_path: Path) -> None:
+    line = len(report(0).line())
+    buffer = ReportBuffer(tmp_path, 4096)
+    for i in range(400):
+        buffer.append(report(i))
+    kept = buffer.records()
+    assert buffer.size_bytes <= 4096
+    assert (tmp_path / BUFFER_FILE).stat().st_size == buffer.size_bytes
+    assert buffer.dropped + len(kept) == 400
+    assert buffer.dropped >= 400 - 4096 // line
+    stamps = [r.timestamp_ms for r in kept]
+    assert stamps == sorted(stamps) and stamps[-1] == 1_399  # the newest kept, in order
+    assert [r.timestamp_ms for r in ReportBuffer(tmp_path, 4096).records()] == stamps
+
+
+# -- sequence numbers -----------------------------------------------------------------------
+
+
+def test_seq_wraps_at_256_and_bd_seq_starts_at_0(tmp_path: Path) -> None:
+    service = GatewayService(demo_profile("modbus", tmp_path, 0, "lab-rig-2axis"))
+    actions = Actions(EventLog(), AuditLog(tmp_path / "audit.jsonl"))
+    node = SparkplugNode(
+        SparkplugConfig(), [NorthCrane("crane-a", service)], NorthCommands(actions, "mqtt", False)
+    )
+    assert node.bd_seq == 0
+    seqs = [node._next_seq() for _ in range(600)]
+    assert seqs[:3] == [0, 1, 2] and seqs[255:258] == [255, 0, 1] and max(seqs) == 255
+
+
+def test_two_cranes_may_not_share_a_device_id(tmp_path: Path) -> None:
+    service = GatewayService(demo_profile("modbus", tmp_path, 0, "lab-rig-2axis"))
+    actions = Actions(EventLog(), AuditLog(tmp_path / "audit.jsonl"))
+    cranes = [NorthCrane("crane-a", service), NorthCrane("crane-a", service)]
+    with pytest.raises(ValueError, match="share a name"):
+        SparkplugNode(SparkplugConfig(), cranes, NorthCommands(actions, "mqtt", False))
