@@ -10,6 +10,7 @@ broker delivered, decoded by ``tests.sparkplug_wire``.
 
 from __future__ import annotations
 
+import asyncio
 import shutil
 import socket
 import subprocess
@@ -175,7 +176,7 @@ class Subscriber:
             if (kind is None or m.kind == kind) and (device is None or m.device == device)
         ]
 
-    def wait_for(
+    async def wait_for(
         self,
         kind: str,
         device: str | None = None,
@@ -184,7 +185,8 @@ class Subscriber:
         what: str = "",
     ) -> Received:
         """The first ``kind`` message (of ``device``) among those after the first ``after``
-        received; AssertionError after ``timeout_s``."""
+        received; AssertionError after ``timeout_s``. Asynchronous: the node under test
+        runs on the same event loop."""
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
             with self._lock:
@@ -192,7 +194,7 @@ class Subscriber:
             for m in got:
                 if m.kind == kind and (device is None or m.device == device):
                     return m
-            time.sleep(0.02)
+            await asyncio.sleep(0.02)
         kinds = [f"{m.kind}/{m.device}" for m in self.received()[-20:]]
         raise AssertionError(f"no {kind} of {device} within {timeout_s} s {what}: last {kinds}")
 

@@ -62,6 +62,18 @@ BD_SEQ, REBIRTH, DROPPED = "bdSeq", "Node Control/Rebirth", "Buffer/Dropped"
 NO_LIBRARY_RECONNECT = -2
 
 
+class _OwnReconnects(logging.Filter):
+    """gmqtt logs its declining to reconnect (NO_LIBRARY_RECONNECT) as an error; here it is
+    the intended path, and the node logs the loss and its own reconnect itself."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return "max number of failed connection attempts" not in record.getMessage()
+
+
+GMQTT_LOG = logging.getLogger("gateway.north.gmqtt")
+GMQTT_LOG.addFilter(_OwnReconnects())
+
+
 def now_ms() -> int:
     """Sparkplug's time: ms since the Unix epoch, UTC."""
     return time.time_ns() // 1_000_000
@@ -233,7 +245,7 @@ class SparkplugNode:
             f"{config.group_id}.{config.edge_node_id}",
             clean_session=True,
             will_message=will,
-            logger=logging.getLogger("gateway.north.gmqtt"),
+            logger=GMQTT_LOG,
         )
         client.reconnect_retries = NO_LIBRARY_RECONNECT
         if config.username is not None:
