@@ -11,6 +11,7 @@ broker delivered, decoded by ``tests.sparkplug_wire``.
 from __future__ import annotations
 
 import asyncio
+import json
 import shutil
 import socket
 import subprocess
@@ -134,15 +135,19 @@ class Received:
 class Subscriber:
     """Everything on ``spBv1.0/#``, in the order the broker delivered it."""
 
-    def __init__(self, port: int, client_id: str = "test-host") -> None:
+    def __init__(self, port: int, client_id: str = "test-host", host_id: str | None = None) -> None:
+        """``host_id``: act as that primary host application, publishing its STATE online
+        (retained, Sparkplug 3.0's JSON) after each connect, as host applications do."""
         self.port = port
+        self.host_id = host_id
         self._lock = threading.Lock()
         self._received: list[Received] = []
         self._subscribed = threading.Event()
         self._client = paho.Client(client_id=client_id, clean_session=True)
         self._client.on_message = self._on_message
         self._client.on_connect = self._on_connect
-        self._client.on_subscribe = lambda *_args: self._subscribed.set()
+        self._client.on_subscribe = self._on_subscribe
+        self._client.reconnect_delay_set(min_delay=1, max_delay=2)
 
     def start(self) -> Subscriber:
         self._client.connect("127.0.0.1", self.port, keepalive=30)
@@ -159,6 +164,12 @@ class Subscriber:
 
     def _on_connect(self, client: paho.Client, *_args: object) -> None:
         client.subscribe("spBv1.0/#", qos=1)  # again after a reconnect (a broker restart)
+
+    def _on_subscribe(self, client: paho.Client, *_args: object) -> None:
+        if self.host_id is not None:  # subscribed first: the births it causes are seen
+            online = json.dumps({"online": True, "timestamp": time.time_ns() // 1_000_000})
+            client.publish(f"spBv1.0/STATE/{self.host_id}", online.encode(), qos=1, retain=True)
+        self._subscribed.set()
 
     def _on_message(
         self, _client: paho.Client, _userdata: object, message: paho.MQTTMessage

@@ -134,3 +134,33 @@ def decode_payload(buf: bytes) -> WirePayload:
             assert isinstance(value, int)
             payload.seq = value
     return payload
+
+
+def _encode_varint(value: int) -> bytes:
+    out = bytearray()
+    while True:
+        byte = value & 0x7F
+        value >>= 7
+        if value:
+            out.append(byte | 0x80)
+        else:
+            out.append(byte)
+            return bytes(out)
+
+
+def _field(number: int, wire: int, body: bytes) -> bytes:
+    return _encode_varint(number << 3 | wire) + body
+
+
+def encode_command(timestamp: int, metrics: list[tuple[str, bool]]) -> bytes:
+    """An NCMD / DCMD payload of boolean metrics by name, as a host would write it."""
+    out = _field(1, 0, _encode_varint(timestamp))
+    for name, value in metrics:
+        raw = name.encode()
+        metric = (
+            _field(1, 2, _encode_varint(len(raw)) + raw)
+            + _field(4, 0, _encode_varint(BOOLEAN))
+            + _field(14, 0, _encode_varint(int(value)))
+        )
+        out += _field(2, 2, _encode_varint(len(metric)) + metric)
+    return out

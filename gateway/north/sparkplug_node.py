@@ -94,6 +94,7 @@ class Device:
     specs: list[MetricSpec]
     report: ExceptionReport
     birth: DBirth | None = None  # the DBIRTH of this session, None while not born
+    birth_pid: int | None = None  # the cycle process that DBIRTH was for
     alias: dict[str, int] = field(default_factory=dict)
 
 
@@ -127,9 +128,10 @@ class SparkplugNode:
         """Who a DCMD is from: the broker's ACL decides who may publish one, so every DCMD
         of the session counts as an operator's."""
         self.bd_seq = 0
-        """The bdSeq of the next CONNECT (and of its NBIRTH and NDEATH)."""
+        """The bdSeq of the next session (its CONNECT's will, its NBIRTH)."""
         self.sent: Counter[str] = Counter()
-        """Messages published, by type (NBIRTH, DDATA, ...), and their bytes (``*_bytes``)."""
+        """Messages published, by type (NBIRTH, DDATA, ...), their bytes (``*_bytes``), and
+        the DDATA of them that replayed the buffer (``historical``)."""
         self._client: gmqtt.Client | None = None
         self._session_bd_seq = 0
         self._nbirth: NBirth | None = None
@@ -184,31 +186,31 @@ class SparkplugNode:
 
     def _sample(self, device: Device) -> None:
         snapshot = device.crane.snapshot()
-        running = snapshot.process.running
+        process = snapshot.process
         if not self._born:
-            if running:
+            if process.running:
                 changes = device.report.changes(crane_values(snapshot))
                 if changes:
-                    self.buffer.append(
-                        BufferedReport(
-                            device=device.crane.name, timestamp_ms=self._clock_ms(), values=changes
-                        )
+                    stamp = self._clock_ms()
+                    report = BufferedReport(
+                        device=device.crane.name, timestamp_ms=stamp, values=changes
                     )
+                    self.buffer.append(report)
             return
-        if not running:
-            if device.birth is not None:
-                self._ddeath(device)
+        if device.birth is not None and (not process.running or process.pid != device.birth_pid):
+            # its cycle died (and may already run again, faster than a period: a new pid)
+            self._ddeath(device)
+        if not process.running:
             return
         values = crane_values(snapshot)
         if device.birth is None:
-            self._dbirth(device, values)
+            self._dbirth(device, values, process.pid)
             return
         changes = device.report.changes(values)
         if changes:
-            metrics = self._data_metrics(device, changes, self._clock_ms(), historical=False)
-            self._publish_device(
-                "DDATA", device, DData(self._clock_ms(), self._next_seq(), metrics).encode()
-            )
+            stamp = self._clock_ms()
+            metrics = self._data_metrics(device, changes, stamp, historical=False)
+            self._publish_device("DDATA", device, DData(stamp, self._next_seq(), metrics).encode())
 
     # -- the session --------------------------------------------------------------------------
 
@@ -239,7 +241,6 @@ class SparkplugNode:
     async def _connect(self) -> None:
         config = self.config
         bd_seq = self.bd_seq
-        self.bd_seq = (bd_seq + 1) % 256
         will = gmqtt.Message(self._topic("NDEATH"), self._ndeath(bd_seq), qos=1)
         client = gmqtt.Client(
             f"{config.group_id}.{config.edge_node_id}",
@@ -265,6 +266,9 @@ class SparkplugNode:
             ),
             config.connect_timeout_s,
         )
+        # counted once the broker took the CONNECT: an attempt that found no broker sent
+        # none, and the host sees consecutive bdSeqs, one NBIRTH / NDEATH pair each
+        self.bd_seq = (bd_seq + 1) % 256
         log.info("sparkplug: connected to %s:%d (bdSeq %d)", config.host, config.port, bd_seq)
 
     async def _serve(self) -> None:
@@ -339,9 +343,9 @@ class SparkplugNode:
             device.birth = None
             snapshot = device.crane.snapshot()
             if snapshot.process.running:
-                self._dbirth(device, crane_values(snapshot))
+                self._dbirth(device, crane_values(snapshot), snapshot.process.pid)
 
-    def _dbirth(self, device: Device, values: dict[str, Value]) -> None:
+    def _dbirth(self, device: Device, values: dict[str, Value], pid: int | None) -> None:
         stamp = self._clock_ms()
         metrics = tuple(
             self._metric(spec.name, spec.datatype, values.get(spec.name), stamp, alias=index)
@@ -349,7 +353,7 @@ class SparkplugNode:
         )
         birth = DBirth(stamp, self._next_seq(), metrics)
         self._publish_device("DBIRTH", device, birth.encode())
-        device.birth = birth
+        device.birth, device.birth_pid = birth, pid
         device.report.born(values)
 
     def _ddeath(self, device: Device) -> None:
@@ -369,6 +373,7 @@ class SparkplugNode:
             metrics = self._data_metrics(device, record.values, record.timestamp_ms, True)
             payload = DData(self._clock_ms(), self._next_seq(), metrics).encode()
             self._publish_device("DDATA", device, payload)
+            self.sent["historical"] += 1
         if records:
             log.info("sparkplug: %d buffered reports replayed as historical", len(records))
         self.buffer.clear()
