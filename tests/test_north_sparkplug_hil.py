@@ -371,10 +371,10 @@ async def test_a_broker_outage_is_born_again_and_replayed_as_history(
         await node.stop()
 
 
-async def test_a_dead_cycle_is_a_ddeath_of_its_crane_only(
+async def test_a_dead_cycle_is_a_ddeath_of_its_crane_only_and_reset_where_enabled(
     site: Site, broker: Mosquitto, host: Subscriber, tmp_path: Path
 ) -> None:
-    node = make_node(site, broker.port, tmp_path)
+    node = make_node(site, broker.port, tmp_path, reset_enabled=True)
     births = Births()
     await node.start()
     try:
@@ -402,6 +402,20 @@ async def test_a_dead_cycle_is_a_ddeath_of_its_crane_only(
         assert not [m for m in dead if m.device == "bay-1"]
         assert host.received("DDEATH", "bay-2") == []
         bay2.sim.operate("release_forward")
+
+        # the restart's latched fault, reset by DCMD where the site enables it
+        before_reset = host.count()
+        host.publish(topic("DCMD", "bay-1"), encode_command(4, [("Command/Reset", True)]))
+        await until(
+            lambda: any(
+                births.values(m)[1].get("Fault/Code") == 0
+                for m in host.received()[before_reset:]
+                if m.kind == "DDATA" and m.device == "bay-1"
+            ),
+            15,
+            "DDATA telling bay-1's fault is reset",
+        )
+        assert bay1.service.snapshot().supervisor.fault is FaultCode.NONE
         check_seq(host.received())
     finally:
         await node.stop()
