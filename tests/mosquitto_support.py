@@ -11,6 +11,7 @@ broker delivered, decoded by ``tests.sparkplug_wire``.
 from __future__ import annotations
 
 import asyncio
+import getpass
 import json
 import shutil
 import socket
@@ -48,8 +49,10 @@ def _accepts(port: int) -> bool:
 class Mosquitto:
     """One broker process at a time on ``port`` (kept across ``stop`` / ``start``)."""
 
-    def __init__(self, folder: Path) -> None:
+    def __init__(self, folder: Path, extra_config: str = "allow_anonymous true\n") -> None:
+        """``extra_config``: the listener's further lines (TLS files, a password file)."""
         self.folder = folder
+        self.extra_config = extra_config
         self.port = 0
         self.log = folder / "mosquitto.log"
         self._process: subprocess.Popen[bytes] | None = None
@@ -75,8 +78,11 @@ class Mosquitto:
     def _try_start(self, timeout_s: float) -> bool:
         config = self.folder / "mosquitto.conf"
         config.write_text(
+            # started as root, mosquitto drops to user "mosquitto", which may not read the
+            # test's folder (0700): it stays the user who runs the tests
+            f"user {getpass.getuser()}\n"
             f"listener {self.port} 127.0.0.1\n"
-            "allow_anonymous true\n"
+            f"{self.extra_config}"
             "persistence false\n"
             f"log_dest file {self.log}\n"
             "log_type error\nlog_type warning\nlog_type notice\nlog_type information\n"
@@ -135,7 +141,14 @@ class Received:
 class Subscriber:
     """Everything on ``spBv1.0/#``, in the order the broker delivered it."""
 
-    def __init__(self, port: int, client_id: str = "test-host", host_id: str | None = None) -> None:
+    def __init__(
+        self,
+        port: int,
+        client_id: str = "test-host",
+        host_id: str | None = None,
+        ca_file: Path | None = None,
+        credentials: tuple[str, str] | None = None,
+    ) -> None:
         """``host_id``: act as that primary host application, publishing its STATE online
         (retained, Sparkplug 3.0's JSON) after each connect, as host applications do."""
         self.port = port
@@ -148,6 +161,10 @@ class Subscriber:
         self._client.on_connect = self._on_connect
         self._client.on_subscribe = self._on_subscribe
         self._client.reconnect_delay_set(min_delay=1, max_delay=2)
+        if ca_file is not None:
+            self._client.tls_set(ca_certs=str(ca_file))
+        if credentials is not None:
+            self._client.username_pw_set(*credentials)
 
     def start(self) -> Subscriber:
         self._client.connect("127.0.0.1", self.port, keepalive=30)

@@ -6,11 +6,17 @@ cranes); every payload is decoded by tests.sparkplug_wire, not by the product's 
 from __future__ import annotations
 
 import asyncio
+import datetime
+import ipaddress
 import json
 from collections.abc import AsyncIterator, Iterator
 from pathlib import Path
 
 import pytest
+from cryptography import x509
+from cryptography.hazmat.primitives import hashes, serialization
+from cryptography.hazmat.primitives.asymmetric import ec
+from cryptography.x509.oid import NameOID
 
 from gateway.api.actions import Actions
 from gateway.audit import AuditLog
@@ -18,7 +24,7 @@ from gateway.demo.runner import demo_profile
 from gateway.events import EventLog
 from gateway.north.commands import NorthCommands
 from gateway.north.crane_source import NorthCrane
-from gateway.north.sparkplug_config import SparkplugConfig
+from gateway.north.sparkplug_config import SparkplugConfig, with_environment
 from gateway.north.sparkplug_node import SparkplugNode
 from gateway.service import GatewayService
 from tests.mosquitto_support import Mosquitto, Subscriber
@@ -137,3 +143,98 @@ async def test_births_wait_for_the_primary_host_and_its_offline_ends_the_session
         assert second.by_name()["bdSeq"].value() == 1
     finally:
         await node.stop()
+
+
+def make_ca_and_server(folder: Path) -> tuple[Path, Path, Path]:
+    """A CA and a server certificate for 127.0.0.1 it signs (PEM files): the broker's."""
+    now = datetime.datetime.now(datetime.UTC)
+    ca_key = ec.generate_private_key(ec.SECP256R1())
+    ca_name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "test site CA")])
+    ca = (
+        x509.CertificateBuilder()
+        .subject_name(ca_name)
+        .issuer_name(ca_name)
+        .public_key(ca_key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(now - datetime.timedelta(minutes=5))
+        .not_valid_after(now + datetime.timedelta(days=1))
+        .add_extension(x509.BasicConstraints(ca=True, path_length=None), critical=True)
+        .sign(ca_key, hashes.SHA256())
+    )
+    key = ec.generate_private_key(ec.SECP256R1())
+    cert = (
+        x509.CertificateBuilder()
+        .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "127.0.0.1")]))
+        .issuer_name(ca_name)
+        .public_key(key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(now - datetime.timedelta(minutes=5))
+        .not_valid_after(now + datetime.timedelta(days=1))
+        .add_extension(
+            x509.SubjectAlternativeName([x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]),
+            critical=False,
+        )
+        .sign(ca_key, hashes.SHA256())
+    )
+    ca_file, cert_file, key_file = folder / "ca.pem", folder / "broker.pem", folder / "broker.key"
+    ca_file.write_bytes(ca.public_bytes(serialization.Encoding.PEM))
+    cert_file.write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+    key_file.write_bytes(
+        key.private_bytes(
+            serialization.Encoding.PEM,
+            serialization.PrivateFormat.PKCS8,
+            serialization.NoEncryption(),
+        )
+    )
+    return ca_file, cert_file, key_file
+
+
+async def test_tls_and_credentials_from_the_environment(
+    tmp_path: Path,
+    crane: NorthCrane,
+    monkeypatch: pytest.MonkeyPatch,
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    ca_file, cert_file, key_file = make_ca_and_server(tmp_path)
+    passwords = tmp_path / "passwords"
+    passwords.write_text("")
+    for user, password in (("gateway", "s3cret"), ("host", "h0st")):
+        adding = await asyncio.create_subprocess_exec(
+            "mosquitto_passwd", "-b", str(passwords), user, password
+        )
+        assert await asyncio.wait_for(adding.wait(), 30) == 0
+    broker = Mosquitto(
+        tmp_path,
+        f"allow_anonymous false\npassword_file {passwords}\n"
+        f"cafile {ca_file}\ncertfile {cert_file}\nkeyfile {key_file}\n",
+    )
+    broker.start()
+    sub = Subscriber(broker.port, ca_file=ca_file, credentials=("host", "h0st")).start()
+    try:
+        monkeypatch.setenv("SITE_MQTT_PASSWORD", "wrong")
+        site_file = {"username": "gateway", "password_env": "SITE_MQTT_PASSWORD"}
+        env = {
+            "CRANE_GATEWAY_MQTT_PORT": str(broker.port),
+            "CRANE_GATEWAY_MQTT_CA_FILE": str(ca_file),
+        }
+        refused = node_for(1, crane, tmp_path, **site_file)
+        refused.config = with_environment(refused.config, env)
+        await refused.start()
+        await asyncio.sleep(2.0)  # refused by the broker, and trying again
+        await refused.stop()
+        assert sub.received("NBIRTH") == []
+        refusals = [r for r in caplog.records if "not authorised" in r.getMessage()]
+        assert len(refusals) >= 2, "the broker's refusal not logged, or not tried again"
+
+        monkeypatch.setenv("SITE_MQTT_PASSWORD", "s3cret")
+        node = node_for(1, crane, tmp_path, **site_file)
+        node.config = with_environment(node.config, env)
+        await node.start()
+        try:
+            birth = (await sub.wait_for("NBIRTH")).decoded()
+            assert birth.by_name()["bdSeq"].value() == 0
+        finally:
+            await node.stop()
+    finally:
+        sub.stop()
+        broker.stop()
