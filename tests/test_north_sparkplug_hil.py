@@ -31,7 +31,6 @@ from gateway.demo.runner import DemoRig
 from gateway.events import EventLog
 from gateway.north.commands import NorthCommands
 from gateway.north.crane_source import NorthCrane
-from gateway.north.sparkplug_buffer import BUFFER_FILE
 from gateway.north.sparkplug_config import SparkplugConfig
 from gateway.north.sparkplug_metrics import metric_specs
 from gateway.north.sparkplug_node import SparkplugNode
@@ -318,7 +317,8 @@ async def test_a_broker_outage_is_born_again_and_replayed_as_history(
         assert not node.born
         on_disk = [
             json.loads(line)
-            for line in (tmp_path / "buffer" / BUFFER_FILE).read_text().splitlines()
+            for segment in sorted((tmp_path / "buffer").iterdir())
+            for line in segment.read_text().splitlines()
         ]
         seen = host.count()
         broker.start()  # the same port
@@ -358,7 +358,7 @@ async def test_a_broker_outage_is_born_again_and_replayed_as_history(
         stamps = [stamp for _, stamp, _ in historical]
         assert stamps == sorted(stamps) and stamps[0] >= outage_start_ms - 1_000
         assert node.buffer.dropped == 0 and len(node.buffer) == 0
-        assert not (tmp_path / "buffer" / BUFFER_FILE).exists()
+        assert list((tmp_path / "buffer").iterdir()) == []
         # the motion is in the history: bay-1's trolley went up to cruise and back to 0
         speeds = [
             v["Axes/trolley/SetpointSpeed"]

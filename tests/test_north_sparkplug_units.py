@@ -13,7 +13,7 @@ from gateway.demo.runner import demo_profile
 from gateway.events import EventLog
 from gateway.north.commands import NorthCommands
 from gateway.north.crane_source import NorthCrane
-from gateway.north.sparkplug_buffer import BUFFER_FILE, BufferedReport, ReportBuffer
+from gateway.north.sparkplug_buffer import BufferedReport, ReportBuffer
 from gateway.north.sparkplug_config import Deadbands, SparkplugConfig, with_environment
 from gateway.north.sparkplug_metrics import ExceptionReport, crane_values, metric_specs
 from gateway.north.sparkplug_node import SparkplugNode
@@ -97,36 +97,41 @@ def report(i: int) -> BufferedReport:
     return BufferedReport(device="crane-a", timestamp_ms=1_000 + i, values={"RopeLength": i})
 
 
+def stamps(buffer: ReportBuffer) -> list[int]:
+    return [r.timestamp_ms for r in buffer.records()]
+
+
 def test_buffer_keeps_order_across_a_restart_and_skips_a_torn_line(tmp_path: Path) -> None:
     buffer = ReportBuffer(tmp_path, 1_000_000)
     for i in range(50):
         buffer.append(report(i))
-    with (tmp_path / BUFFER_FILE).open("a") as handle:
+    segment = sorted(tmp_path.iterdir())[-1]
+    with segment.open("a") as handle:
         handle.write('{"device": "crane-a", "timest')  # a crash in the middle of a write
     again = ReportBuffer(tmp_path, 1_000_000)
-    assert [r.timestamp_ms for r in again.records()] == [1_000 + i for i in range(50)]
-    again.append(report(50))
-    assert [r.timestamp_ms for r in ReportBuffer(tmp_path, 1_000_000).records()][-2:] == [
-        1_049,
-        1_050,
-    ]
+    again.append(report(50))  # into a new segment, not after the torn line
+    assert stamps(ReportBuffer(tmp_path, 1_000_000)) == [1_000 + i for i in range(51)]
+    assert again.dropped == 0
+    assert stamps(again) == [1_000 + i for i in range(51)]
+    assert again.dropped == 1  # the torn line, counted when the replay met it
     again.clear()
+    assert list(tmp_path.iterdir()) == []
     assert len(ReportBuffer(tmp_path, 1_000_000)) == 0
 
 
-def test_buffer_bound_drops_the_oldest_and_counts_them(tmp_path: Path) -> None:
+def test_buffer_bound_drops_the_oldest_segment_and_counts_it(tmp_path: Path) -> None:
     line = len(report(0).line())
-    buffer = ReportBuffer(tmp_path, 4096)
-    for i in range(400):
+    buffer = ReportBuffer(tmp_path, 8192)
+    for i in range(800):
         buffer.append(report(i))
-    kept = buffer.records()
-    assert buffer.size_bytes <= 4096
-    assert (tmp_path / BUFFER_FILE).stat().st_size == buffer.size_bytes
-    assert buffer.dropped + len(kept) == 400
-    assert buffer.dropped >= 400 - 4096 // line
-    stamps = [r.timestamp_ms for r in kept]
-    assert stamps == sorted(stamps) and stamps[-1] == 1_399  # the newest kept, in order
-    assert [r.timestamp_ms for r in ReportBuffer(tmp_path, 4096).records()] == stamps
+    on_disk = sum(path.stat().st_size for path in tmp_path.iterdir())
+    assert buffer.size_bytes <= 8192 and on_disk == buffer.size_bytes
+    assert buffer.size_bytes > 8192 * 7 // 8 - line  # dropped by eighths, not more
+    kept = stamps(buffer)
+    assert buffer.dropped + len(kept) == 800
+    assert kept == list(range(1_800 - len(kept), 1_800))  # the newest, in order, no gap
+    assert stamps(ReportBuffer(tmp_path, 8192)) == kept
+    assert len(ReportBuffer(tmp_path, 4096)) <= 4096 // line  # a smaller bound, on load
 
 
 # -- sequence numbers -----------------------------------------------------------------------

@@ -60,14 +60,19 @@ BD_SEQ, REBIRTH, DROPPED = "bdSeq", "Node Control/Rebirth", "Buffer/Dropped"
 # gmqtt reconnects while its failed-attempt count (from 0) is at most reconnect_retries,
 # -1 meaning without end: -2 allows none.
 NO_LIBRARY_RECONNECT = -2
+REPLAY_BATCH = 200  # records replayed between two turns of the event loop
 
 
 class _OwnReconnects(logging.Filter):
-    """gmqtt logs its declining to reconnect (NO_LIBRARY_RECONNECT) as an error; here it is
-    the intended path, and the node logs the loss and its own reconnect itself."""
+    """gmqtt logs its declining to reconnect (NO_LIBRARY_RECONNECT, or after a refused
+    CONNECT) as an error; here that is the intended path, and the node logs the loss, the
+    broker's refusal and its own reconnect itself."""
 
     def filter(self, record: logging.LogRecord) -> bool:
-        return "max number of failed connection attempts" not in record.getMessage()
+        text = record.getMessage()
+        return "max number of failed connection attempts" not in text and (
+            "not reconnecting" not in text
+        )
 
 
 GMQTT_LOG = logging.getLogger("gateway.north.gmqtt")
@@ -285,7 +290,7 @@ class SparkplugNode:
             if self._lost.is_set():
                 return
         self._births()
-        self._replay()
+        await self._replay()
         await self._lost.wait()
         log.warning("sparkplug: session lost (bdSeq %d)", self._session_bd_seq)
 
@@ -361,11 +366,17 @@ class SparkplugNode:
         device.birth = None
         log.warning("sparkplug: %s has no running cycle: DDEATH", device.crane.name)
 
-    def _replay(self) -> None:
-        """The buffer, oldest first, as historical DDATA of the devices born now; records of
-        a crane not born in this session (its cycle is down) are dropped and counted."""
-        records = self.buffer.records()
-        for record in records:
+    async def _replay(self) -> None:
+        """The buffer, oldest first, as historical DDATA of the devices born now (records of
+        a crane not born in this session, its cycle down, are dropped and counted), then
+        emptied. It yields to the event loop every REPLAY_BATCH records: an outage's buffer
+        can hold 100 000 of them. A session lost during the replay leaves the buffer whole
+        for the next one (the host may then get part of it twice, marked historical)."""
+        replayed = 0
+        for record in self.buffer.records():
+            if not self._born:
+                log.warning("sparkplug: session lost during the replay, %d sent", replayed)
+                return
             device = self.devices.get(record.device)
             if device is None or device.birth is None:
                 self.buffer.dropped += 1
@@ -374,8 +385,11 @@ class SparkplugNode:
             payload = DData(self._clock_ms(), self._next_seq(), metrics).encode()
             self._publish_device("DDATA", device, payload)
             self.sent["historical"] += 1
-        if records:
-            log.info("sparkplug: %d buffered reports replayed as historical", len(records))
+            replayed += 1
+            if replayed % REPLAY_BATCH == 0:
+                await asyncio.sleep(0)
+        if replayed:
+            log.info("sparkplug: %d buffered reports replayed as historical", replayed)
         self.buffer.clear()
 
     def _data_metrics(
