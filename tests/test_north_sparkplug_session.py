@@ -80,11 +80,12 @@ async def relay(broker: Mosquitto) -> AsyncIterator[tuple[TcpRelay, int]]:
     yield between, port
 
 
-async def test_nbirth_then_the_will_on_an_unclean_end_then_a_new_bd_seq(
+async def test_nbirth_then_the_will_on_an_unclean_end_then_a_new_bd_seq_kept_on_disk(
     subscriber: Subscriber, relay: tuple[TcpRelay, int], crane: NorthCrane, tmp_path: Path
 ) -> None:
     between, port = relay
-    node = node_for(port, crane, tmp_path)
+    state = {"buffer_dir": str(tmp_path / "state")}
+    node = node_for(port, crane, tmp_path, **state)
     await node.start()
     try:
         birth = (await subscriber.wait_for("NBIRTH")).decoded()
@@ -108,6 +109,16 @@ async def test_nbirth_then_the_will_on_an_unclean_end_then_a_new_bd_seq(
     # a deliberate end: NDEATH with the session's bdSeq, published by the node itself
     last = (await subscriber.wait_for("NDEATH", after=seen)).decoded()
     assert last.by_name()["bdSeq"].value() == 1
+
+    # a restarted gateway goes on from the bdSeq it kept (Sparkplug 3.0)
+    seen = subscriber.count()
+    restarted = node_for(port, crane, tmp_path, **state)
+    await restarted.start()
+    try:
+        third = (await subscriber.wait_for("NBIRTH", after=seen)).decoded()
+        assert third.by_name()["bdSeq"].value() == 2
+    finally:
+        await restarted.stop()
 
 
 async def test_births_wait_for_the_primary_host_and_its_offline_ends_the_session(

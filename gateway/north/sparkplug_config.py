@@ -90,7 +90,9 @@ class SparkplugConfig(BaseModel):
     reconnect_min_s: float = Field(default=0.5, gt=0.0, le=60.0)
     reconnect_max_s: float = Field(default=30.0, gt=0.0, le=600.0)
     buffer_dir: Path | None = Field(
-        default=None, description="where data are kept while the broker is away; none: memory"
+        default=None,
+        description="where data are kept while the broker is away, and the next bdSeq; "
+        "none: in memory (lost with the process)",
     )
     buffer_max_bytes: int = Field(
         default=16 * 1024 * 1024,

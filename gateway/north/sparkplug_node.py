@@ -29,6 +29,7 @@ import time
 from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import gmqtt
@@ -36,6 +37,7 @@ from gmqtt.mqtt.constants import MQTTv311
 from pydantic import BaseModel, ValidationError
 from pysparkplug import DataType, DBirth, DCmd, DData, DDeath, Metric, NBirth, NCmd, NDeath
 
+from gateway.atomic_file import atomic_write_text
 from gateway.north.commands import NorthCommands
 from gateway.north.crane_source import NorthCrane
 from gateway.north.sparkplug_buffer import BufferedReport, ReportBuffer
@@ -77,6 +79,19 @@ class _OwnReconnects(logging.Filter):
 
 GMQTT_LOG = logging.getLogger("gateway.north.gmqtt")
 GMQTT_LOG.addFilter(_OwnReconnects())
+
+
+BD_SEQ_FILE = "sparkplug-bdseq"
+
+
+def _read_bd_seq(path: Path | None) -> int:
+    """The bdSeq an earlier process left for its next session (0: none, or unreadable)."""
+    if path is None:
+        return 0
+    try:
+        return int(path.read_text().strip()) % 256
+    except (OSError, ValueError):
+        return 0
 
 
 def now_ms() -> int:
@@ -132,8 +147,11 @@ class SparkplugNode:
         self.identity = Identity(f"mqtt:{config.host}", Role.OPERATOR)
         """Who a DCMD is from: the broker's ACL decides who may publish one, so every DCMD
         of the session counts as an operator's."""
-        self.bd_seq = 0
-        """The bdSeq of the next session (its CONNECT's will, its NBIRTH)."""
+        self._bd_seq_file = config.buffer_dir / BD_SEQ_FILE if config.buffer_dir else None
+        self.bd_seq = _read_bd_seq(self._bd_seq_file)
+        """The bdSeq of the next session (its CONNECT's will, its NBIRTH): kept in
+        ``buffer_dir`` where there is one, so that a host can tell the NBIRTH of a restarted
+        gateway from an old one (Sparkplug 3.0 persists it across restarts)."""
         self.sent: Counter[str] = Counter()
         """Messages published, by type (NBIRTH, DDATA, ...), their bytes (``*_bytes``), and
         the DDATA of them that replayed the buffer (``historical``)."""
@@ -225,23 +243,34 @@ class SparkplugNode:
             try:
                 await self._connect()
             except (OSError, TimeoutError, gmqtt.MQTTConnectError, ValueError) as error:
-                log.warning(
-                    "sparkplug: no session with %s:%d (%s); again in %.1f s",
-                    self.config.host,
-                    self.config.port,
-                    error or type(error).__name__,
-                    backoff,
-                )
-                await self._drop_client()
-                await asyncio.sleep(backoff)
-                backoff = min(backoff * 2, self.config.reconnect_max_s)
+                # no broker, a refusal (credentials), TLS, a missing password file
+                self._no_session(error or type(error).__name__, backoff)
+            except Exception:  # whatever else: the node keeps trying, loudly
+                log.exception("sparkplug: connecting failed")
+                self._no_session("see the traceback", backoff)
+            else:
+                backoff = self.config.reconnect_min_s
+                try:
+                    await self._serve()
+                except Exception:
+                    log.exception("sparkplug: the session failed")
+                finally:
+                    self._unborn()
+                    await self._drop_client()
                 continue
-            backoff = self.config.reconnect_min_s
-            try:
-                await self._serve()
-            finally:
-                self._unborn()
-                await self._drop_client()
+            await self._drop_client()
+            await asyncio.sleep(backoff)
+            backoff = min(backoff * 2, self.config.reconnect_max_s)
+
+    def _no_session(self, why: object, backoff: float) -> None:
+        config = self.config
+        log.warning(
+            "sparkplug: no session with %s:%d (%s); again in %.1f s",
+            config.host,
+            config.port,
+            why,
+            backoff,
+        )
 
     async def _connect(self) -> None:
         config = self.config
@@ -274,6 +303,8 @@ class SparkplugNode:
         # counted once the broker took the CONNECT: an attempt that found no broker sent
         # none, and the host sees consecutive bdSeqs, one NBIRTH / NDEATH pair each
         self.bd_seq = (bd_seq + 1) % 256
+        if self._bd_seq_file is not None:
+            atomic_write_text(self._bd_seq_file, f"{self.bd_seq}\n")
         log.info("sparkplug: connected to %s:%d (bdSeq %d)", config.host, config.port, bd_seq)
 
     async def _serve(self) -> None:
