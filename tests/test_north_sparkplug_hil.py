@@ -189,7 +189,11 @@ def state(rig: DemoRig) -> GatewayState:
 
 
 async def test_births_data_by_exception_commands_and_rebirth(
-    site: Site, broker: Mosquitto, host: Subscriber, tmp_path: Path
+    site: Site,
+    broker: Mosquitto,
+    host: Subscriber,
+    tmp_path: Path,
+    caplog: pytest.LogCaptureFixture,
 ) -> None:
     node = make_node(site, broker.port, tmp_path)
     births = Births()
@@ -226,13 +230,23 @@ async def test_births_data_by_exception_commands_and_rebirth(
         t0 = time.monotonic()
         await until(lambda: state(site.rigs["bay-1"]) is GatewayState.CRUISING, 20, "cruising")
         cruise_speed = site.rigs["bay-1"].service.snapshot().supervisor.setpoint_mps
-        seen_speeds = []
-        for message in host.received()[moving_from:]:
-            if message.kind != "DDATA" or message.device != "bay-1":
-                continue
-            _, values = births.values(message)
-            if "Axes/trolley/SetpointSpeed" in values:
-                seen_speeds.append(values["Axes/trolley/SetpointSpeed"])
+
+        def reported_speeds() -> list[float]:
+            speeds = []
+            for message in host.received()[moving_from:]:
+                if message.kind == "DDATA" and message.device == "bay-1":
+                    speed = births.values(message)[1].get("Axes/trolley/SetpointSpeed")
+                    if isinstance(speed, float):
+                        speeds.append(speed)
+            return speeds
+
+        # the cruise speed reported within its deadband (by the sampler's next period)
+        await until(
+            lambda: max(reported_speeds(), default=0.0) >= abs(cruise_speed) - 0.005 - 1e-9,
+            5,
+            "the cruise speed reported",
+        )
+        seen_speeds = reported_speeds()
         moving_s = time.monotonic() - t0
         ddata = [m for m in host.received()[moving_from:] if m.kind == "DDATA"]
         per_crane = {n: sum(1 for m in ddata if m.device == n) for n in CRANES}
@@ -244,7 +258,6 @@ async def test_births_data_by_exception_commands_and_rebirth(
         )
         assert seen_speeds, "no speed reported while the trolley accelerated"
         assert all(b >= a for a, b in itertools.pairwise(seen_speeds))
-        assert max(seen_speeds) >= abs(cruise_speed) - 0.005 - 1e-9  # within its deadband
         # the speed steps reported are at least the deadband (from the last reported)
         steps = [b - a for a, b in itertools.pairwise(seen_speeds)]
         assert all(step >= 0.005 - 1e-9 for step in steps[:-1]), steps
@@ -282,6 +295,10 @@ async def test_births_data_by_exception_commands_and_rebirth(
             10,
             "the refused reset audited",
         )
+
+        # any other DCMD: refused and logged, nothing sent to the crane
+        host.publish(topic("DCMD", "bay-1"), encode_command(3, [("State", True)]))
+        await until(lambda: "DCMD bay-1: State=True refused" in caplog.text, 10, "the DCMD refused")
 
         # NCMD Rebirth: NBIRTH (same bdSeq: same session) and every DBIRTH again
         before = host.count()
