@@ -16,7 +16,8 @@ write into the socket's buffer; a command is sent from a worker thread):
 
 Topics and payloads follow Sparkplug 3.0 (Eclipse Tahu's ``sparkplug_b.proto``, encoded
 by pysparkplug): ``seq`` 0-255 on every NBIRTH/DBIRTH/DDATA/DDEATH of a session, NBIRTH
-at 0; ``bdSeq`` 0-255, one more for each MQTT CONNECT.
+at 0; ``bdSeq`` 0-255, one more for each session the broker accepted (kept in
+``buffer_dir`` across restarts).
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ import logging
 import ssl
 import time
 from collections import Counter
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -126,14 +127,15 @@ class SparkplugNode:
         config: SparkplugConfig,
         cranes: Sequence[NorthCrane],
         commands: NorthCommands,
-        clock_ms: Callable[[], int] = now_ms,
     ) -> None:
+        """``commands``: the site's ``NorthCommands(actions, "mqtt", config.reset_enabled)``."""
         names = [crane.name for crane in cranes]
         if len(set(names)) != len(names):
             raise ValueError(f"two cranes of the site share a name: {names}")
+        if commands.reset_enabled != config.reset_enabled:
+            raise ValueError("the commands' reset_enabled is not the MQTT config's")
         self.config = config
         self._commands = commands
-        self._clock_ms = clock_ms
         self.devices: dict[str, Device] = {}
         for crane in cranes:
             specs = metric_specs(list(crane.service.running.axis_names))
@@ -214,7 +216,7 @@ class SparkplugNode:
             if process.running:
                 changes = device.report.changes(crane_values(snapshot))
                 if changes:
-                    stamp = self._clock_ms()
+                    stamp = now_ms()
                     report = BufferedReport(
                         device=device.crane.name, timestamp_ms=stamp, values=changes
                     )
@@ -231,7 +233,7 @@ class SparkplugNode:
             return
         changes = device.report.changes(values)
         if changes:
-            stamp = self._clock_ms()
+            stamp = now_ms()
             metrics = self._data_metrics(device, changes, stamp, historical=False)
             self._publish_device("DDATA", device, DData(stamp, self._next_seq(), metrics).encode())
 
@@ -366,7 +368,7 @@ class SparkplugNode:
         """NBIRTH (seq 0) and a DBIRTH for each crane whose cycle runs (the sampler gives
         the others theirs once their cycle is back)."""
         self._seq = 0
-        stamp = self._clock_ms()
+        stamp = now_ms()
         metrics = (
             Metric(stamp, BD_SEQ, DataType.INT64, value=self._session_bd_seq),
             Metric(stamp, REBIRTH, DataType.BOOLEAN, value=False),
@@ -382,7 +384,7 @@ class SparkplugNode:
                 self._dbirth(device, crane_values(snapshot), snapshot.process.pid)
 
     def _dbirth(self, device: Device, values: dict[str, Value], pid: int | None) -> None:
-        stamp = self._clock_ms()
+        stamp = now_ms()
         metrics = tuple(
             self._metric(spec.name, spec.datatype, values.get(spec.name), stamp, alias=index)
             for index, spec in enumerate(device.specs)
@@ -393,7 +395,7 @@ class SparkplugNode:
         device.report.born(values)
 
     def _ddeath(self, device: Device) -> None:
-        self._publish_device("DDEATH", device, DDeath(self._clock_ms(), self._next_seq()).encode())
+        self._publish_device("DDEATH", device, DDeath(now_ms(), self._next_seq()).encode())
         device.birth = None
         log.warning("sparkplug: %s has no running cycle: DDEATH", device.crane.name)
 
@@ -413,7 +415,7 @@ class SparkplugNode:
                 self.buffer.dropped += 1
                 continue
             metrics = self._data_metrics(device, record.values, record.timestamp_ms, True)
-            payload = DData(self._clock_ms(), self._next_seq(), metrics).encode()
+            payload = DData(now_ms(), self._next_seq(), metrics).encode()
             self._publish_device("DDATA", device, payload)
             self.sent["historical"] += 1
             replayed += 1
@@ -449,7 +451,7 @@ class SparkplugNode:
 
     def _ndeath(self, bd_seq: int | None = None) -> bytes:
         seq = self._session_bd_seq if bd_seq is None else bd_seq
-        return NDeath(self._clock_ms(), Metric(None, BD_SEQ, DataType.INT64, value=seq)).encode()
+        return NDeath(now_ms(), Metric(None, BD_SEQ, DataType.INT64, value=seq)).encode()
 
     def _next_seq(self) -> int:
         seq = self._seq
