@@ -221,8 +221,9 @@ async def test_births_data_by_exception_commands_and_rebirth(
         # idle: data by exception only
         idle_from = host.count()
         await asyncio.sleep(3.0)
-        idle = {name: len(host.received("DDATA", name)) for name in CRANES}
-        print(f"DDATA at rest over 3 s: {idle}, {host.count() - idle_from} messages in all")
+        quiet = host.received()[idle_from:]
+        idle = {n: sum(1 for m in quiet if m.kind == "DDATA" and m.device == n) for n in CRANES}
+        print(f"DDATA at rest over 3 s: {idle}, {len(quiet)} messages in all")
 
         # a button press on bay-1: its trolley's speed reported as it rises, bay-2 quiet
         moving_from = host.count()
