@@ -44,6 +44,8 @@ def test_environment_overrides_the_file_and_names_the_variable_it_refuses() -> N
     with pytest.raises(ValueError, match="SITE_MQTT_PASSWORD is not set"):
         merged.password({})
     assert merged.password({"SITE_MQTT_PASSWORD": "s3"}) == "s3"
+    assert config.password({"CRANE_GATEWAY_MQTT_PASSWORD": "s4"}) == "s4"
+    assert config.password({}) is None
     with pytest.raises(ValueError, match=r"port \(from CRANE_GATEWAY_MQTT_PORT\)"):
         with_environment(config, {"CRANE_GATEWAY_MQTT_PORT": "99999"})
     with pytest.raises(ValueError, match=r"cert_file and tls\.key_file go together"):
@@ -54,12 +56,16 @@ def test_environment_overrides_the_file_and_names_the_variable_it_refuses() -> N
 def test_password_from_a_file_read_at_each_connect(tmp_path: Path) -> None:
     secret = tmp_path / "mqtt-password"
     secret.write_text("first\n")
-    config = SparkplugConfig(password_file=secret)
+    config = SparkplugConfig(username="gw", password_file=secret)
     assert config.password() == "first"
     secret.write_text("rotated\n")
     assert config.password() == "rotated"
     with pytest.raises(ValueError, match="password_env or password_file"):
-        SparkplugConfig.model_validate({"password_env": "X", "password_file": str(secret)})
+        SparkplugConfig.model_validate(
+            {"username": "gw", "password_env": "X", "password_file": str(secret)}
+        )
+    with pytest.raises(ValueError, match="without a username"):
+        SparkplugConfig.model_validate({"password_env": "X"})
 
 
 # -- report by exception --------------------------------------------------------------------

@@ -21,6 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 # levels); this keeps them to what is safe in a topic, a file name and a log line alike.
 SPARKPLUG_ID = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$"
 ENV_PREFIX = "CRANE_GATEWAY_MQTT_"
+PASSWORD_VARIABLE = ENV_PREFIX + "PASSWORD"  # the password itself, where nothing else names one
 
 
 class SparkplugTls(BaseModel):
@@ -105,13 +106,17 @@ class SparkplugConfig(BaseModel):
     def _consistent(self) -> SparkplugConfig:
         if self.password_env is not None and self.password_file is not None:
             raise ValueError("password_env or password_file, not both")
+        if self.username is None and (self.password_env or self.password_file):
+            raise ValueError("a password without a username: MQTT sends none")
         if self.reconnect_max_s < self.reconnect_min_s:
             raise ValueError("reconnect_max_s is below reconnect_min_s")
         return self
 
     def password(self, environ: Mapping[str, str] | None = None) -> str | None:
         """The password, read when the session connects (a rotated file is picked up at
-        the next connect); ValueError naming the variable or file that is missing."""
+        the next connect): from ``password_env``, ``password_file``, or else
+        ``CRANE_GATEWAY_MQTT_PASSWORD`` where set; ValueError naming the variable or file
+        that is missing."""
         env = os.environ if environ is None else environ
         if self.password_env is not None:
             if self.password_env not in env:
@@ -123,7 +128,7 @@ class SparkplugConfig(BaseModel):
             except OSError as error:
                 raise ValueError(f"password_file: {error}") from None
             return text.splitlines()[0] if text else ""
-        return None
+        return env.get(PASSWORD_VARIABLE)
 
 
 # The settings the environment may override, and the field each one sets.
@@ -145,7 +150,8 @@ def with_environment(
 ) -> SparkplugConfig:
     """``config`` with what ``CRANE_GATEWAY_MQTT_{ENABLED,HOST,PORT,USERNAME,PASSWORD_ENV,
     PASSWORD_FILE,CA_FILE,CERT_FILE,KEY_FILE}`` set, validated as the file is; ValueError
-    naming the variable and the field. Setting a ``*_FILE`` of TLS turns TLS on."""
+    naming the variable and the field. Setting a ``*_FILE`` of TLS turns TLS on.
+    (``CRANE_GATEWAY_MQTT_PASSWORD`` is read at each connect: ``SparkplugConfig.password``.)"""
     env = os.environ if environ is None else environ
     data: dict[str, Any] = config.model_dump(exclude_unset=False)
     named: dict[str, str] = {}
