@@ -445,3 +445,41 @@ async def test_a_dead_cycle_is_a_ddeath_of_its_crane_only_and_reset_where_enable
         check_seq(host.received())
     finally:
         await node.stop()
+
+
+async def test_what_a_stopped_gateway_buffered_is_replayed_by_the_next(
+    site: Site, broker: Mosquitto, host: Subscriber, tmp_path: Path
+) -> None:
+    """The buffer survives the process: a gateway that buffered during an outage and was
+    restarted before the broker came back replays what the first one kept."""
+    broker.stop()
+    first = make_node(site, broker.port, tmp_path)
+    await first.start()
+    try:
+        site.rigs["bay-1"].sim.operate("press_forward")
+        await asyncio.sleep(PRESS_S)
+        site.rigs["bay-1"].sim.operate("release_forward")
+        await until(lambda: trolley_at_rest(site.rigs["bay-1"]), 30, "bay-1 at rest")
+    finally:
+        await first.stop()
+    kept = len(first.buffer)
+    assert kept > 0
+    seen = host.count()
+    second = make_node(site, broker.port, tmp_path)
+    assert len(second.buffer) == kept
+    broker.start()
+    await second.start()
+    try:
+        await until(lambda: second.sent["historical"] >= kept, 30, "the first one's records")
+        await asyncio.sleep(0.5)
+        replayed = [
+            m
+            for m in host.received()[seen:]
+            if m.kind == "DDATA" and any(x.is_historical for x in m.decoded().metrics)
+        ]
+        print(f"{kept} records kept across the restart, {len(replayed)} replayed")
+        assert len(replayed) == second.sent["historical"] >= kept
+        stamps = [m.decoded().metrics[0].timestamp or 0 for m in replayed]
+        assert stamps == sorted(stamps)
+    finally:
+        await second.stop()
