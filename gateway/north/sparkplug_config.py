@@ -45,10 +45,10 @@ class SparkplugTls(BaseModel):
 
 class Deadbands(BaseModel):
     """How far a value moves before DDATA reports it (report by exception). A state, a
-    code, a text or a flag is reported on every change. Chosen well above the cycle's
-    numeric noise and well below what an operator reads: 5 mm/s is 3 % of the lab rig's
-    cruise speed, 5 mm of rope is below the PLC's encoder step on the example cranes,
-    0.01 deg is the residual swing the design calls calm (docs/DESIGN.md section 8)."""
+    code, a text or a flag is reported on every change. 5 mm/s is 3 % of the lab rig's
+    cruise speed (0.176 m/s), so an acceleration at its a_max (0.15 m/s^2) is reported at
+    every 10 Hz sample; 5 mm of rope changes a 1 m pendulum's period by 0.25 %; 0.01 deg
+    is the residual swing the design calls calm (tests/hil_support.py CALM_DEG)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
