@@ -20,8 +20,10 @@ WORKDIR /src
 
 # Dependencies first (their layer is reused while only the code changes). Wheels only: every
 # pinned package has one for CPython 3.11 on x86_64 and aarch64, so no compiler is needed.
+# The one exception, paho-mqtt 1.6.1 (pysparkplug's dependency; the gateway's MQTT client is
+# gmqtt), is published as a pure-Python sdist only: built from it, still without a compiler.
 COPY docker/constraints.txt docker/constraints.txt
-RUN /opt/venv/bin/pip install --only-binary=:all: -r docker/constraints.txt
+RUN /opt/venv/bin/pip install --only-binary=:all: --no-binary=paho-mqtt -r docker/constraints.txt
 
 # The project itself, from the repository's own files (a regular, non-editable install),
 # built by the pinned setuptools installed above; the build tools then leave the venv.
