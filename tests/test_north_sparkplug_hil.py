@@ -34,7 +34,7 @@ from gateway.north.crane_source import NorthCrane
 from gateway.north.sparkplug_config import SparkplugConfig
 from gateway.north.sparkplug_metrics import metric_specs
 from gateway.north.sparkplug_node import SparkplugNode
-from tests.hil_support import recover
+from tests.hil_support import describe, recover
 from tests.mosquitto_support import Mosquitto, Received, Subscriber
 from tests.solved_profiles import SolvedProfile
 from tests.sparkplug_wire import WirePayload, encode_command
@@ -73,12 +73,26 @@ def site(
 @pytest.fixture(autouse=True)
 def at_rest(site: Site) -> Iterator[None]:
     """Every crane at rest with no fault before and after each test."""
-    for rig in site.rigs.values():
-        recover(rig)
+    for name, rig in site.rigs.items():
+        at_rest_again(name, rig)
     yield
-    for rig in site.rigs.values():
+    for name, rig in site.rigs.items():
         rig.sim.operate("release_forward")
+        at_rest_again(name, rig)
+
+
+def at_rest_again(name: str, rig: DemoRig) -> None:
+    """``recover``, a second time where the first left a fault: a host stall while the
+    other crane's cycle process restarts (a new interpreter, on 2 busy cores) has tripped
+    the soft-PLC's watchdog of a moving crane, whose first reset then came too soon."""
+    try:
         recover(rig)
+    except AssertionError as first:
+        print(f"{name}: {first} ({describe(rig)}); once more")
+        try:
+            recover(rig)
+        except AssertionError as error:
+            raise AssertionError(f"{name}: {error} ({describe(rig)})") from None
 
 
 @pytest.fixture
