@@ -181,17 +181,24 @@ def check_seq(messages: list[Received]) -> None:
         expected = (seq + 1) % 256 if seq is not None else None
 
 
-async def until(condition: object, timeout_s: float, what: str) -> None:
+async def until(condition: object, timeout_s: float, what: str, rig: DemoRig | None = None) -> None:
+    """Poll ``condition`` without holding the event loop the node runs on; AssertionError
+    naming ``what`` (and ``rig``'s state) after ``timeout_s``."""
     assert callable(condition)
     end = time.monotonic() + timeout_s
     while not condition():
-        assert time.monotonic() < end, f"not within {timeout_s} s: {what}"
+        if time.monotonic() > end:
+            raise AssertionError(
+                f"not within {timeout_s} s: {what}" + (f" ({describe(rig)})" if rig else "")
+            )
         await asyncio.sleep(0.02)
 
 
 def trolley_at_rest(rig: DemoRig) -> bool:
     status = rig.service.snapshot().supervisor
-    return status.setpoint_mps == 0.0 and status.state in (
+    # at rest the shaped setpoint may end a rounding error away from 0 (seen: IDLE, the
+    # drive at 0 Hz, the setpoint not exactly 0)
+    return abs(status.setpoint_mps) < 1e-6 and status.state in (
         GatewayState.IDLE,
         GatewayState.FAULT,
         GatewayState.DISABLED,
@@ -351,7 +358,9 @@ async def test_a_broker_outage_is_born_again_and_replayed_as_history(
             rig.sim.operate("release_forward")
         # at rest, faulted or not: a host stall may latch one (tests/host_faults.py), and
         # the history is what it is either way
-        await until(lambda: trolley_at_rest(site.rigs["bay-1"]), 30, "bay-1 at rest")
+        await until(
+            lambda: trolley_at_rest(site.rigs["bay-1"]), 30, "bay-1 at rest", site.rigs["bay-1"]
+        )
         await asyncio.sleep(max(0.0, OUTAGE_S - (time.monotonic() - t0)))
         outage_s = time.monotonic() - t0
         assert not node.born
@@ -405,7 +414,7 @@ async def test_a_broker_outage_is_born_again_and_replayed_as_history(
             for d, _, v in historical
             if d == "bay-1" and "Axes/trolley/SetpointSpeed" in v
         ]
-        assert speeds and max(speeds) > 0.05 and speeds[-1] == 0.0, speeds
+        assert speeds and max(speeds) > 0.05 and abs(speeds[-1]) < 1e-6, speeds  # at rest
         check_seq(session)
     finally:
         await node.stop()
@@ -473,7 +482,9 @@ async def test_what_a_stopped_gateway_buffered_is_replayed_by_the_next(
         site.rigs["bay-1"].sim.operate("press_forward")
         await asyncio.sleep(PRESS_S)
         site.rigs["bay-1"].sim.operate("release_forward")
-        await until(lambda: trolley_at_rest(site.rigs["bay-1"]), 30, "bay-1 at rest")
+        await until(
+            lambda: trolley_at_rest(site.rigs["bay-1"]), 30, "bay-1 at rest", site.rigs["bay-1"]
+        )
     finally:
         await first.stop()
     kept = len(first.buffer)

@@ -80,7 +80,8 @@ def test_deadbands_count_from_the_value_last_reported() -> None:
     # a slow drift: 0.004, then 0.006 from what was reported (0.0): reported
     assert report.changes({speed: 0.006}) == {speed: 0.006}
     assert report.changes({speed: 0.009}) == {}  # 0.003 from 0.006
-    assert report.changes({speed: 0.0}) == {speed: 0.0}  # back at rest: exactly 0 at once
+    assert report.changes({speed: 1e-9}) == {speed: 1e-9}  # back at rest: reported at once
+    assert report.changes({speed: 0.0}) == {}
     assert report.changes({state: "ACCELERATING"}) == {state: "ACCELERATING"}
     assert report.changes({rope: None}) == {rope: None}  # a reading lost: reported
     assert report.changes({rope: 1.001}) == {rope: 1.001}

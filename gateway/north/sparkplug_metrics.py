@@ -25,6 +25,8 @@ from gateway.service import ServiceSnapshot
 Value = bool | int | float | str | None
 Kind = Literal["exact", "speed", "rope", "swing"]
 
+AT_ZERO = 1e-6  # |value| below it: 0, as far as reporting a stop goes
+
 # The DCMD metrics a host may write (booleans: true asks for the command).
 STOP, RESET = "Command/Stop", "Command/Reset"
 
@@ -136,6 +138,7 @@ class ExceptionReport:
         assert isinstance(old, int | float) and isinstance(new, int | float)
         if new == old:
             return False
-        # a number coming back to exactly 0 is reported at once (a stopped trolley reads
-        # 0 m/s on the host too, not the 0.004 last reported on the way down)
-        return abs(new - old) >= self._band[kind] or new == 0.0
+        # a number coming to 0 is reported at once (a stopped trolley reads 0 m/s on the
+        # host too, not the 0.004 last reported on the way down); at rest the shaped
+        # setpoint may end a rounding error away from 0, hence AT_ZERO
+        return abs(new - old) >= self._band[kind] or (abs(new) < AT_ZERO <= abs(old))
