@@ -1,0 +1,375 @@
+"""Hardware-in-the-loop: the northbound OPC UA server on a real two-axis gateway and soft-PLC.
+
+An asyncua client over Basic256Sha256 SignAndEncrypt browses the crane, reads and
+subscribes to its state, rope length and setpoints while the soft-PLC's buttons move it,
+receives an e-stop as an alarm and acknowledges it, and calls Stop and Reset as each role;
+sessions the server must not admit are refused at ActivateSession. (node-opcua does the
+same from another process: tests/test_north_opcua_node.py.)
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import os
+import signal
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from asyncua import Client, ua
+from asyncua.common.subscription import DataChangeNotif
+from asyncua.ua.uaerrors import BadUserAccessDenied, UaStatusCodeError
+
+from gateway.codes import FaultCode, GatewayState
+from gateway.demo.runner import DemoRig
+from gateway.north.opcua_model import CRANES_HOISTS, DI, NAMESPACE, ROBOTICS
+from tests.north_opcua_support import (
+    CRANE,
+    Pki,
+    Users,
+    audit_lines,
+    crane_node,
+    eventually,
+    make_pki,
+    make_users,
+    north_config,
+    serving,
+    session,
+    variable,
+)
+
+pytestmark = [pytest.mark.hil]
+
+ACKNOWLEDGE = ua.NodeId(ua.ObjectIds.AcknowledgeableConditionType_Acknowledge)
+
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DemoRig]:
+    with DemoRig("modbus", tmp_path_factory.mktemp("rig"), rig="lab-rig-2axis") as started:
+        yield started
+
+
+@pytest.fixture(scope="module")
+def pki(tmp_path_factory: pytest.TempPathFactory) -> Pki:
+    return make_pki(tmp_path_factory.mktemp("pki"))
+
+
+@pytest.fixture(scope="module")
+def users(tmp_path_factory: pytest.TempPathFactory) -> Users:
+    return make_users(tmp_path_factory.mktemp("tokens"))
+
+
+@pytest.fixture
+async def at_rest(rig: DemoRig) -> DemoRig:
+    """The rig idle with no fault and its buttons released, whatever a test before left."""
+    rig.sim.operate("estop_release")
+    for do in ("release_forward", "release_reverse", "drive_fault_clear"):
+        rig.sim.operate(do)
+        rig.sim.operate(do, axis="bridge")
+    await eventually(lambda: not rig.service.snapshot().supervisor.present, 15, "no cause")
+    rig.service.request_reset()
+    state = lambda: rig.service.snapshot().supervisor.state  # noqa: E731
+    await eventually(lambda: state() is GatewayState.IDLE, 30, "gateway idle")
+    return rig
+
+
+class Changes:
+    """Data changes and events as an asyncua subscription handler receives them."""
+
+    def __init__(self) -> None:
+        self.values: dict[str, list[Any]] = {}
+        self.events: list[Any] = []
+        self.names: dict[ua.NodeId, str] = {}
+
+    def datachange_notification(self, node: Any, value: Any, data: DataChangeNotif) -> None:
+        self.values.setdefault(self.names[node.nodeid], []).append(value)
+
+    def event_notification(self, event: Any) -> None:
+        self.events.append(event)
+
+
+async def test_browse_read_and_names(at_rest: DemoRig, pki: Pki, users: Users, tmp_path: Path):
+    config = north_config(pki, users)
+    async with serving(at_rest, config, tmp_path / "audit.jsonl") as north:
+        assert north.endpoint.startswith("opc.tcp://127.0.0.1:")
+        assert not north.endpoint.startswith("opc.tcp://127.0.0.1:0/")
+        async with session(north, pki, "victor", users.viewer) as client:
+            uris = await client.get_namespace_array()
+            crane = await crane_node(client)
+            children = {
+                (await c.read_browse_name()).to_string() for c in await crane.get_children()
+            }
+            ours, robotics = uris.index(NAMESPACE), uris.index(ROBOTICS)
+            for name in ("State", "FaultCode", "FaultText", "RopeLength", "PresentCauses"):
+                assert f"{ours}:{name}" in children
+            assert f"{robotics}:Axes" in children
+            axes = await crane.get_child(f"{robotics}:Axes")
+            names = {(await a.read_browse_name()).Name for a in await axes.get_children()}
+            assert names == {"trolley", "bridge"}
+            ch, di = uris.index(CRANES_HOISTS), uris.index(DI)
+            trolley = await axes.get_child([f"{ours}:trolley"])
+            function = await trolley.get_child([f"{di}:ParameterSet", f"{ch}:CraneAxisFunction"])
+            assert await function.read_value() == [4]  # ANTISWAY
+            operational = await trolley.get_child(f"{di}:Operational")
+            organized = await operational.get_referenced_nodes(ua.ObjectIds.Organizes)
+            organized_names = {(await n.read_browse_name()).Name for n in organized}
+            assert {"IsMoving", "SetpointSpeed", "SwingPayload", "State"} <= organized_names
+
+            snapshot = at_rest.service.snapshot().supervisor
+            assert await (await variable(client, "State")).read_value() == "IDLE"
+            rope = await (await variable(client, "RopeLength")).read_value()
+            assert snapshot.rope_length_m is not None
+            assert math.isclose(rope, snapshot.rope_length_m, abs_tol=0.01)
+            assert await (await variable(client, "CycleRunning")).read_value() is True
+
+
+async def test_nothing_is_writable(at_rest: DemoRig, pki: Pki, users: Users, tmp_path: Path):
+    """An engineer's session writes nothing either: every variable is CurrentRead only."""
+    async with (
+        serving(at_rest, north_config(pki, users), tmp_path / "audit.jsonl") as north,
+        session(north, pki, "erin", users.engineer) as client,
+    ):
+        nodes = list(north._cranes[CRANE].nodes.variables.values())
+        assert len(nodes) > 20
+        for node in nodes:
+            remote = client.get_node(node.nodeid)
+            level = await remote.read_attribute(ua.AttributeIds.UserAccessLevel)
+            assert level.Value.Value == ua.AccessLevel.CurrentRead.mask, node
+        setpoint = await variable(client, "Axes/trolley/SetpointSpeed")
+        with pytest.raises(UaStatusCodeError):
+            await setpoint.write_value(ua.Variant(0.1, ua.VariantType.Double))
+        assert at_rest.service.snapshot().supervisor.axes["trolley"].setpoint_mps == 0.0
+
+
+async def test_subscription_sees_a_press_move_the_setpoint(
+    at_rest: DemoRig, pki: Pki, users: Users, tmp_path: Path
+) -> None:
+    async with (
+        serving(at_rest, north_config(pki, users), tmp_path / "audit.jsonl") as north,
+        session(north, pki, "victor", users.viewer) as client,
+    ):
+        changes = Changes()
+        subscription = await client.create_subscription(50, changes)
+        nodes = {}
+        for path in ("State", "Axes/trolley/SetpointSpeed", "RopeLength"):
+            node = await variable(client, path)
+            changes.names[node.nodeid] = path
+            nodes[path] = node
+        await subscription.subscribe_data_change(list(nodes.values()))
+        await eventually(lambda: len(changes.values) == 3, 10, "the initial values")
+        assert changes.values["State"][0] == "IDLE"
+        assert changes.values["Axes/trolley/SetpointSpeed"][0] == 0.0
+        assert math.isfinite(changes.values["RopeLength"][0])
+
+        at_rest.sim.operate("press_forward")
+        speeds = lambda: changes.values["Axes/trolley/SetpointSpeed"]  # noqa: E731
+        await eventually(lambda: max(speeds()) > 0.05, 15, "the setpoint rising by data change")
+        await eventually(lambda: "CRUISING" in changes.values["State"], 15, "cruising")
+        at_rest.sim.operate("release_forward")
+        await eventually(lambda: changes.values["State"][-1] == "IDLE", 20, "idle again")
+        assert speeds()[-1] == 0.0
+        # by exception: only changes were sent, not one value per update pass
+        assert len(changes.values["RopeLength"]) < north.stats.passes
+
+
+async def test_fault_alarm_and_acknowledge(
+    at_rest: DemoRig, pki: Pki, users: Users, tmp_path: Path
+) -> None:
+    audit = tmp_path / "audit.jsonl"
+    async with (
+        serving(at_rest, north_config(pki, users), audit) as north,
+        session(north, pki, "olivia", users.operator) as operator,
+        session(north, pki, "victor", users.viewer) as viewer,
+    ):
+        changes = Changes()
+        subscription = await operator.create_subscription(50, changes)
+        await subscription.subscribe_events(operator.nodes.server, ua.ObjectIds.OffNormalAlarmType)
+        await asyncio.sleep(0.3)
+        at_rest.sim.operate("estop")
+        active = lambda: [e for e in changes.events if getattr(e, "ActiveState/Id")]  # noqa: E731
+        await eventually(lambda: bool(active()), 15, "the e-stop's alarm")
+        alarm = active()[0]
+        assert alarm.Message.Text == f"fault {int(FaultCode.ESTOP)}: e-stop opened", alarm
+        assert getattr(alarm, "AckedState/Id") is False
+        assert alarm.Retain is True
+        assert alarm.SourceName == CRANE
+        condition_id = north._cranes[CRANE].nodes.fault.nodeid
+        assert alarm.NodeId == condition_id  # the ConditionId, for Acknowledge
+
+        comment = ua.LocalizedText("seen by olivia")
+        event_id = ua.Variant(alarm.EventId, ua.VariantType.ByteString)
+        with pytest.raises(BadUserAccessDenied):
+            await viewer.get_node(condition_id).call_method(ACKNOWLEDGE, event_id, comment)
+        stale = ua.Variant(b"not-an-event", ua.VariantType.ByteString)
+        with pytest.raises(UaStatusCodeError, match="BadEventIdUnknown"):
+            await operator.get_node(condition_id).call_method(ACKNOWLEDGE, stale, comment)
+        await operator.get_node(condition_id).call_method(ACKNOWLEDGE, event_id, comment)
+        acked = lambda: [e for e in changes.events if getattr(e, "AckedState/Id")]  # noqa: E731
+        await eventually(lambda: bool(acked()), 10, "the acknowledged event")
+        assert getattr(acked()[0], "ActiveState/Id") is True  # the e-stop is still open
+        with pytest.raises(UaStatusCodeError, match="BadConditionBranchAlreadyAcked"):
+            await operator.get_node(condition_id).call_method(ACKNOWLEDGE, event_id, comment)
+        target = f"opcua:{CRANE}/acknowledge"
+        outcomes = [(r.who, r.outcome) for r in audit_lines(audit, target)]
+        assert outcomes == [
+            ("victor", "refused"),  # a viewer
+            ("olivia", "refused"),  # a stale event id
+            ("olivia", "done"),
+            ("olivia", "refused"),  # twice
+        ]
+
+        fault = await variable(operator, "FaultCode")
+        assert await fault.read_value() == int(FaultCode.ESTOP)
+        causes = await (await variable(operator, "PresentCauses")).read_value()
+        assert causes == [f"code {int(FaultCode.ESTOP)}: e-stop opened"]
+
+
+async def test_stop_and_reset_by_role(
+    at_rest: DemoRig, pki: Pki, users: Users, tmp_path: Path
+) -> None:
+    audit = tmp_path / "audit.jsonl"
+    config = north_config(pki, users, allow_anonymous=True)
+    async with serving(at_rest, config, audit) as north:
+        stop = north._cranes[CRANE].nodes.stop.nodeid
+        reset = north._cranes[CRANE].nodes.reset.nodeid
+        crane = north._cranes[CRANE].nodes.crane.nodeid
+        async with session(north, pki) as anonymous:
+            assert await (await variable(anonymous, "State")).read_value() == "IDLE"
+            with pytest.raises(BadUserAccessDenied):
+                await anonymous.get_node(crane).call_method(stop)
+        async with session(north, pki, "victor", users.viewer) as viewer:
+            with pytest.raises(BadUserAccessDenied):
+                await viewer.get_node(crane).call_method(stop)
+        async with session(north, pki, "olivia", users.operator) as operator:
+            at_rest.sim.operate("press_forward")
+            state = lambda: at_rest.service.snapshot().supervisor.state  # noqa: E731
+            await eventually(lambda: state() is GatewayState.CRUISING, 15, "cruising")
+            await operator.get_node(crane).call_method(stop)
+            await eventually(lambda: state() is GatewayState.STOPPING, 5, "stopping")
+            with pytest.raises(UaStatusCodeError, match="BadRequestNotAllowed"):
+                await operator.get_node(crane).call_method(reset)
+            at_rest.sim.operate("release_forward")
+        outcomes = [(r.who, r.outcome) for r in audit_lines(audit, f"opcua:{CRANE}/stop")]
+        assert outcomes == [
+            ("anonymous", "refused"),  # refused at the door: no intent, as REST's 401
+            ("victor", "intent"),
+            ("victor", "refused"),
+            ("olivia", "intent"),
+            ("olivia", "done"),
+        ]
+        resets = [(r.who, r.outcome) for r in audit_lines(audit, f"opcua:{CRANE}/reset")]
+        assert resets == [("olivia", "intent"), ("olivia", "refused")]
+
+
+async def test_reset_where_the_site_enables_it(
+    at_rest: DemoRig, pki: Pki, users: Users, tmp_path: Path
+) -> None:
+    """Reset enabled for this crane only: refused while the e-stop is open (no reset clears
+    it), sent once it is closed, and the fault clears; a viewer is still refused."""
+    config = north_config(pki, users, cranes={CRANE: {"reset_enabled": True}})
+    async with (
+        serving(at_rest, config, tmp_path / "audit.jsonl") as north,
+        session(north, pki, "olivia", users.operator) as operator,
+        session(north, pki, "victor", users.viewer) as viewer,
+    ):
+        crane = north._cranes[CRANE].nodes.crane.nodeid
+        reset = north._cranes[CRANE].nodes.reset.nodeid
+        fault = lambda: at_rest.service.snapshot().supervisor.fault  # noqa: E731
+        at_rest.sim.operate("estop")
+        await eventually(lambda: fault() is FaultCode.ESTOP, 15, "e-stop latched")
+        with pytest.raises(UaStatusCodeError, match="BadInvalidState"):
+            await operator.get_node(crane).call_method(reset)
+        at_rest.sim.operate("estop_release")
+        await eventually(lambda: not at_rest.service.snapshot().supervisor.present, 15, "closed")
+        with pytest.raises(BadUserAccessDenied):
+            await viewer.get_node(crane).call_method(reset)
+        await operator.get_node(crane).call_method(reset)
+        await eventually(lambda: fault() is FaultCode.NONE, 15, "the fault reset")
+        code = await variable(operator, "FaultCode")
+        await eventually(lambda: north._cranes[CRANE].last["FaultCode"][0] == 0, 5, "shown")
+        assert await code.read_value() == 0
+
+
+async def test_per_crane_users_narrow_the_role(
+    at_rest: DemoRig, pki: Pki, users: Users, tmp_path: Path
+) -> None:
+    """olivia is an operator, but this crane's site entry lists only erin: she reads it
+    and may not stop it."""
+    config = north_config(pki, users, cranes={CRANE: {"users": {"erin": "operator"}}})
+    async with (
+        serving(at_rest, config, tmp_path / "audit.jsonl") as north,
+        session(north, pki, "olivia", users.operator) as operator,
+    ):
+        crane = north._cranes[CRANE].nodes.crane.nodeid
+        with pytest.raises(BadUserAccessDenied):
+            await operator.get_node(crane).call_method(north._cranes[CRANE].nodes.stop.nodeid)
+
+
+@pytest.mark.parametrize(
+    "who",
+    ["anonymous-not-allowed", "wrong-token", "token-of-another", "untrusted-certificate"],
+)
+async def test_sessions_refused(
+    at_rest: DemoRig, pki: Pki, users: Users, tmp_path: Path, who: str
+) -> None:
+    async with serving(at_rest, north_config(pki, users), tmp_path / "audit.jsonl") as north:
+        attempt: dict[str, Any] = {
+            "anonymous-not-allowed": {},
+            "wrong-token": {"user": "olivia", "token": "not-a-token"},
+            "token-of-another": {"user": "olivia", "token": users.viewer},
+            "untrusted-certificate": {
+                "user": "olivia",
+                "token": users.operator,
+                "certs": pki.rogue,
+            },
+        }[who]
+        with pytest.raises((UaStatusCodeError, ConnectionError, asyncio.TimeoutError)):
+            async with session(north, pki, **attempt):
+                pass
+
+
+async def test_no_security_channel_gets_no_session(
+    at_rest: DemoRig, pki: Pki, users: Users, tmp_path: Path
+) -> None:
+    """A None channel (asyncua opens one for GetEndpoints even where no None endpoint is
+    offered) is refused a session, even with a valid user and token."""
+    async with serving(at_rest, north_config(pki, users), tmp_path / "audit.jsonl") as north:
+        client = Client(north.endpoint, timeout=10)
+        client.set_user("olivia")
+        client.set_password(users.operator)
+        with pytest.raises(UaStatusCodeError):
+            await client.connect()
+        await client.disconnect()
+
+
+async def test_a_dead_cycle_is_shown_not_fatal(tmp_path: Path, pki: Pki, users: Users) -> None:
+    """kill -9 of the crane's cycle process: the server goes on, CycleRunning and the
+    restarted cycle's latched CYCLE_RESTARTED reach the client. A rig of its own: the kill
+    leaves it latched."""
+    with DemoRig("modbus", tmp_path / "rig", rig="lab-rig-2axis") as rig:
+        state = lambda: rig.service.snapshot().supervisor.state  # noqa: E731
+        await eventually(lambda: state() is GatewayState.IDLE, 30, "idle")
+        async with (
+            serving(rig, north_config(pki, users), tmp_path / "audit.jsonl") as north,
+            session(north, pki, "victor", users.viewer) as client,
+        ):
+            changes = Changes()
+            subscription = await client.create_subscription(20, changes)
+            for path in ("CycleRunning", "FaultCode"):
+                node = await variable(client, path)
+                changes.names[node.nodeid] = path
+                await subscription.subscribe_data_change(node)
+            await eventually(lambda: len(changes.values) == 2, 10, "the initial values")
+            pid = rig.service.snapshot().process.pid
+            assert pid is not None
+            os.kill(pid, signal.SIGKILL)
+            restarted = int(FaultCode.CYCLE_RESTARTED)
+            await eventually(
+                lambda: restarted in changes.values["FaultCode"], 30, "CYCLE_RESTARTED shown"
+            )
+            passes = north.stats.passes
+            await eventually(lambda: north.stats.passes > passes + 3, 5, "the loop goes on")
+            text = await (await variable(client, "FaultText")).read_value()
+            assert text, "the fault's text"
