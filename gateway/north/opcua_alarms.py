@@ -31,6 +31,7 @@ from asyncua.server.event_generator import EventGenerator
 from gateway.codes import FaultCode
 
 log = logging.getLogger(__name__)
+_TRANSITION_TIMES = ("ActiveState/TransitionTime", "AckedState/TransitionTime")
 FAULT_SEVERITY = 800  # OPC 10000-9: 801-1000 is 'high'; a latched fault stops the crane
 
 
@@ -57,6 +58,8 @@ class FaultAlarm:
         event.ConditionName = "Fault"
         event.BranchId = ua.NodeId()
         event.Severity = FAULT_SEVERITY
+        for name in _TRANSITION_TIMES:  # asyncua types them UtcTime's NodeId, no VariantType
+            event.data_types[name] = ua.VariantType.DateTime
         self._set_state(active=False, acked=True, retain=False, when=datetime.now(UTC))
 
     @classmethod
