@@ -17,6 +17,7 @@ from asyncua.crypto.security_policies import SecurityPolicyBasic256Sha256
 
 from gateway.api.actions import Actions
 from gateway.audit import AuditLog, AuditRecord, read_audit
+from gateway.codes import FaultCode, GatewayState
 from gateway.demo.runner import DemoRig
 from gateway.events import EventLog
 from gateway.north.crane_source import NorthCrane
@@ -137,6 +138,27 @@ async def eventually(condition: Callable[[], bool], timeout_s: float, what: str)
     while not condition():
         assert time.monotonic() < end, f"not within {timeout_s} s: {what}"
         await asyncio.sleep(0.02)
+
+
+async def press_until_moving(rig: DemoRig, attempts: int = 3) -> None:
+    """Press forward until the crane moves. On this busy 2-core host a stall of the cycle
+    or of the link (100+ ms, logged) now and then latches a fault at rest, and a press then
+    does nothing: such a fault is reset and the press repeated (bounded)."""
+    moving = (GatewayState.ACCELERATING, GatewayState.CRUISING)
+    for attempt in range(attempts):
+        status = rig.service.snapshot().supervisor
+        if status.fault is not FaultCode.NONE:
+            print(f"attempt {attempt}: reset {status.fault_text} before pressing")
+            rig.sim.operate("release_forward")
+            rig.service.request_reset()
+            await asyncio.sleep(1.0)
+        rig.sim.operate("press_forward")
+        try:
+            await eventually(lambda: rig.service.snapshot().supervisor.state in moving, 10, "move")
+            return
+        except AssertionError:
+            rig.sim.operate("release_forward")
+    raise AssertionError(f"the crane did not move in {attempts} presses")
 
 
 def audit_lines(path: Path, target: str) -> list[AuditRecord]:

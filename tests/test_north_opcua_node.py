@@ -32,6 +32,7 @@ from tests.north_opcua_support import (
     make_pki,
     make_users,
     north_config,
+    press_until_moving,
     serving,
 )
 
@@ -70,27 +71,6 @@ async def until_step(process: asyncio.subprocess.Process, step: str, seen: list[
         line = await next_line(process, seen)
         if line["step"] == step:
             return line
-
-
-async def press_until_moving(rig: DemoRig, attempts: int = 3) -> None:
-    """Press forward until the crane moves. On this busy 2-core host a stall of the cycle
-    or of the link (100+ ms, logged) now and then latches a fault at rest, and a press then
-    does nothing: such a fault is reset and the press repeated (bounded)."""
-    moving = (GatewayState.ACCELERATING, GatewayState.CRUISING)
-    for attempt in range(attempts):
-        status = rig.service.snapshot().supervisor
-        if status.fault is not FaultCode.NONE:
-            print(f"attempt {attempt}: reset {status.fault_text} before pressing")
-            rig.sim.operate("release_forward")
-            rig.service.request_reset()
-            await asyncio.sleep(1.0)
-        rig.sim.operate("press_forward")
-        try:
-            await eventually(lambda: rig.service.snapshot().supervisor.state in moving, 10, "move")
-            return
-        except AssertionError:
-            rig.sim.operate("release_forward")
-    raise AssertionError(f"the crane did not move in {attempts} presses")
 
 
 async def test_node_opcua_browses_subscribes_gets_the_alarm_and_stops(tmp_path: Path) -> None:
