@@ -258,6 +258,9 @@ async def test_stop_and_reset_by_role(
             with pytest.raises(BadUserAccessDenied):
                 await viewer.get_node(crane).call_method(stop)
         async with session(north, pki, "olivia", users.operator) as operator:
+            elsewhere = north._cranes[CRANE].nodes.fault.nodeid  # not the method's object
+            with pytest.raises(UaStatusCodeError, match="BadMethodInvalid"):
+                await operator.get_node(elsewhere).call_method(stop)
             await press_until_moving(at_rest)
             state = lambda: at_rest.service.snapshot().supervisor.state  # noqa: E731
             await operator.get_node(crane).call_method(stop)

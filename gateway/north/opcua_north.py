@@ -47,6 +47,7 @@ from gateway.north.opcua_alarms import AlarmRefused, FaultAlarm
 from gateway.north.opcua_config import NO_SECURITY, SIGN_AND_ENCRYPT, OpcUaNorthConfig
 from gateway.north.opcua_model import (
     CraneNodes,
+    MethodCallback,
     Namespaces,
     Value,
     add_crane,
@@ -112,7 +113,7 @@ class OpcUaNorth:
         self._server: Server | None = None
         self._loop: asyncio.Task[None] | None = None
         self._cranes: dict[str, _Crane] = {}
-        self._by_node: dict[ua.NodeId, _Crane] = {}
+        self._by_condition: dict[ua.NodeId, _Crane] = {}
         self.endpoint = ""
         self.stats = UpdateStats()
 
@@ -175,14 +176,14 @@ class OpcUaNorth:
         )
         for source in self._sources:
             snapshot = source.snapshot()
-            nodes = await add_crane(folder, ns, source.name, snapshot, self._stop, self._reset)
+            stop, reset = self._method(source.name, "stop"), self._method(source.name, "reset")
+            nodes = await add_crane(folder, ns, source.name, snapshot, stop, reset)
             alarm = await FaultAlarm.create(server, nodes.fault, nodes.crane, source.name)
-            reset = self.config.crane_reset_enabled(source.name)
-            commands = NorthCommands(self._actions, via="opcua", reset_enabled=reset)
+            enabled = self.config.crane_reset_enabled(source.name)
+            commands = NorthCommands(self._actions, via="opcua", reset_enabled=enabled)
             crane = _Crane(source, nodes, alarm, commands, crane_values(snapshot))
             self._cranes[source.name] = crane
-            for node in (nodes.crane, nodes.fault, nodes.stop, nodes.reset):
-                self._by_node[node.nodeid] = crane
+            self._by_condition[nodes.fault.nodeid] = crane
             await alarm.update(snapshot.supervisor.fault, snapshot.supervisor.fault_text)
 
     def _bound(self, server: Server) -> None:
@@ -243,15 +244,21 @@ class OpcUaNorth:
             await self.server.write_attribute_value(node.nodeid, data)
             self.stats.writes += 1
 
-    async def _stop(self, parent: ua.NodeId) -> ua.StatusCode | list[Any]:
-        return self._command(parent, "stop")
+    def _method(self, name: str, command: NorthCommand) -> MethodCallback:
+        """Crane ``name``'s Stop or Reset: a callback of its own, so that a call naming
+        another object than its crane (asyncua does not check) is refused, not sent on."""
 
-    async def _reset(self, parent: ua.NodeId) -> ua.StatusCode | list[Any]:
-        return self._command(parent, "reset")
+        async def call(parent: ua.NodeId) -> ua.StatusCode | list[Any]:
+            return self._command(name, parent, command)
 
-    def _command(self, parent: ua.NodeId, command: NorthCommand) -> ua.StatusCode | list[Any]:
-        crane = self._by_node[parent]
-        name = crane.source.name
+        return call
+
+    def _command(
+        self, name: str, parent: ua.NodeId, command: NorthCommand
+    ) -> ua.StatusCode | list[Any]:
+        crane = self._cranes[name]
+        if parent != crane.nodes.crane.nodeid:
+            return _status(ua.StatusCodes.BadMethodInvalid)
         who = self._who(name)
         if who is None:
             reason = f"an anonymous session may not {command}"
@@ -276,9 +283,9 @@ class OpcUaNorth:
     async def _acknowledge(
         self, parent: ua.NodeId, event_id: ua.Variant, comment: ua.Variant
     ) -> ua.StatusCode | list[Any]:
-        crane = self._by_node.get(parent)
-        if crane is None or parent != crane.nodes.fault.nodeid:
-            return _status(ua.StatusCodes.BadNodeIdUnknown)
+        crane = self._by_condition.get(parent)
+        if crane is None:  # Acknowledge on an object that is no condition of ours
+            return _status(ua.StatusCodes.BadMethodInvalid)
         name = crane.source.name
         target = f"opcua:{name}/acknowledge"
         who = self._who(name)
