@@ -239,6 +239,23 @@ async def test_fault_alarm_and_acknowledge(
         causes = await (await variable(operator, "PresentCauses")).read_value()
         assert f"code {int(FaultCode.ESTOP)}: e-stop opened" in causes
 
+        # ConditionRefresh resends the retained condition: still active, now acknowledged
+        before = len(changes.events)
+        refresh = operator.get_node(ua.NodeId(ua.ObjectIds.ConditionType))
+        await refresh.call_method(
+            ua.NodeId(ua.ObjectIds.ConditionType_ConditionRefresh),
+            ua.Variant(subscription.subscription_id, ua.VariantType.UInt32),
+        )
+        ours = (
+            lambda: [  # noqa: E731
+                e for e in changes.events[before:] if getattr(e, "NodeId", None) == condition_id
+            ]
+        )
+        await eventually(lambda: bool(ours()), 10, "the refreshed condition")
+        again = ours()[-1]
+        assert again.Retain is True
+        assert getattr(again, "ActiveState/Id") is True and getattr(again, "AckedState/Id") is True
+
 
 async def test_stop_and_reset_by_role(
     at_rest: DemoRig, pki: Pki, users: Users, tmp_path: Path

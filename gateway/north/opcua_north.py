@@ -63,6 +63,7 @@ _POLICIES = {
     SIGN_AND_ENCRYPT: ua.SecurityPolicyType.Basic256Sha256_SignAndEncrypt,
     NO_SECURITY: ua.SecurityPolicyType.NoSecurity,
 }
+REFRESH_SEVERITY = 100
 _ACKNOWLEDGE = node_id(ua.ObjectIds.AcknowledgeableConditionType_Acknowledge, 0)
 
 
@@ -147,7 +148,11 @@ class OpcUaNorth:
             require_certificate=NO_SECURITY not in config.security_policies,
             allow_anonymous=config.allow_anonymous,
         )
-        server = Server(iserver=NorthInternalServer(user_manager=users))
+        internal = NorthInternalServer(user_manager=users)
+        # ConditionRefresh (an alarm client's first call): asyncua binds it only when asked,
+        # the value being the Severity of its RefreshStart / RefreshEnd events
+        internal.bind_condition_methods = REFRESH_SEVERITY
+        server = Server(iserver=internal)
         await server.init()
         server.allow_remote_admin(False)
         server.set_endpoint(f"opc.tcp://{_netloc(config.host, config.port)}/crane-gateway")
