@@ -12,9 +12,13 @@ part of OPC 10000-9 an alarm client needs is here, on top of its event generator
   an event of its own. A stale EventId answers BadEventIdUnknown, a second Acknowledge
   BadConditionBranchAlreadyAcked. Who may acknowledge is decided by the caller
   (``gateway.north.opcua_north``): an operator, as for Stop.
-- **Retain** while active or unacknowledged, so ConditionRefresh shows what an operator
-  still has to see; a fault that clears after it was acknowledged ends the condition's
-  retention (Retain false, Active false).
+- **Retain** while active or unacknowledged, so ConditionRefresh (asyncua's, which
+  resends the retained events; ``OpcUaNorth`` binds it) shows what an operator still has
+  to see; a fault that clears after it was acknowledged ends the condition's retention
+  (Retain false, Active false).
+
+The condition's object (``Fault``) is a plain object, not an instance of
+OffNormalAlarmType: its state is in its events, which is where alarm clients read it.
 
 The events are sent from the Server object (where alarm clients subscribe) with the
 crane's object as SourceNode and its name as SourceName; ConditionName is 'Fault'.

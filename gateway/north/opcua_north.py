@@ -8,6 +8,10 @@ shared memory, ``NorthCrane.snapshot``) and writes only the values that changed 
 address space (a dictionary write each; subscriptions get data changes by exception),
 ``update_hz`` times a second. A crane whose record cannot be read (its service failing)
 is logged, rate-limited, and shows CycleRunning false; the loop goes on for the others.
+Measured on the two-axis lab rig (this 2-core host, under other load): a pass costs
+0.4-2 ms per crane, most of it ``GatewayService.snapshot`` decoding a fresh record (about
+1 ms); building the values and comparing them takes tens of microseconds, and a moving
+crane writes about 4-5 values a pass. At 10 Hz that is 0.4-2 % of a core per crane.
 
 Method calls map the session's user to the gateway's ``Identity`` (``opcua_access``),
 with the crane's role where the site narrows it, and go through ``NorthCommands``, which
