@@ -20,7 +20,7 @@ from typing import Any
 import pytest
 from asyncua import ua
 from asyncua.common.subscription import DataChangeNotif
-from asyncua.ua.uaerrors import BadUserAccessDenied, UaStatusCodeError
+from asyncua.ua.uaerrors import BadIdentityTokenRejected, BadUserAccessDenied, UaStatusCodeError
 
 from gateway.codes import FaultCode, GatewayState
 from gateway.demo.runner import DemoRig
@@ -246,11 +246,12 @@ async def test_fault_alarm_and_acknowledge(
             ua.NodeId(ua.ObjectIds.ConditionType_ConditionRefresh),
             ua.Variant(subscription.subscription_id, ua.VariantType.UInt32),
         )
-        ours = (
-            lambda: [  # noqa: E731
+
+        def ours() -> list[Any]:
+            return [
                 e for e in changes.events[before:] if getattr(e, "NodeId", None) == condition_id
             ]
-        )
+
         await eventually(lambda: bool(ours()), 10, "the refreshed condition")
         again = ours()[-1]
         assert again.Retain is True
@@ -364,9 +365,15 @@ async def test_sessions_refused(
                 "certs": pki.rogue,
             },
         }[who]
-        with pytest.raises((UaStatusCodeError, ConnectionError, asyncio.TimeoutError)):
+        # ActivateSession's answer: no anonymous token offered, or NorthUserManager's refusal
+        refused = (
+            BadIdentityTokenRejected if who == "anonymous-not-allowed" else BadUserAccessDenied
+        )
+        with pytest.raises(refused):
             async with session(north, pki, **attempt):
                 pass
+        async with session(north, pki, "olivia", users.operator) as admitted:  # the server is up
+            assert await (await variable(admitted, "CycleRunning")).read_value() is True
 
 
 async def test_a_dead_cycle_is_shown_not_fatal(tmp_path: Path, pki: Pki, users: Users) -> None:
