@@ -23,7 +23,7 @@ from cryptography.hazmat.primitives import serialization
 
 from gateway.codes import FaultCode, GatewayState
 from gateway.demo.runner import DemoRig
-from gateway.north.opcua_model import NAMESPACE
+from gateway.north.opcua_model import NAMESPACE, ROBOTICS
 from tests.north_opcua_support import (
     CLIENT_URI,
     CRANE,
@@ -139,10 +139,8 @@ async def test_node_opcua_browses_subscribes_gets_the_alarm_and_stops(tmp_path: 
                 f"node-opcua client: {time.monotonic() - started:.1f} s; stderr: {errors[-2000:]}"
             )
 
-    assert {"2:Axes", "State", "RopeLength", "Stop", "Fault"} <= {
-        name.split(":")[-1] if not name.endswith("Axes") else "2:Axes"
-        for name in browsed["children"]
-    }
+    ours = {f"{NAMESPACE}|{name}" for name in ("State", "RopeLength", "Stop", "Fault")}
+    assert ours | {f"{ROBOTICS}|Axes"} <= set(browsed["children"]), browsed["children"]
     assert sorted(browsed["axes"]) == ["bridge", "trolley"]
     # IDLE, unless a host stall on this busy machine latched a fault just then
     assert read["state"] in {"IDLE", "FAULT"} and read["status"] == ["Good", "Good"]

@@ -97,7 +97,10 @@ async function main() {
     makeBrowsePath("RootFolder", `/Objects/${ns}:Cranes/${ns}:${config.crane}`),
   );
   const crane = found.targets[0].targetId.toString();
-  const children = (await session.browse(crane)).references.map((r) => r.browseName.toString());
+  // each child as "<namespace URI>|<name>": which names are the specifications', which ours
+  const children = (await session.browse(crane)).references.map(
+    (r) => `${namespaces[r.browseName.namespaceIndex]}|${r.browseName.name}`,
+  );
   const axesId = (await session.browse(id("Axes"))).references
     .filter((r) => r.isForward)
     .map((r) => r.browseName.name);
