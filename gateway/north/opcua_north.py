@@ -112,9 +112,9 @@ class OpcUaNorth:
         self.config = config
         self._sources = list(cranes)
         self._actions = actions
-        self._tokens = tokens or (
-            TokenStore(path=config.token_file) if config.token_file is not None else None
-        )
+        if tokens is None and config.token_file is not None:
+            tokens = TokenStore(path=config.token_file)
+        self._tokens = tokens
         self._server: Server | None = None
         self._loop: asyncio.Task[None] | None = None
         self._cranes: dict[str, _Crane] = {}
@@ -140,7 +140,12 @@ class OpcUaNorth:
         return self._server
 
     async def start(self) -> None:
-        """Build the address space at each crane's newest record, then listen."""
+        """Build the address space at each crane's newest record, then listen.
+
+        Not free on the shared loop: asyncua builds its standard address space here, 1.4-1.8
+        s of CPU on this host (measured), so start the server before the API serves, not
+        while a crane is being operated through it.
+        """
         config = self.config
         trusted = (
             load_trust_list(config.trusted_clients) if config.trusted_clients is not None else ()
