@@ -304,7 +304,8 @@ async def test_reset_where_the_site_enables_it(
     at_rest: DemoRig, pki: Pki, users: Users, tmp_path: Path
 ) -> None:
     """Reset enabled for this crane only: refused while the e-stop is open (no reset clears
-    it), sent once it is closed, and the fault clears; a viewer is still refused."""
+    it), sent once it is closed, and the fault clears; a viewer is still refused. The alarm
+    it leaves is inactive and retained until acknowledged."""
     config = north_config(pki, users, cranes={CRANE: {"reset_enabled": True}})
     async with (
         serving(at_rest, config, tmp_path / "audit.jsonl") as north,
@@ -314,6 +315,9 @@ async def test_reset_where_the_site_enables_it(
         crane = north._cranes[CRANE].nodes.crane.nodeid
         reset = north._cranes[CRANE].nodes.reset.nodeid
         fault = lambda: at_rest.service.snapshot().supervisor.fault  # noqa: E731
+        changes = Changes()
+        subscription = await operator.create_subscription(50, changes)
+        await subscription.subscribe_events(operator.nodes.server, ua.ObjectIds.OffNormalAlarmType)
         at_rest.sim.operate("estop")
         present = lambda: {c.code for c in at_rest.service.snapshot().supervisor.present}  # noqa: E731
         # present (and latched, unless a host stall latched another fault first)
@@ -331,6 +335,21 @@ async def test_reset_where_the_site_enables_it(
         code = await variable(operator, "FaultCode")
         await eventually(lambda: north._cranes[CRANE].last["FaultCode"][0] == 0, 5, "shown")
         assert await code.read_value() == 0
+
+        # the alarm: inactive now, but retained until acknowledged, then no longer retained
+        cleared = lambda: [e for e in changes.events if e.Message.Text == "fault cleared"]  # noqa: E731
+        await eventually(lambda: bool(cleared()), 10, "the cleared alarm")
+        event = cleared()[0]
+        assert (
+            getattr(event, "ActiveState/Id") is False and getattr(event, "AckedState/Id") is False
+        )
+        assert event.Retain is True
+        event_id = ua.Variant(event.EventId, ua.VariantType.ByteString)
+        condition = operator.get_node(north._cranes[CRANE].nodes.fault.nodeid)
+        await condition.call_method(ACKNOWLEDGE, event_id, ua.LocalizedText("cleared, seen"))
+        acked = lambda: [e for e in changes.events if getattr(e, "AckedState/Id")]  # noqa: E731
+        await eventually(lambda: bool(acked()), 10, "the acknowledged, cleared alarm")
+        assert acked()[-1].Retain is False and getattr(acked()[-1], "ActiveState/Id") is False
 
 
 async def test_per_crane_users_narrow_the_role(
