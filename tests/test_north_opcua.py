@@ -22,9 +22,14 @@ from asyncua import ua
 from asyncua.common.subscription import DataChangeNotif
 from asyncua.ua.uaerrors import BadIdentityTokenRejected, BadUserAccessDenied, UaStatusCodeError
 
+from gateway.api.actions import Actions
+from gateway.audit import AuditLog
 from gateway.codes import FaultCode, GatewayState
 from gateway.demo.runner import DemoRig
+from gateway.events import EventLog
+from gateway.north.crane_source import NorthCrane
 from gateway.north.opcua_model import CRANES_HOISTS, DI, NAMESPACE, ROBOTICS
+from gateway.north.opcua_north import OpcUaNorth
 from tests.hil_support import recover
 from tests.north_opcua_support import (
     CRANE,
@@ -426,3 +431,51 @@ async def test_a_dead_cycle_is_shown_not_fatal(tmp_path: Path, pki: Pki, users: 
             await eventually(lambda: north.stats.passes > passes + 3, 5, "the loop goes on")
             text = await (await variable(client, "FaultText")).read_value()
             assert text, "the fault's text"
+
+
+async def test_two_cranes_on_one_server(
+    at_rest: DemoRig, tmp_path: Path, pki: Pki, users: Users
+) -> None:
+    """The site's several cranes: one object each under Cranes, each with its own axes,
+    alarm and access. The second is the one-axis lab rig, on a soft-PLC of its own, where
+    olivia is only a viewer."""
+    (tmp_path / "rig").mkdir()
+    with DemoRig("modbus", tmp_path / "rig") as second:
+        state = lambda: second.service.snapshot().supervisor.state  # noqa: E731
+        await eventually(lambda: state() is GatewayState.IDLE, 30, "the second crane idle")
+        config = north_config(pki, users, cranes={"bay-2": {"users": {"olivia": "viewer"}}})
+        cranes = [NorthCrane(CRANE, at_rest.service), NorthCrane("bay-2", second.service)]
+        actions = Actions(EventLog(), AuditLog(tmp_path / "audit.jsonl"))
+        async with (
+            OpcUaNorth(config, cranes, actions) as north,
+            session(north, pki, "olivia", users.operator) as client,
+        ):
+            ns = await client.get_namespace_index(NAMESPACE)
+            folder = await client.nodes.objects.get_child(f"{ns}:Cranes")
+            names = {(await c.read_browse_name()).Name for c in await folder.get_children()}
+            assert names == {CRANE, "bay-2"}
+            robotics = await client.get_namespace_index(ROBOTICS)
+            axes = await folder.get_child([f"{ns}:bay-2", f"{robotics}:Axes"])
+            assert [(await a.read_browse_name()).Name for a in await axes.get_children()] == [
+                "trolley"
+            ]
+            changes = Changes()
+            subscription = await client.create_subscription(50, changes)
+            await subscription.subscribe_events(
+                client.nodes.server, ua.ObjectIds.OffNormalAlarmType
+            )
+            await asyncio.sleep(0.3)
+            second.sim.operate("estop")
+            await eventually(lambda: bool(changes.events), 15, "the second crane's alarm")
+            assert {e.SourceName for e in changes.events} == {"bay-2"}
+            first_fault = client.get_node(north._cranes[CRANE].nodes.variables["FaultCode"].nodeid)
+            assert await first_fault.read_value() == int(
+                at_rest.service.snapshot().supervisor.fault
+            )
+            second_crane = north._cranes["bay-2"].nodes
+            with pytest.raises(BadUserAccessDenied):
+                await client.get_node(second_crane.crane.nodeid).call_method(
+                    second_crane.stop.nodeid
+                )
+            first = north._cranes[CRANE].nodes
+            await client.get_node(first.crane.nodeid).call_method(first.stop.nodeid)
