@@ -20,7 +20,9 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import os
+import shutil
 import tempfile
 import time
 from dataclasses import dataclass, field
@@ -31,9 +33,10 @@ import numpy as np
 from gateway.demo.runner import DemoRig, clear_start_up_fault, wait_for
 
 REPO = Path(__file__).resolve().parents[1]
-CRANES = [
-    {"rig": "lab-rig-2axis"},
-    {"profile": REPO / "plc_profiles" / "industrial-example-modbus.toml"},
+# a bundled rig by name, or a profile (copied: the rig points its copy's map at its soft-PLC)
+CRANES: list[str | Path] = [
+    "lab-rig-2axis",
+    REPO / "plc_profiles" / "industrial-example-modbus.toml",
 ]
 TICK = os.sysconf("SC_CLK_TCK")
 
@@ -103,16 +106,27 @@ def measure(rigs: list[DemoRig], seconds: float) -> Usage:
     return usage
 
 
+def linked(rig: DemoRig) -> bool:
+    return rig.service.snapshot().link.state == "connected"
+
+
 def run(n: int, seconds: float, workdir: Path) -> Usage:
     with contextlib.ExitStack() as stack:
         rigs = []
         for k in range(n):
             where = workdir / f"{n}-{k}"
             where.mkdir()
-            rig = stack.enter_context(DemoRig("modbus", where, **CRANES[k % len(CRANES)]))
+            crane = CRANES[k % len(CRANES)]
+            if isinstance(crane, Path):
+                copy = where / crane.name
+                shutil.copyfile(crane, copy)
+                rig = DemoRig("modbus", where, profile=copy)
+            else:
+                rig = DemoRig("modbus", where, rig=crane)
+            stack.enter_context(rig)
             rigs.append(rig)
         for rig in rigs:
-            wait_for(lambda rig=rig: rig.service.snapshot().link.state == "connected", 30, "link")
+            wait_for(functools.partial(linked, rig), 30, "the PLC link")
             clear_start_up_fault(rig.service)
         time.sleep(3.0)  # the planner workers' warm-up (scipy's import) is not steady state
         return measure(rigs, seconds)
