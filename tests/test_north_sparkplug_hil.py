@@ -329,7 +329,10 @@ async def test_births_data_by_exception_commands_and_rebirth(
         assert again.by_name()["bdSeq"].value() == 0
         for name in CRANES:
             births.learn(await host.wait_for("DBIRTH", name, after=before))
-        await until(lambda: state(site.rigs["bay-1"]) is GatewayState.IDLE, 30, "bay-1 idle")
+        # bay-1 at rest before the last seq check (its subject is the numbering, not the
+        # stop: a host stall that latched a fault during the stop leaves it at rest too)
+        bay_1 = site.rigs["bay-1"]
+        await until(lambda: trolley_at_rest(bay_1), 30, "bay-1 at rest", bay_1)
         await asyncio.sleep(0.5)
         check_seq(host.received())
     finally:
