@@ -86,6 +86,11 @@ class GatewaySettings(BaseSettings):
         description="append-only audit log (JSON lines); default crane-gateway-audit.jsonl "
         "next to the working profile (in the state directory when there is one)",
     )
+    site: Path | None = Field(
+        default=None,
+        description="site file: what the host serves north beside its cranes (OPC UA server, "
+        "MQTT Sparkplug B; gateway.site); none: nothing north but the REST API",
+    )
 
     @field_validator("api")
     @classmethod

@@ -50,7 +50,10 @@ from gateway.settings import (
 from gateway.settings import parse_listen as _parse_listen
 
 if TYPE_CHECKING:
+    from gateway.api.actions import Actions
     from gateway.api.server import ApiServer
+    from gateway.north.crane_source import NorthCrane
+    from gateway.site import SiteConfig
 
 log = logging.getLogger(__name__)
 
@@ -108,6 +111,15 @@ def register(commands: argparse._SubParsersAction) -> None:
         help="append-only JSON lines of every command and change "
         f"(${env_of('audit_log')}, default: crane-gateway-audit.jsonl next to the working "
         "profile, so in the state directory when there is one)",
+    )
+    run.add_argument(
+        "--site",
+        type=Path,
+        default=None,
+        metavar="SITE.toml",
+        help=f"site file (${env_of('site')}): the OPC UA server ([north.opcua]) and the MQTT "
+        "Sparkplug B session ([north.mqtt]) the host serves beside its cranes; off unless it "
+        "turns them on",
     )
     run.add_argument(
         "--profiles-dir",
@@ -210,6 +222,18 @@ def _door_line(server: ApiServer, prefix: str) -> str:
     return f"stop door on {server.door.url}{prefix}/stop and /health"
 
 
+async def _serve(
+    server: ApiServer, site: SiteConfig, cranes: list[NorthCrane], actions: Actions
+) -> None:
+    """The API, with the site's northbound views around it (started first, stopped last)."""
+    from gateway.north.views import north_views
+
+    async with north_views(site.north, cranes, actions) as started:
+        for line in started:
+            print(f"crane-gateway: {line}", flush=True)
+        await server.serve()
+
+
 def run_gateway(args: argparse.Namespace) -> int:
     settings = load_settings(
         {
@@ -221,6 +245,7 @@ def run_gateway(args: argparse.Namespace) -> int:
             "profiles_dir": args.profiles_dir,
             "state_dir": args.state_dir,
             "audit_log": args.audit_log,
+            "site": args.site,
             "log_level": args.log_level,
             "log_format": args.log_format,
         }
@@ -246,15 +271,19 @@ def run_gateway(args: argparse.Namespace) -> int:
     from gateway.api.stop_door import StopDoor
     from gateway.control.realtime import freeze_heap
     from gateway.health import cycle_alive
+    from gateway.north.crane_source import NorthCrane
     from gateway.plc.link_preflight import link_problems
     from gateway.plc.timing_probe import start_timing
     from gateway.sd_notify import SystemdNotifier
     from gateway.service import GatewayService
+    from gateway.site import SiteConfig, load_site
     from gateway.state_dir import working_profile
 
+    site = load_site(settings.site) if settings.site is not None else SiteConfig()
     # Validated and planned here, once: a stale table is a configuration error (exit 2)
     # before any process starts, and the cycle process takes the result as it is.
     service = GatewayService(working_profile(settings.profile, settings.state_dir))
+    cranes = [NorthCrane(service.profile.name, service)] if settings.site is not None else []
     plc = service.profile.plc
     if plc is None:
         raise ValueError(f"profile '{service.profile.name}' has no [plc] table: nothing to run")
@@ -302,7 +331,7 @@ def run_gateway(args: argparse.Namespace) -> int:
             # profile and its tables: some 150 000 objects) holds the GIL 60-75 ms here,
             # the stop door's thread included; frozen, it walks only what came since.
             log.info("API process: gc %s", freeze_heap(True))
-            asyncio.run(server.serve())
+            asyncio.run(_serve(server, site, cranes, app.state.api.actions))
     finally:
         notifier.stop()
         server.close()

@@ -1,0 +1,77 @@
+"""The site file: what the host's gateway serves beside its cranes (``run --site SITE.toml``).
+
+A crane's profile says how to drive that crane; what the plant's network sees of the site
+(the OPC UA server north, the MQTT Sparkplug B session) is one per host, however many
+cranes it runs, so it lives here and not in any profile. Everything is off unless the file
+turns it on, and every field is checked when the file is read: an unknown key or a bad
+value stops ``run`` with exit 2 naming the field, before any process starts.
+
+    [north.opcua]          # gateway.north.opcua_config.OpcUaNorthConfig
+    enabled = true
+    ...
+    [north.mqtt]           # gateway.north.sparkplug_config.SparkplugConfig
+    enabled = true
+    ...
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import TypeVar
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from gateway.north.opcua_config import OpcUaNorthConfig
+from gateway.north.sparkplug_config import SparkplugConfig
+from gateway.profiles import ProfileError, format_validation_error
+
+M = TypeVar("M", bound=BaseModel)
+
+
+class NorthConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    opcua: OpcUaNorthConfig = Field(
+        default_factory=OpcUaNorthConfig, description="the OPC UA server (Cranes & Hoists)"
+    )
+    mqtt: SparkplugConfig = Field(
+        default_factory=SparkplugConfig, description="the MQTT Sparkplug B edge node"
+    )
+
+
+class SiteConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    north: NorthConfig = Field(default_factory=NorthConfig)
+
+
+def load_site(path: Path) -> SiteConfig:
+    """Read and validate a site file; ProfileError (exit 2) with one clear line otherwise.
+    Relative paths in it (certificates, folders) are taken from the file's folder."""
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ProfileError(f"{path}: no such site file") from None
+    except tomllib.TOMLDecodeError as error:
+        raise ProfileError(f"{path}: not valid TOML: {error}") from None
+    try:
+        site = SiteConfig.model_validate(data)
+    except ValidationError as error:
+        message = f"{path}: {format_validation_error(error, SiteConfig)}"
+        raise ProfileError(message, error.errors(include_url=False)) from None
+    return _anchored(site, path.resolve().parent)
+
+
+def _anchored(model: M, base: Path) -> M:
+    """``model`` with every relative path in it taken from ``base``: a service's working
+    directory is nobody's choice, the site file's folder is the integrator's."""
+    changes: dict[str, object] = {}
+    for name, value in model:
+        if isinstance(value, Path) and not value.is_absolute():
+            changes[name] = base / value
+        elif isinstance(value, BaseModel):
+            changes[name] = _anchored(value, base)
+        elif isinstance(value, dict) and any(isinstance(v, BaseModel) for v in value.values()):
+            changes[name] = {key: _anchored(v, base) for key, v in value.items()}
+    return model.model_copy(update=changes) if changes else model
