@@ -1,19 +1,20 @@
 """A hardware-in-the-loop test run again when a measured host stall explains its fault.
 
-This machine's vCPUs are preempted by its host: now and then either process stalls for
-100 ms and more, even at a load of 1 (the soft-PLC records how far behind the wall clock
-it ran, the gateway how late each cycle's outputs were written). A stall longer than the
-protocol's limits rightly latches a fault: the link lost (nothing answered for
-link_loss_s), the PLC heartbeat stale, the cycle itself not scheduled for longer than the
-PLC's watchdog (CYCLE_STALLED, which it latches before the watchdog trip's drive fault), or
-the PLC's watchdog tripped by a stall of the soft-PLC's side (seen by the gateway as a drive
-fault). Such a fault says nothing about the code
-under test, so the test runs again, at most ``ATTEMPTS`` times in all, but only when a
-stall was *measured* that is long enough to cause the fault latched: at least its limit
-less two cycles. The gateway exchanges with the PLC only at its cycle slots, so the last
-good exchange before a stall can be up to a cycle before it began and the first good one
-after it up to a cycle after it ended: a stall of s leaves no good exchange for up to
-s + 2 cycles (seen here: a 79 ms soft-PLC stall, then the lab rig's 100 ms link loss).
+This machine's vCPUs are preempted by its host: now and then either process stalls for 100
+ms and more, even at a load of 1 (the soft-PLC records how far behind the wall clock it ran,
+the gateway how late each cycle's outputs were written). A stall longer than the protocol's
+limits rightly latches a fault: the link lost (nothing answered for link_loss_s), the PLC
+heartbeat stale, the cycle itself not scheduled for longer than the PLC's watchdog
+(CYCLE_STALLED, which it latches before the watchdog trip's drive fault), or the PLC's
+watchdog tripped by a stall of the soft-PLC's side (seen by the gateway as a drive fault),
+or a simulated SINAMICS drive's own telegram monitoring (F01910 after p2040 without a new
+telegram: the soft-PLC's catch-up after a stall is such a gap). Such a fault says nothing
+about the code under test, so the test runs again, at most ``ATTEMPTS`` times in all, but
+only when a stall was *measured* that is long enough to cause the fault latched: at least
+its limit less two cycles. The gateway exchanges with the PLC only at its cycle slots, so
+the last good exchange before a stall can be up to a cycle before it began and the first
+good one after it up to a cycle after it ended: a stall of s leaves no good exchange for up
+to s + 2 cycles (seen here: a 79 ms soft-PLC stall, then the lab rig's 100 ms link loss).
 Any other failure, or such a fault without such a stall, fails the test at once.
 pytest-rerunfailures does the running again, with fresh function-scoped fixtures.
 """
@@ -32,8 +33,11 @@ import pytest
 from gateway.codes import FaultCode, GatewayState
 from gateway.control.telemetry import Sample
 from gateway.demo.runner import DemoRig
+from gateway.profiles import load_profile
+from sim_plant.config import sim_config_from_profile
 
 ATTEMPTS = 3
+SINAMICS_TELEGRAM_LOSS = 1910  # F01910, the fieldbus setpoint timeout (sim_plant.sinamics)
 Test = TypeVar("Test", bound=Callable[..., None])
 
 
@@ -63,8 +67,15 @@ def stall_explaining_fault(rig: DemoRig, mark: Mark) -> str | None:
         FaultCode.CYCLE_STALLED: control.plc_watchdog_s,
     }
     tripped = (FaultCode.DRIVE_FAULT, FaultCode.PLC_WATCHDOG_TRIPPED)  # with or without its bit
+    telegram_limit = _telegram_monitoring_s(rig)
     if supervisor.fault in tripped and sim["watchdog_tripped"]:
         limit = control.plc_watchdog_s
+    elif (
+        supervisor.fault is FaultCode.DRIVE_FAULT
+        and sim["drive_fault_code"] == SINAMICS_TELEGRAM_LOSS
+        and telegram_limit
+    ):
+        limit = telegram_limit  # the drive's own fieldbus monitoring (p2040) saw the stall
     elif supervisor.fault in limits:
         limit = limits[supervisor.fault]
     else:
@@ -81,6 +92,15 @@ def stall_explaining_fault(rig: DemoRig, mark: Mark) -> str | None:
         f"(soft-PLC {sim_stall_s * 1e3:.0f} ms, gateway {gateway_stall_s * 1e3:.0f} ms; "
         f"limit {limit * 1e3:.0f} ms)"
     )
+
+
+def _telegram_monitoring_s(rig: DemoRig) -> float | None:
+    """The simulated SINAMICS drive's p2040 (F01910 after that long without a telegram), or
+    None where the rig's drive is another model."""
+    config = sim_config_from_profile(load_profile(rig.profile))
+    if config.drive.model != "sinamics_telegram1":
+        return None
+    return config.sinamics.telegram_monitoring_s
 
 
 def _until_faulted(rig: DemoRig, mark: Mark) -> list[Sample]:

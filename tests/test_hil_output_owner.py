@@ -137,6 +137,7 @@ def test_a_rogue_writer_never_moves_the_trolley_while_the_gateway_beats(rig: Dem
 
 
 @pytest.mark.parametrize("rig", ["modbus"], indirect=True)  # the registers
+@rerun_after_host_stalls
 def test_a_killed_cycle_s_registers_read_safe_within_the_watchdog_time(rig: DemoRig) -> None:
     plc = load_profile(rig.profile).plc
     assert plc is not None and plc.modbus is not None

@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from gateway.physics.erl_table import ErlTable
@@ -182,6 +182,7 @@ segments_strategy = st.lists(
 @pytest.mark.slow
 @settings(max_examples=80, deadline=None)
 @given(raw=segments_strategy, jump=st.floats(0.0, 3.0), jump_share=st.floats(0.0, 0.5))
+@example(raw=[(2.0, 1.0, 0.0, 0.0), (2.0, 0.01, 0.0, 1.0)], jump=0.0, jump_share=0.0)
 def test_shape_evaluation_matches_the_sum_of_its_segments(raw, jump, jump_share) -> None:
     """Overlapping ramps and a jump: the knot table gives what summing segments gives."""
     area = sum(0.5 * (a0 + a1) * d for _, d, a0, a1 in raw)
@@ -208,10 +209,14 @@ def test_shape_evaluation_matches_the_sum_of_its_segments(raw, jump, jump_share)
     ]
     probes += list(np.linspace(-0.5, shape.duration + 0.5, 301))
     values = shape.values(np.array(probes))
+    # s moves at up to the peak acceleration per second: a time a few ulps off at t ~ 2 s
+    # (a knot as t0 + d, a probe) is that many ulps times the slope in s. A 0.01 s ramp to
+    # 200 /s (a generated case) left 4.3e-12, within 1e-12 per unit of slope.
+    tolerance = 1e-12 * max(1.0, max(max(abs(seg.a0), abs(seg.a1)) for seg in segments))
     for t, vectorised in zip(probes, values, strict=True):
         s, a = reference(t)
-        assert shape.value(t) == pytest.approx(s, abs=1e-12)
-        assert vectorised == pytest.approx(s, abs=1e-12)
+        assert shape.value(t) == pytest.approx(s, abs=tolerance)
+        assert vectorised == pytest.approx(s, abs=tolerance)
         assert shape.acceleration(t) == pytest.approx(a, abs=1e-9)
 
 
