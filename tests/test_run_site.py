@@ -20,9 +20,10 @@ import pytest
 from gateway.cli import main
 from gateway.cli_commands.run_command import TOKEN_ENV, TOKEN_FILE_ENV
 from gateway.profiles import load_profile
+from gateway.site import load_site
 from tests.api_support import TOKEN, SoftPlcProcess, two_axis_profile_copy
 from tests.mosquitto_support import Mosquitto, Subscriber
-from tests.sim_support import LAB_RIG_MODBUS
+from tests.sim_support import LAB_RIG_MODBUS, REPO
 
 
 @pytest.fixture(autouse=True)
@@ -114,3 +115,12 @@ async def test_run_with_a_site_file_births_its_crane_over_sparkplug_and_dies_cle
     assert host.received("NDEATH"), [m.kind for m in host.received()]
     assert crane == load_profile(profile).name  # the crane is a device by its profile's name
     assert (tmp_path / "mqtt-buffer").is_dir()  # relative to the site file, not the cwd
+
+
+def test_the_documented_site_example_validates_with_relative_paths_from_its_folder() -> None:
+    example = REPO / "docs" / "site-example.toml"
+    site = load_site(example)
+    assert site.north.opcua.enabled and site.north.mqtt.enabled
+    assert site.north.opcua.certificate == example.parent / "opcua" / "server-cert.der"
+    assert site.north.mqtt.tls is not None and site.north.mqtt.tls.ca_file is not None
+    assert site.north.mqtt.tls.ca_file.parent == example.parent / "mqtt"
