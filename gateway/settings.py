@@ -21,6 +21,8 @@ from typing import Any, Literal
 from pydantic import Field, SecretStr, ValidationError, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from gateway.north.sparkplug_config import environment_variables as mqtt_environment_variables
+
 ENV_PREFIX = "CRANE_GATEWAY_"
 DEFAULT_API = "127.0.0.1:8080"
 # The stop door (gateway.api.stop_door): "auto" is loopback at the API's port + 1.
@@ -143,11 +145,13 @@ def load_settings(flags: Mapping[str, Any]) -> GatewaySettings:
 
     pydantic-settings reads the process environment (init arguments, the flags, take
     precedence over it); a state directory falls back to systemd's ``$STATE_DIRECTORY``.
-    Unknown ``CRANE_GATEWAY_*`` variables are refused: a typo must not pass silently as a
-    default. SettingsError names the knob by the source it came from.
+    Unknown ``CRANE_GATEWAY_*`` variables are refused (the MQTT session's own
+    ``CRANE_GATEWAY_MQTT_*`` are known): a typo must not pass silently as a default.
+    SettingsError names the knob by the source it came from.
     """
     environ = os.environ
     known = {env_of(name) for name in GatewaySettings.model_fields}
+    known |= mqtt_environment_variables()  # the site's MQTT session reads these (gateway.site)
     unknown = sorted(k for k in environ if k.startswith(ENV_PREFIX) and k not in known)
     if unknown:
         raise SettingsError(f"{unknown[0]}: no such setting (known: {', '.join(sorted(known))})")

@@ -17,13 +17,14 @@ value stops ``run`` with exit 2 naming the field, before any process starts.
 from __future__ import annotations
 
 import tomllib
+from collections.abc import Mapping
 from pathlib import Path
 from typing import TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from gateway.north.opcua_config import OpcUaNorthConfig
-from gateway.north.sparkplug_config import SparkplugConfig
+from gateway.north.sparkplug_config import SparkplugConfig, with_environment
 from gateway.profiles import ProfileError, format_validation_error
 
 M = TypeVar("M", bound=BaseModel)
@@ -44,6 +45,20 @@ class SiteConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     north: NorthConfig = Field(default_factory=NorthConfig)
+
+    @property
+    def serves_north(self) -> bool:
+        return self.north.opcua.enabled or self.north.mqtt.enabled
+
+
+def site_from(path: Path | None, environ: Mapping[str, str] | None = None) -> SiteConfig:
+    """The site as ``run`` serves it: the file's (or nothing enabled without one), with the
+    MQTT session's ``CRANE_GATEWAY_MQTT_*`` over it, checked before anything starts."""
+    site = load_site(path) if path is not None else SiteConfig()
+    mqtt = with_environment(site.north.mqtt, environ)
+    if mqtt is site.north.mqtt:
+        return site
+    return site.model_copy(update={"north": site.north.model_copy(update={"mqtt": mqtt})})
 
 
 def load_site(path: Path) -> SiteConfig:

@@ -124,3 +124,15 @@ def test_the_documented_site_example_validates_with_relative_paths_from_its_fold
     assert site.north.opcua.certificate == example.parent / "opcua" / "server-cert.der"
     assert site.north.mqtt.tls is not None and site.north.mqtt.tls.ca_file is not None
     assert site.north.mqtt.tls.ca_file.parent == example.parent / "mqtt"
+
+
+def test_the_mqtt_environment_is_checked_before_anything_starts(
+    capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """No site file, the broker from the environment: a bad port stops `run` at once,
+    naming the variable (nothing was started, so nothing had to be stopped)."""
+    monkeypatch.setenv("CRANE_GATEWAY_MQTT_ENABLED", "true")
+    monkeypatch.setenv("CRANE_GATEWAY_MQTT_PORT", "0")
+    status = main(["run", "--profile", str(LAB_RIG_MODBUS), "--api", "127.0.0.1:0"])
+    err = capsys.readouterr().err
+    assert status == 2 and err.count("\n") == 1 and "CRANE_GATEWAY_MQTT_PORT" in err, err

@@ -225,7 +225,11 @@ def _door_line(server: ApiServer, prefix: str) -> str:
 async def _serve(
     server: ApiServer, site: SiteConfig, cranes: list[NorthCrane], actions: Actions
 ) -> None:
-    """The API, with the site's northbound views around it (started first, stopped last)."""
+    """The API, with the site's northbound views around it (started first, stopped last).
+    Without any, their libraries (asyncua's server, MQTT) are never imported."""
+    if not site.serves_north:
+        await server.serve()
+        return
     from gateway.north.views import north_views
 
     async with north_views(site.north, cranes, actions) as started:
@@ -276,14 +280,14 @@ def run_gateway(args: argparse.Namespace) -> int:
     from gateway.plc.timing_probe import start_timing
     from gateway.sd_notify import SystemdNotifier
     from gateway.service import GatewayService
-    from gateway.site import SiteConfig, load_site
+    from gateway.site import site_from
     from gateway.state_dir import working_profile
 
-    site = load_site(settings.site) if settings.site is not None else SiteConfig()
+    site = site_from(settings.site, os.environ)
     # Validated and planned here, once: a stale table is a configuration error (exit 2)
     # before any process starts, and the cycle process takes the result as it is.
     service = GatewayService(working_profile(settings.profile, settings.state_dir))
-    cranes = [NorthCrane(service.profile.name, service)] if settings.site is not None else []
+    cranes = [NorthCrane(service.profile.name, service)] if site.serves_north else []
     plc = service.profile.plc
     if plc is None:
         raise ValueError(f"profile '{service.profile.name}' has no [plc] table: nothing to run")

@@ -145,6 +145,12 @@ ENV_FIELDS: dict[str, tuple[str, ...]] = {
 }
 
 
+def environment_variables() -> frozenset[str]:
+    """Every ``CRANE_GATEWAY_MQTT_*`` variable this config reads (``run`` refuses other
+    ``CRANE_GATEWAY_*`` names, so a typo does not pass as a default)."""
+    return frozenset({PASSWORD_VARIABLE, *(ENV_PREFIX + suffix for suffix in ENV_FIELDS)})
+
+
 def with_environment(
     config: SparkplugConfig, environ: Mapping[str, str] | None = None
 ) -> SparkplugConfig:

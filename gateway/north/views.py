@@ -16,7 +16,6 @@ from gateway.api.actions import Actions
 from gateway.north.commands import NorthCommands
 from gateway.north.crane_source import NorthCrane
 from gateway.north.opcua_north import OpcUaNorth
-from gateway.north.sparkplug_config import with_environment
 from gateway.north.sparkplug_node import SparkplugNode
 from gateway.site import NorthConfig
 
@@ -27,11 +26,11 @@ log = logging.getLogger(__name__)
 async def north_views(
     config: NorthConfig, cranes: Sequence[NorthCrane], actions: Actions
 ) -> AsyncIterator[list[str]]:
-    """Start what ``config`` enables for ``cranes``; yields a line per view started (where
-    a client finds it), stops them on leaving. The MQTT settings take the environment's
-    ``CRANE_GATEWAY_MQTT_*`` over the site file's (ValueError naming both)."""
+    """Start what ``config`` enables for ``cranes`` (the environment already applied:
+    ``gateway.site.site_from``); yields a line per view started (where a client finds it),
+    stops them on leaving."""
     started: list[str] = []
-    mqtt = with_environment(config.mqtt)
+    mqtt = config.mqtt
     async with AsyncExitStack() as stack:
         if config.opcua.enabled:
             server = OpcUaNorth(config.opcua, cranes, actions)
