@@ -128,7 +128,8 @@ def rerun_after_host_stalls(test: Test) -> Test:
         mark = Mark.of(rig)
         try:
             test(rig, *args, **kwargs)
-        except AssertionError as error:
+        # RuntimeError: the demo runner's "the gateway faulted during ..."
+        except (AssertionError, RuntimeError) as error:
             why = stall_explaining_fault(rig, mark)
             if why is None:
                 raise

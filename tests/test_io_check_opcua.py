@@ -12,12 +12,13 @@ import re
 from pathlib import Path
 
 import pytest
+import tomlkit
 
 from gateway import cli
 from gateway.profiles import load_profile
 from sim_plant.process_image import ProcessImage
 from tests.image_support import inputs
-from tests.sim_support import endpoint_port, opcua_server
+from tests.sim_support import LOOPBACK_CONTROL, endpoint_port, opcua_server
 
 pytestmark = [pytest.mark.protocol]
 
@@ -25,8 +26,15 @@ LAB = Path(__file__).resolve().parent.parent / "plc_profiles" / "lab-rig-opcua.t
 
 
 def _copy(directory: Path, text: str, name: str) -> Path:
+    """``text`` at the loopback tests' timing: the server answers from this test's own
+    process, beside the check's thread, so a 20 ms answer here is that contention, and the
+    lab rig's 15 ms request timeout would make the timing verdict, not the tags, fail it."""
+    document = tomlkit.parse(text)
+    control = document.setdefault("control", tomlkit.table())
+    for field in LOOPBACK_CONTROL.model_fields_set:
+        control[field] = getattr(LOOPBACK_CONTROL, field)  # type: ignore[index]
     path = directory / name
-    path.write_text(text, encoding="utf-8")
+    path.write_text(tomlkit.dumps(document), encoding="utf-8")
     return path
 
 
