@@ -53,17 +53,18 @@ class DeadlineTimer:
     def __init__(self, loop: asyncio.AbstractEventLoop) -> None:
         flags = os.O_NONBLOCK | os.O_CLOEXEC  # TFD_NONBLOCK, TFD_CLOEXEC
         self._fd = _checked(_libc.timerfd_create(_CLOCK_MONOTONIC, flags), "timerfd_create")
-        self._loop = loop
         self._waiter: asyncio.Future[None] | None = None
         loop.add_reader(self._fd, self._fired)
-        weakref.finalize(loop, os.close, self._fd)  # the fd lives as long as its loop
+        # The fd lives as long as its loop; no reference back to the loop, so that a pool
+        # keyed weakly by loops (``MonotonicClock``) lets a finished one go.
+        weakref.finalize(loop, os.close, self._fd)
 
     async def wait(self, deadline: float) -> None:
         """Return once ``time.monotonic()`` has reached ``deadline``."""
         seconds = int(deadline // 1)
         nanoseconds = min(int((deadline - seconds) * 1e9) + 1, 999_999_999)  # never early
         spec = _Itimerspec(_Timespec(0, 0), _Timespec(seconds, nanoseconds))
-        self._waiter = self._loop.create_future()
+        self._waiter = asyncio.get_running_loop().create_future()
         _checked(
             _libc.timerfd_settime(self._fd, _TFD_TIMER_ABSTIME, ctypes.byref(spec), None),
             "timerfd_settime",

@@ -4,6 +4,8 @@ moves only with the plant and only as far as its driver allows."""
 from __future__ import annotations
 
 import asyncio
+import gc
+import os
 import time
 
 import pytest
@@ -73,3 +75,19 @@ async def test_the_plant_clock_steps_the_soft_plc_to_each_deadline() -> None:
     assert woken[-3:] == pytest.approx([0.103, 0.123, 0.144]) and plc.ticks == 144
     task.cancel()
     await asyncio.gather(task, return_exceptions=True)
+
+
+def test_a_finished_loop_takes_its_timer_fd_with_it() -> None:
+    """Each asyncio.run has a loop of its own; its timer fd must not outlive it (a test
+    suite runs thousands of loops, a process that leaks an fd each runs out)."""
+
+    async def wait_once() -> None:
+        await MONOTONIC.sleep_until(MONOTONIC.now() + 0.001)
+
+    asyncio.run(wait_once())
+    gc.collect()
+    before = len(os.listdir("/proc/self/fd"))
+    for _ in range(20):
+        asyncio.run(wait_once())
+    gc.collect()
+    assert len(os.listdir("/proc/self/fd")) <= before
