@@ -124,13 +124,15 @@ def rerun_after_host_stalls(test: Test) -> Test:
     """
 
     @functools.wraps(test)
-    def run(rig: DemoRig, *args: Any, **kwargs: Any) -> None:
-        mark = Mark.of(rig)
+    def run(rig: DemoRig | tuple[Any, ...], *args: Any, **kwargs: Any) -> None:
+        # a fixture may hand the rig over with what it serves beside it: (rig, url)
+        demo = rig if isinstance(rig, DemoRig) else next(r for r in rig if isinstance(r, DemoRig))
+        mark = Mark.of(demo)
         try:
             test(rig, *args, **kwargs)
         # RuntimeError: the demo runner's "the gateway faulted during ..."
         except (AssertionError, RuntimeError) as error:
-            why = stall_explaining_fault(rig, mark)
+            why = stall_explaining_fault(demo, mark)
             if why is None:
                 raise
             print(f"\n{test.__name__}: {why}", file=sys.stderr)

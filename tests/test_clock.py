@@ -34,7 +34,7 @@ async def test_overlapping_waits_each_wake_at_their_own_deadline() -> None:
     before its deadline, whose timer must not wake the next waiter early."""
     start = MONOTONIC.now()
     cancelled = asyncio.create_task(MONOTONIC.sleep_until(start + 0.020))
-    await asyncio.sleep(0.005)
+    await asyncio.sleep(0)  # it arms its timer and waits; cancelled before it could fire
     cancelled.cancel()
     woke: dict[str, float] = {}
 

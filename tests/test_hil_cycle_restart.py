@@ -27,6 +27,7 @@ from gateway.codes import FaultCode, GatewayState
 from gateway.demo.runner import DemoRig
 from tests.api_support import AUTH, TOKEN
 from tests.hil_support import idle, press_until_cruising, state, wait_until
+from tests.host_faults import rerun_after_host_stalls
 
 pytestmark = [pytest.mark.hil]
 
@@ -73,6 +74,7 @@ def rig(tmp_path: Path) -> Iterator[tuple[DemoRig, str]]:
             serving.join(10)
 
 
+@rerun_after_host_stalls
 def test_killed_cycle_mid_move_the_plc_stops_the_crane_and_a_new_cycle_needs_reset_and_press(
     rig: tuple[DemoRig, str],
 ) -> None:
