@@ -83,6 +83,9 @@ class AuditRecord(BaseModel):
     old: Any = None
     new: Any = None
     detail: str = Field(default="", description="why it was refused or failed")
+    crane: str = Field(
+        default="", description="the site's crane it concerns ('': the only one, or the site)"
+    )
 
 
 def now_iso() -> str:
@@ -133,9 +136,15 @@ def handling(request: AuditRequest) -> Iterator[AuditRequest]:
 
 
 class AuditLog:
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, crane: str = "", lock: threading.Lock | None = None) -> None:
         self.path = path
-        self._lock = threading.Lock()
+        self.crane = crane
+        self._lock = lock or threading.Lock()
+
+    def for_crane(self, name: str) -> AuditLog:
+        """The same file, its lines naming crane ``name``: a site keeps one audit log for
+        all its cranes, each line written whole under the one lock."""
+        return AuditLog(self.path, name, self._lock)
 
     def begin(self, who: Identity | None, action: str) -> AuditRequest:
         """A new request by ``who`` (None: a token that names nobody); nothing written yet."""
@@ -202,6 +211,7 @@ class AuditLog:
             old=clip(old),
             new=clip(new),
             detail=clip_message(detail),
+            crane=self.crane,
         )
         line = record.model_dump_json() + "\n"
         try:

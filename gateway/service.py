@@ -237,6 +237,18 @@ class GatewayService:
     def stop(self, timeout: float = 5.0) -> None:
         self._cycle.stop(timeout)
 
+    def restart(self) -> None:
+        """Restart this crane's cycle process alone, at rest, with the saved profile: what
+        applies only after a restart (the PLC link, the cycle timing) then runs. Raises
+        MoveInProgress while an axis moves; ValueError when the saved profile needs the
+        gateway's restart (``CycleHost.restart``); RuntimeError when the new process does
+        not start. Blocks for the new process's start (a few seconds): not on a loop."""
+        with self._update_lock:
+            if self.moving():
+                raise MoveInProgress("an axis is moving: stop the crane before restarting it")
+            self._cycle.restart(plan_profile(self.profile))
+            self.io_tags = io_tags(self.profile)
+
     # -- what the API calls ---------------------------------------------------------------------
 
     def snapshot(self) -> ServiceSnapshot:

@@ -90,8 +90,9 @@ class GatewaySettings(BaseSettings):
     )
     site: Path | None = Field(
         default=None,
-        description="site file: what the host serves north beside its cranes (OPC UA server, "
-        "MQTT Sparkplug B; gateway.site); none: nothing north but the REST API",
+        description="site file: the cranes this host runs and what it serves north beside "
+        "them (OPC UA server, MQTT Sparkplug B; gateway.site); none: the one crane of the "
+        "profile, nothing north but the REST API",
     )
 
     @field_validator("api")

@@ -1,11 +1,17 @@
-"""The site file: what the host's gateway serves beside its cranes (``run --site SITE.toml``).
+"""The site file: the cranes one host runs, and what it serves beside them (``run --site``).
 
-A crane's profile says how to drive that crane; what the plant's network sees of the site
-(the OPC UA server north, the MQTT Sparkplug B session) is one per host, however many
-cranes it runs, so it lives here and not in any profile. Everything is off unless the file
-turns it on, and every field is checked when the file is read: an unknown key or a bad
-value stops ``run`` with exit 2 naming the field, before any process starts.
+A crane's profile says how to drive that crane; which cranes share the host, and what the
+plant's network sees of the site (the OPC UA server north, the MQTT Sparkplug B session),
+is one per host however many cranes it runs, so it lives here and not in any profile.
+Everything north is off unless the file turns it on, and every field is checked when the
+file is read: an unknown key, a bad value or a crane named twice stops ``run`` with exit 2
+naming the field, before any process starts. Without ``[cranes]`` the site is the one
+crane of ``--profile``.
 
+    [cranes.bay-1]         # the crane's name on the site: its URL, browse name, device id
+    profile = "bay-1.toml"
+    [cranes.bay-2]
+    profile = "bay-2.toml"
     [north.opcua]          # gateway.north.opcua_config.OpcUaNorthConfig
     enabled = true
     ...
@@ -19,10 +25,11 @@ from __future__ import annotations
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
-from typing import TypeVar
+from typing import Annotated, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from gateway.north.crane_source import CRANE_NAME_PATTERN
 from gateway.north.opcua_config import OpcUaNorthConfig
 from gateway.north.sparkplug_config import SparkplugConfig, with_environment
 from gateway.profiles import ProfileError, format_validation_error
@@ -41,9 +48,29 @@ class NorthConfig(BaseModel):
     )
 
 
+class SiteCrane(BaseModel):
+    """One crane of the site: its profile, and where its working copy is kept."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    profile: Path = Field(description="the crane's profile (relative: from the site file)")
+    state_dir: Path | None = Field(
+        default=None,
+        description="writable folder for this crane's working profile (default: the run's "
+        "state directory's folder named after the crane, when there is one)",
+    )
+
+
+CraneName = Annotated[str, Field(pattern=CRANE_NAME_PATTERN)]
+
+
 class SiteConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
+    cranes: dict[CraneName, SiteCrane] = Field(
+        default_factory=dict,
+        description="the cranes this host runs, by name (none: the one of --profile)",
+    )
     north: NorthConfig = Field(default_factory=NorthConfig)
 
     @property

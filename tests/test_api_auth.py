@@ -35,6 +35,7 @@ CHANGES = [
     ("POST", "/api/v1/reset", None),
     ("POST", "/api/v1/settle", None),
     ("PUT", "/api/v1/payload", {"id": 1}),
+    ("POST", "/api/v1/restart", None),
     ("DELETE", "/api/v1/session", None),
 ]
 # The login takes the token in its body: the one state-changing route without a credential

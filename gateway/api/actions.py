@@ -73,10 +73,16 @@ class Actions:
         self.audit = audit
 
     def command(
-        self, who: Identity, action: str, text: str, old: Any = None, new: Any = None
+        self,
+        who: Identity,
+        action: str,
+        text: str,
+        old: Any = None,
+        new: Any = None,
+        status: int = 202,
     ) -> None:
         self._events.record("command", "info", text, who.name, target=action)
-        self.audit.append(who, action, action, "done", old, new, status=202)
+        self.audit.append(who, action, action, "done", old, new, status=status)
 
     def config_changed(
         self, who: Identity, action: str, change: ProfileChange, status: int | None = 200

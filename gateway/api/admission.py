@@ -33,6 +33,7 @@ from collections.abc import Awaitable, Callable, Mapping
 from typing import Any
 
 from gateway.api.auth import API_PREFIX
+from gateway.api.crane_paths import routed_path
 
 RESERVED = frozenset({("POST", f"{API_PREFIX}/stop"), ("GET", f"{API_PREFIX}/health")})
 RESERVED_SLOTS = 8
@@ -44,8 +45,10 @@ Send = Callable[[dict[str, Any]], Awaitable[None]]
 
 
 def reserved(scope: Mapping[str, Any]) -> bool:
-    """An HTTP request for stop or liveness (path as routed, without a trailing slash)."""
-    return (scope.get("method"), scope.get("path")) in RESERVED
+    """An HTTP request for stop or liveness (path as routed, without a trailing slash),
+    a site's crane's (``/api/v1/cranes/{name}/stop``) as much as a one-crane gateway's."""
+    path = scope.get("path")
+    return (scope.get("method"), routed_path(path) if isinstance(path, str) else path) in RESERVED
 
 
 class Ticket:

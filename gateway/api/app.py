@@ -1,4 +1,8 @@
-"""The FastAPI application: ``create_app(service, token, profiles_dir, users_file=...)``.
+"""The FastAPI application of one crane: ``create_app(service, token, profiles_dir, ...)``.
+
+A site of several cranes builds one per crane with ``create_crane_app``, all sharing the
+site's tokens, logins and audit log (``gateway.api.access``), behind one dispatcher
+(``gateway.api.site_app``).
 
 The app does not own the service's lifecycle (``crane-gateway run`` starts and stops it);
 it owns what it creates itself: the telemetry streams and the ERL solve jobs, both ended
@@ -22,6 +26,7 @@ from fastapi.exceptions import RequestValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from gateway.api import dashboard
+from gateway.api.access import SiteAccess
 from gateway.api.actions import Actions
 from gateway.api.audit_door import AuditDoor
 from gateway.api.auth import API_PREFIX, OPERATOR_PATHS
@@ -29,7 +34,6 @@ from gateway.api.context import ApiContext, request_log_limit
 from gateway.api.docs import docs_router
 from gateway.api.errors import body_not_json, validation_failed
 from gateway.api.guard import RequestGuard
-from gateway.api.login_limit import LoginLimit
 from gateway.api.profile_writer import ProfileWriter
 from gateway.api.routes import (
     commands,
@@ -40,22 +44,21 @@ from gateway.api.routes import (
     metrics,
     plan,
     profiles,
+    restart,
     session,
     status,
     telemetry,
 )
-from gateway.api.sessions import SessionStore
 from gateway.api.stream import TelemetryStreams
 from gateway.audit import DEFAULT_NAME as AUDIT_NAME
-from gateway.audit import AuditLog
 from gateway.control.from_profile import payload_from_plc
 from gateway.events import EventLog
 from gateway.jobs.solve_jobs import ErlJob, ErlJobRunner
 from gateway.service import GatewayService
 from gateway.state_events import StateEvents
-from gateway.tokens import Identity, Role, TokenStore
+from gateway.tokens import Identity, Role
 
-__all__ = ["API_PREFIX", "create_app"]
+__all__ = ["API_PREFIX", "create_app", "create_crane_app"]
 UNKNOWN = Identity("unknown", Role.ENGINEER)  # a job whose starter was not kept
 
 
@@ -73,7 +76,16 @@ def create_app(
     get 403). ``audit_file``: the audit log (``gateway.audit``), by default next to the
     profile.
     """
-    audit = AuditLog(audit_file or service.profile_path.with_name(AUDIT_NAME))
+    audit_path = audit_file or service.profile_path.with_name(AUDIT_NAME)
+    return create_crane_app(service, profiles_dir, SiteAccess.open(token, users_file, audit_path))
+
+
+def create_crane_app(
+    service: GatewayService, profiles_dir: Path, access: SiteAccess, crane: str = ""
+) -> FastAPI:
+    """The REST API of the site's crane ``crane`` ('': a gateway of one crane), with the
+    site's ``access``; its audit lines name the crane."""
+    audit = access.audit.for_crane(crane) if crane else access.audit
     writer = ProfileWriter(service, audit)
 
     async def apply_when_passed(job: ErlJob) -> None:
@@ -95,7 +107,7 @@ def create_app(
     transport = service.profile.plc.transport if service.profile.plc else "none"
     api = ApiContext(
         service=service,
-        tokens=TokenStore(token, users_file),
+        tokens=access.tokens,
         profiles_dir=Path(profiles_dir),
         streams=TelemetryStreams(service.telemetry),
         jobs=ErlJobRunner(on_done=apply_when_passed),
@@ -104,8 +116,8 @@ def create_app(
         state_events=StateEvents(event_log, payload_from_plc(service.profile), transport),
         actions=Actions(event_log, audit),
         job_owners={},
-        sessions=SessionStore(),
-        login_limit=LoginLimit(),
+        sessions=access.sessions,
+        login_limit=access.login_limit,
     )
 
     @asynccontextmanager
@@ -149,7 +161,19 @@ def create_app(
     app.add_middleware(  # outermost
         AuditDoor, audit=audit, tokens=api.tokens, sessions=api.sessions, prefix=API_PREFIX
     )
-    for module in (status, io, telemetry, config, profiles, erl, plan, commands, events, session):
+    for module in (
+        status,
+        io,
+        telemetry,
+        config,
+        profiles,
+        erl,
+        plan,
+        commands,
+        restart,
+        events,
+        session,
+    ):
         app.include_router(module.router, prefix=API_PREFIX)
     app.include_router(metrics.router)
     app.include_router(dashboard.router)  # `/` and `/dashboard/*`: the operator page

@@ -64,6 +64,7 @@ from fastapi import FastAPI
 
 from gateway.api.context import ApiContext
 from gateway.api.http_protocol import GuardedH11Protocol, GuardedState
+from gateway.api.site_app import SiteApp
 from gateway.logs import rate_limit
 
 if TYPE_CHECKING:
@@ -106,6 +107,11 @@ class GuardedServer(uvicorn.Server):
         super().handle_exit(sig, frame)
 
 
+def _streams_of(app: FastAPI) -> Callable[[], None]:
+    api: ApiContext = app.state.api
+    return api.streams.close
+
+
 class ApiServer:
     """One uvicorn server for one app; ``serve`` runs until ``request_exit`` or a signal.
 
@@ -113,8 +119,11 @@ class ApiServer:
     door serves from once this server listens until after it has shut down: stop is the
     last thing to go."""
 
-    def __init__(self, app: FastAPI, host: str, port: int, door: StopDoor | None = None) -> None:
-        self._api: ApiContext = app.state.api
+    def __init__(
+        self, app: FastAPI | SiteApp, host: str, port: int, door: StopDoor | None = None
+    ) -> None:
+        """``app``: one crane's, or a site's (its cranes' apps behind one dispatcher)."""
+        self._close_streams = app.close_streams if isinstance(app, SiteApp) else _streams_of(app)
         self.door = door
         self.socket = bind(host, port)
         self.host = host
@@ -130,7 +139,7 @@ class ApiServer:
             access_log=False,  # 50 Hz pollers would flood it, and logging costs the GIL
             timeout_graceful_shutdown=GRACE_S,
         )
-        self.server = GuardedServer(config, self._api.streams.close, self._start_door)
+        self.server = GuardedServer(config, self._close_streams, self._start_door)
         self._log_limit = rate_limit(logging.getLogger("uvicorn.error"))
 
     @property
@@ -144,7 +153,7 @@ class ApiServer:
 
     def request_exit(self) -> None:
         """Begin a graceful shutdown (safe in a signal handler: it only sets flags)."""
-        self._api.streams.close()
+        self._close_streams()
         self.server.should_exit = True
 
     async def serve(self) -> None:

@@ -23,7 +23,7 @@ import asyncio
 import logging
 import os
 import signal
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -53,6 +53,9 @@ if TYPE_CHECKING:
     from gateway.api.actions import Actions
     from gateway.api.server import ApiServer
     from gateway.north.crane_source import NorthCrane
+    from gateway.plc.timing import TimingVerdict
+    from gateway.profiles import Profile
+    from gateway.service import GatewayService
     from gateway.site import SiteConfig
 
 log = logging.getLogger(__name__)
@@ -216,6 +219,20 @@ def _listening(host: str, port: int, option: str) -> Iterator[None]:
         raise ValueError(message) from None
 
 
+def _timing_refusals(
+    services: Mapping[str, GatewayService],
+    start_timing: Callable[[Profile], TimingVerdict | None],
+) -> list[str]:
+    """Each crane's timing against its PLC's measured answer; what any refuses, by crane."""
+    refusals: list[str] = []
+    for name, service in services.items():
+        timing = start_timing(service.profile)
+        if timing is not None and timing.refusals:
+            who = f"crane {name}: " if len(services) > 1 else ""
+            refusals.extend(f"{who}{refusal}" for refusal in timing.refusals)
+    return refusals
+
+
 def _door_line(server: ApiServer, prefix: str) -> str:
     if server.door is None:
         return f"no stop door ({flag_of('stop_api')} {STOP_API_OFF})"
@@ -255,8 +272,6 @@ def run_gateway(args: argparse.Namespace) -> int:
         }
     )
     logs.configure(settings.log_level, settings.log_format)
-    if settings.profile is None:
-        raise ValueError(f"no profile: give --profile FILE or set {env_of('profile')}")
     host, port = settings.listen
     door_at = settings.stop_listen
     token_file = args.token_file or (None if settings.token else settings.token_file)
@@ -270,34 +285,39 @@ def run_gateway(args: argparse.Namespace) -> int:
                 "on 127.0.0.1)"
             )
     # Imported here: the offline commands (plan, compare) need no web server.
-    from gateway.api.app import API_PREFIX, create_app
+    from gateway.api.access import SiteAccess
+    from gateway.api.actions import Actions
+    from gateway.api.app import API_PREFIX, create_crane_app
     from gateway.api.server import ApiServer
+    from gateway.api.site_app import SiteApp
+    from gateway.api.site_index import create_site_index
     from gateway.api.stop_door import StopDoor
+    from gateway.cli_commands.site_cranes import site_cranes
     from gateway.control.realtime import freeze_heap
+    from gateway.events import EventLog
     from gateway.health import cycle_alive
     from gateway.north.crane_source import NorthCrane
-    from gateway.plc.link_preflight import link_problems
     from gateway.plc.timing_probe import start_timing
     from gateway.sd_notify import SystemdNotifier
-    from gateway.service import GatewayService
     from gateway.site import site_from
-    from gateway.state_dir import working_profile
 
     site = site_from(settings.site, os.environ)
     # Validated and planned here, once: a stale table is a configuration error (exit 2)
-    # before any process starts, and the cycle process takes the result as it is.
-    service = GatewayService(working_profile(settings.profile, settings.state_dir))
-    cranes = [NorthCrane(service.profile.name, service)] if site.serves_north else []
-    plc = service.profile.plc
-    if plc is None:
-        raise ValueError(f"profile '{service.profile.name}' has no [plc] table: nothing to run")
-    problems = link_problems(plc, os.environ)
-    if problems:
-        raise RuntimeFailure(f"the PLC link cannot work on this host: {'; '.join(problems)}")
-    profiles_dir = settings.profiles_dir or settings.profile.parent
-    app = create_app(
-        service, token, Path(profiles_dir), users_file=users, audit_file=settings.audit_log
-    )
+    # before any process starts, and each cycle process takes the result as it is.
+    cranes = site_cranes(settings, site)
+    services = cranes.services
+    north = [NorthCrane(name, service) for name, service in services.items()]
+    access = SiteAccess.open(token, users, cranes.audit_file)
+    apps = {
+        name: create_crane_app(
+            service,
+            Path(settings.profiles_dir or service.profile_path.parent),
+            access,
+            crane=name if cranes.from_site else "",
+        )
+        for name, service in services.items()
+    }
+    app = SiteApp(apps, create_site_index(services))
     with _listening(host, port, "--api"):
         server = ApiServer(app, host, port)
     if door_at is not None:
@@ -307,38 +327,61 @@ def run_gateway(args: argparse.Namespace) -> int:
         except BaseException:
             server.close()
             raise
-    timing = start_timing(service.profile)  # the ports are ours: the PLC is asked next
-    if timing is not None and timing.refusals:
+    refusals = _timing_refusals(services, start_timing)  # the ports are ours: PLCs next
+    if refusals:
         server.close()
-        raise ExitError(f"timing refused: {'; '.join(timing.refusals)}", ExitCode.CONFIG)
+        raise ExitError(f"timing refused: {'; '.join(refusals)}", ExitCode.CONFIG)
+    # systemd restarts the whole site when this stops: while one crane's cycle is down
+    # (CycleHost restarts it) the others run on, so only a site without any is "dead".
     notifier = SystemdNotifier(
-        served=lambda: server.server.started, alive=lambda: cycle_alive(service.snapshot())
+        served=lambda: server.server.started,
+        alive=lambda: any(cycle_alive(service.snapshot()) for service in services.values()),
     )
     received: list[int] = []
+    started: list[GatewayService] = []
     try:
         with _exit_on_signals(server, received):
-            try:
-                service.start()
-            except RuntimeError as error:
-                raise RuntimeFailure(str(error)) from None
-            access = (
+            for name, service in services.items():
+                try:
+                    service.start()
+                except RuntimeError as error:
+                    who = f"crane {name}: " if cranes.several else ""
+                    raise RuntimeFailure(f"{who}{error}") from None
+                started.append(service)
+            access_line = (
                 "PUT/POST need the bearer token" if token or users else "read-only (no API token)"
             )
-            print(
-                f"crane-gateway: profile '{service.profile.name}' ({service.profile_path}), "
-                f"API on {server.url}{API_PREFIX} ({access}), docs {server.url}/docs, "
-                f"{_door_line(server, API_PREFIX)}",
-                flush=True,
+            served = (
+                f"API on {server.url}{API_PREFIX} ({access_line}), docs {server.url}/docs, "
+                f"{_door_line(server, API_PREFIX)}"
             )
+            if not cranes.several:
+                service = next(iter(services.values()))
+                served = f"profile '{service.profile.name}' ({service.profile_path}), {served}"
+            for name, service in services.items() if cranes.several else ():
+                print(
+                    f"crane-gateway: crane {name}: profile '{service.profile.name}' "
+                    f"({service.profile_path}), API on {server.url}{API_PREFIX}/cranes/{name}, "
+                    f"page {server.url}/cranes/{name}/",
+                    flush=True,
+                )
+            print(f"crane-gateway: {served}", flush=True)
             notifier.start()
             # A full collection of the API process's heap (the libraries, the app, the
             # profile and its tables: some 150 000 objects) holds the GIL 60-75 ms here,
             # the stop door's thread included; frozen, it walks only what came since.
             log.info("API process: gc %s", freeze_heap(True))
-            asyncio.run(_serve(server, site, cranes, app.state.api.actions))
+            # North commands name their crane in the audit's target ("opcua:NAME/stop").
+            north_actions = (
+                Actions(EventLog(), access.audit)
+                if cranes.several
+                else next(iter(apps.values())).state.api.actions
+            )
+            asyncio.run(_serve(server, site, north, north_actions))
     finally:
         notifier.stop()
         server.close()
-        service.stop()
+        for service in reversed(started):
+            service.stop()
     print("crane-gateway: stopped", flush=True)
     return for_signal(received[0]) if received else 0

@@ -126,6 +126,7 @@ class CycleHost:
         profile = config.profile
         self._context = multiprocessing.get_context("spawn")
         layout = RecordLayout(profile.axis_names, len(io_tags(profile)))
+        self._shape = (layout.axes, layout.io_count)  # what the shared block was sized for
         self._block = shared_block.allocate(self._context, layout)
         self.metrics = CycleMetrics(
             shared_block.metrics_view(self._block), crane=profile.name, axes=profile.axis_names
@@ -183,6 +184,36 @@ class CycleHost:
         if conn is not None:
             conn.close()
         self._feed.pump()
+
+    def restart(self, config: PlannedProfile) -> None:
+        """An engineer's restart of this crane's cycle alone: the process stopped in order
+        (safe outputs, link closed) and a new one started from ``config``, so that the PLC
+        link and the cycle timing saved since apply. Not a death: nothing is latched and
+        the restart budget is untouched; the telemetry's clock goes on.
+
+        ValueError, before anything stops, when the cycle was never started or has been
+        stopped, or when ``config`` needs a shared block of another size (other axes or I/O
+        tags): that takes the gateway's restart. A cycle whose restarts after deaths were
+        given up is restarted: that is what this is for. RuntimeError when
+        the new process does not start: the cycle is then down until a restart succeeds,
+        and the PLC's watchdog has stopped the drives.
+        """
+        if self._watcher is None or self._stopping.is_set():
+            raise ValueError("no control cycle to restart here: it was not started, or stopped")
+        profile = config.profile
+        shape = (profile.axis_names, len(io_tags(profile)))
+        if shape != self._shape:
+            raise ValueError(
+                f"the saved profile has axes {list(shape[0])} and {shape[1]} I/O tags, the "
+                f"running cycle {list(self._shape[0])} and {self._shape[1]}: restart the "
+                "gateway to apply it"
+            )
+        self.stop()
+        self._stopping.clear()
+        self._config = config
+        self._spawn(restarted_after=None)
+        self._watcher = threading.Thread(target=self._watch, name="cycle-watch", daemon=True)
+        self._watcher.start()
 
     # -- what the service asks ------------------------------------------------------------------
 

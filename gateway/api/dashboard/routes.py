@@ -59,14 +59,15 @@ FILES = _files()
 router = APIRouter(include_in_schema=False)
 
 
-def _serve(path: Path) -> FileResponse:
+def serve_file(path: Path) -> FileResponse:
+    """A static file with the headers every page of the gateway carries (CSP above all)."""
     media = MEDIA_TYPES.get(path.suffix, "text/plain; charset=utf-8")
     return FileResponse(path, media_type=media, headers=HEADERS)
 
 
 @router.get("/")
 async def index() -> FileResponse:
-    return _serve(STATIC / "index.html")
+    return serve_file(STATIC / "index.html")
 
 
 PAYLOAD_REFUSALS = (FaultCode.PAYLOAD_UNKNOWN, FaultCode.PAYLOAD_NO_TABLE)
@@ -93,4 +94,4 @@ async def asset(name: str) -> FileResponse:
     path = FILES.get(name)
     if path is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, "no such dashboard file")
-    return _serve(path)
+    return serve_file(path)
