@@ -46,7 +46,7 @@ def working_profile(profile: Path, state_dir: Path | None) -> Path:
     Raises ProfileError (the seed is invalid) or OSError (the folder cannot be made).
     """
     if state_dir is None:
-        if not writable(profile):
+        if profile.exists() and not writable(profile):  # a missing one: its load says so
             log.warning(
                 "profile %s is read-only and no state directory is set: REST changes will "
                 "be refused (give --state-dir to keep a working copy there)",

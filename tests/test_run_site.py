@@ -124,6 +124,8 @@ def test_the_documented_site_example_validates_with_relative_paths_from_its_fold
     assert site.north.opcua.certificate == example.parent / "opcua" / "server-cert.der"
     assert site.north.mqtt.tls is not None and site.north.mqtt.tls.ca_file is not None
     assert site.north.mqtt.tls.ca_file.parent == example.parent / "mqtt"
+    assert site.cranes["bay-1"].profile == example.parent / "cranes" / "bay-1.toml"
+    assert list(site.cranes) == ["bay-1", "bay-2"]
 
 
 def test_the_mqtt_environment_is_checked_before_anything_starts(
@@ -136,3 +138,23 @@ def test_the_mqtt_environment_is_checked_before_anything_starts(
     status = main(["run", "--profile", str(LAB_RIG_MODBUS), "--api", "127.0.0.1:0"])
     err = capsys.readouterr().err
     assert status == 2 and err.count("\n") == 1 and "CRANE_GATEWAY_MQTT_PORT" in err, err
+
+
+@pytest.mark.parametrize(
+    ("site", "with_profile", "named"),
+    [
+        ('[cranes."bay 1"]\nprofile = "a.toml"\n', False, "cranes"),
+        ('[cranes.bay-1]\nprofile = "missing.toml"\n', False, "crane bay-1"),
+        ('[cranes.bay-1]\nprofil = "a.toml"\n', False, "cranes.bay-1"),
+        (f'[cranes.bay-1]\nprofile = "{LAB_RIG_MODBUS}"\n', True, "give no --profile"),
+    ],
+)
+def test_a_site_s_cranes_are_checked_before_anything_starts(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path, site: str, with_profile: bool, named: str
+) -> None:
+    site_file = tmp_path / "site.toml"
+    site_file.write_text(site, encoding="utf-8")
+    argv = ["run", "--site", str(site_file), "--api", "127.0.0.1:0"]
+    status = main([*argv, *(["--profile", str(LAB_RIG_MODBUS)] if with_profile else [])])
+    err = capsys.readouterr().err
+    assert status == 2 and err.count("\n") == 1 and named in err, err
