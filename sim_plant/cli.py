@@ -4,6 +4,8 @@
               [--opcua opc.tcp://127.0.0.1:4840/crane] [--maps-from OTHER_PROFILE]
               [--scenario FILE] [--record out.csv] [--speed 1.0] [--duration S]
               [--api 127.0.0.1:8020] [--opcua-secure DIR [--opcua-user NAME]] [--payload ID]
+    crane-sim --crane NAME=PROFILE[@HOST:PORT] [--crane NAME2=PROFILE2[@HOST:PORT] ...]
+              [--speed 1.0] [--duration S]
 
 Servers: ``--modbus`` and ``--opcua`` may be given together; with neither, the profile's own
 transport is served on its map's port or endpoint. Every listener binds 127.0.0.1 unless an
@@ -22,6 +24,15 @@ the command line, where other users could read it).
 
 Every travel axis of the profile is simulated (a ``[bridge]``'s by ``[simulator.bridge]``, a
 further ``[axes.<name>]``'s by ``[simulator.axes.<name>]``), served over its map rows.
+
+Several cranes in one process (``--crane``, repeated; instead of ``--profile``): each
+its own soft-PLC and Modbus TCP server (its profile's map; 127.0.0.1 at the map's port
+unless the crane says ``@HOST:PORT``), all paced by one clock (`sim_plant.fleet`), each
+announced as "crane-sim: crane NAME Modbus TCP on HOST:PORT". Names are 1-40 letters,
+digits, ``_`` or ``-``, each once. The options that configure one crane's run (servers,
+scenario, recording, operator API, payload) belong to ``--profile``'s form. A crane whose
+tick raises is logged and stops serving; the others run on (exit status 4 once none is
+left).
 
 ``--payload ID`` hangs that payload of the profile on the hook at the start instead of
 ``[simulator] payload_id``; scenarios and the operator API change it later.
@@ -43,7 +54,7 @@ import os
 import signal
 import socket
 import sys
-from collections.abc import Iterator, Sequence
+from collections.abc import Awaitable, Iterator, Sequence
 from pathlib import Path
 from typing import Literal, overload
 from urllib.parse import urlsplit, urlunsplit
@@ -56,7 +67,9 @@ from gateway.profiles import Profile, ProfileError, load_profile
 from gateway.version import gateway_version
 from sim_plant.clock import RealTimeClock
 from sim_plant.config import SimConfig, SimConfigError, sim_config_from_profile
+from sim_plant.crane_spec import CraneSpec, duplicate_names, parse_crane
 from sim_plant.drive_models import register_problem
+from sim_plant.fleet import CraneSetupError, Fleet, PreparedCrane, prepare, serve
 from sim_plant.modbus_server import serve_modbus
 from sim_plant.opcua_security import ServerSecurity, generate_certificates
 from sim_plant.opcua_server import serve_opcua
@@ -105,7 +118,15 @@ def build_parser() -> argparse.ArgumentParser:
         prog="crane-sim", description="Soft-PLC plant simulator of the crane-gateway project"
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {gateway_version()}")
-    parser.add_argument("--profile", required=True, type=Path, help="crane profile (TOML)")
+    cranes = parser.add_mutually_exclusive_group(required=True)
+    cranes.add_argument("--profile", type=Path, help="crane profile (TOML)")
+    cranes.add_argument(
+        "--crane",
+        type=parse_crane,
+        action="append",
+        metavar="NAME=PROFILE[@HOST:PORT]",
+        help="simulate this crane too, over Modbus (repeat for more; instead of --profile)",
+    )
     parser.add_argument("--modbus", type=host_port, metavar="HOST:PORT", help="serve Modbus TCP")
     parser.add_argument("--opcua", type=opc_url, metavar="URL", help="serve OPC UA")
     parser.add_argument(
@@ -248,28 +269,88 @@ async def _run(args: argparse.Namespace, profile: Profile, security: ServerSecur
             print(f"crane-sim: stopped at t = {sim.time_s:.3f} s", flush=True)
 
 
+# Options of one crane's run, refused beside --crane (their dest, their flag).
+_SINGLE_CRANE_ONLY = {
+    "modbus": "--modbus",
+    "opcua": "--opcua",
+    "maps_from": "--maps-from",
+    "scenario": "--scenario",
+    "record": "--record",
+    "api": "--api",
+    "opcua_secure": "--opcua-secure",
+    "opcua_user": "--opcua-user",
+    "payload": "--payload",
+}
+
+
+def _crane_specs(args: argparse.Namespace) -> list[CraneSpec]:
+    """The --crane specs, once the command line is known to be a multi-crane one."""
+    for dest, flag in _SINGLE_CRANE_ONLY.items():
+        if getattr(args, dest) not in (None, []):
+            raise UsageError(f"{flag} is for --profile's form; each --crane has its own address")
+    specs: list[CraneSpec] = args.crane
+    twice = duplicate_names(specs)
+    if twice:
+        raise UsageError(f"--crane: each crane needs a name of its own: {', '.join(twice)} twice")
+    return specs
+
+
+async def _run_fleet(args: argparse.Namespace, cranes: Sequence[PreparedCrane]) -> None:
+    async with contextlib.AsyncExitStack() as stack:
+        fleet = Fleet([])
+        for crane in cranes:
+            served = await serve(crane)
+            stack.push_async_callback(served.server.stop)
+            fleet.cranes.append(served)
+            where = f"{served.server.host}:{served.server.port}"
+            print(f"crane-sim: crane {served.name} Modbus TCP on {where}", flush=True)
+        gc.freeze()  # as in _run: the built servers and cranes leave the collector's reach
+        try:
+            await fleet.run(RealTimeClock(args.speed), args.duration)
+        finally:
+            for served in fleet.cranes:
+                plc = served.plc
+                state = "failed" if served.failure is not None else "stopped"
+                worst = max((ms for _t, ms in plc.stalls), default=0.0)
+                print(
+                    f"crane-sim: crane {served.name} {state} at t = {plc.time_s:.3f} s, "
+                    f"{len(plc.stalls)} stalls, worst {worst:.1f} ms"
+                )
+            sys.stdout.flush()
+
+
 async def _stop_api(api: uvicorn.Server, task: asyncio.Task[None]) -> None:
     api.should_exit = True
     await task
 
 
-async def _main_task(
-    args: argparse.Namespace, profile: Profile, security: ServerSecurity | None
-) -> None:
+async def _main_task(run: Awaitable[None]) -> None:
     task = asyncio.current_task()
     assert task is not None
     asyncio.get_running_loop().add_signal_handler(signal.SIGTERM, task.cancel)
-    await _run(args, profile, security)
+    await run
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logs.configure(args.log_level, args.log_format)
     try:
-        profile = load_profile(args.profile)
-        security = _opcua_security(args)
-        asyncio.run(_main_task(args, profile, security))
-    except (ProfileError, SimConfigError, ScenarioError, UsageError, OSError) as error:
+        if args.crane:
+            cranes = [prepare(spec) for spec in _crane_specs(args)]
+            asyncio.run(_main_task(_run_fleet(args, cranes)))
+        else:
+            profile = load_profile(args.profile)
+            security = _opcua_security(args)
+            asyncio.run(_main_task(_run(args, profile, security)))
+    except (
+        ProfileError,
+        SimConfigError,
+        ScenarioError,
+        UsageError,
+        CraneSetupError,
+        exit_codes.ExitError,
+        OSError,
+    ) as error:
         print(f"crane-sim: {error}", file=sys.stderr)
         return exit_codes.exit_status(error)
     except KeyboardInterrupt:

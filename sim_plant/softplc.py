@@ -525,11 +525,7 @@ class SoftPlc:
                 due = first + int(clock.elapsed() / step + 1e-9)
                 if last is not None:
                     due = min(due, last)
-                self._track_stall((due - self.ticks) * step)
-                for _ in range(min(due - self.ticks, _MAX_BATCH)):
-                    self._tick()
-                    if self.finished:
-                        break
+                self.catch_up(due)
                 if publishers and self.ticks >= next_publish:
                     next_publish = self.ticks + publish_ticks
                     for publish in publishers:
@@ -542,11 +538,26 @@ class SoftPlc:
                 else:
                     await clock.wait_until((self.ticks + 1 - first) * step)
         finally:
-            self._log.flush()
+            self.flush_warnings()
             if self._flush is not None:
                 await self._flush
             if self.recorder is not None:
                 await self.recorder.flush_async()
+
+    def flush_warnings(self) -> None:
+        """Log the count of rate-limited warnings not yet reported (at the end of a run)."""
+        self._log.flush()
+
+    def catch_up(self, due: int) -> None:
+        """Run the ticks up to tick number ``due``, at most ``_MAX_BATCH`` of them (the
+        caller yields to the event loop and comes back for the rest), noting a stall when
+        ``due`` is more than STALL_S ahead. The pacing step of ``run``, and of a driver
+        that paces several soft-PLCs on one clock (`sim_plant.fleet`)."""
+        self._track_stall((due - self.ticks) * self.config.step_s)
+        for _ in range(min(due - self.ticks, _MAX_BATCH)):
+            self._tick()
+            if self.finished:
+                break
 
     def _track_stall(self, behind_s: float) -> None:
         """Record each episode of running behind by more than STALL_S, at its peak."""
