@@ -28,10 +28,13 @@ import pytest
 import tomlkit
 
 from gateway.cli_commands.run_command import TOKEN_ENV, TOKEN_FILE_ENV
+from gateway.codes import FaultCode, GatewayState
 from gateway.demo.simulator import SimulatorProcess
+from gateway.demo.swing_report import load_recording
 from tests.api_support import AUTH, TOKEN
+from tests.hil_support import plane_swing_deg, recorded_until
 from tests.mosquitto_support import Mosquitto, Subscriber
-from tests.sim_support import LAB_RIG_MODBUS, REPO
+from tests.sim_support import LAB_RIG_MODBUS, REPO, wait_until
 
 pytestmark = [pytest.mark.hil]
 
@@ -39,6 +42,8 @@ INDUSTRIAL = REPO / "plc_profiles" / "industrial-example-modbus.toml"
 CRANES = {"bay-1": LAB_RIG_MODBUS, "bay-2": INDUSTRIAL}
 API_LINE = re.compile(r"API on (http://127\.0\.0\.1:\d+)/api/v1 ")
 POLL_S = 0.05
+WATCH_S = 4.0  # longer than either crane's pendulum periods: the swing's full amplitude
+SWING_LEFT_DEG = 0.05  # as a one-crane gateway's kill -9 (tests/test_hil_process_faults.py)
 
 
 @dataclass
@@ -119,9 +124,10 @@ async def site(
             found = API_LINE.search(line)
             url = found.group(1) if found else ""
         yield Site(url, process, plcs, host)
-        process.send_signal(signal.SIGTERM)
-        _out, err = await asyncio.wait_for(process.communicate(), 30)
-        assert process.returncode == 143, err.decode()[-2000:]
+        if process.returncode is None:  # a test that killed it has waited for it
+            process.send_signal(signal.SIGTERM)
+            _out, err = await asyncio.wait_for(process.communicate(), 30)
+            assert process.returncode == 143, err.decode()[-2000:]
     finally:
         if process.returncode is None:
             process.kill()
@@ -242,6 +248,50 @@ async def test_one_crane_s_dead_cycle_and_dead_plc_leave_the_other_crane_undistu
         f"\nbay-2 polled {watch.polls} times while bay-1 died and lost its PLC: its pid, link "
         f"and fault unchanged, slowest answer {watch.worst_answer_s * 1e3:.0f} ms"
     )
+
+
+async def test_when_the_site_process_dies_every_moving_crane_makes_its_shaped_stop(
+    site: Site,
+) -> None:
+    """kill -9 of the site process while both cranes cruise: each cycle reads end of file
+    on its command pipe and stops its crane with the anti-sway profile (STOPPING, not a
+    bare 0 Hz), then latches API_LOST; the swing left on each load stays small."""
+    async with httpx.AsyncClient(base_url=site.url, timeout=5.0) as client:
+
+        async def both_ready() -> bool:
+            return all(crane["ready"] for crane in (await _cranes(client)).values())
+
+        await _until("both cranes ready", 60, both_ready)
+    for plc in site.plcs.values():
+        plc.operate("press_forward")
+    for name, plc in site.plcs.items():
+        wait_until(lambda plc=plc: plc.state()["inputs"]["trolley_speed_mps"] > 0.1, 20, name)
+    await asyncio.sleep(1.0)
+    killed_at = {name: float(plc.state()["time_s"]) for name, plc in site.plcs.items()}
+    site.process.kill()
+    await site.process.wait()
+    for name, plc in site.plcs.items():
+        wait_until(lambda plc=plc: plc.state()["inputs"]["trolley_speed_mps"] == 0.0, 15, name)
+    for name, plc in site.plcs.items():
+        wait_until(lambda plc=plc: plc.state()["outputs"]["fault_code"] != 0, 10, name)
+        outputs = plc.state()["outputs"]
+        assert outputs["fault_code"] == FaultCode.API_LOST and not outputs["run"], outputs
+    await asyncio.sleep(WATCH_S)
+    for name, plc in site.plcs.items():
+        until = float(plc.state()["time_s"])
+        wait_until(lambda plc=plc, u=until: recorded_until(plc.record) >= u, 10, "recorded")
+        recording = load_recording(plc.record)
+        t = recording["t_s"]
+        stop = t >= killed_at[name]
+        assert GatewayState.STOPPING in set(recording["gateway_state"][stop].astype(int)), name
+        moving = recording["trolley_speed_mps"] > 0.0
+        at_rest = float(t[stop & moving][-1])
+        left = float(plane_swing_deg(recording, "trolley")[t >= at_rest].max())
+        print(
+            f"\n{name}: at rest {at_rest - killed_at[name]:.1f} s after the kill, "
+            f"swing left {left:.4f} deg"
+        )
+        assert left <= SWING_LEFT_DEG, (name, left)
 
 
 def _births(host: Subscriber, devices: set[str], at_least: int = 1) -> Any:
