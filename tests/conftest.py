@@ -1,7 +1,7 @@
 """Session-wide hooks and fixtures: the xdist groups of the tiers (tests/tiers.py), the
 fault matrix's table at the end of a run that measured it (from every xdist worker), the
 guard against ports picked for another process (tests/port_guard.py), profiles solved once
-a session for the tests that only read them."""
+a session for the tests that only read them, and a mosquitto broker of a test's own."""
 
 from __future__ import annotations
 
@@ -10,11 +10,13 @@ import os
 from collections import Counter
 from collections.abc import Iterator
 from dataclasses import asdict
+from pathlib import Path
 from typing import Any
 
 import pytest
 
 from tests.fault_matrix_table import ROWS_KEY, Row, format_table
+from tests.mosquitto_support import Mosquitto
 from tests.port_guard import PortGuard
 from tests.solved_profiles import INDUSTRIAL, SolvedProfile, solve_as_the_readme_says
 from tests.tiers import SHARED_SOLVE, WALL_CLOCK
@@ -103,3 +105,15 @@ def industrial_solved(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Solv
     solved = solve_as_the_readme_says(INDUSTRIAL, tmp_path_factory.mktemp("industrial-solved"))
     yield solved
     assert solved.unchanged(), f"{solved.path} was changed by a test that shares it"
+
+
+@pytest.fixture
+def broker(tmp_path: Path) -> Iterator[Mosquitto]:
+    """A real mosquitto on a free loopback port, its files in the test's own folder
+    (tests/mosquitto_support.py), stopped after the test."""
+    folder = tmp_path / "broker"
+    folder.mkdir()
+    started = Mosquitto(folder)
+    started.start()
+    yield started
+    started.stop()

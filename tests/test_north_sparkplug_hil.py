@@ -96,14 +96,6 @@ def at_rest_again(name: str, rig: DemoRig) -> None:
 
 
 @pytest.fixture
-def broker(tmp_path: Path) -> Iterator[Mosquitto]:
-    started = Mosquitto(tmp_path)
-    started.start()
-    yield started
-    started.stop()
-
-
-@pytest.fixture
 def host(broker: Mosquitto) -> Iterator[Subscriber]:
     """The primary host application (the test's subscriber): STATE online on connect."""
     sub = Subscriber(broker.port, host_id=HOST).start()

@@ -37,14 +37,6 @@ GROUP, EDGE = "plant-7", "gw-1"
 
 
 @pytest.fixture
-def broker(tmp_path: Path) -> Iterator[Mosquitto]:
-    started = Mosquitto(tmp_path)
-    started.start()
-    yield started
-    started.stop()
-
-
-@pytest.fixture
 def subscriber(broker: Mosquitto) -> Iterator[Subscriber]:
     sub = Subscriber(broker.port).start()
     yield sub

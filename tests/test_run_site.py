@@ -59,16 +59,6 @@ def plc() -> Iterator[SoftPlcProcess]:
     plc.stop()
 
 
-@pytest.fixture
-def broker(tmp_path: Path) -> Iterator[Mosquitto]:
-    folder = tmp_path / "broker"
-    folder.mkdir()
-    broker = Mosquitto(folder)
-    broker.start()
-    yield broker
-    broker.stop()
-
-
 @pytest.mark.hil
 async def test_run_with_a_site_file_births_its_crane_over_sparkplug_and_dies_cleanly(
     tmp_path: Path, plc: SoftPlcProcess, broker: Mosquitto

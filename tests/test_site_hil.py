@@ -79,16 +79,6 @@ def plcs(tmp_path: Path) -> Iterator[dict[str, SimulatorProcess]]:
 
 
 @pytest.fixture
-def broker(tmp_path: Path) -> Iterator[Mosquitto]:
-    folder = tmp_path / "broker"
-    folder.mkdir()
-    broker = Mosquitto(folder)
-    broker.start()
-    yield broker
-    broker.stop()
-
-
-@pytest.fixture
 async def site(
     tmp_path: Path, plcs: dict[str, SimulatorProcess], broker: Mosquitto
 ) -> AsyncIterator[Site]:
