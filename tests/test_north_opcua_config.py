@@ -15,8 +15,9 @@ import pytest
 from asyncua.crypto.permission_rules import UserRole
 from pydantic import ValidationError
 
-from gateway.north.opcua_access import NorthUser, NorthUserManager, load_trust_list
+from gateway.north.opcua_access import NorthUser, NorthUserManager
 from gateway.north.opcua_config import OpcUaNorthConfig
+from gateway.north.opcua_trust import TrustList
 from gateway.tokens import Identity, Role, TokenStore, add_token
 from sim_plant.opcua_security import generate_certificates
 
@@ -95,7 +96,7 @@ def test_per_crane_reset_and_roles() -> None:
 
 
 @pytest.fixture
-def gate_parts(tmp_path: Path) -> tuple[TokenStore, dict[str, str], bytes, bytes]:
+def gate_parts(tmp_path: Path) -> tuple[TokenStore, dict[str, str], TrustList, bytes, bytes]:
     tokens = tmp_path / "tokens.json"
     secrets = {
         "olivia": add_token(tokens, "olivia", Role.OPERATOR),
@@ -107,16 +108,17 @@ def gate_parts(tmp_path: Path) -> tuple[TokenStore, dict[str, str], bytes, bytes
     trusted.mkdir()
     shutil.copy(pair.client_certificate, trusted / "client.der")
     (trusted / "README.txt").write_text("not a certificate", encoding="utf-8")
-    [der] = load_trust_list(trusted)
+    trust = TrustList(trusted)
+    [der] = trust.certificates
     assert der == pair.client_certificate.read_bytes()
-    return TokenStore(path=tokens), secrets, der, rogue.client_certificate.read_bytes()
+    return TokenStore(path=tokens), secrets, trust, der, rogue.client_certificate.read_bytes()
 
 
 def test_the_gate_admits_users_by_token_and_trusted_certificate(
-    gate_parts: tuple[TokenStore, dict[str, str], bytes, bytes],
+    gate_parts: tuple[TokenStore, dict[str, str], TrustList, bytes, bytes],
 ) -> None:
-    store, secrets, trusted, rogue = gate_parts
-    gate = NorthUserManager(store, None, [trusted], require_certificate=True, allow_anonymous=False)
+    store, secrets, trust, trusted, rogue = gate_parts
+    gate = NorthUserManager(store, None, trust, require_certificate=True, allow_anonymous=False)
     user = gate.get_user(None, "olivia", secrets["olivia"], trusted)
     assert isinstance(user, NorthUser) and user.role is UserRole.User  # never asyncua's Admin
     assert user.identity == Identity("olivia", Role.OPERATOR)
@@ -132,13 +134,13 @@ def test_the_gate_admits_users_by_token_and_trusted_certificate(
 
 
 def test_the_gate_narrows_roles_and_admits_anonymous_only_when_told(
-    gate_parts: tuple[TokenStore, dict[str, str], bytes, bytes],
+    gate_parts: tuple[TokenStore, dict[str, str], TrustList, bytes, bytes],
 ) -> None:
-    store, secrets, trusted, _ = gate_parts
+    store, secrets, trust, trusted, _ = gate_parts
     gate = NorthUserManager(
         store,
         {"erin": Role.OPERATOR},
-        [trusted],
+        trust,
         require_certificate=True,
         allow_anonymous=True,
     )
@@ -147,3 +149,35 @@ def test_the_gate_narrows_roles_and_admits_anonymous_only_when_told(
     assert gate.get_user(None, "olivia", secrets["olivia"], trusted) is None  # not listed
     anonymous = gate.get_user(None, None, None, trusted)
     assert isinstance(anonymous, NorthUser) and anonymous.identity is None
+
+
+def test_the_trust_list_is_read_again_when_a_certificate_is_added_or_withdrawn(
+    tmp_path: Path,
+) -> None:
+    """No restart for a new SCADA: the folder is looked at again (at most once a second,
+    on the test's clock here), a bad file is left out and the rest taken."""
+    now = [0.0]
+    folder = tmp_path / "trusted"
+    folder.mkdir()
+    first = generate_certificates(tmp_path / "first").client_certificate
+    second = generate_certificates(tmp_path / "second").client_certificate
+    shutil.copy(first, folder / "first.der")
+    trust = TrustList(folder, clock=lambda: now[0])
+    assert trust.admits(first.read_bytes()) and not trust.admits(second.read_bytes())
+    shutil.copy(second, folder / "second.der")
+    (folder / "typo.pem").write_text("not a certificate", encoding="utf-8")
+    now[0] = 0.5
+    assert not trust.admits(second.read_bytes())  # within the second: not looked at yet
+    now[0] = 1.5
+    assert trust.admits(second.read_bytes())
+    (folder / "first.der").unlink()
+    now[0] = 3.0
+    assert not trust.admits(first.read_bytes()) and trust.admits(second.read_bytes())
+
+
+def test_a_trust_list_with_a_bad_certificate_stops_the_start(tmp_path: Path) -> None:
+    folder = tmp_path / "trusted"
+    folder.mkdir()
+    (folder / "typo.der").write_bytes(b"not a certificate")
+    with pytest.raises(ValueError):
+        TrustList(folder)

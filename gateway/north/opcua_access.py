@@ -17,12 +17,10 @@ levels that keep every variable read-only.
 
 from __future__ import annotations
 
-import hmac
 import logging
-from collections.abc import Collection, Mapping
+from collections.abc import Mapping
 from contextvars import ContextVar
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 from asyncua import ua
@@ -30,10 +28,9 @@ from asyncua.crypto.permission_rules import User, UserRole
 from asyncua.server.internal_server import InternalServer
 from asyncua.server.internal_session import InternalSession
 from asyncua.server.user_managers import UserManager
-from cryptography import x509
-from cryptography.hazmat.primitives import serialization
 
 from gateway.logs import rate_limit
+from gateway.north.opcua_trust import TrustList
 from gateway.tokens import Identity, Role, TokenStore
 
 log = logging.getLogger(__name__)
@@ -51,26 +48,11 @@ class NorthUser(User):
 CALLER: ContextVar[User | None] = ContextVar("opcua_caller", default=None)
 
 
-def load_trust_list(folder: Path) -> frozenset[bytes]:
-    """The DER bytes of every certificate (``*.der``, ``*.pem``) in ``folder``. Blocking:
-    read once when the server starts (a certificate added later counts after a restart)."""
-    return frozenset(
-        _der(path) for path in sorted(folder.iterdir()) if path.suffix.lower() in (".der", ".pem")
-    )
-
-
-def _der(path: Path) -> bytes:
-    data = path.read_bytes()
-    if path.suffix.lower() == ".der":
-        return x509.load_der_x509_certificate(data).public_bytes(serialization.Encoding.DER)
-    return x509.load_pem_x509_certificate(data).public_bytes(serialization.Encoding.DER)
-
-
 class NorthUserManager(UserManager):
     """ActivateSession's gate (see the module's docstring).
 
     ``users``: the names that may log in, each with at most its role (None: every token
-    of ``tokens`` with its own role). ``trusted``: the client certificates admitted (DER);
+    of ``tokens`` with its own role). ``trusted``: the client certificates admitted;
     ``require_certificate``: refuse a channel with none (no None endpoint configured).
     """
 
@@ -78,14 +60,14 @@ class NorthUserManager(UserManager):
         self,
         tokens: TokenStore | None,
         users: Mapping[str, Role] | None,
-        trusted: Collection[bytes],
+        trusted: TrustList,
         *,
         require_certificate: bool,
         allow_anonymous: bool,
     ) -> None:
         self._tokens = tokens
         self._users = users
-        self._trusted = frozenset(trusted)
+        self._trusted = trusted
         self._require_certificate = require_certificate
         self._allow_anonymous = allow_anonymous
 
@@ -99,7 +81,7 @@ class NorthUserManager(UserManager):
         if not certificate and self._require_certificate:
             log.warning("refused a session on a channel without a certificate")
             return None
-        if certificate and not any(hmac.compare_digest(certificate, t) for t in self._trusted):
+        if certificate and not self._trusted.admits(certificate):
             log.warning("refused a session: client certificate not on the trust list")
             return None
         if not username:

@@ -45,7 +45,6 @@ from gateway.north.opcua_access import (
     NorthInternalServer,
     NorthUserManager,
     caller_identity,
-    load_trust_list,
 )
 from gateway.north.opcua_alarms import AlarmRefused, FaultAlarm
 from gateway.north.opcua_config import NO_SECURITY, SIGN_AND_ENCRYPT, OpcUaNorthConfig
@@ -57,6 +56,7 @@ from gateway.north.opcua_model import (
     add_crane,
     crane_values,
 )
+from gateway.north.opcua_trust import TrustList
 from gateway.plc.opcua_codec import node_id
 from gateway.tokens import Identity, Role, TokenStore
 
@@ -147,9 +147,7 @@ class OpcUaNorth:
         while a crane is being operated through it.
         """
         config = self.config
-        trusted = (
-            load_trust_list(config.trusted_clients) if config.trusted_clients is not None else ()
-        )
+        trusted = TrustList(config.trusted_clients)  # re-read when it changes
         users = NorthUserManager(
             self._tokens,
             config.users,
