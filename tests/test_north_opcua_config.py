@@ -17,6 +17,7 @@ from pydantic import ValidationError
 
 from gateway.north.opcua_access import NorthUser, NorthUserManager
 from gateway.north.opcua_config import OpcUaNorthConfig
+from gateway.north.opcua_north import SERVER_APPLICATION_URI, application_uri
 from gateway.north.opcua_trust import TrustList
 from gateway.tokens import Identity, Role, TokenStore, add_token
 from sim_plant.opcua_security import generate_certificates
@@ -181,3 +182,11 @@ def test_a_trust_list_with_a_bad_certificate_stops_the_start(tmp_path: Path) -> 
     (folder / "typo.der").write_bytes(b"not a certificate")
     with pytest.raises(ValueError):
         TrustList(folder)
+
+
+def test_the_server_announces_its_certificate_s_application_uri(tmp_path: Path) -> None:
+    """Ten hosts, ten certificates, ten ApplicationUris: an aggregator tells them apart,
+    and a client's check that the URI matches the certificate holds on every host."""
+    pair = generate_certificates(tmp_path / "hall-3", server_uri="urn:plant:hall-3:gateway")
+    assert application_uri(pair.server_certificate) == "urn:plant:hall-3:gateway"
+    assert application_uri(None) == SERVER_APPLICATION_URI

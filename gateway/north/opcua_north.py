@@ -32,10 +32,12 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
+from pathlib import Path
 from types import TracebackType
 from typing import Any
 
 from asyncua import Server, ua
+from cryptography import x509
 
 from gateway.api.actions import Actions
 from gateway.logs import rate_limit
@@ -87,6 +89,25 @@ class _Crane:
     alarm: FaultAlarm
     commands: NorthCommands
     last: dict[str, Value]
+
+
+def application_uri(certificate: Path | None) -> str:
+    """The server's ApplicationUri: its certificate's (a client checks that they match),
+    so that each host of a site, with a certificate of its own, is a server of its own to
+    an aggregator; ``SERVER_APPLICATION_URI`` for a certificate that names none, or none."""
+    if certificate is None:
+        return SERVER_APPLICATION_URI
+    data = certificate.read_bytes()
+    try:
+        parsed = x509.load_der_x509_certificate(data)
+    except ValueError:
+        parsed = x509.load_pem_x509_certificate(data)
+    try:
+        names = parsed.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    except x509.ExtensionNotFound:
+        return SERVER_APPLICATION_URI
+    uris = names.get_values_for_type(x509.UniformResourceIdentifier)
+    return uris[0] if uris else SERVER_APPLICATION_URI
 
 
 class OpcUaNorth:
@@ -164,7 +185,7 @@ class OpcUaNorth:
         server.allow_remote_admin(False)
         server.set_endpoint(f"opc.tcp://{_netloc(config.host, config.port)}/crane-gateway")
         server.set_server_name("crane-gateway")
-        await server.set_application_uri(SERVER_APPLICATION_URI)
+        await server.set_application_uri(application_uri(config.certificate))
         if config.certificate is not None and config.private_key is not None:
             await server.load_certificate(str(config.certificate))
             await server.load_private_key(str(config.private_key))
