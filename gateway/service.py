@@ -189,7 +189,9 @@ class GatewayService:
         self.profile = profile or load_profile(self.profile_path)
         planned = plan_profile(self.profile)
         self.telemetry = TelemetryBuffer()
-        self._cycle = CycleHost(planned, self.telemetry, realtime or RealtimeConfig())
+        self.realtime = realtime or RealtimeConfig()
+        """What the cycle process asks of the OS (its core, priority and phase)."""
+        self._cycle = CycleHost(planned, self.telemetry, self.realtime)
         self.metrics: CycleMetrics = self._cycle.metrics
         register_service_metrics(
             self.metrics.registry, self.profile.name, lambda: self._cycle.status().pid

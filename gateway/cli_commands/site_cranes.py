@@ -5,6 +5,11 @@ a stale table or a PLC link this host cannot open stops ``run`` naming the crane
 or 4 for the link), and nothing of the site has started. Each crane's working profile is
 its own: the site's state directory holds one folder per crane (``STATE/NAME``), and the
 one audit log of the site lies in the state directory, else beside the site file.
+
+The cranes' cycles are pinned to the same core at the same SCHED_FIFO priority, where a
+cycle that is due waits for the one running: so the site staggers them over the period,
+crane k of N starting its cycles k/N of a period into it (``RealtimeConfig.phase``), and
+each cycle's work (about a millisecond) ends before the next crane's is due.
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from gateway.audit import DEFAULT_NAME as AUDIT_NAME
+from gateway.control.realtime import RealtimeConfig
 from gateway.exit_codes import RuntimeFailure
 from gateway.plc.link_preflight import link_problems
 from gateway.profiles import ProfileError
@@ -51,10 +57,13 @@ def site_cranes(settings: GatewaySettings, site: SiteConfig) -> SiteCranes:
         _check_link(service, "")
         return SiteCranes({service.profile.name: service}, audit, from_site=False)
     services: dict[str, GatewayService] = {}
-    for name, crane in site.cranes.items():
+    for k, (name, crane) in enumerate(site.cranes.items()):
         state_dir = crane.state_dir or (settings.state_dir / name if settings.state_dir else None)
+        realtime = RealtimeConfig(phase=k / len(site.cranes))
         try:
-            services[name] = GatewayService(working_profile(crane.profile, state_dir))
+            services[name] = GatewayService(
+                working_profile(crane.profile, state_dir), None, realtime
+            )
         except ProfileError as error:
             raise ProfileError(f"crane {name}: {error}", error.errors) from None
         _check_link(services[name], f"crane {name}: ")

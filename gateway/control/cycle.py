@@ -59,6 +59,15 @@ SENSOR_PERIOD_CYCLES = 5  # evaluation sensors are read every 5th cycle, after t
 log = logging.getLogger(__name__)
 
 
+def phase_aligned(now: float, cycle_s: float, phase: float) -> float:
+    """The first instant at or after ``now`` that lies ``phase`` of a period into one on
+    the clock's own grid: every process on the host reads one monotonic clock, so cycles
+    given phases 0, 1/N, 2/N, ... of the same period never run at the same instant."""
+    offset = phase * cycle_s
+    aligned = math.floor((now - offset) / cycle_s) * cycle_s + offset
+    return aligned if aligned >= now else aligned + cycle_s
+
+
 class ControlLoop:
     """Runs the supervisor against a PLC link at a fixed rate until ``stop`` is set."""
 
@@ -71,9 +80,11 @@ class ControlLoop:
         telemetry: TelemetryBuffer,
         metrics: CycleMetrics,
         clock: Clock = MONOTONIC,
+        phase: float | None = None,
     ) -> None:
         self.link = link
         self.clock = clock
+        self.phase = phase
         self._supervisor = supervisor
         self._lock = lock
         self.cycle_s = cycle_s
@@ -106,6 +117,8 @@ class ControlLoop:
     async def _run(self, stop: threading.Event) -> None:
         clock = self.clock
         start = clock.now()
+        if self.phase is not None:
+            start = phase_aligned(start, self.cycle_s, self.phase)
         self.started_at = start
         slot = 0
         while not (stop.is_set() or self._supervisor.ended):

@@ -151,6 +151,7 @@ def _build(args: CycleArgs, block: Block) -> _Cycle:
         profile.control.cycle_s,
         sink,  # type: ignore[arg-type]  # has the two methods ControlLoop uses of a buffer
         CycleMetrics(metrics_view(block), axes=profile.axis_names),
+        phase=args.realtime.phase,
     )
     sink.follow(loop, args.epoch)
     return _Cycle(supervisor, link, loop, lock)

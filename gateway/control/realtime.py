@@ -42,6 +42,14 @@ class RealtimeConfig(BaseModel):
         default=20, ge=1, le=49, description="SCHED_FIFO priority (None: normal scheduling)"
     )
     gc_freeze: bool = Field(default=True, description="gc.freeze() once started")
+    phase: float | None = Field(
+        default=None,
+        ge=0.0,
+        lt=1.0,
+        description="where in its period the cycle runs, as a fraction of it, on the host's "
+        "monotonic clock (None: where the process started). A site staggers its cranes so "
+        "that their cycles, pinned to the same core at the same priority, do not queue",
+    )
 
 
 class RealtimeReport(BaseModel):
