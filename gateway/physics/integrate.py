@@ -16,7 +16,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gateway.physics import kernels
 from gateway.physics.model import DmpModel, FloatArray
 
 
@@ -74,6 +73,8 @@ def simulate(
     )
     theta1 = np.empty((shape[0] + 1, model.size))
     theta2 = np.empty((shape[0] + 1, model.size))
+    from gateway.physics import kernels  # numba (40 MB): only where a model is integrated
+
     kernels.rk4_batch(model.coeffs, mid, spread, h, state, theta1, theta2)
     return SwingHistory(
         t=np.arange(shape[0] + 1) * h, theta1=theta1, theta2=theta2, final_state=state

@@ -26,7 +26,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy import sparse
 
 from gateway.physics.modal_plant import ModalPlant
 from gateway.physics.model import FloatArray
@@ -126,6 +125,8 @@ def solve_steps(
     # and x (n) the displacement at each step's end when a window is asked for
     with_x = problem.x_window is not None
     blocks = 5 if with_x else 4
+    from scipy import sparse  # here, not at the top: the control cycle imports this module
+
     eye = sparse.identity(n, format="csr")
     shift = sparse.eye(n, k=-1, format="csr")
     zero = sparse.csr_matrix((n, n))

@@ -1,0 +1,28 @@
+"""The cycle process's entry module imports only what a cycle runs on.
+
+Every module a process imports is private memory it holds for its life (issue 20: what
+each added crane costs). numba (the nonlinear model's compiled kernels) and scipy (the
+planner worker's LP) are for table solves and the worker, the web framework and the OPC UA
+client for the API process and an OPC UA link: none of them belong in an idle cycle over
+Modbus. Checked in a fresh interpreter, as the cycle process is spawned.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+NOT_IN_THE_CYCLE = ("numba", "llvmlite", "scipy", "fastapi", "starlette", "uvicorn", "asyncua")
+
+
+def test_the_cycle_process_module_imports_no_heavy_library_it_does_not_use() -> None:
+    probe = (
+        "import sys, gateway.control.cycle_process\n"
+        "print(' '.join(sorted({name.split('.')[0] for name in sys.modules})))"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", probe], capture_output=True, text=True, check=True, timeout=60
+    )
+    imported = set(done.stdout.split())
+    assert "gateway" in imported  # the probe ran the import
+    assert sorted(imported & set(NOT_IN_THE_CYCLE)) == []
