@@ -110,6 +110,21 @@ def linked(rig: DemoRig) -> bool:
     return rig.service.snapshot().link.state == "connected"
 
 
+def warmed_up(rigs: list[DemoRig], timeout_s: float = 60.0) -> None:
+    """Wait until every planner worker has finished its warm-up (scipy's import, one LP:
+    about a second of CPU each, longer with several on a loaded host) and blocks for a
+    request, so the window measures the idle steady state, not a start-up's tail: its CPU
+    time stands still for a second."""
+    workers = processes(rigs)["planner worker"]
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        before = [cpu_s(pid) for pid in workers]
+        time.sleep(1.0)
+        if all(cpu_s(pid) == spent for pid, spent in zip(workers, before, strict=True)):
+            return
+    raise RuntimeError(f"the planner workers still busy after {timeout_s:g} s")
+
+
 def run(n: int, seconds: float, workdir: Path) -> Usage:
     with contextlib.ExitStack() as stack:
         rigs = []
@@ -128,7 +143,7 @@ def run(n: int, seconds: float, workdir: Path) -> Usage:
         for rig in rigs:
             wait_for(functools.partial(linked, rig), 30, "the PLC link")
             clear_start_up_fault(rig.service)
-        time.sleep(3.0)  # the planner workers' warm-up (scipy's import) is not steady state
+        warmed_up(rigs)
         return measure(rigs, seconds)
 
 
