@@ -46,6 +46,9 @@ def _checked(result: int, call: str) -> int:
     return result
 
 
+_DISARMED_REF = ctypes.byref(_Itimerspec())  # all zero: timerfd_settime disarms
+
+
 class DeadlineTimer:
     """One timer fd on one loop, for one waiter at a time (``MonotonicClock`` keeps a
     pool per loop, so concurrent waiters each get their own)."""
@@ -54,6 +57,9 @@ class DeadlineTimer:
         flags = os.O_NONBLOCK | os.O_CLOEXEC  # TFD_NONBLOCK, TFD_CLOEXEC
         self._fd = _checked(_libc.timerfd_create(_CLOCK_MONOTONIC, flags), "timerfd_create")
         self._waiter: asyncio.Future[None] | None = None
+        # armed again each cycle: one structure, filled in, not three built per wait
+        self._spec = _Itimerspec()
+        self._spec_ref = ctypes.byref(self._spec)
         loop.add_reader(self._fd, self._fired)
         # The fd lives as long as its loop; no reference back to the loop, so that a pool
         # keyed weakly by loops (``MonotonicClock``) lets a finished one go.
@@ -62,19 +68,23 @@ class DeadlineTimer:
     async def wait(self, deadline: float) -> None:
         """Return once ``time.monotonic()`` has reached ``deadline``."""
         seconds = int(deadline // 1)
-        nanoseconds = min(int((deadline - seconds) * 1e9) + 1, 999_999_999)  # never early
-        spec = _Itimerspec(_Timespec(0, 0), _Timespec(seconds, nanoseconds))
+        at = self._spec.it_value
+        at.tv_sec = seconds
+        at.tv_nsec = min(int((deadline - seconds) * 1e9) + 1, 999_999_999)  # never early
         self._waiter = asyncio.get_running_loop().create_future()
         _checked(
-            _libc.timerfd_settime(self._fd, _TFD_TIMER_ABSTIME, ctypes.byref(spec), None),
+            _libc.timerfd_settime(self._fd, _TFD_TIMER_ABSTIME, self._spec_ref, None),
             "timerfd_settime",
         )
         try:
             await self._waiter
+        except BaseException:
+            # cancelled before it fired: disarm, so a stale expiry wakes nobody later (a
+            # timer that fired is disarmed already: it has no interval)
+            _libc.timerfd_settime(self._fd, 0, _DISARMED_REF, None)
+            raise
         finally:
             self._waiter = None
-            # cancelled before it fired: disarm, so a stale expiry wakes nobody later
-            _libc.timerfd_settime(self._fd, 0, ctypes.byref(_Itimerspec()), None)
 
     def _fired(self) -> None:
         try:

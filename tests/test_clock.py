@@ -4,6 +4,7 @@ moves only with the plant and only as far as its driver allows."""
 from __future__ import annotations
 
 import asyncio
+import ctypes
 import gc
 import os
 import time
@@ -11,6 +12,7 @@ import time
 import pytest
 
 from gateway.clock import MONOTONIC
+from gateway.deadline_timer import DeadlineTimer, _Itimerspec, _libc
 from sim_plant.plant_clock import PlantClock
 from sim_plant.softplc import SoftPlc
 from tests.sim_support import lab_rig
@@ -91,3 +93,25 @@ def test_a_finished_loop_takes_its_timer_fd_with_it() -> None:
         asyncio.run(wait_once())
     gc.collect()
     assert len(os.listdir("/proc/self/fd")) <= before
+
+
+def _armed(timer: DeadlineTimer) -> bool:
+    """Whether the timer fd has an expiry pending (timerfd_gettime: time left, or zero)."""
+    left = _Itimerspec()
+    assert _libc.timerfd_gettime(timer._fd, ctypes.byref(left)) == 0
+    return (left.it_value.tv_sec, left.it_value.tv_nsec) != (0, 0)
+
+
+async def test_a_timer_is_left_disarmed_after_it_fired_and_after_a_cancelled_wait() -> None:
+    """A wait that ended either way leaves nothing armed to wake the loop later: the
+    kernel disarms a fired one-shot timer, the wait disarms one it was cancelled from."""
+    timer = DeadlineTimer(asyncio.get_running_loop())
+    await timer.wait(time.monotonic() + 0.002)
+    assert not _armed(timer)
+    waiting = asyncio.create_task(timer.wait(time.monotonic() + 10.0))
+    await asyncio.sleep(0)  # armed and waiting
+    assert _armed(timer)
+    waiting.cancel()
+    with pytest.raises(asyncio.CancelledError):
+        await waiting
+    assert not _armed(timer)
