@@ -2,9 +2,10 @@
 
 Every module a process imports is private memory it holds for its life (issue 20: what
 each added crane costs). numba (the nonlinear model's compiled kernels) and scipy (the
-planner worker's LP) are for table solves and the worker, the web framework and the OPC UA
-client for the API process and an OPC UA link: none of them belong in an idle cycle over
-Modbus. Checked in a fresh interpreter, as the cycle process is spawned.
+planner worker's LP) are for table solves and the worker; prometheus_client (the /metrics
+exposition) and the web framework for the API process; the OPC UA client for an OPC UA
+link: none of them belong in an idle cycle over Modbus. Checked in a fresh interpreter,
+as the cycle process is spawned.
 """
 
 from __future__ import annotations
@@ -12,7 +13,10 @@ from __future__ import annotations
 import subprocess
 import sys
 
-NOT_IN_THE_CYCLE = ("numba", "llvmlite", "scipy", "fastapi", "starlette", "uvicorn", "asyncua")
+NOT_IN_THE_CYCLE = (
+    *("numba", "llvmlite", "scipy", "prometheus_client"),
+    *("fastapi", "starlette", "uvicorn", "asyncua"),
+)
 
 
 def test_the_cycle_process_module_imports_no_heavy_library_it_does_not_use() -> None:

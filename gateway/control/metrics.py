@@ -30,20 +30,16 @@ one process).
 from __future__ import annotations
 
 import bisect
+import functools
 import time
 from collections.abc import Iterator
-from typing import Protocol
-
-from prometheus_client import CollectorRegistry
-from prometheus_client.core import (
-    CounterMetricFamily,
-    GaugeMetricFamily,
-    HistogramMetricFamily,
-    Metric,
-)
-from prometheus_client.utils import floatToGoString
+from typing import TYPE_CHECKING, Protocol
 
 from gateway.plc.signal_names import TROLLEY, AxisName
+
+if TYPE_CHECKING:  # prometheus_client is the API process's: the cycle only stores floats
+    from prometheus_client import CollectorRegistry
+    from prometheus_client.core import Metric
 
 # 50 µs to 50 ms: the cycle is 20 ms, its target p99 lateness 1 ms (README, "Benchmarks").
 JITTER_BUCKETS_S = (5e-5, 1e-4, 2e-4, 5e-4, 1e-3, 2e-3, 3e-3, 5e-3, 1e-2, 2e-2, 5e-2)
@@ -84,6 +80,8 @@ class Counter:
         self._values[self._at] += amount
 
     def family(self, created: float, labels: dict[str, str]) -> Metric:
+        from prometheus_client.core import CounterMetricFamily
+
         family = CounterMetricFamily(self.name, self.documentation, labels=list(labels))
         family.add_metric(list(labels.values()), self._values[self._at], created=created)
         return family
@@ -98,6 +96,8 @@ class Gauge:
         self._values[self._at] = value
 
     def family(self, created: float, labels: dict[str, str]) -> Metric:
+        from prometheus_client.core import GaugeMetricFamily
+
         family = GaugeMetricFamily(self.name, self.documentation, labels=list(labels))
         family.add_metric(list(labels.values()), self._values[self._at])
         return family
@@ -117,6 +117,8 @@ class AxisGauge:
         self._values[self._slot[axis]] = value
 
     def family(self, created: float, labels: dict[str, str]) -> Metric:
+        from prometheus_client.core import GaugeMetricFamily
+
         family = GaugeMetricFamily(self.name, self.documentation, labels=[*labels, "axis"])
         for axis, slot in self._slot.items():
             family.add_metric([*labels.values(), axis], self._values[slot])
@@ -139,6 +141,9 @@ class Histogram:
         self._values[self._sum_at] += value
 
     def family(self, created: float, labels: dict[str, str]) -> Metric:
+        from prometheus_client.core import HistogramMetricFamily
+        from prometheus_client.utils import floatToGoString
+
         cumulative, buckets = 0.0, []
         for i, bound in enumerate((*self._bounds, float("inf"))):
             cumulative += self._values[self._at + i]
@@ -150,10 +155,10 @@ class Histogram:
 
 
 class _Collector:
-    def __init__(self, metrics: list[_Exposed], labels: dict[str, str]) -> None:
+    def __init__(self, metrics: list[_Exposed], labels: dict[str, str], created: float) -> None:
         self._metrics = metrics
         self._labels = labels
-        self._created = time.time()
+        self._created = created
 
     def collect(self) -> Iterator[Metric]:
         for metric in self._metrics:
@@ -223,8 +228,19 @@ class CycleMetrics:
             "How far the sway observer's estimate may be off, per travel axis",
             axes,
         )
-        self.registry = CollectorRegistry()
-        self.registry.register(
+        self._labels = {"crane": crane}
+        self._created = time.time()  # the series' start: when the metrics were made
+
+    @functools.cached_property
+    def registry(self) -> CollectorRegistry:
+        """The registry /metrics serves, made on first use: the API process asks for it,
+        the cycle process (which only stores the values) never does, so it never imports
+        prometheus_client (5 MB of private memory per crane, with the http and email
+        modules it brings)."""
+        from prometheus_client import CollectorRegistry
+
+        registry = CollectorRegistry()
+        registry.register(
             _Collector(
                 [
                     self.jitter,
@@ -241,6 +257,8 @@ class CycleMetrics:
                     self.axis_swing_estimate,
                     self.axis_swing_uncertainty,
                 ],
-                {"crane": crane},
+                self._labels,
+                self._created,
             )
         )
+        return registry
