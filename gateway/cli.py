@@ -13,16 +13,6 @@ import sys
 from collections.abc import Callable, Sequence
 
 from gateway import exit_codes
-from gateway.cli_commands import (
-    analysis_commands,
-    check_command,
-    config_command,
-    demo_command,
-    init_command,
-    io_command,
-    run_command,
-    token_command,
-)
 from gateway.version import gateway_version
 
 
@@ -31,6 +21,22 @@ class CliError(Exception):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    # The commands are imported here, not at the top: the control cycle is a process
+    # multiprocessing spawns, and a spawned process imports the main module again (this
+    # one, under `crane-gateway` and `python -m gateway.cli`) before it runs. At the top,
+    # the commands' imports (numba, scipy, asyncua, the API ...) came with it: 112 MB of
+    # private memory per crane's cycle process, where the cycle needs 33.
+    from gateway.cli_commands import (
+        analysis_commands,
+        check_command,
+        config_command,
+        demo_command,
+        init_command,
+        io_command,
+        run_command,
+        token_command,
+    )
+
     parser = argparse.ArgumentParser(
         prog="crane-gateway",
         description="Anti-sway gateway for bridge cranes with a distributed-mass payload.",

@@ -13,15 +13,26 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pytest
+
 NOT_IN_THE_CYCLE = (
     *("numba", "llvmlite", "scipy", "prometheus_client"),
     *("fastapi", "starlette", "uvicorn", "asyncua"),
 )
 
 
-def test_the_cycle_process_module_imports_no_heavy_library_it_does_not_use() -> None:
+@pytest.mark.parametrize(
+    "module",
+    [
+        "gateway.control.cycle_process",
+        # a spawned process imports the parent's main module again before it runs: under
+        # `crane-gateway` and `python -m gateway.cli` that is the CLI's
+        "gateway.cli",
+    ],
+)
+def test_the_cycle_process_imports_no_heavy_library_it_does_not_use(module: str) -> None:
     probe = (
-        "import sys, gateway.control.cycle_process\n"
+        f"import sys, {module}\n"
         "print(' '.join(sorted({name.split('.')[0] for name in sys.modules})))"
     )
     done = subprocess.run(
