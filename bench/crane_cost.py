@@ -27,10 +27,12 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from gateway.demo.runner import DemoRig, clear_start_up_fault, wait_for
+if TYPE_CHECKING:
+    from gateway.demo.runner import DemoRig
 
 REPO = Path(__file__).resolve().parents[1]
 # a bundled rig by name, or a profile (copied: the rig points its copy's map at its soft-PLC)
@@ -126,6 +128,12 @@ def warmed_up(rigs: list[DemoRig], timeout_s: float = 60.0) -> None:
 
 
 def run(n: int, seconds: float, workdir: Path) -> Usage:
+    # imported here, not at the top: each cycle process is spawned and imports this main
+    # module again, and the gateway's service and API with it would be memory the cycle
+    # of `crane-gateway run` does not carry (its main module, gateway.cli, imports no
+    # command until it runs one)
+    from gateway.demo.runner import DemoRig, clear_start_up_fault, wait_for
+
     with contextlib.ExitStack() as stack:
         rigs = []
         for k in range(n):
