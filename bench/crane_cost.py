@@ -27,10 +27,12 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from gateway.demo.runner import DemoRig, clear_start_up_fault, wait_for
+if TYPE_CHECKING:
+    from gateway.demo.runner import DemoRig
 
 REPO = Path(__file__).resolve().parents[1]
 # a bundled rig by name, or a profile (copied: the rig points its copy's map at its soft-PLC)
@@ -110,7 +112,28 @@ def linked(rig: DemoRig) -> bool:
     return rig.service.snapshot().link.state == "connected"
 
 
+def warmed_up(rigs: list[DemoRig], timeout_s: float = 60.0) -> None:
+    """Wait until every planner worker has finished its warm-up (scipy's import, one LP:
+    about a second of CPU each, longer with several on a loaded host) and blocks for a
+    request, so the window measures the idle steady state, not a start-up's tail: its CPU
+    time stands still for a second."""
+    workers = processes(rigs)["planner worker"]
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        before = [cpu_s(pid) for pid in workers]
+        time.sleep(1.0)
+        if all(cpu_s(pid) == spent for pid, spent in zip(workers, before, strict=True)):
+            return
+    raise RuntimeError(f"the planner workers still busy after {timeout_s:g} s")
+
+
 def run(n: int, seconds: float, workdir: Path) -> Usage:
+    # imported here, not at the top: each cycle process is spawned and imports this main
+    # module again, and the gateway's service and API with it would be memory the cycle
+    # of `crane-gateway run` does not carry (its main module, gateway.cli, imports no
+    # command until it runs one)
+    from gateway.demo.runner import DemoRig, clear_start_up_fault, wait_for
+
     with contextlib.ExitStack() as stack:
         rigs = []
         for k in range(n):
@@ -128,7 +151,7 @@ def run(n: int, seconds: float, workdir: Path) -> Usage:
         for rig in rigs:
             wait_for(functools.partial(linked, rig), 30, "the PLC link")
             clear_start_up_fault(rig.service)
-        time.sleep(3.0)  # the planner workers' warm-up (scipy's import) is not steady state
+        warmed_up(rigs)
         return measure(rigs, seconds)
 
 
