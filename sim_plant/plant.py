@@ -8,6 +8,9 @@ a few microseconds. `tests/test_sim_plant.py` checks it against `DmpModel.deriva
 random states (rope at rest) so the two cannot drift apart; `tests/test_sim_hoisting.py`
 checks the rope-rate terms against the energy balance and the adiabatic invariant.
 
+A plant at rest (``Plant.at_rest``) given zero speeds is not integrated: the equilibrium
+is exact, so the skipped step would have left every state as it was.
+
 Both inputs are speeds at the end of the step, changing linearly within it: the trolley
 acceleration is the mean over the step of the drive's speed output (the convention of
 `gateway.physics.integrate.simulate`), and the rope acceleration l1'' likewise, so l1 is
@@ -131,6 +134,8 @@ class Plant:
 
     def step(self, trolley_speed_mps: float, h: float, rope_speed_mps: float = 0.0) -> None:
         """Advance by ``h`` while trolley and rope speed change linearly to the given values."""
+        if self.at_rest and trolley_speed_mps == 0.0 and rope_speed_mps == 0.0:
+            return  # and stays at rest: every term of the step below is 0
         accel = (trolley_speed_mps - self.speed_mps) / h
         c = self._constants
         th1, th2, w1, w2 = self.theta1, self.theta2, self.omega1, self.omega2
@@ -163,6 +168,23 @@ class Plant:
         self.speed_mps = trolley_speed_mps
         self.rope_length_m = l_end
         self.rope_speed_mps = rope_speed_mps
+
+    @property
+    def at_rest(self) -> bool:
+        """Trolley and rope still, the load hanging still in the vertical: the equilibrium
+        of eqs. (3)-(4). With no trolley acceleration and a still rope the derivatives there
+        are exactly 0 (each term carries an angle's sine, an angular speed, the trolley's
+        acceleration or the rope's speed or acceleration), so a step would change nothing
+        and is skipped: an idle crane's plant costs nothing. A load swinging under a still
+        trolley is not at rest and integrates as ever."""
+        return (
+            self.speed_mps == 0.0
+            and self.rope_speed_mps == 0.0
+            and self.theta1 == 0.0
+            and self.theta2 == 0.0
+            and self.omega1 == 0.0
+            and self.omega2 == 0.0
+        )
 
     def swing_amplitude_rad(self) -> float:
         """The most the DMP angle theta1 + theta2 can reach from here without trolley motion.
