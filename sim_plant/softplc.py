@@ -68,6 +68,7 @@ from sim_plant.config import SimConfig
 from sim_plant.drive_models import DriveModel, make_drive
 from sim_plant.hoist import HoistDrive
 from sim_plant.log_limit import RateLimitedLog
+from sim_plant.model_reuse import Reused
 from sim_plant.output_limits import OutputLimitReport, OutputLimits
 from sim_plant.plant import Plant, RopeEncoder
 from sim_plant.plc_logic import AxisPanel, Direction, OperatorPanel, PlcLogic, axis_outputs
@@ -111,6 +112,8 @@ class TravelAxis:
         self.unit = unit  # the drive model the PLC talks to
         self.swing = swing  # its plane's swing sensor (served where the map carries it)
         self.panel = AxisPanel()
+        self._inputs = Reused(AxisInputs)
+        self._sensors = Reused(AxisSensors)
 
     def state(self) -> AxisDrive:
         unit = self.unit
@@ -125,7 +128,7 @@ class TravelAxis:
     def inputs(self, status: dict[str, bool]) -> AxisInputs:
         """The axis's inputs: its buttons, its drive's ``status``, its motion."""
         panel, plant = self.panel, self.plant
-        return AxisInputs(
+        return self._inputs.build(
             forward=panel.forward,
             reverse=panel.reverse,
             speed_mps=plant.speed_mps,
@@ -140,11 +143,16 @@ class TravelAxis:
 
     def sensors(self) -> AxisSensors:
         plant = self.plant
-        return AxisSensors(
-            theta1_rad=plant.theta1,
-            theta2_rad=plant.theta2,
-            hook_x_m=plant.hook_x_m,
-            dmp_x_m=plant.dmp_x_m,
+        # what the hook's and the DMP's x follow from: computed again only when one moved
+        state = (plant.position_m, plant.rope_length_m, plant.theta1, plant.theta2, plant.params)
+        return self._sensors.keyed(
+            state,
+            lambda: AxisSensors(
+                theta1_rad=plant.theta1,
+                theta2_rad=plant.theta2,
+                hook_x_m=plant.hook_x_m,
+                dmp_x_m=plant.dmp_x_m,
+            ),
         )
 
 
@@ -275,6 +283,7 @@ class SoftPlc:
         self._flush: asyncio.Task[None] | None = None
         self.stalls: deque[tuple[float, float]] = deque(maxlen=_STALLS_KEPT)
         self._stall_peak = 0.0
+        self._inputs = Reused(PlcInputs)
         self._publish()
         if recorder is not None:
             recorder.add(self._row())
@@ -435,7 +444,7 @@ class SoftPlc:
             for name, axis in self.axes.items()
         }
         self.image.input_words = words
-        self.image.inputs = PlcInputs(
+        self.image.inputs = self._inputs.build(
             estop_ok=plc.estop_ok,
             hoist_moving=self.hoist_moving,
             remote_enable=panel.remote_enable,
