@@ -9,15 +9,19 @@ Modbus server on a free port of 127.0.0.1). This process plays an idle gateway a
 every crane: every 20 ms it sends what a gateway's cycle sends over the crane's map
 (`gateway.plc.modbus_requests`: the input reads and the output writes, heartbeat moving,
 run off), over raw Modbus TCP frames so that the poller stays cheap beside the measured
-process. The cranes are at rest: trolley and bridge still, rope fixed.
+process. The cranes are at rest: trolley and bridge still, rope fixed. The sim runs at
+SCHED_FIFO where the OS permits, as `gateway.demo.simulator.SimulatorProcess` starts it
+for the demo and the HIL tests (a PLC answers on time however busy its host is).
 
 Printed per run: the sim process's CPU (% of one core, from /proc/PID/stat over the
 window) and USS (private memory, /proc/PID/smaps_rollup), the gateway's round trip p99 and
-the requests that failed, and each crane's tick stalls as crane-sim reports them when it
-stops (episodes of its ticks running more than 5 ms behind the wall clock, the worst
-one). Then the cost of each added simulated crane, (N-crane run - 1-crane run) / (N - 1),
-against issue 20's target: the 20 plants of a bench within half a core, so 2.5 % of a core
-per crane. The 1-crane run is the baseline in the same run.
+the requests that failed, each crane's tick stalls as crane-sim reports them when it
+stops (episodes of its ticks running more than 5 ms behind the wall clock, summed over
+the cranes, and the worst one), the poller's own CPU and the load average (the host is
+shared: a busy one delays both). Then the cost of each added simulated crane, (N-crane
+run - 1-crane run) / (N - 1), against issue 20's target: the 20 plants of a bench within
+half a core, so 2.5 % of a core per crane. The 1-crane run is the baseline in the same
+run.
 """
 
 from __future__ import annotations
@@ -25,6 +29,8 @@ from __future__ import annotations
 import argparse
 import asyncio
 import collections
+import contextlib
+import os
 import re
 import shutil
 import signal
@@ -41,6 +47,7 @@ import numpy as np
 # the same /proc readings as that bench (this script's folder is on sys.path when run)
 from crane_cost import cpu_s, uss_mb
 
+from gateway.demo.simulator import PLC_FIFO_PRIORITY
 from gateway.plc.maps import ModbusMap
 from gateway.plc.modbus_requests import Request, input_reads, output_writes
 from gateway.profiles import load_profile
@@ -76,6 +83,9 @@ class Run:
     failed: int = 0
     stalls: int = 0
     worst_stall_ms: float = 0.0
+    poller_cpu_percent: float = 0.0
+    load_average: float = 0.0
+    fifo: bool = False
 
 
 def _frame(tid: int, unit: int, request: Request, heartbeat: int) -> bytes:
@@ -125,9 +135,12 @@ async def _poll(cranes: list[Crane], pid: int, seconds: float, run: Run) -> None
     stop_at = start_at + seconds
     gateways = asyncio.gather(*(_gateway(c, stop_at, start_at, run) for c in cranes))
     await asyncio.sleep(WARM_UP_S)
-    before, wall = cpu_s(pid), time.monotonic()
+    before, own, wall = cpu_s(pid), cpu_s(os.getpid()), time.monotonic()
     await asyncio.sleep(seconds)
-    run.cpu_percent = (cpu_s(pid) - before) / (time.monotonic() - wall) * 100
+    wall = time.monotonic() - wall
+    run.cpu_percent = (cpu_s(pid) - before) / wall * 100
+    run.poller_cpu_percent = (cpu_s(os.getpid()) - own) / wall * 100
+    run.load_average = os.getloadavg()[0]
     run.uss_mb = uss_mb(pid)
     await gateways
 
@@ -147,6 +160,9 @@ def measure(n: int, seconds: float, workdir: Path) -> Run:
     process = subprocess.Popen(argv, stdout=subprocess.PIPE, text=True, cwd=REPO)
     assert process.stdout is not None
     run = Run(n)
+    with contextlib.suppress(OSError):  # without the right: at normal priority
+        os.sched_setscheduler(process.pid, os.SCHED_FIFO, os.sched_param(PLC_FIFO_PRIORITY))
+        run.fifo = True
     try:
         cranes: list[Crane] = []
         while len(cranes) < n:
@@ -181,13 +197,14 @@ def main() -> None:
     print(f"{args.seconds:g} s each run; CPU % of one core, USS MB")
     print(
         f"{'run':<12} {'cpu':>7} {'uss':>7} {'rtt p99 ms':>11} {'failed':>7} {'stalls':>7}"
-        f" {'worst ms':>9}"
+        f" {'worst ms':>9} {'poller cpu':>11} {'load':>5} {'fifo':>5}"
     )
     for run in (one, many):
         p99 = float(np.percentile(run.round_trips_ms, 99))
         print(
             f"{f'{run.cranes} crane(s)':<12} {run.cpu_percent:>7.2f} {run.uss_mb:>7.1f}"
             f" {p99:>11.2f} {run.failed:>7} {run.stalls:>7} {run.worst_stall_ms:>9.1f}"
+            f" {run.poller_cpu_percent:>11.1f} {run.load_average:>5.2f} {run.fifo!s:>5}"
         )
     cpu = (many.cpu_percent - one.cpu_percent) / (n - 1)
     uss = (many.uss_mb - one.uss_mb) / (n - 1)

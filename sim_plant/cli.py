@@ -311,10 +311,9 @@ async def _run_fleet(args: argparse.Namespace, cranes: Sequence[PreparedCrane]) 
             for served in fleet.cranes:
                 plc = served.plc
                 state = "failed" if served.failure is not None else "stopped"
-                worst = max((ms for _t, ms in plc.stalls), default=0.0)
                 print(
                     f"crane-sim: crane {served.name} {state} at t = {plc.time_s:.3f} s, "
-                    f"{len(plc.stalls)} stalls, worst {worst:.1f} ms"
+                    f"{plc.stall_count} stalls, worst {plc.worst_stall_ms:.1f} ms"
                 )
             sys.stdout.flush()
 

@@ -282,6 +282,8 @@ class SoftPlc:
         self._payload_check_steps = max(1, self.config.steps(_PAYLOAD_CHECK_S))
         self._flush: asyncio.Task[None] | None = None
         self.stalls: deque[tuple[float, float]] = deque(maxlen=_STALLS_KEPT)
+        self.stall_count = 0  # every episode since the start, those no longer kept too
+        self.worst_stall_ms = 0.0
         self._stall_peak = 0.0
         self._inputs = Reused(PlcInputs)
         self._publish()
@@ -574,6 +576,8 @@ class SoftPlc:
             self._stall_peak = max(self._stall_peak, behind_s)
         elif self._stall_peak:
             self.stalls.append((self.time_s, self._stall_peak * 1e3))
+            self.stall_count += 1
+            self.worst_stall_ms = max(self.worst_stall_ms, self._stall_peak * 1e3)
             self._stall_peak = 0.0
 
     def _flush_in_background(self) -> None:

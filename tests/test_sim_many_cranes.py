@@ -140,8 +140,10 @@ async def test_two_cranes_answer_independently_and_stop_on_sigterm() -> None:
             await _write(b, heartbeat, run=False)
             await asyncio.sleep(0.02)
         moved, still = await _inputs(a), await _inputs(b)
-        assert moved["trolley_speed_mps"] == pytest.approx(0.176, abs=0.001)
-        assert moved["trolley_position_m"] > 0.05
+        # 0.053 m after the 0.6 s ramp alone; a's moving at all is the point here (a host
+        # stall past the 0.2 s watchdog could have stopped it since: the cruise is the
+        # single-crane HIL test's to check)
+        assert moved["trolley_position_m"] > 0.02
         assert still["trolley_speed_mps"] == 0.0 and still["trolley_position_m"] == 0.0
         assert still["plc_heartbeat"] > first_b["plc_heartbeat"]  # b's PLC runs too
         a.close()
@@ -244,3 +246,18 @@ async def test_the_shared_driver_runs_the_ticks_stepping_runs() -> None:
             alone.plant.omega2,
         )
         assert plant.theta1 != 0.0
+
+
+def test_every_stall_episode_is_counted_beyond_the_ones_kept() -> None:
+    """A tick run more than 5 ms late starts an episode, caught up ends it, its peak kept:
+    crane-sim's stop line reports the count and the worst over the whole run."""
+    plc = prepare(CraneSpec(name="a", profile=LAB_RIG_MODBUS)).plc
+    for episode in range(60):
+        behind = 30 if episode == 7 else 8  # ticks of 1 ms
+        due = plc.ticks + behind
+        while plc.ticks < due:
+            plc.catch_up(due)  # at most 20 ticks each
+        plc.catch_up(plc.ticks + 1)  # on time again: the episode ends
+    assert plc.stall_count == 60 and len(plc.stalls) == 50
+    assert plc.worst_stall_ms == pytest.approx(30.0)
+    assert max(ms for _t, ms in plc.stalls) == pytest.approx(8.0)  # episode 7 is gone
