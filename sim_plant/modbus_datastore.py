@@ -18,8 +18,10 @@ their map names (``gateway.plc.signal_names``).
 The tables' ``action`` hook, which runs after the address checks and before the values are
 used, ties them to the :class:`ProcessImage`: a read refreshes the inputs and sensors spans
 from the image at that moment (the plant updates it every millisecond, a cached copy would
-be stale), and a write decodes the whole outputs span as it will be after the write and
-hands it, with the holding registers as written (every outputs span's), to
+be stale; a span is encoded again only when a value it carries has changed: equal by
+``==``, so a float entry keeps the sign of a zero it was encoded with), and a write
+decodes the whole outputs span as it will be after the write and hands it, with the
+holding registers as written (every outputs span's), to
 ``image.accept_outputs``; values the image refuses are exception 3 (illegal data value)
 and leave the tables unchanged. A plant value the map cannot encode (out of its register
 range) is exception 4 (server device failure), never a crash.
@@ -89,14 +91,26 @@ class ImageRegisters:
             *(Span(r.table, r.start, r.count, readonly=False) for r in self._outputs),
         ]
         self.context = ModbusTables(modbus_map.unit_id, spans, self._action)
+        # The image's models by map name, kept while the image holds the very same model
+        # (the soft-PLC republishes an unchanged one: `sim_plant.model_reuse`), and per live
+        # span what its registers were last encoded from: an idle crane's reads skip
+        # mapping and encoding again what has not changed.
+        self._mapped: dict[Kind, tuple[object, SignalValues]] = {}
+        self._encoded: list[tuple[object, ...] | None] = [None] * len(self._live)
         for request in self._outputs:
             self._store(request, request.encode(self._values("outputs"), self._order))
         self._safe_outs = image.safe_outs
 
     def _values(self, kind: Kind) -> SignalValues:
-        """The image's ``kind`` by map name, every axis the map carries included."""
+        """The image's ``kind`` by map name, every axis the map carries included (not to
+        be changed: the same dict is handed out while the image holds the same model)."""
         image: PlcInputs | PlcOutputs | PlantSensors = getattr(self._image, kind)
-        return map_values(image, self._axes[kind])
+        last = self._mapped.get(kind)
+        if last is not None and last[0] is image:
+            return last[1]
+        values = map_values(image, self._axes[kind])
+        self._mapped[kind] = (image, values)
+        return values
 
     def _held(self, request: Request) -> list[int] | list[bool]:
         held = self.context.values[request.table]
@@ -126,11 +140,18 @@ class ImageRegisters:
         return self._accept(table, address, list(set_values))
 
     def _refresh(self, table: Table, address: int, count: int) -> ExcCodes | None:
-        for request, source in self._live:
+        for index, (request, source) in enumerate(self._live):
             if not _overlaps(request, table, address, count):
                 continue
+            values = self._values(source)
+            served = (
+                *(values.get(entry.signal) for entry in request.entries),
+                *self._image.input_words.items(),
+            )
+            if served == self._encoded[index]:
+                continue  # what the registers hold was encoded from these very values
             try:
-                data = request.encode(self._values(source), self._order)
+                data = request.encode(values, self._order)
             except (ValueError, OverflowError) as error:
                 self.log.warning("cannot encode the plant's values at %d: %s", request.start, error)
                 return ExcCodes.DEVICE_FAILURE
@@ -141,6 +162,7 @@ class ImageRegisters:
                         words[at - request.start] = word  # a drive's own status word
                 data = words
             self._store(request, data)
+            self._encoded[index] = served
         return None
 
     def _write_safe(self) -> None:
