@@ -145,7 +145,7 @@ class ImageRegisters:
                 continue
             values = self._values(source)
             served = (
-                *(values.get(entry.signal) for entry in request.entries),
+                *(values.get(entry.signal) for entry in request.entries if entry.signal),
                 *self._image.input_words.items(),
             )
             if served == self._encoded[index]:
