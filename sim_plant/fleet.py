@@ -97,6 +97,7 @@ class Fleet:
 
     def __init__(self, cranes: Sequence[FleetCrane]) -> None:
         self.cranes = list(cranes)
+        self._stopping: set[asyncio.Task[None]] = set()  # failed cranes' servers
 
     async def run(self, clock: Clock, duration_s: float | None = None) -> None:
         """Tick every crane in real time until ``duration_s`` (simulated), every crane's
@@ -108,9 +109,9 @@ class Fleet:
         clock.start()
         try:
             while True:
-                behind, wake_s = await self._tick_all(clock.elapsed())
-                if not any(crane.running for crane in self.cranes):
-                    break
+                behind, wake_s = self._tick_all(clock.elapsed())
+                if wake_s is None:
+                    break  # no crane left running
                 if behind:
                     await asyncio.sleep(0)  # the rest of the backlog after the servers ran
                 else:
@@ -118,12 +119,13 @@ class Fleet:
         finally:
             for crane in self.cranes:
                 crane.plc.flush_warnings()
+            await asyncio.gather(*self._stopping)
         if all(crane.failure is not None for crane in self.cranes):
             raise RuntimeFailure(f"every crane failed ({len(self.cranes)})")
 
-    async def _tick_all(self, elapsed_s: float) -> tuple[bool, float]:
+    def _tick_all(self, elapsed_s: float) -> tuple[bool, float | None]:
         """Run each running crane's due ticks; (some crane still behind, when the next
-        tick of any crane is due)."""
+        tick of a crane still running is due: None when none is)."""
         behind, wake_s = False, math.inf
         for crane in self.cranes:
             if not crane.running:
@@ -136,15 +138,17 @@ class Fleet:
             try:
                 plc.catch_up(due)
             except Exception as error:  # this crane's fault is not the others'
-                await self._fail(crane, error)
+                self._fail(crane, error)
                 continue
             if plc.ticks < due:
                 behind = True
-            else:
+            elif crane.running:
                 wake_s = min(wake_s, (plc.ticks + 1 - crane._first) * step)
-        return behind, wake_s
+        return behind, wake_s if behind or wake_s < math.inf else None
 
-    async def _fail(self, crane: FleetCrane, error: Exception) -> None:
+    def _fail(self, crane: FleetCrane, error: Exception) -> None:
+        """Log it, and stop the crane's server in a task of its own: the other cranes'
+        ticks do not wait for its clients to be dropped."""
         crane.failure = error
         _logger.error(
             "crane %s failed at t = %.3f s and stops; the other cranes run on",
@@ -152,4 +156,4 @@ class Fleet:
             crane.plc.time_s,
             exc_info=error,
         )
-        await crane.server.stop()
+        self._stopping.add(asyncio.create_task(crane.server.stop()))
