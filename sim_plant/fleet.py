@@ -3,9 +3,10 @@
 Each crane is what ``crane-sim --profile`` runs (its own `SoftPlc`, process image and Modbus
 TCP server), but one driver paces them all: every wake-up runs each crane's due ticks, then
 sleeps until the earliest crane's next tick. Each crane's own ``SoftPlc.run`` would wake the
-event loop once a millisecond per crane, and at rest a wake-up costs about what a tick costs
-(`bench/sim_many.py` measures the sum). The ticks themselves, their order within a crane and
-their simulated times are those of ``SoftPlc.run``: ``SoftPlc.catch_up`` is its step.
+event loop once a millisecond per crane, and a bare wake-up (about 33 µs: 3.3 % of a core
+at 1 kHz) costs more than an idle crane's tick (10-16 µs; `bench/sim_many.py` measures
+the whole). The ticks themselves, their order within a crane and their simulated times are
+those of ``SoftPlc.run``: ``SoftPlc.catch_up`` is its step.
 
 Isolation: an exception from one crane's tick (its plant, drive or PLC program) is logged
 under the crane's name, its Modbus server is stopped (its clients see that PLC go away,
