@@ -3,9 +3,10 @@
 Each crane is what ``crane-sim --profile`` runs (its own `SoftPlc`, process image and Modbus
 TCP server), but one driver paces them all: every wake-up runs each crane's due ticks, then
 sleeps until the earliest crane's next tick. Each crane's own ``SoftPlc.run`` would wake the
-event loop once a millisecond per crane, and at rest a wake-up costs about what a tick costs
-(`bench/sim_many.py` measures the sum). The ticks themselves, their order within a crane and
-their simulated times are those of ``SoftPlc.run``: ``SoftPlc.catch_up`` is its step.
+event loop once a millisecond per crane, and a bare wake-up (about 33 µs: 3.3 % of a core
+at 1 kHz) costs more than an idle crane's tick (10-16 µs; `bench/sim_many.py` measures
+the whole). The ticks themselves, their order within a crane and their simulated times are
+those of ``SoftPlc.run``: ``SoftPlc.catch_up`` is its step.
 
 Isolation: an exception from one crane's tick (its plant, drive or PLC program) is logged
 under the crane's name, its Modbus server is stopped (its clients see that PLC go away,
@@ -97,6 +98,7 @@ class Fleet:
 
     def __init__(self, cranes: Sequence[FleetCrane]) -> None:
         self.cranes = list(cranes)
+        self._stopping: set[asyncio.Task[None]] = set()  # failed cranes' servers
 
     async def run(self, clock: Clock, duration_s: float | None = None) -> None:
         """Tick every crane in real time until ``duration_s`` (simulated), every crane's
@@ -108,9 +110,9 @@ class Fleet:
         clock.start()
         try:
             while True:
-                behind, wake_s = await self._tick_all(clock.elapsed())
-                if not any(crane.running for crane in self.cranes):
-                    break
+                behind, wake_s = self._tick_all(clock.elapsed())
+                if wake_s is None:
+                    break  # no crane left running
                 if behind:
                     await asyncio.sleep(0)  # the rest of the backlog after the servers ran
                 else:
@@ -118,12 +120,13 @@ class Fleet:
         finally:
             for crane in self.cranes:
                 crane.plc.flush_warnings()
+            await asyncio.gather(*self._stopping)
         if all(crane.failure is not None for crane in self.cranes):
             raise RuntimeFailure(f"every crane failed ({len(self.cranes)})")
 
-    async def _tick_all(self, elapsed_s: float) -> tuple[bool, float]:
+    def _tick_all(self, elapsed_s: float) -> tuple[bool, float | None]:
         """Run each running crane's due ticks; (some crane still behind, when the next
-        tick of any crane is due)."""
+        tick of a crane still running is due: None when none is)."""
         behind, wake_s = False, math.inf
         for crane in self.cranes:
             if not crane.running:
@@ -136,15 +139,17 @@ class Fleet:
             try:
                 plc.catch_up(due)
             except Exception as error:  # this crane's fault is not the others'
-                await self._fail(crane, error)
+                self._fail(crane, error)
                 continue
             if plc.ticks < due:
                 behind = True
-            else:
+            elif crane.running:
                 wake_s = min(wake_s, (plc.ticks + 1 - crane._first) * step)
-        return behind, wake_s
+        return behind, wake_s if behind or wake_s < math.inf else None
 
-    async def _fail(self, crane: FleetCrane, error: Exception) -> None:
+    def _fail(self, crane: FleetCrane, error: Exception) -> None:
+        """Log it, and stop the crane's server in a task of its own: the other cranes'
+        ticks do not wait for its clients to be dropped."""
         crane.failure = error
         _logger.error(
             "crane %s failed at t = %.3f s and stops; the other cranes run on",
@@ -152,4 +157,4 @@ class Fleet:
             crane.plc.time_s,
             exc_info=error,
         )
-        await crane.server.stop()
+        self._stopping.add(asyncio.create_task(crane.server.stop()))
