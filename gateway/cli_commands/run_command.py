@@ -24,6 +24,7 @@ import logging
 import os
 import signal
 from collections.abc import Callable, Iterator, Mapping
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -64,6 +65,7 @@ TOKEN_ENV = "CRANE_GATEWAY_TOKEN"
 TOKEN_FILE_ENV = "CRANE_GATEWAY_TOKEN_FILE"
 USERS_ENV = "CRANE_GATEWAY_USERS_FILE"
 MIN_TOKEN_CHARS = 16
+START_AT_ONCE = 4  # cranes whose cycle processes start side by side
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -233,6 +235,28 @@ def _timing_refusals(
     return refusals
 
 
+def _start_cranes(services: Mapping[str, GatewayService], started: list[GatewayService]) -> None:
+    """Start every crane's cycle, ``START_AT_ONCE`` at a time, each appended to ``started``
+    once it runs; RuntimeFailure naming the first crane that did not start (the others
+    started are in ``started``, for the caller to stop). One after another, 20 cranes took
+    100 s here: each start is a fresh interpreter's imports and the first cycle, mostly
+    waiting on the other core's work."""
+    several = len(services) > 1
+    with ThreadPoolExecutor(START_AT_ONCE, thread_name_prefix="crane-start") as pool:
+        starting = {name: pool.submit(service.start) for name, service in services.items()}
+    failures = []
+    for name, future in starting.items():
+        error = future.exception()
+        if error is None:
+            started.append(services[name])
+        elif isinstance(error, RuntimeError):
+            failures.append(f"crane {name}: {error}" if several else str(error))
+        else:
+            raise error
+    if failures:
+        raise RuntimeFailure("; ".join(failures))
+
+
 def _door_line(server: ApiServer, prefix: str) -> str:
     if server.door is None:
         return f"no stop door ({flag_of('stop_api')} {STOP_API_OFF})"
@@ -341,13 +365,7 @@ def run_gateway(args: argparse.Namespace) -> int:
     started: list[GatewayService] = []
     try:
         with _exit_on_signals(server, received):
-            for name, service in services.items():
-                try:
-                    service.start()
-                except RuntimeError as error:
-                    who = f"crane {name}: " if cranes.several else ""
-                    raise RuntimeFailure(f"{who}{error}") from None
-                started.append(service)
+            _start_cranes(services, started)
             access_line = (
                 "PUT/POST need the bearer token" if token or users else "read-only (no API token)"
             )

@@ -6,10 +6,8 @@ or 4 for the link), and nothing of the site has started. Each crane's working pr
 its own: the site's state directory holds one folder per crane (``STATE/NAME``), and the
 one audit log of the site lies in the state directory, else beside the site file.
 
-The cranes' cycles are pinned to the same core at the same SCHED_FIFO priority, where a
-cycle that is due waits for the one running: so the site staggers them over the period,
-crane k of N starting its cycles k/N of a period into it (``RealtimeConfig.phase``), and
-each cycle's work (about a millisecond) ends before the next crane's is due.
+The cranes' cycles are dealt over the cores and staggered over their period
+(``gateway.control.cycle_placement`` says why).
 """
 
 from __future__ import annotations
@@ -19,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from gateway.audit import DEFAULT_NAME as AUDIT_NAME
-from gateway.control.realtime import RealtimeConfig
+from gateway.control.cycle_placement import allowed_cpus, cycle_placements
 from gateway.exit_codes import RuntimeFailure
 from gateway.plc.link_preflight import link_problems
 from gateway.profiles import ProfileError
@@ -57,9 +55,9 @@ def site_cranes(settings: GatewaySettings, site: SiteConfig) -> SiteCranes:
         _check_link(service, "")
         return SiteCranes({service.profile.name: service}, audit, from_site=False)
     services: dict[str, GatewayService] = {}
-    for k, (name, crane) in enumerate(site.cranes.items()):
+    placements = cycle_placements(len(site.cranes), allowed_cpus())
+    for (name, crane), realtime in zip(site.cranes.items(), placements, strict=True):
         state_dir = crane.state_dir or (settings.state_dir / name if settings.state_dir else None)
-        realtime = RealtimeConfig(phase=k / len(site.cranes))
         try:
             services[name] = GatewayService(
                 working_profile(crane.profile, state_dir), None, realtime
