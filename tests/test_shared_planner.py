@@ -236,3 +236,50 @@ def test_what_no_cycle_sends_drops_that_client_alone(service: PlannerService) ->
     finally:
         rogue.close()
         planner.close()
+
+
+SITE = """
+import pickle, sys, time
+from gateway.control.planner_service import PlannerService
+service = PlannerService()
+service.start()
+while not service.ready:
+    time.sleep(0.01)
+sys.stdout.buffer.write(pickle.dumps((service.address, service.pid)))
+sys.stdout.flush()
+time.sleep(60)
+"""
+
+
+def ended(pid: int) -> bool:
+    """Gone, or a zombie its new parent has yet to reap."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
+    except FileNotFoundError:
+        return True
+
+
+def test_a_killed_site_leaves_its_cycles_served_until_they_end() -> None:
+    """The site process killed (SIGKILL): its cycles run on to stop their cranes, and the
+    worker answers them until the last has closed; then it ends, and leaves no directory."""
+    repo = Path(__file__).resolve().parents[1]
+    site = subprocess.Popen([sys.executable, "-c", SITE], stdout=subprocess.PIPE, cwd=repo)
+    assert site.stdout is not None
+    try:
+        address, worker = pickle.load(site.stdout)
+        planner = SharedPlanner(address)
+        assert planner.connected
+    finally:
+        site.kill()
+        site.wait()
+    try:
+        time.sleep(0.2)
+        assert not ended(worker)
+        asked = request("trolley:1")
+        planner.submit(asked)
+        (answer,) = answers_to(planner, 1)
+        assert leftover_deg(asked, answer) < 1e-4
+    finally:
+        planner.close()
+    wait_until(lambda: ended(worker), 10.0, "the worker ended with its last cycle")
+    assert not Path(address.path).parent.exists()

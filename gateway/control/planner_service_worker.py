@@ -5,8 +5,12 @@ normal scheduling from the start, and steps aside (niced, off the CPU the proces
 started on where it can) before it imports anything heavy, like a cycle's own worker. FD is
 its end of a socket pair with the site process, the *control* connection: the site sends
 the address and key on it, and the worker says READY there once it is warmed up (scipy
-imported, one LP solved) and listening. Its end of file is the worker's end: the site
-process stopped it, or died, so the worker never outlives its site.
+imported, one LP solved) and listening. After its end of file (the site process stopped
+it, or died) the cycles still connected are served on until they end too, and then the
+worker ends. In order the site stops its cycles first, so the worker ends at
+once; a site process killed leaves cycles that stop their cranes (``Supervisor.lose_api``)
+and may still ask for plans while they do. So it never outlives the site's cycles, and
+it removes its socket and directory as it ends.
 
 It listens on the address's AF_UNIX socket for cycles (``multiprocessing.connection``, with
 the key: a client without it is refused in the handshake), and serves every connected
@@ -25,6 +29,7 @@ reason as ``planner_worker``: answers are pickled under ``transition_planner``'s
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import signal
@@ -115,7 +120,7 @@ def _serve_one(conn: Connection) -> bool:
 
 def serve_site(control: Connection) -> None:
     """Warm up, listen, say READY on ``control``, then serve cycles until ``control``'s
-    end of file."""
+    end of file and theirs."""
     address: PlannerAddress = control.recv()
     from gateway.physics.transition_lp import linprog
 
@@ -124,12 +129,13 @@ def serve_site(control: Connection) -> None:
     arrivals = _Arrivals()
     threading.Thread(target=_accept, args=(listener, arrivals), name="accept", daemon=True).start()
     clients: list[Connection] = []
+    site = [control]  # emptied at its end of file (nothing else is ever sent on it)
     try:
         control.send(READY)
-        while True:
-            ready = wait([control, arrivals.wake, *clients])
+        while site or clients:
+            ready = wait([*site, arrivals.wake, *clients])
             if control in ready:
-                return  # end of file (nothing else is ever sent): the site stopped or died
+                site = []  # the cycles still connected are served to their end
             if arrivals.wake in ready:
                 clients += arrivals.take()
             for conn in [c for c in clients if c in ready]:
@@ -137,9 +143,11 @@ def serve_site(control: Connection) -> None:
                     clients.remove(conn)
                     conn.close()
     except OSError:
-        return  # the control connection broke: as its end of file
+        return  # READY could not be sent: the site has gone already
     finally:
-        listener.close()
+        listener.close()  # and its socket file; then its directory, if the site is gone
+        with contextlib.suppress(OSError):
+            os.rmdir(os.path.dirname(address.path))
 
 
 if __name__ == "__main__":
