@@ -38,6 +38,7 @@ from gateway.control.io_image import io_tags
 from gateway.control.metrics import CycleMetrics
 from gateway.control.metrics_export import register_service_metrics
 from gateway.control.payload_plans import PlannedProfile, plan_profile
+from gateway.control.planner_service import PlannerService
 from gateway.control.realtime import RealtimeConfig
 from gateway.control.supervisor import AxisStatus, SupervisorStatus
 from gateway.control.telemetry import TelemetryBuffer
@@ -182,14 +183,19 @@ class GatewayService:
         profile_path: str | Path,
         profile: Profile | None = None,
         realtime: RealtimeConfig | None = None,
+        planner: PlannerService | None = None,
     ) -> None:
         """Load (unless given) and plan ``profile``: ProfileError (StaleTable for a table
-        solved for another crane) before any process starts."""
+        solved for another crane) before any process starts. ``planner``: the site's shared
+        planner service (started before this service is), else the cycle process starts a
+        planner worker of its own."""
         self.profile_path = Path(profile_path)
         self.profile = profile or load_profile(self.profile_path)
         planned = plan_profile(self.profile)
         self.telemetry = TelemetryBuffer()
-        self._cycle = CycleHost(planned, self.telemetry, realtime or RealtimeConfig())
+        self._cycle = CycleHost(
+            planned, self.telemetry, realtime or RealtimeConfig(), planner=planner
+        )
         self.metrics: CycleMetrics = self._cycle.metrics
         register_service_metrics(
             self.metrics.registry, self.profile.name, lambda: self._cycle.status().pid

@@ -341,6 +341,8 @@ def run_gateway(args: argparse.Namespace) -> int:
     started: list[GatewayService] = []
     try:
         with _exit_on_signals(server, received):
+            if cranes.planner is not None:
+                cranes.planner.start()  # warms up while the cranes start
             for name, service in services.items():
                 try:
                     service.start()
@@ -383,5 +385,7 @@ def run_gateway(args: argparse.Namespace) -> int:
         server.close()
         for service in reversed(started):
             service.stop()
+        if cranes.planner is not None:
+            cranes.planner.stop()
     print("crane-gateway: stopped", flush=True)
     return for_signal(received[0]) if received else 0

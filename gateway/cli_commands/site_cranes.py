@@ -4,7 +4,9 @@ Each is loaded, validated and planned here, before any process starts, so a bad 
 a stale table or a PLC link this host cannot open stops ``run`` naming the crane (exit 2,
 or 4 for the link), and nothing of the site has started. Each crane's working profile is
 its own: the site's state directory holds one folder per crane (``STATE/NAME``), and the
-one audit log of the site lies in the state directory, else beside the site file.
+one audit log of the site lies in the state directory, else beside the site file. A site
+of two or more cranes has one transition planner for all of them (``planner_service``:
+one worker, not one per cycle), which ``run`` starts before the cranes and stops after.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from gateway.audit import DEFAULT_NAME as AUDIT_NAME
+from gateway.control.planner_service import PlannerService
 from gateway.exit_codes import RuntimeFailure
 from gateway.plc.link_preflight import link_problems
 from gateway.profiles import ProfileError
@@ -28,6 +31,7 @@ class SiteCranes:
     services: dict[str, GatewayService]  # by the crane's name on the site, in its order
     audit_file: Path
     from_site: bool  # the site file named them (else: the one crane of --profile)
+    planner: PlannerService | None = None  # the cranes' shared planner (several cranes)
 
     @property
     def several(self) -> bool:
@@ -51,16 +55,19 @@ def site_cranes(settings: GatewaySettings, site: SiteConfig) -> SiteCranes:
         _check_link(service, "")
         return SiteCranes({service.profile.name: service}, audit, from_site=False)
     services: dict[str, GatewayService] = {}
+    planner = PlannerService() if len(site.cranes) > 1 else None
     for name, crane in site.cranes.items():
         state_dir = crane.state_dir or (settings.state_dir / name if settings.state_dir else None)
         try:
-            services[name] = GatewayService(working_profile(crane.profile, state_dir))
+            working = working_profile(crane.profile, state_dir)
+            services[name] = GatewayService(working, planner=planner)
         except ProfileError as error:
             raise ProfileError(f"crane {name}: {error}", error.errors) from None
         _check_link(services[name], f"crane {name}: ")
     assert settings.site is not None  # cranes come only from a site file
     folder = settings.state_dir or settings.site.resolve().parent
-    return SiteCranes(services, settings.audit_log or folder / AUDIT_NAME, from_site=True)
+    audit = settings.audit_log or folder / AUDIT_NAME
+    return SiteCranes(services, audit, from_site=True, planner=planner)
 
 
 def _check_link(service: GatewayService, who: str) -> None:

@@ -20,6 +20,7 @@ from typing import Literal
 
 from gateway.control.payload_plans import PlannedProfile
 from gateway.control.realtime import RealtimeConfig, RealtimeReport
+from gateway.control.shared_planner import PlannerAddress
 
 
 @dataclass(frozen=True)
@@ -92,3 +93,4 @@ class CycleArgs:
     realtime: RealtimeConfig
     payload_requested: int | None  # the payload REST selected (None: the PLC selects)
     restarted_after: str | None  # why the previous cycle process ended (None: first start)
+    planner: PlannerAddress | None = None  # the site's shared planner (None: a worker of its own)

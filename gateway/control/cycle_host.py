@@ -49,6 +49,7 @@ from concurrent.futures import TimeoutError as FutureTimeout
 from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
 from multiprocessing.process import BaseProcess
+from typing import TYPE_CHECKING
 
 from pydantic import BaseModel, Field
 
@@ -70,6 +71,9 @@ from gateway.control.payload_plans import PlannedProfile
 from gateway.control.realtime import RealtimeConfig, RealtimeReport
 from gateway.control.record_feed import RecordFeed
 from gateway.control.telemetry import TelemetryBuffer
+
+if TYPE_CHECKING:  # it imports this module (describe_exit)
+    from gateway.control.planner_service import PlannerService
 
 PUMP_S = 0.02  # one cycle: how stale the telemetry buffer may get between reads
 START_TIMEOUT_S = 30.0  # a fresh interpreter imports numba, pydantic, the PLC stack
@@ -122,7 +126,10 @@ class CycleHost:
         telemetry: TelemetryBuffer,
         realtime: RealtimeConfig,
         policy: RestartPolicy | None = None,
+        planner: PlannerService | None = None,
     ) -> None:
+        """``planner``: the site's shared planner service, which every process started
+        here then uses (None: each starts a planner worker of its own)."""
         profile = config.profile
         self._context = multiprocessing.get_context("spawn")
         layout = RecordLayout(profile.axis_names, len(io_tags(profile)))
@@ -134,6 +141,7 @@ class CycleHost:
         self._feed = RecordFeed(shared_block.ring_reader(self._block, layout), layout, telemetry)
         self._realtime = realtime
         self._policy = policy or RestartPolicy()
+        self._planner = planner
         self._config = config  # what a (re)started process starts from
         self.started_profile = profile
         """The profile the running process was started with (its link and timing)."""
@@ -329,6 +337,7 @@ class CycleHost:
             realtime=self._realtime,
             payload_requested=self._payload_requested,
             restarted_after=restarted_after,
+            planner=self._planner.address if self._planner is not None else None,
         )
         conn, child_end = self._context.Pipe()
         process = self._context.Process(

@@ -18,7 +18,10 @@ process, and the PLC's watchdog tripped). It imports no web framework. What cros
 Transitions solved from the swing estimate (``transition_planner``) are linear programs of
 tens of milliseconds: they run in a worker process of this one's (spawned, stepped aside
 from its CPU and priority, scipy imported there and never here), asked and polled without
-waiting; it ends with this process, or on its pipe's end of file when this one dies.
+waiting; it ends with this process, or on its pipe's end of file when this one dies. On a
+site of several cranes ``CycleArgs.planner`` names the site's shared planner service
+instead (``planner_service``): this process then connects to it (``SharedPlanner``) and
+starts no worker.
 
 Real-time hygiene (``realtime``) is applied first, so every thread started here inherits
 it, and ``gc.freeze`` once everything is built. A restarted process latches
@@ -71,6 +74,7 @@ from gateway.control.from_profile import make_link, payload_from_plc, rope_full_
 from gateway.control.io_image import IoSource, io_tags
 from gateway.control.metrics import CycleMetrics
 from gateway.control.shared_block import Block, metrics_view, ring_writer
+from gateway.control.shared_planner import SharedPlanner
 from gateway.control.supervisor import Supervisor
 from gateway.control.telemetry import Sample
 from gateway.control.transition_planner import ProcessPlanner
@@ -131,8 +135,9 @@ class _Cycle:
 
 def _build(args: CycleArgs, block: Block) -> _Cycle:
     profile, plans = args.config.profile, args.config.plans
+    planner = SharedPlanner(args.planner) if args.planner is not None else ProcessPlanner()
     supervisor = Supervisor(
-        profile, rope_full_scale(profile), payload_from_plc(profile), plans, ProcessPlanner()
+        profile, rope_full_scale(profile), payload_from_plc(profile), plans, planner
     )
     if args.restarted_after is not None:
         supervisor.latch(FaultCode.CYCLE_RESTARTED, args.restarted_after)

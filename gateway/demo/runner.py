@@ -22,6 +22,7 @@ from pydantic import BaseModel
 
 from gateway.codes import GatewayState
 from gateway.control.cycle_host import HANG_S
+from gateway.control.planner_service import PlannerService
 from gateway.demo.simulator import LOOPBACK, SimulatorProcess
 from gateway.demo.swing_report import TransitionSwing, load_recording, transition_swings
 from gateway.profiles import load_profile
@@ -316,11 +317,13 @@ class DemoRig:
         port: int = 0,
         rig: str = "lab-rig",
         profile: Path | None = None,
+        planner: PlannerService | None = None,
     ) -> None:
         """``port``: the soft-PLC's Modbus or OPC UA port, 0 for the free one it binds
         (``port`` and ``service`` are there once entered); ``rig``: the bundled profile's
         name without its protocol ("lab-rig-2axis": two axes); ``profile``: a working copy
-        of another profile instead (its ``protocol`` map is pointed at the soft-PLC)."""
+        of another profile instead (its ``protocol`` map is pointed at the soft-PLC);
+        ``planner``: a site's shared planner service, started, for the gateway's cycle."""
         self.workdir = workdir
         self.protocol = protocol
         self.port = port
@@ -335,6 +338,7 @@ class DemoRig:
             log=workdir / "crane-sim.log",
             scenario=scenario,
         )
+        self._planner = planner
         self._service: GatewayService | None = None
 
     @property
@@ -350,7 +354,7 @@ class DemoRig:
             assert port, "crane-sim did not say which port it serves"
             self.port = port
             point_at(self.profile, self.protocol, port)
-            self._service = GatewayService(self.profile)
+            self._service = GatewayService(self.profile, planner=self._planner)
             self._service.start()
         except BaseException:  # a failed start (or Ctrl-C during it) leaves no process
             self.__exit__()
