@@ -3,8 +3,9 @@
     python bench/site_cost.py [--cranes 20] [--seconds 20]
 
 Runs a site of one crane, then one of ``--cranes`` cranes, each exactly as an integrator
-runs it: one ``crane-gateway run --site SITE.toml`` process (its API, and per crane a
-cycle process and the cycle's planner worker) against one ``crane-sim`` process simulating
+runs it: one ``crane-gateway run --site SITE.toml`` process (its API, per crane a cycle
+process, and the planner worker: the cycle's own for one crane, the site's shared one for
+several) against one ``crane-sim`` process simulating
 every crane (``--crane NAME=PROFILE@127.0.0.1:0``, each its own soft-PLC and Modbus
 server), idle (a gateway's steady state between moves) for ``--seconds`` once every
 crane's link is up and the planner workers have warmed up. The cranes alternate between
@@ -75,8 +76,8 @@ def kind_of(pid: int) -> str:
     command = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
     if "resource_tracker" in command:
         return "resource tracker"
-    if "planner_worker" in command:
-        return "planner worker"
+    if "planner_worker" in command or "planner_service_worker" in command:
+        return "planner worker"  # a cycle's own, or the site's shared one
     return "cycle"
 
 
