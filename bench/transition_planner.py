@@ -9,7 +9,15 @@ and the warehouse crane, this prints the planner's solve time (median and worst 
 refined on the nonlinear model, as the offline tables are solved. Then the worker
 process's memory (PSS, from /proc) after it has answered, against a bare interpreter's.
 
-    python bench/transition_planner.py [--repeat 5]
+Then the site's shared planner (``planner_service``): for each N of ``--queued``, N
+cycles' clients (``SharedPlanner``, one connection each, as N cranes) submit one request
+each at the same moment, and the answer latency from submit to poll is printed (the
+first, the median and the last of the N): how far behind a burst from N cranes the last
+crane's answer comes, against the lead the cycle asks it for (``sway_cancel``); beside it
+the last answer of the same burst to N workers of their own (``ProcessPlanner``, as N
+one-crane gateways), which solve in parallel on as many cores as the host has.
+
+    python bench/transition_planner.py [--repeat 5] [--queued 1 5 10 20]
 """
 
 from __future__ import annotations
@@ -20,12 +28,21 @@ import statistics
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
-from gateway.control.transition_planner import PlanRequest, ProcessPlanner, solve
+from gateway.control import sway_cancel
+from gateway.control.planner_service import PlannerService
+from gateway.control.shared_planner import SharedPlanner
+from gateway.control.transition_planner import (
+    PlanRequest,
+    ProcessPlanner,
+    TransitionPlanner,
+    solve,
+)
 from gateway.physics.modal_plant import ModalPlant
 from gateway.physics.params import CraneParams
 from gateway.physics.transition_lp import shortest
@@ -129,9 +146,60 @@ def worker_memory() -> tuple[float, float]:
     return worker, interpreter
 
 
+def burst(clients: Sequence[TransitionPlanner], asked: PlanRequest) -> list[float]:
+    """Each client's latency (s, sorted) when every one submits ``asked`` at once."""
+    sent: dict[str, float] = {}
+    for k, client in enumerate(clients):
+        request = replace(asked, request_id=f"crane-{k}:1")
+        sent[request.request_id] = time.perf_counter()
+        client.submit(request)
+    latencies: list[float] = []
+    deadline = time.monotonic() + 120
+    while len(latencies) < len(clients):
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"{len(latencies)} of {len(clients)} answers")
+        for client in clients:
+            for answer in client.poll():
+                latencies.append(time.perf_counter() - sent[answer.request_id])
+        time.sleep(0.0005)
+    return sorted(latencies)
+
+
+def shared_latency(counts: list[int], asked: PlanRequest) -> dict[int, list[float]]:
+    """Per N of ``counts``, the latencies of a burst of N cranes' requests."""
+    service = PlannerService()
+    service.start()
+    clients: list[SharedPlanner] = []
+    try:
+        deadline = time.monotonic() + 60
+        while not service.ready:
+            if time.monotonic() > deadline:
+                raise RuntimeError("the planner service did not warm up")
+            time.sleep(0.01)
+        clients = [SharedPlanner(service.address) for _ in range(max(counts))]
+        burst(clients[:1], asked)  # HiGHS warm on this request's size
+        return {n: burst(clients[:n], asked) for n in counts}
+    finally:
+        for client in clients:
+            client.close()
+        service.stop()
+
+
+def own_latency(counts: list[int], asked: PlanRequest) -> dict[int, list[float]]:
+    """The same bursts, each crane's request to a worker of its own."""
+    planners = [ProcessPlanner() for _ in range(max(counts))]
+    try:
+        burst(planners, asked)  # every worker warmed up (it answers once it is)
+        return {n: burst(planners[:n], asked) for n in counts}
+    finally:
+        for planner in planners:
+            planner.close()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--repeat", type=int, default=5)
+    parser.add_argument("--queued", type=int, nargs="+", default=[1, 5, 10, 20])
     args = parser.parse_args()
     print("| crane, l1 | plan | planner median / worst | LPs | baseline (exact + refined) | LPs |")
     print("|---|---|---|---|---|---|")
@@ -149,6 +217,21 @@ def main() -> None:
             )
     worker, interpreter = worker_memory()
     print(f"\nplanner worker PSS {worker:.1f} MB after an answer; bare python {interpreter:.1f} MB")
+    crane = load_profile(CRANES["lab rig"]).crane
+    l1 = float(np.mean([crane.l1_min, crane.l1_max]))
+    leads = f"{sway_cancel.LEAD_S * 1e3:.0f} / {sway_cancel.MIN_TIME_LEAD_S * 1e3:.0f} ms"
+    print(f"\nshared planner, a burst of N cranes' requests (lab rig; leads {leads}):")
+    print("| plan | N | shared: first | median | last answer | own workers: last answer |")
+    print("|---|---|---|---|---|---|")
+    for kind in ("shape + correction", "minimum time"):
+        asked = requests(crane, l1)[kind]
+        own = own_latency(args.queued, asked)
+        for n, latencies in shared_latency(args.queued, asked).items():
+            first, median, last = latencies[0], statistics.median(latencies), latencies[-1]
+            print(
+                f"| {kind} | {n} | {first * 1e3:.0f} ms | {median * 1e3:.0f} ms | "
+                f"{last * 1e3:.0f} ms | {own[n][-1] * 1e3:.0f} ms |"
+            )
 
 
 if __name__ == "__main__":
