@@ -5,10 +5,10 @@
 Runs a site of one crane, then one of ``--cranes`` cranes, each exactly as an integrator
 runs it: one ``crane-gateway run --site SITE.toml`` process (its API, per crane a cycle
 process, and the planner worker: the cycle's own for one crane, the site's shared one for
-several) against one ``crane-sim`` process simulating
-every crane (``--crane NAME=PROFILE@127.0.0.1:0``, each its own soft-PLC and Modbus
-server), idle (a gateway's steady state between moves) for ``--seconds`` once every
-crane's link is up and the planner workers have warmed up. The cranes alternate between
+several) against one ``crane-sim`` process simulating every crane (``--crane
+NAME=PROFILE@127.0.0.1:0``, each its own soft-PLC and Modbus server), idle (a gateway's
+steady state between moves) for ``--seconds`` once every crane's link is up and the
+planner workers have warmed up. The cranes alternate between
 the two-axis lab rig and the industrial example, so the figures are not one geometry's.
 
 Printed per run and process kind: CPU (% of one core, from /proc/PID/stat over the window)
