@@ -283,3 +283,28 @@ def test_a_killed_site_leaves_its_cycles_served_until_they_end() -> None:
         planner.close()
     wait_until(lambda: ended(worker), 10.0, "the worker ended with its last cycle")
     assert not Path(address.path).parent.exists()
+
+
+def test_a_cycle_started_before_the_worker_listens_starts_at_once_and_connects_later() -> None:
+    """The site's cranes start while its worker warms up: a client finds no socket yet, is
+    built without waiting for one, drops what it is asked meanwhile, and connects (from its
+    own thread, about once a second) once the worker listens."""
+    service = PlannerService()
+    service.start()
+    try:
+        began = time.perf_counter()
+        planner = SharedPlanner(service.address)
+        assert time.perf_counter() - began < 0.5
+        try:
+            assert not planner.connected and not service.ready
+            planner.submit(request("trolley:early"))
+            wait_until(lambda: service.ready, WARM_UP_S, "the planner service warmed up")
+            wait_until(lambda: planner.connected, 3.0, "the client connected by itself")
+            asked = request("trolley:1")
+            planner.submit(asked)
+            (answer,) = answers_to(planner, 1)
+            assert answer.request_id == "trolley:1" and leftover_deg(asked, answer) < 1e-4
+        finally:
+            planner.close()
+    finally:
+        service.stop()

@@ -41,7 +41,6 @@ from multiprocessing.connection import Connection, wait
 from gateway.control.cycle_host import describe_exit
 from gateway.control.shared_planner import PlannerAddress
 
-READY = "ready"  # the worker's word once it listens (``planner_service_worker.READY``)
 BACKOFF_S = (0.5, 1.0, 2.0, 4.0)  # before restarting a worker that died before READY
 STOP_S = 2.0  # for the worker to end on its end of file before it is killed
 
@@ -150,20 +149,20 @@ class PlannerService:
 
     def _supervise(self) -> None:
         failures = 0  # workers in a row that died before READY
-        while not self._stopping.is_set():
+        while True:
             worker = self._worker
             assert worker is not None
             if self._wake_r in wait([worker.control, self._wake_r]):
                 return
             try:
-                message = worker.control.recv()
-            except (EOFError, OSError):
-                message = None
-            if message == READY:
+                worker.control.recv()  # READY: the one thing a worker sends
                 worker.ready = True
                 continue
+            except (EOFError, OSError):
+                pass  # died
             worker.control.close()
             how = worker.reap()
+            self._worker = None
             if worker.ready:
                 delay, failures = 0.0, 0
             else:
@@ -171,8 +170,18 @@ class PlannerService:
             log.error("shared transition planner: worker %d died (%s): restarted", worker.pid, how)
             with contextlib.suppress(FileNotFoundError):  # a killed worker leaves its socket
                 os.unlink(self.address.path)
-            if self._stopping.wait(delay):
-                self._worker = None
+            if not self._respawn(delay):
                 return
-            self._worker = _Worker(self.address)
+
+    def _respawn(self, delay: float) -> bool:
+        """A new worker after ``delay``; False if the service stops meanwhile."""
+        while not self._stopping.wait(delay):
+            try:
+                self._worker = _Worker(self.address)
+            except OSError as error:  # no process to be had (a limit): try again later
+                log.error("shared transition planner: no worker started (%s)", error)
+                delay = BACKOFF_S[-1]
+                continue
             self.restarts += 1
+            return True
+        return False

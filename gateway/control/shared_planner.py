@@ -16,8 +16,8 @@ directory only the gateway's user may enter.
 Connecting is a handshake with the service (a challenge each way), which a service busy
 with a solve (niced, a C call holding its GIL) can keep waiting for tens of milliseconds:
 too long for a cycle. So a thread of this client's (``planner-connect``) connects: once
-when the cycle process starts, before its first cycle (``__init__`` waits for it at most
-``CONNECT_WAIT_S``), and again about once a second after the connection is lost (the
+when the cycle process starts, before its first cycle (``__init__`` waits for that first
+attempt at most ``CONNECT_WAIT_S``), and again about once a second after the connection is lost (the
 service died: its supervisor starts another on the same address). While there is no
 connection, ``submit`` drops the request: the cycle keeps its setpoint and reports the
 answer late, exactly as with a dead worker of its own.
@@ -84,12 +84,12 @@ class SharedPlanner:
         self._outstanding = 0
         self._lost = threading.Event()  # wakes the connect thread
         self._lost.set()
-        self._connected = threading.Event()
+        self._first_try = threading.Event()
         self._closed = threading.Event()
         self._thread = threading.Thread(target=self._connect_loop, name="planner-connect")
         self._thread.daemon = True
         self._thread.start()
-        self._connected.wait(CONNECT_WAIT_S)
+        self._first_try.wait(CONNECT_WAIT_S)
 
     @property
     def connected(self) -> bool:
@@ -133,7 +133,6 @@ class SharedPlanner:
         self._outstanding = 0  # what was sent on it is never answered
         with contextlib.suppress(OSError):
             conn.close()
-        self._connected.clear()
         self._lost.set()
 
     def _connect_loop(self) -> None:
@@ -142,16 +141,15 @@ class SharedPlanner:
             if self._closed.is_set():
                 return
             conn = self._connect()
+            if conn is not None and not self._closed.is_set():
+                self._lost.clear()
+                self._outstanding = 0
+                self._conn = conn
+            elif conn is not None:
+                conn.close()
+            self._first_try.set()
             if conn is None:
                 self._closed.wait(RECONNECT_S)
-                continue
-            if self._closed.is_set():
-                conn.close()
-                return
-            self._lost.clear()
-            self._outstanding = 0
-            self._conn = conn
-            self._connected.set()
 
     def _connect(self) -> Connection | None:
         """A connection that passed the handshake; None if the service is not there
