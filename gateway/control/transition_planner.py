@@ -16,6 +16,10 @@ Two planners behind one interface:
 - ``InlinePlanner``: solves at ``submit`` and hands the answer out ``latency_polls``
   polls later: the virtual-time tests' planner, deterministic, and what a test uses to
   check that the cycle copes with answers that arrive late or never.
+
+On a site of several cranes the cycle uses a third, ``shared_planner.SharedPlanner``: its
+connection to the site's one worker (``planner_service``), which runs ``solve`` for every
+cycle of the site.
 """
 
 from __future__ import annotations
