@@ -147,7 +147,9 @@ def test_a_client_closed_or_killed_mid_request_leaves_the_others_served(
         left.close()
 
 
-def test_a_killed_worker_is_restarted_and_its_clients_reconnect(service: PlannerService) -> None:
+def test_a_killed_worker_is_restarted_and_its_clients_reconnect(
+    service: PlannerService, caplog: pytest.LogCaptureFixture
+) -> None:
     planner = SharedPlanner(service.address)
     try:
         first = service.pid
@@ -160,6 +162,7 @@ def test_a_killed_worker_is_restarted_and_its_clients_reconnect(service: Planner
         assert time.perf_counter() - began < 0.01
         wait_until(lambda: service.ready and service.pid != first, WARM_UP_S, "a new worker")
         assert service.restarts == 1
+        assert f"worker {first} died (killed by SIGKILL): restarting" in caplog.text
         wait_until(lambda: planner.connected, 5.0, "the client reconnected")
         asked = request("trolley:2")
         planner.submit(asked)

@@ -167,7 +167,7 @@ class PlannerService:
                 delay, failures = 0.0, 0
             else:
                 delay, failures = BACKOFF_S[min(failures, len(BACKOFF_S) - 1)], failures + 1
-            log.error("shared transition planner: worker %d died (%s): restarted", worker.pid, how)
+            log.error("shared transition planner: worker %d died (%s): restarting", worker.pid, how)
             with contextlib.suppress(FileNotFoundError):  # a killed worker leaves its socket
                 os.unlink(self.address.path)
             if not self._respawn(delay):
