@@ -365,6 +365,8 @@ def run_gateway(args: argparse.Namespace) -> int:
     started: list[GatewayService] = []
     try:
         with _exit_on_signals(server, received):
+            if cranes.planner is not None:
+                cranes.planner.start()  # warms up while the cranes start
             _start_cranes(services, started)
             access_line = (
                 "PUT/POST need the bearer token" if token or users else "read-only (no API token)"
@@ -401,5 +403,7 @@ def run_gateway(args: argparse.Namespace) -> int:
         server.close()
         for service in reversed(started):
             service.stop()
+        if cranes.planner is not None:
+            cranes.planner.stop()
     print("crane-gateway: stopped", flush=True)
     return for_signal(received[0]) if received else 0

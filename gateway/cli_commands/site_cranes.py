@@ -4,7 +4,9 @@ Each is loaded, validated and planned here, before any process starts, so a bad 
 a stale table or a PLC link this host cannot open stops ``run`` naming the crane (exit 2,
 or 4 for the link), and nothing of the site has started. Each crane's working profile is
 its own: the site's state directory holds one folder per crane (``STATE/NAME``), and the
-one audit log of the site lies in the state directory, else beside the site file.
+one audit log of the site lies in the state directory, else beside the site file. A site
+of two or more cranes has one transition planner for all of them (``planner_service``:
+one worker, not one per cycle), which ``run`` starts before the cranes and stops after.
 
 The cranes' cycles are dealt over the cores and staggered over their period
 (``gateway.control.cycle_placement`` says why).
@@ -18,6 +20,7 @@ from pathlib import Path
 
 from gateway.audit import DEFAULT_NAME as AUDIT_NAME
 from gateway.control.cycle_placement import allowed_cpus, cycle_placements
+from gateway.control.planner_service import PlannerService
 from gateway.exit_codes import RuntimeFailure
 from gateway.plc.link_preflight import link_problems
 from gateway.profiles import ProfileError
@@ -32,6 +35,7 @@ class SiteCranes:
     services: dict[str, GatewayService]  # by the crane's name on the site, in its order
     audit_file: Path
     from_site: bool  # the site file named them (else: the one crane of --profile)
+    planner: PlannerService | None = None  # the cranes' shared planner (several cranes)
 
     @property
     def several(self) -> bool:
@@ -55,19 +59,20 @@ def site_cranes(settings: GatewaySettings, site: SiteConfig) -> SiteCranes:
         _check_link(service, "")
         return SiteCranes({service.profile.name: service}, audit, from_site=False)
     services: dict[str, GatewayService] = {}
+    planner = PlannerService() if len(site.cranes) > 1 else None
     placements = cycle_placements(len(site.cranes), allowed_cpus())
     for (name, crane), realtime in zip(site.cranes.items(), placements, strict=True):
         state_dir = crane.state_dir or (settings.state_dir / name if settings.state_dir else None)
         try:
-            services[name] = GatewayService(
-                working_profile(crane.profile, state_dir), None, realtime
-            )
+            working = working_profile(crane.profile, state_dir)
+            services[name] = GatewayService(working, None, realtime, planner=planner)
         except ProfileError as error:
             raise ProfileError(f"crane {name}: {error}", error.errors) from None
         _check_link(services[name], f"crane {name}: ")
     assert settings.site is not None  # cranes come only from a site file
     folder = settings.state_dir or settings.site.resolve().parent
-    return SiteCranes(services, settings.audit_log or folder / AUDIT_NAME, from_site=True)
+    audit = settings.audit_log or folder / AUDIT_NAME
+    return SiteCranes(services, audit, from_site=True, planner=planner)
 
 
 def _check_link(service: GatewayService, who: str) -> None:
