@@ -6,10 +6,11 @@ Runs a site of one crane, then one of ``--cranes`` cranes, each exactly as an in
 runs it: one ``crane-gateway run --site SITE.toml`` process (its API, per crane a cycle
 process, and the planner worker: the cycle's own for one crane, the site's shared one for
 several) against one ``crane-sim`` process simulating every crane (``--crane
-NAME=PROFILE@127.0.0.1:0``, each its own soft-PLC and Modbus server), idle (a gateway's
-steady state between moves) for ``--seconds`` once every crane's link is up and the
-planner workers have warmed up. The cranes alternate between
-the two-axis lab rig and the industrial example, so the figures are not one geometry's.
+NAME=PROFILE@127.0.0.1:0``, each its own soft-PLC and Modbus server; at SCHED_FIFO below
+the cycles, as the demo runs it), idle (a gateway's steady state between moves) for
+``--seconds`` once every crane's link is up and the planner workers have warmed up. The
+cranes alternate between the two-axis lab rig and the industrial example, so the figures
+are not one geometry's.
 
 Printed per run and process kind: CPU (% of one core, from /proc/PID/stat over the window)
 and USS (private memory, /proc/PID/smaps_rollup: what a process alone holds, so sharing by
@@ -40,6 +41,8 @@ from pathlib import Path
 import httpx
 import numpy as np
 import tomlkit
+
+from gateway.demo.simulator import PLC_FIFO_PRIORITY
 
 REPO = Path(__file__).resolve().parents[1]
 PROFILES = [
@@ -204,6 +207,10 @@ def run(n: int, seconds: float, workdir: Path) -> Usage:
     for k, name in enumerate(names):
         sim_argv += ["--crane", f"{name}={PROFILES[k % len(PROFILES)]}@127.0.0.1:0"]
     with started(sim_argv, folder / "sim.log") as sim:
+        # As the demo and the tests run the soft-PLC (gateway.demo.simulator): a PLC is a
+        # machine of its own, so its answers must not wait behind the gateway's processes.
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(sim.pid, os.SCHED_FIFO, os.sched_param(PLC_FIFO_PRIORITY))
         ports = {}
         for line in _lines(sim, SIM_LINE, n):
             found = SIM_LINE.search(line)
