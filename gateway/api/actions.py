@@ -81,7 +81,19 @@ class Actions:
         new: Any = None,
         status: int = 202,
     ) -> None:
+        self.command_sent(who, action, text)
+        self.command_done(who, action, old, new, status)
+
+    def command_sent(self, who: Identity, action: str, text: str) -> None:
+        """The event of a command the moment the cycle has it: what the command causes (a
+        reset's own event, derived from the cycle's records) must not be told before it,
+        even when the answer waits for a verdict (``command_done`` then, or ``refused``)."""
         self._events.record("command", "info", text, who.name, target=action)
+
+    def command_done(
+        self, who: Identity, action: str, old: Any = None, new: Any = None, status: int = 202
+    ) -> None:
+        """The audit's outcome of a command that was answered as accepted."""
         self.audit.append(who, action, action, "done", old, new, status=status)
 
     def config_changed(

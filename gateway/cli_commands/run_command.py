@@ -53,6 +53,7 @@ from gateway.settings import parse_listen as _parse_listen
 if TYPE_CHECKING:
     from gateway.api.actions import Actions
     from gateway.api.server import ApiServer
+    from gateway.cli_commands.site_cranes import SiteCranes
     from gateway.north.crane_source import NorthCrane
     from gateway.plc.timing import TimingVerdict
     from gateway.profiles import Profile
@@ -257,6 +258,35 @@ def _start_cranes(services: Mapping[str, GatewayService], started: list[GatewayS
         raise RuntimeFailure("; ".join(failures))
 
 
+def _stop_cranes(started: list[GatewayService]) -> None:
+    """Stop every started crane's cycle in order (safe outputs, link closed), side by side:
+    one after another, the last of twenty would stop seconds after the first."""
+    with ThreadPoolExecutor(max(1, len(started)), thread_name_prefix="crane-stop") as pool:
+        list(pool.map(lambda service: service.stop(), started))
+
+
+def _print_banner(server: ApiServer, cranes: SiteCranes, read_only: bool) -> None:
+    """Where everything listens: a line per crane on a site of several, then the API's."""
+    from gateway.api.auth import API_PREFIX
+
+    access = "read-only (no API token)" if read_only else "PUT/POST need the bearer token"
+    served = (
+        f"API on {server.url}{API_PREFIX} ({access}), docs {server.url}/docs, "
+        f"{_door_line(server, API_PREFIX)}"
+    )
+    if not cranes.several:
+        service = next(iter(cranes.services.values()))
+        served = f"profile '{service.profile.name}' ({service.profile_path}), {served}"
+    for name, service in cranes.services.items() if cranes.several else ():
+        print(
+            f"crane-gateway: crane {name}: profile '{service.profile.name}' "
+            f"({service.profile_path}), API on {server.url}{API_PREFIX}/cranes/{name}, "
+            f"page {server.url}/cranes/{name}/",
+            flush=True,
+        )
+    print(f"crane-gateway: {served}", flush=True)
+
+
 def _door_line(server: ApiServer, prefix: str) -> str:
     if server.door is None:
         return f"no stop door ({flag_of('stop_api')} {STOP_API_OFF})"
@@ -311,7 +341,7 @@ def run_gateway(args: argparse.Namespace) -> int:
     # Imported here: the offline commands (plan, compare) need no web server.
     from gateway.api.access import SiteAccess
     from gateway.api.actions import Actions
-    from gateway.api.app import API_PREFIX, create_crane_app
+    from gateway.api.app import create_crane_app
     from gateway.api.server import ApiServer
     from gateway.api.site_app import SiteApp
     from gateway.api.site_index import create_site_index
@@ -368,24 +398,7 @@ def run_gateway(args: argparse.Namespace) -> int:
             if cranes.planner is not None:
                 cranes.planner.start()  # warms up while the cranes start
             _start_cranes(services, started)
-            access_line = (
-                "PUT/POST need the bearer token" if token or users else "read-only (no API token)"
-            )
-            served = (
-                f"API on {server.url}{API_PREFIX} ({access_line}), docs {server.url}/docs, "
-                f"{_door_line(server, API_PREFIX)}"
-            )
-            if not cranes.several:
-                service = next(iter(services.values()))
-                served = f"profile '{service.profile.name}' ({service.profile_path}), {served}"
-            for name, service in services.items() if cranes.several else ():
-                print(
-                    f"crane-gateway: crane {name}: profile '{service.profile.name}' "
-                    f"({service.profile_path}), API on {server.url}{API_PREFIX}/cranes/{name}, "
-                    f"page {server.url}/cranes/{name}/",
-                    flush=True,
-                )
-            print(f"crane-gateway: {served}", flush=True)
+            _print_banner(server, cranes, read_only=not (token or users))
             notifier.start()
             # A full collection of the API process's heap (the libraries, the app, the
             # profile and its tables: some 150 000 objects) holds the GIL 60-75 ms here,
@@ -401,8 +414,7 @@ def run_gateway(args: argparse.Namespace) -> int:
     finally:
         notifier.stop()
         server.close()
-        for service in reversed(started):
-            service.stop()
+        _stop_cranes(started)
         if cranes.planner is not None:
             cranes.planner.stop()
     print("crane-gateway: stopped", flush=True)

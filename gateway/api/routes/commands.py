@@ -145,11 +145,12 @@ async def reset(api: Api, who: Caller) -> CommandAccepted | JSONResponse:
         except CycleUnavailable as error:
             raise _unavailable(error) from None
     api.state_events.reset_asked(who.name)
+    api.actions.command_sent(who, "reset", "fault reset requested")
     if latched and now.present:
         after = await _reset_verdict(api, now.resets_blocked)
         if after is not None:
             return _reset_refused(api, who, after, list(after.present), sent=True)
-    api.actions.command(who, "reset", "fault reset requested", old=before)
+    api.actions.command_done(who, "reset", old=before)
     return _accepted(api, "reset")
 
 
