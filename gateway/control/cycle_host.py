@@ -412,9 +412,9 @@ class CycleHost:
                     return
                 continue
             now = time.monotonic()  # before the ring: see the module docstring
-            record = self._feed.newest()
-            if record is not None:
-                silent_s = now - self.epoch - record.sample.t
+            newest_t = self._feed.newest_time()
+            if newest_t is not None:
+                silent_s = now - self.epoch - newest_t
                 self._log_stall(now, silent_s)
                 if silent_s > HANG_S:
                     self._kill(f"no cycle for {silent_s:.1f} s")

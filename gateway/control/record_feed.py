@@ -69,6 +69,13 @@ class RecordFeed:
         with self._lock:
             return list(self._io_changed)
 
+    def newest_time(self) -> float | None:
+        """The newest record's ``t`` alone (None before the first cycle): what the host's
+        watch asks every 20 ms per crane, without decoding the whole record for it."""
+        self.pump()
+        with self._lock:
+            return None if self._newest is None else self._layout.time_of(self._newest[1])
+
     def newest(self) -> CycleRecord | None:
         """The newest record, decoded whole (None before the first cycle)."""
         self.pump()
