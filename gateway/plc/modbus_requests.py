@@ -16,11 +16,11 @@ the same requests, and the profile's timing check counts them.
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from gateway.bounds import Loc
 from gateway.plc.maps import BIT_TABLES, TABLE_NAMES, ModbusMap, RegisterEntry, Table, WordOrder
-from gateway.plc.register_codec import SignalValues, decode, encode
+from gateway.plc.register_codec import Codec, SignalValues
 
 READ_LIMIT = {"registers": 125, "bits": 2000}
 WRITE_LIMIT = {"registers": 123, "bits": 1968}
@@ -38,6 +38,18 @@ class Request:
     count: int
     entries: tuple[RegisterEntry, ...]
     what: str
+    _codec: Codec = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        # what the codec works out per entry, once: a request is decoded or encoded every cycle
+        object.__setattr__(self, "_codec", Codec(self.entries, self.table, self.start, self.count))
+
+    def __getstate__(self) -> dict[str, object]:
+        return {name: value for name, value in self.__dict__.items() if name != "_codec"}
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        self.__dict__.update(state)
+        self.__post_init__()
 
     @property
     def bits(self) -> bool:
@@ -48,10 +60,10 @@ class Request:
         return any(entry.signal == signal for entry in self.entries)
 
     def decode(self, data: Sequence[int] | Sequence[bool], order: WordOrder) -> SignalValues:
-        return decode(self.entries, self.start, data, order)
+        return self._codec.decode(data, order)
 
     def encode(self, values: SignalValues, order: WordOrder) -> list[int] | list[bool]:
-        return encode(self.entries, self.table, self.start, self.count, values, order)
+        return self._codec.encode(values, order)
 
 
 def _name(verb: str, loc: Loc) -> str:

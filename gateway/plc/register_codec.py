@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 import struct
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 
 from gateway.plc.maps import (
     BIT_TABLES,
@@ -92,13 +92,16 @@ def _encoded_words(entry: RegisterEntry, value: float | int | bool, order: WordO
     return _swapped(words, _order(entry, order))
 
 
-def _value_of(entry: RegisterEntry, values: SignalValues) -> float | int | bool:
-    """The value ``entry`` carries: its constant, or its signal's (a report saturated)."""
+def _value_of(
+    entry: RegisterEntry, values: SignalValues, saturating: bool | None = None
+) -> float | int | bool:
+    """The value ``entry`` carries: its constant, or its signal's (a report saturated);
+    ``saturating``: whether its signal is such a report, if known already."""
     value = entry.constant if entry.signal is None else values[entry.signal]
     assert value is not None  # RegisterEntry's check: a constant where there is no signal
-    if entry.signal is not None and saturates(entry.signal):
-        return entry.saturated(value)
-    return value
+    if saturating is None:
+        saturating = entry.signal is not None and saturates(entry.signal)
+    return entry.saturated(value) if saturating else value
 
 
 def decode(
@@ -126,15 +129,25 @@ def encode(
     """``count`` registers or bits from address ``start`` for ``values``; unmapped ones are
     0 (False), constants always written. ValueError if a value does not fit its entry,
     except a report's (``signals.SATURATING``), which is written at the entry's limit."""
+    plan = [(entry, entry.at - start, None) for entry in entries]
+    return _encoded(plan, table, count, values, order)
+
+
+_Placed = tuple[RegisterEntry, int, bool | None]  # entry, its offset, whether it saturates
+
+
+def _encoded(
+    plan: Iterable[_Placed], table: Table, count: int, values: SignalValues, order: WordOrder
+) -> list[int] | list[bool]:
+    """``encode`` over (entry, offset from start, saturating if known) of every entry."""
     if table in BIT_TABLES:
         bits = [False] * count
-        for entry in entries:
-            bits[entry.at - start] = bool(_value_of(entry, values)) != entry.invert
+        for entry, offset, saturating in plan:
+            bits[offset] = bool(_value_of(entry, values, saturating)) != entry.invert
         return bits
     words = [0] * count
-    for entry in entries:
-        offset = entry.at - start
-        value = _value_of(entry, values)
+    for entry, offset, saturating in plan:
+        value = _value_of(entry, values, saturating)
         if entry.type == "bit":
             if bool(value) != entry.invert:
                 words[offset] |= 1 << (entry.bit or 0)
@@ -144,6 +157,82 @@ def encode(
             continue
         words[offset : offset + entry.width] = _encoded_words(entry, value, order)
     return words
+
+
+class Codec:
+    """``decode`` and ``encode`` for one request's entries from ``start``, with what they
+    work out per entry (its offset, whether it is scaled, its scaling, whether its signal
+    is a saturated report) worked out once: the same values as the two functions, for the
+    requests the link sends every cycle. Entries are frozen models, so nothing cached here
+    goes stale."""
+
+    def __init__(self, entries: Iterable[RegisterEntry], table: Table, start: int, count: int):
+        self._entries = tuple(entries)
+        self._table = table
+        self._count = count
+        self._decoders = tuple(
+            (entry.signal, entry.at - start, entry, _decoder(entry))
+            for entry in self._entries
+            if entry.signal is not None
+        )
+        self._placed: tuple[_Placed, ...] = tuple(
+            (entry, entry.at - start, entry.signal is not None and saturates(entry.signal))
+            for entry in self._entries
+        )
+
+    def decode(self, data: Sequence[int] | Sequence[bool], order: WordOrder) -> SignalValues:
+        """``decode(entries, start, data, order)``."""
+        values: SignalValues = {}
+        for signal, offset, entry, fast in self._decoders:
+            values[signal] = (
+                fast(data[offset]) if fast is not None else decode_entry(entry, data, offset, order)
+            )
+        return values
+
+    def encode(self, values: SignalValues, order: WordOrder) -> list[int] | list[bool]:
+        """``encode(entries, table, start, count, values, order)``."""
+        return _encoded(self._placed, self._table, self._count, values, order)
+
+
+def _decoder(entry: RegisterEntry) -> Callable[[int | bool], float | int | bool] | None:
+    """``decode_entry`` for an entry of one register or bit, given that register or bit, as
+    a function of it alone; None for a wider entry (decode_entry does those)."""
+    invert = entry.invert
+    if entry.type == "bool":
+        return lambda item: bool(item) != invert
+    if entry.type == "bit":
+        bit = entry.bit or 0
+        return lambda item: bool((int(item) >> bit) & 1) != invert
+    if entry.type not in ("bits", "uint16", "int16"):
+        return None
+    if entry.type == "bits":
+        shift, mask = _field(entry)
+
+        def raw(item: int | bool) -> int:
+            return (int(item) >> shift) & mask
+    elif entry.type == "uint16":
+
+        def raw(item: int | bool) -> int:
+            return int(item)
+    else:
+
+        def raw(item: int | bool) -> int:
+            word = int(item)
+            return word - 0x10000 if word & 0x8000 else word
+
+    if not _scaled(entry):
+        return raw
+    scale, offset = entry.linear
+    bounds = entry.raw
+    if bounds is None:
+        return lambda item: raw(item) * scale + offset
+    low, high = bounds
+
+    def in_units(item: int | bool) -> float:
+        value = raw(item)
+        return value * scale + offset if low <= value <= high else math.nan
+
+    return in_units
 
 
 def full_scale(entry: RegisterEntry) -> float:
