@@ -274,6 +274,13 @@ class RegisterEntry(BaseModel):
     def raw_integer(self, value: float | int | bool) -> int:
         """The integer a 'bits' or integer-word entry holds for ``value``; ValueError naming
         the signal if it does not fit (a drive must never be sent a wrapped setpoint)."""
+        kind, bounds = self.integer_bounds()
+        scale, offset = self.linear
+        return scaled_integer(self.label, value, scale, kind, bounds, "register", offset)
+
+    def integer_bounds(self) -> tuple[str, tuple[int, int]]:
+        """What the integer of a 'bits' or integer-word entry is called in errors, and the
+        range it must lie in (``raw_integer``'s)."""
         if self.type == "bits":
             kind, bounds = f"{self.bits}-bit field", (0, (1 << (self.bits or 1)) - 1)
         else:
@@ -282,8 +289,7 @@ class RegisterEntry(BaseModel):
             low, high = bounds
             kind = "raw range"
             bounds = (max(low, math.ceil(self.raw[0])), min(high, math.floor(self.raw[1])))
-        scale, offset = self.linear
-        return scaled_integer(self.label, value, scale, kind, bounds, "register", offset)
+        return kind, bounds
 
     def raw_float(self, value: float | int | bool) -> float:
         """The raw float a 'float32'/'float64' entry holds for ``value``; ValueError naming

@@ -24,6 +24,7 @@ from gateway.plc.maps import (
     Table,
     WordOrder,
 )
+from gateway.plc.raw_values import scaled_integer
 from gateway.plc.signal_names import saturates
 
 SignalValues = dict[str, float | int | bool]
@@ -129,34 +130,54 @@ def encode(
     """``count`` registers or bits from address ``start`` for ``values``; unmapped ones are
     0 (False), constants always written. ValueError if a value does not fit its entry,
     except a report's (``signals.SATURATING``), which is written at the entry's limit."""
-    plan = [(entry, entry.at - start, None) for entry in entries]
+    plan = [(entry, entry.at - start, None, None) for entry in entries]
     return _encoded(plan, table, count, values, order)
 
 
-_Placed = tuple[RegisterEntry, int, bool | None]  # entry, its offset, whether it saturates
+# entry, its offset, whether it saturates (None: not known yet), its integer (None: work
+# it out per call) as ``raw_integer`` gives it, for a 'bits', 'uint16' or 'int16' entry
+_Placed = tuple[RegisterEntry, int, bool | None, Callable[[float | int | bool], int] | None]
 
 
 def _encoded(
     plan: Iterable[_Placed], table: Table, count: int, values: SignalValues, order: WordOrder
 ) -> list[int] | list[bool]:
-    """``encode`` over (entry, offset from start, saturating if known) of every entry."""
+    """``encode`` over (entry, offset from start, ...) of every entry (see ``_Placed``)."""
     if table in BIT_TABLES:
         bits = [False] * count
-        for entry, offset, saturating in plan:
+        for entry, offset, saturating, _ in plan:
             bits[offset] = bool(_value_of(entry, values, saturating)) != entry.invert
         return bits
     words = [0] * count
-    for entry, offset, saturating in plan:
+    for entry, offset, saturating, integer in plan:
         value = _value_of(entry, values, saturating)
         if entry.type == "bit":
             if bool(value) != entry.invert:
                 words[offset] |= 1 << (entry.bit or 0)
             continue
         if entry.type == "bits":
-            words[offset] |= entry.raw_integer(value) << _field(entry)[0]
+            raw = entry.raw_integer(value) if integer is None else integer(value)
+            words[offset] |= raw << _field(entry)[0]
+            continue
+        if integer is not None:  # one word: its bytes swapped in a BADC or DCBA order
+            word = integer(value) & 0xFFFF
+            if _order(entry, order) in ("BADC", "DCBA"):
+                word = ((word & 0xFF) << 8) | (word >> 8)
+            words[offset] = word
             continue
         words[offset : offset + entry.width] = _encoded_words(entry, value, order)
     return words
+
+
+def _integer(entry: RegisterEntry) -> Callable[[float | int | bool], int] | None:
+    """``entry.raw_integer`` with the entry's scaling and bounds worked out, for a 'bits',
+    'uint16' or 'int16' entry; None for the others."""
+    if entry.type not in ("bits", "uint16", "int16"):
+        return None
+    label = entry.label
+    kind, bounds = entry.integer_bounds()
+    scale, offset = entry.linear
+    return lambda value: scaled_integer(label, value, scale, kind, bounds, "register", offset)
 
 
 class Codec:
@@ -176,7 +197,12 @@ class Codec:
             if entry.signal is not None
         )
         self._placed: tuple[_Placed, ...] = tuple(
-            (entry, entry.at - start, entry.signal is not None and saturates(entry.signal))
+            (
+                entry,
+                entry.at - start,
+                entry.signal is not None and saturates(entry.signal),
+                _integer(entry),
+            )
             for entry in self._entries
         )
 
