@@ -287,8 +287,10 @@ def _axis_sample(
     sensors: AxisSensors | None,
     status: AxisStatus,
 ) -> AxisSample:
-    """One axis's part of a sample: what was written, its speed and its plane's swing."""
-    return AxisSample(
+    """One axis's part of a sample: what was written, its speed and its plane's swing.
+    Built without validation: every value comes from a model validated already (the
+    outputs, the inputs, the status) or is a float computed from one, of its field's type."""
+    return AxisSample.model_construct(
         state=outputs.state,
         fault_code=outputs.fault_code,
         setpoint_mps=outputs.planned_speed_mps,
