@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import math
 import shutil
 import statistics
 import sys
@@ -161,12 +162,16 @@ async def floors_of(profile_path: Path, port: int, cycles: int) -> dict[str, flo
     floors = {"timer alone": await timed(nothing)}
     try:
         floors["bare pymodbus"] = await timed(bare_pymodbus)
+    except TimeoutError:  # a host stall beyond the request timeout: no figure, say so
+        floors["bare pymodbus"] = math.nan
     finally:
         client.close()
     await asyncio.sleep(0.5)  # one client at a time
     transport, bare = await loop.create_connection(Bare, "127.0.0.1", port)
     try:
         floors["bare socket"] = await timed(bare_socket)
+    except TimeoutError:
+        floors["bare socket"] = math.nan
     finally:
         transport.close()
     return floors
