@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from gateway.api.actions import Actions
-from gateway.audit import AuditLog
+from gateway.audit import AuditLog, read_audit
 from gateway.demo.runner import demo_profile
 from gateway.events import EventLog
 from gateway.north.commands import NorthCommands
@@ -18,6 +18,7 @@ from gateway.north.sparkplug_config import Deadbands, SparkplugConfig, with_envi
 from gateway.north.sparkplug_metrics import ExceptionReport, crane_values, metric_specs
 from gateway.north.sparkplug_node import SparkplugNode
 from gateway.service import GatewayService
+from gateway.tokens import Identity, Role
 
 # -- config ---------------------------------------------------------------------------------
 
@@ -161,3 +162,26 @@ def test_two_cranes_may_not_share_a_device_id(tmp_path: Path) -> None:
     cranes = [NorthCrane("crane-a", service), NorthCrane("crane-a", service)]
     with pytest.raises(ValueError, match="share a name"):
         SparkplugNode(SparkplugConfig(), cranes, NorthCommands(actions, "mqtt", False))
+
+
+def test_a_north_command_is_recorded_by_its_own_crane(tmp_path: Path) -> None:
+    """On a site each crane's Stop from the north lands in that crane's events and audit
+    lines, as its REST Stop does; neither the other crane's nor the view's see it. (The
+    cycles are not running here: the Stop is refused, and the refusal is what is recorded.)"""
+    audit = AuditLog(tmp_path / "audit.jsonl")
+    logs = {name: EventLog() for name in ("bay-1", "bay-2", "view")}
+    own = {name: Actions(logs[name], audit.for_crane(name)) for name in ("bay-1", "bay-2")}
+    view = Actions(logs["view"], audit)
+    cranes = {}
+    for name, acts in own.items():
+        (tmp_path / name).mkdir()
+        profile = demo_profile("modbus", tmp_path / name, 0)
+        cranes[name] = NorthCrane(name, GatewayService(profile), acts)
+    outcome = NorthCommands(view, "mqtt", False).stop(
+        cranes["bay-2"], Identity("ann", Role.OPERATOR)
+    )
+    assert not outcome.sent
+    texts = {name: [e.text for e in log.since().events] for name, log in logs.items()}
+    assert texts["bay-1"] == [] and texts["view"] == []
+    assert any("mqtt:bay-2/stop" in text for text in texts["bay-2"]), texts
+    assert {record.crane for record in read_audit(tmp_path / "audit.jsonl")} == {"bay-2"}

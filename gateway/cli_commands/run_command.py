@@ -360,7 +360,6 @@ def run_gateway(args: argparse.Namespace) -> int:
     # before any process starts, and each cycle process takes the result as it is.
     cranes = site_cranes(settings, site)
     services = cranes.services
-    north = [NorthCrane(name, service) for name, service in services.items()]
     access = SiteAccess.open(token, users, cranes.audit_file)
     apps = {
         name: create_crane_app(
@@ -371,6 +370,11 @@ def run_gateway(args: argparse.Namespace) -> int:
         )
         for name, service in services.items()
     }
+    # Each crane's north commands recorded as its REST ones: its events, its audit lines.
+    north = [
+        NorthCrane(name, service, apps[name].state.api.actions)
+        for name, service in services.items()
+    ]
     app = SiteApp(apps, create_site_index(services))
     with _listening(host, port, "--api"):
         server = ApiServer(app, host, port)
@@ -404,13 +408,9 @@ def run_gateway(args: argparse.Namespace) -> int:
             # profile and its tables: some 150 000 objects) holds the GIL 60-75 ms here,
             # the stop door's thread included; frozen, it walks only what came since.
             log.info("API process: gc %s", freeze_heap(True))
-            # North commands name their crane in the audit's target ("opcua:NAME/stop").
-            north_actions = (
-                Actions(EventLog(), access.audit)
-                if cranes.several
-                else next(iter(apps.values())).state.api.actions
-            )
-            asyncio.run(_serve(server, site, north, north_actions))
+            # What the views record of their own (none of a crane's: each has its own).
+            views = Actions(EventLog(), access.audit)
+            asyncio.run(_serve(server, site, north, views))
     finally:
         notifier.stop()
         server.close()

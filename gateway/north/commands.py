@@ -43,49 +43,55 @@ class NorthCommands:
     def stop(self, crane: NorthCrane, who: Identity) -> CommandOutcome:
         """Ask ``crane`` to come to rest with its anti-sway profile, for ``who``."""
         target = self._target(crane, "stop")
-        with self._actions.audit.request(who, target):  # its intent first, as REST's
+        with self._of(crane).audit.request(who, target):  # its intent first, as REST's
             return self._stop(crane, who, target)
 
     def reset(self, crane: NorthCrane, who: Identity) -> CommandOutcome:
         """Pulse ``crane``'s fault reset, for ``who``, where enabled and a reset can act."""
         target = self._target(crane, "reset")
-        with self._actions.audit.request(who, target):
+        with self._of(crane).audit.request(who, target):
             return self._reset(crane, who, target)
+
+    def _of(self, crane: NorthCrane) -> Actions:
+        """Where ``crane``'s commands are recorded: its own, else the view's."""
+        return crane.actions or self._actions
 
     def _stop(self, crane: NorthCrane, who: Identity, target: str) -> CommandOutcome:
         if not who.role.allows(Role.OPERATOR):
-            return self._refuse(who, "stop", target, f"{who.role} may not stop the crane")
+            return self._refuse(crane, who, "stop", target, f"{who.role} may not stop the crane")
         before = crane.snapshot().supervisor.state.name
         try:
             crane.service.request_stop()
         except CycleUnavailable as error:
-            return self._refuse(who, "stop", target, str(error))
-        self._actions.command(who, target, f"stop requested via {self._via}", old=before)
+            return self._refuse(crane, who, "stop", target, str(error))
+        self._of(crane).command(who, target, f"stop requested via {self._via}", old=before)
         return CommandOutcome("stop", sent=True)
 
     def _reset(self, crane: NorthCrane, who: Identity, target: str) -> CommandOutcome:
         if not self.reset_enabled:
-            return self._refuse(who, "reset", target, f"reset via {self._via} is not enabled")
+            return self._refuse(
+                crane, who, "reset", target, f"reset via {self._via} is not enabled"
+            )
         if not who.role.allows(Role.OPERATOR):
-            return self._refuse(who, "reset", target, f"{who.role} may not reset the crane")
+            return self._refuse(crane, who, "reset", target, f"{who.role} may not reset the crane")
         now = crane.snapshot().supervisor
         blocking = [cause for cause in now.present if cause.code not in ACKNOWLEDGED_BY_RESET]
         if now.fault is not FaultCode.NONE and blocking:
             reason = f"a cause no reset clears: {describe(blocking)}"
-            return self._refuse(who, "reset", target, reason)
+            return self._refuse(crane, who, "reset", target, reason)
         try:
             crane.service.request_reset()
         except CycleUnavailable as error:
-            return self._refuse(who, "reset", target, str(error))
+            return self._refuse(crane, who, "reset", target, str(error))
         before = f"fault {now.fault.value}: {now.fault_text}"
-        self._actions.command(who, target, f"fault reset requested via {self._via}", old=before)
+        self._of(crane).command(who, target, f"fault reset requested via {self._via}", old=before)
         return CommandOutcome("reset", sent=True)
 
     def _target(self, crane: NorthCrane, command: NorthCommand) -> str:
         return f"{self._via}:{crane.name}/{command}"
 
     def _refuse(
-        self, who: Identity, command: NorthCommand, target: str, reason: str
+        self, crane: NorthCrane, who: Identity, command: NorthCommand, target: str, reason: str
     ) -> CommandOutcome:
-        self._actions.refused(who, "command", target, reason)
+        self._of(crane).refused(who, "command", target, reason)
         return CommandOutcome(command, sent=False, reason=reason)

@@ -296,7 +296,7 @@ class OpcUaNorth:
         if who is None:
             reason = f"an anonymous session may not {command}"
             log.warning("OPC UA %s on %s refused: %s", command, name, reason)
-            audit = self._actions.audit.begin(None, f"opcua:{name}/{command}")
+            audit = self._actions_of(crane.source).audit.begin(None, f"opcua:{name}/{command}")
             audit.outcome("refused", detail=reason)
             return _status(ua.StatusCodes.BadUserAccessDenied)
         run = crane.commands.stop if command == "stop" else crane.commands.reset
@@ -306,6 +306,10 @@ class OpcUaNorth:
             return []
         log.warning("OPC UA %s on %s by %s refused: %s", command, name, who.name, outcome.reason)
         return _status(_refusal_status(outcome, who, crane.commands))
+
+    def _actions_of(self, source: NorthCrane) -> Actions:
+        """Where ``source``'s commands are recorded: its own (a site's crane), else ours."""
+        return source.actions or self._actions
 
     def _who(self, crane: str) -> Identity | None:
         identity = caller_identity()
@@ -326,17 +330,21 @@ class OpcUaNorth:
             reason = "only an operator may acknowledge the fault alarm"
             log.warning("OPC UA acknowledge on %s refused: %s", name, reason)
             if who is None:
-                self._actions.audit.begin(None, target).outcome("refused", detail=reason)
+                self._actions_of(crane.source).audit.begin(None, target).outcome(
+                    "refused", detail=reason
+                )
             else:
-                self._actions.refused(who, "command", target, reason)
+                self._actions_of(crane.source).refused(who, "command", target, reason)
             return _status(ua.StatusCodes.BadUserAccessDenied)
         text = comment.Value.Text if isinstance(comment.Value, ua.LocalizedText) else ""
         try:
             await crane.alarm.acknowledge(bytes(event_id.Value or b""), text or "")
         except AlarmRefused as refused:
-            self._actions.refused(who, "command", target, str(refused))
+            self._actions_of(crane.source).refused(who, "command", target, str(refused))
             return _status(refused.status)
-        self._actions.command(who, target, f"fault alarm acknowledged via opcua: {text}")
+        self._actions_of(crane.source).command(
+            who, target, f"fault alarm acknowledged via opcua: {text}"
+        )
         return []
 
 
