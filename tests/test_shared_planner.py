@@ -272,6 +272,13 @@ def test_a_killed_site_leaves_its_cycles_served_until_they_end() -> None:
         address, worker = pickle.load(site.stdout)
         planner = SharedPlanner(address)
         assert planner.connected
+        # One answer first: a cycle the site leaves behind has been served already. The
+        # client's handshake can end before the worker has taken the connection into the
+        # set it serves, and a site killed in that instant leaves it no cycle to wait for.
+        warm = request("trolley:0")
+        planner.submit(warm)
+        (first,) = answers_to(planner, 1)
+        assert first.request_id == "trolley:0"
     finally:
         site.kill()
         site.wait()
