@@ -42,6 +42,9 @@ import httpx
 import numpy as np
 import tomlkit
 
+# the same /proc readings as that bench (this script's folder is on sys.path when run)
+from crane_cost import children, cpu_s, uss_mb
+
 from gateway.demo.simulator import PLC_FIFO_PRIORITY
 
 REPO = Path(__file__).resolve().parents[1]
@@ -49,30 +52,9 @@ PROFILES = [
     REPO / "plc_profiles" / "lab-rig-2axis-modbus.toml",
     REPO / "plc_profiles" / "industrial-example-modbus.toml",
 ]
-TICK = os.sysconf("SC_CLK_TCK")
 SIM_LINE = re.compile(r"crane-sim: crane (\S+) Modbus TCP on 127\.0\.0\.1:(\d+)")
 API_LINE = re.compile(r"API on (http://127\.0\.0\.1:\d+)/api/v1 ")
 START_TIMEOUT_S = 300.0
-
-
-def cpu_s(pid: int) -> float:
-    """User + system CPU seconds of ``pid`` so far."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / TICK
-
-
-def uss_mb(pid: int) -> float:
-    """Private memory of ``pid`` (clean + dirty), MB."""
-    total_kb = 0
-    for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
-        if line.startswith(("Private_Clean:", "Private_Dirty:")):
-            total_kb += int(line.split()[1])
-    return total_kb / 1024
-
-
-def children(pid: int) -> list[int]:
-    path = Path(f"/proc/{pid}/task/{pid}/children")
-    return [int(p) for p in path.read_text().split()] if path.exists() else []
 
 
 def kind_of(pid: int) -> str:
