@@ -31,15 +31,14 @@ import os
 import secrets
 import shutil
 import signal
-import socket
-import sys
 import tempfile
 import threading
 import time
-from multiprocessing.connection import Connection, wait
+from multiprocessing.connection import wait
 
 from gateway.control.cycle_host import describe_exit
 from gateway.control.shared_planner import PlannerAddress
+from gateway.control.worker_spawn import spawn_worker
 
 BACKOFF_S = (0.5, 1.0, 2.0, 4.0)  # before restarting a worker that died before READY
 STOP_S = 2.0  # for the worker to end on its end of file before it is killed
@@ -51,22 +50,7 @@ class _Worker:
     """One worker process and the site's end of its control connection."""
 
     def __init__(self, address: PlannerAddress) -> None:
-        mine, theirs = socket.socketpair()
-        fd = theirs.fileno()
-        os.set_inheritable(fd, True)
-        argv = [sys.executable, "-m", "gateway.control.planner_service_worker", str(fd)]
-        self.pid = os.posix_spawn(
-            sys.executable,
-            argv,
-            os.environ,
-            file_actions=[
-                (os.POSIX_SPAWN_OPEN, 0, os.devnull, os.O_RDONLY, 0),
-                (os.POSIX_SPAWN_OPEN, 1, os.devnull, os.O_WRONLY, 0),  # stdout is the CLI's
-            ],
-            scheduler=(os.SCHED_OTHER, os.sched_param(0)),  # whatever the site runs at
-        )
-        theirs.close()
-        self.control = Connection(mine.detach())
+        self.pid, self.control = spawn_worker("gateway.control.planner_service_worker")
         with contextlib.suppress(OSError):  # it died at once: the supervisor sees its end
             self.control.send(address)
         self.ready = False

@@ -28,8 +28,6 @@ import contextlib
 import multiprocessing.connection
 import os
 import signal
-import socket
-import sys
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -37,6 +35,7 @@ from typing import Protocol
 
 import numpy as np
 
+from gateway.control.worker_spawn import spawn_worker
 from gateway.physics.modal_plant import ModalPlant
 from gateway.physics.params import CraneParams
 from gateway.physics.transition_lp import (
@@ -179,34 +178,15 @@ def serve(conn: multiprocessing.connection.Connection) -> None:
 class ProcessPlanner:
     """Requests to a worker process over a socket pair; ``poll`` never blocks.
 
-    The worker is a plain subprocess (``python -m gateway.control.planner_worker FD``),
-    not a multiprocessing child: the cycle process is itself a daemonic multiprocessing
-    process, which may not have children of its own. It is spawned at normal scheduling
-    (``posix_spawn``'s scheduler): the cycle process runs at SCHED_FIFO on its CPU, and
-    a child that inherited that would take the CPU from the cycle for as long as its
-    interpreter and imports run (550-600 ms stalls, measured, before this). The cycle does
+    The worker is a plain subprocess at normal scheduling (``python -m
+    gateway.control.planner_worker FD``; ``gateway.control.worker_spawn`` says why). The cycle does
     not wait for the worker's warm-up (about a second: scipy's import): requests sent
     before it is ready queue in the socket, and their answers come late and are dropped as
     any late answer is.
     """
 
     def __init__(self) -> None:
-        mine, theirs = socket.socketpair()
-        fd = theirs.fileno()
-        os.set_inheritable(fd, True)
-        argv = [sys.executable, "-m", "gateway.control.planner_worker", str(fd)]
-        self._pid = os.posix_spawn(
-            sys.executable,
-            argv,
-            os.environ,
-            file_actions=[
-                (os.POSIX_SPAWN_OPEN, 0, os.devnull, os.O_RDONLY, 0),
-                (os.POSIX_SPAWN_OPEN, 1, os.devnull, os.O_WRONLY, 0),  # stdout is the CLI's
-            ],
-            scheduler=(os.SCHED_OTHER, os.sched_param(0)),
-        )
-        theirs.close()
-        self._conn = multiprocessing.connection.Connection(mine.detach())
+        self._pid, self._conn = spawn_worker("gateway.control.planner_worker")
         self._exit: int | None = None
         self.ready = False
 
