@@ -184,7 +184,7 @@ ANSWERS = {
     Misbehaviour.LATE: ("no answer within", "no answer within", True),
     Misbehaviour.SHORT_BYTE_COUNT: ("{short} registers in the answer", "", True),
     Misbehaviour.LYING_BYTE_COUNT: ("the answer does not decode", "", True),
-    Misbehaviour.RESET_MID_FRAME: ("no answer within", "is (dis)?connect", False),
+    Misbehaviour.RESET_MID_FRAME: ("connection closed by the PLC", "is (dis)?connect", False),
     Misbehaviour.ANSWER_TWICE: ("", "", True),
 }
 
