@@ -257,6 +257,12 @@ class GatewayService:
 
     # -- what the API calls ---------------------------------------------------------------------
 
+    def event_key(self) -> tuple[int, tuple[Any, ...]] | None:
+        """A cheap stand-in for ``snapshot`` where its events are concerned: the newest
+        record's sequence number and a key that stays the same while the events derived
+        from ``snapshot`` would (``CycleHost.event_key``); None when only a snapshot says."""
+        return self._cycle.event_key(time.monotonic())
+
     def snapshot(self) -> ServiceSnapshot:
         """The newest cycle's status, read from shared memory: no cycle waits for it."""
         now = time.monotonic()  # before the record: a stall of this process ages nothing

@@ -38,6 +38,7 @@ import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 from gateway import event_words as words
 from gateway.codes import FAULT_TEXT, FaultCode, GatewayState
@@ -49,6 +50,7 @@ from gateway.plc.signal_names import AxisName
 from gateway.service import ServiceSnapshot
 
 POLL_S = 0.05
+EventKey = tuple[int, tuple[Any, ...]]  # a record's sequence number, its event key
 log = logging.getLogger(__name__)
 rate_limit(log)
 RESET_WINDOW_S = 5.0  # a REST reset clears a fault within a cycle or two; 5 s on a loaded host
@@ -250,12 +252,38 @@ class StateEvents:
         text = words.payload_changed(now.payload_id, now.payload_name, last.payload_id)
         self._events.record("payload", "info", text, who, payload_id=now.payload_id)
 
-    async def watch(self, read: Callable[[], ServiceSnapshot], period_s: float = POLL_S) -> None:
+    async def watch(
+        self,
+        read: Callable[[], ServiceSnapshot],
+        period_s: float = POLL_S,
+        key: Callable[[], EventKey | None] | None = None,
+    ) -> None:
         """Poll ``read()`` every ``period_s`` until cancelled. A poll that fails is logged
-        (rate-limited) and the next one tried: the events must not stop for good."""
+        (rate-limited) and the next one tried: the events must not stop for good.
+
+        ``key`` (``GatewayService.event_key``) is the cheap stand-in: decoding the newest
+        record into a snapshot is most of what an idle gateway's API process does, 20
+        times a second per crane. A poll is skipped once it is settled: the last full poll
+        had the same key before and after its read, at most one record apart (so its
+        snapshot was of a record with that key), and the poll before had it too (so the
+        link's "failing", judged by the errors between two polls, has seen a window with
+        none added since the key last changed). A key of None reads in full.
+        """
+        previous: tuple[Any, ...] | None = None
+        settled = False
         while True:
             try:
-                self.update(read())
+                before = key() if key is not None else None
+                if before is None or before[1] != previous or not settled:
+                    self.update(read())
+                    after = key() if key is not None else None
+                    settled = (
+                        after is not None
+                        and before is not None
+                        and before[1] == previous == after[1]
+                        and after[0] - before[0] <= 1
+                    )
+                    previous = None if after is None else after[1]
             except Exception:
                 log.exception("events not derived from this snapshot")
             await asyncio.sleep(period_s)

@@ -122,7 +122,9 @@ def create_crane_app(
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
-        watcher = asyncio.create_task(api.state_events.watch(service.snapshot))
+        watcher = asyncio.create_task(
+            api.state_events.watch(service.snapshot, key=service.event_key)
+        )
         yield
         watcher.cancel()
         with contextlib.suppress(asyncio.CancelledError):

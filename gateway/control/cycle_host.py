@@ -49,7 +49,7 @@ from concurrent.futures import TimeoutError as FutureTimeout
 from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
 from multiprocessing.process import BaseProcess
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from pydantic import BaseModel, Field
 
@@ -241,6 +241,21 @@ class CycleHost:
         """Per I/O tag, the ``t`` of the last record whose value differed from the one
         before (None: unchanged since the gateway started)."""
         return self._feed.io_changes()
+
+    def event_key(self, now: float) -> tuple[int, tuple[Any, ...]] | None:
+        """The newest record's sequence number and a key (``RecordLayout.event_key``, with
+        the process's pid and restarts) that stays the same as long as the events derived
+        from the gateway's snapshot would (``StateEvents.watch``); None whenever the
+        snapshot says more than the record: no process runs, none has written, or the
+        cycle is stalled (its fault text counts the stall's milliseconds). ``now``: read
+        before the ring, as for ``stalled``."""
+        newest = self._feed.newest_event_key() if self._running else None
+        if newest is None:
+            return None
+        seq, t, key = newest
+        if self.stalled(now - self.epoch - t):
+            return None
+        return seq, (self._pid, self._restarts, key)
 
     def stalled(self, age_s: float) -> bool:
         """Whether the running cycle, whose newest record is ``age_s`` old, is stalled."""

@@ -178,10 +178,27 @@ class RecordLayout:
         self._io = struct.Struct("<" + "d" * io_count)
         self._io_offset = struct.calcsize("<" + blocks)
         self._t = struct.Struct("<d")  # the crane block's first field
+        # the codes, flags and texts of a record (see ``event_key``): every field that is
+        # not a float or a counter, then the text lengths and the text area
+        texts = len(blocks) + io_count  # the first text length's index
+        self._event_fields = (
+            *(index for index, code in enumerate(blocks) if code not in "dQ"),
+            *range(texts, texts + len(self.text_shares) + 1),
+        )
+        self._errors_field = _CRANE_NAMES.index("errors")
 
     def io_values(self, payload: bytes) -> tuple[float, ...]:
         """A record's I/O area alone."""
         return self._io.unpack_from(payload, self._io_offset)
+
+    def event_key(self, payload: bytes) -> tuple[Any, ...]:
+        """What of a record events can be derived from, and cheap to compare: its codes,
+        flags, masks and texts (every field that is not a float or a counter) and the
+        link's error count. Two records with the same key give the same events
+        (``gateway.state_events``): those are built from codes and texts alone, and the
+        link's "failing" from its errors."""
+        values = self.struct.unpack(payload)
+        return (values[self._errors_field], *(values[index] for index in self._event_fields))
 
     def time_of(self, payload: bytes) -> float:
         """A record's ``t`` alone."""

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import threading
+from typing import Any
 
 from gateway.control.cycle_record import CycleRecord, RecordLayout
 from gateway.control.shared_ring import RingReader
@@ -75,6 +76,16 @@ class RecordFeed:
         self.pump()
         with self._lock:
             return None if self._newest is None else self._layout.time_of(self._newest[1])
+
+    def newest_event_key(self) -> tuple[int, float, tuple[Any, ...]] | None:
+        """The newest record's sequence number, ``t`` and event key
+        (``RecordLayout.event_key``), without decoding it (None before the first cycle)."""
+        self.pump()
+        with self._lock:
+            if self._newest is None:
+                return None
+            seq, payload = self._newest
+            return seq, self._layout.time_of(payload), self._layout.event_key(payload)
 
     def newest(self) -> CycleRecord | None:
         """The newest record, decoded whole (None before the first cycle)."""
