@@ -2,11 +2,12 @@
 newest record for /api/v1/state.
 
 ``pump`` copies whatever the cycle wrote since the last call into the ``TelemetryBuffer``
-the REST routes and streams read; the cycle host calls it every cycle time, and every
-read of the newest record calls it first, so the telemetry is never behind the status a
-client was just shown. A pump that runs late (the API process was busy) finds the
-records still in the ring and catches up; only a stall longer than the ring loses the
-oldest, which the buffer's readers then see as a gap in the sequence numbers.
+the REST routes and streams read (as records: each is decoded when first read); the cycle
+host calls it every cycle time, and every read of the newest record calls it first, so the
+telemetry is never behind the status a client was just shown. A pump that runs late (the
+API process was busy) finds the records still in the ring and catches up; only a stall
+longer than the ring loses the oldest, which the buffer's readers then see as a gap in
+the sequence numbers.
 
 It also follows each I/O tag's value from record to record (``io_changes``): the time
 of the last cycle that read or wrote a value different from the one before, for
@@ -46,7 +47,7 @@ class RecordFeed:
         with self._lock:
             records, self._next = self._reader.read_since(self._next)
             for seq, payload in records:
-                self._telemetry.append(self._layout.decode_sample(seq, payload))
+                self._telemetry.append_record(seq, payload, self._layout.decode_sample)
                 if self._io_last:
                     self._follow_io(payload)
             if records:

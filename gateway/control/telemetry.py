@@ -10,6 +10,7 @@ from __future__ import annotations
 import itertools
 import threading
 from collections import deque
+from collections.abc import Callable
 
 from pydantic import BaseModel, ConfigDict
 
@@ -95,11 +96,40 @@ def make_sample(
     )
 
 
+class _Entry:
+    """One sample of the ring, or the record it is decoded from when first read."""
+
+    __slots__ = ("_record", "sample", "seq")
+
+    def __init__(
+        self, seq: int, sample: Sample | None, record: tuple[bytes, RecordDecoder] | None
+    ) -> None:
+        self.seq = seq
+        self.sample = sample
+        self._record = record
+
+    def get(self) -> Sample:
+        if self.sample is None:
+            assert self._record is not None
+            payload, decode = self._record
+            self.sample, self._record = decode(self.seq, payload), None
+        return self.sample
+
+
+RecordDecoder = Callable[[int, bytes], Sample]
+
+
 class TelemetryBuffer:
-    """Thread-safe ring of recent samples."""
+    """Thread-safe ring of recent samples.
+
+    A record the cycle wrote is kept as it came (``append_record``) and decoded into its
+    ``Sample`` when first read, once: an idle gateway's samples are mostly never read (a
+    dashboard open, a stream, a download read them), and decoding each one as it came
+    was most of what a site's API process did per crane (`bench/site_cost.py`).
+    """
 
     def __init__(self, capacity: int = RING_CAPACITY) -> None:
-        self._samples: deque[Sample] = deque(maxlen=capacity)
+        self._entries: deque[_Entry] = deque(maxlen=capacity)
         self._lock = threading.Lock()
         self._next_seq = 0
 
@@ -108,19 +138,25 @@ class TelemetryBuffer:
 
     def append(self, sample: Sample) -> None:
         with self._lock:
-            self._samples.append(sample)
+            self._entries.append(_Entry(sample.seq, sample, None))
             self._next_seq = sample.seq + 1
+
+    def append_record(self, seq: int, payload: bytes, decode: RecordDecoder) -> None:
+        """Sample ``seq``, still as the record ``payload`` that ``decode`` turns into it."""
+        with self._lock:
+            self._entries.append(_Entry(seq, None, (payload, decode)))
+            self._next_seq = seq + 1
 
     def since(self, seq: int, limit: int = 1000) -> list[Sample]:
         """Samples with sequence number >= ``seq``, oldest first (at most ``limit``)."""
         with self._lock:
-            if not self._samples or self._samples[-1].seq < seq:
+            if not self._entries or self._entries[-1].seq < seq:
                 return []
-            first = self._samples[0].seq
-            start = max(seq - first, 0, len(self._samples) - limit)
-            return list(itertools.islice(self._samples, start, None))
+            first = self._entries[0].seq
+            start = max(seq - first, 0, len(self._entries) - limit)
+            return [entry.get() for entry in itertools.islice(self._entries, start, None)]
 
     def latest(self, count: int) -> list[Sample]:
         with self._lock:
-            start = max(len(self._samples) - count, 0)
-            return list(itertools.islice(self._samples, start, None))
+            start = max(len(self._entries) - count, 0)
+            return [entry.get() for entry in itertools.islice(self._entries, start, None)]
