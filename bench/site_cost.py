@@ -1,13 +1,15 @@
 """A site of many cranes on this host, as it runs: what each added crane costs, and its lateness.
 
-    python bench/site_cost.py [--cranes 20] [--seconds 20]
+    python bench/site_cost.py [--cranes 20] [--seconds 20] [--sims 1]
 
 Runs a site of one crane, then one of ``--cranes`` cranes, each exactly as an integrator
 runs it: one ``crane-gateway run --site SITE.toml`` process (its API, per crane a cycle
 process, and the planner worker: the cycle's own for one crane, the site's shared one for
 several) against one ``crane-sim`` process simulating every crane (``--crane
 NAME=PROFILE@127.0.0.1:0``, each its own soft-PLC and Modbus server; at SCHED_FIFO below
-the cycles, as the demo runs it), idle (a gateway's steady state between moves) for
+the cycles, as the demo runs it), or ``--sims`` of them with the cranes dealt over them
+(one event loop answers one request at a time: on a host of several cores a test rig
+runs one per core), idle (a gateway's steady state between moves) for
 ``--seconds`` once every crane's link is up and the planner workers have warmed up. The
 cranes alternate between the two-axis lab rig and the industrial example, so the figures
 are not one geometry's.
@@ -78,13 +80,13 @@ class Usage:
     start_s: float = 0.0
 
 
-def processes(site: int, sim: int) -> dict[str, list[int]]:
+def processes(site: int, sims: list[int]) -> dict[str, list[int]]:
     kinds: dict[str, list[int]] = {"site (API) process": [site]}
     for child in children(site):
         kinds.setdefault(kind_of(child), []).append(child)
         for grandchild in children(child):
             kinds.setdefault(kind_of(grandchild), []).append(grandchild)
-    kinds["soft-PLC (all cranes)"] = [sim]
+    kinds["soft-PLC (all cranes)"] = sims
     return kinds
 
 
@@ -181,23 +183,29 @@ TOKEN = "bench-site-cost-0123456789"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 
 
-def run(n: int, seconds: float, workdir: Path) -> Usage:
+def run(n: int, seconds: float, workdir: Path, sims: int) -> Usage:
     folder = workdir / f"site-{n}"
     folder.mkdir()
     names = [f"crane-{k + 1:02d}" for k in range(n)]
-    sim_argv = [sys.executable, "-m", "sim_plant.cli"]
-    for k, name in enumerate(names):
-        sim_argv += ["--crane", f"{name}={PROFILES[k % len(PROFILES)]}@127.0.0.1:0"]
-    with started(sim_argv, folder / "sim.log") as sim:
-        # As the demo and the tests run the soft-PLC (gateway.demo.simulator): a PLC is a
-        # machine of its own, so its answers must not wait behind the gateway's processes.
-        with contextlib.suppress(OSError):
-            os.sched_setscheduler(sim.pid, os.SCHED_FIFO, os.sched_param(PLC_FIFO_PRIORITY))
-        ports = {}
-        for line in _lines(sim, SIM_LINE, n):
-            found = SIM_LINE.search(line)
-            assert found
-            ports[found.group(1)] = int(found.group(2))
+    with contextlib.ExitStack() as stack:
+        ports: dict[str, int] = {}
+        sim_pids = []
+        for group in range(min(sims, n)):
+            mine = names[group::sims]
+            sim_argv = [sys.executable, "-m", "sim_plant.cli"]
+            for name in mine:
+                profile = PROFILES[names.index(name) % len(PROFILES)]
+                sim_argv += ["--crane", f"{name}={profile}@127.0.0.1:0"]
+            sim = stack.enter_context(started(sim_argv, folder / f"sim-{group}.log"))
+            # As the demo and the tests run the soft-PLC (gateway.demo.simulator): a PLC is
+            # a machine of its own, so its answers must not wait behind the gateway's.
+            with contextlib.suppress(OSError):
+                os.sched_setscheduler(sim.pid, os.SCHED_FIFO, os.sched_param(PLC_FIFO_PRIORITY))
+            for line in _lines(sim, SIM_LINE, len(mine)):
+                found = SIM_LINE.search(line)
+                assert found
+                ports[found.group(1)] = int(found.group(2))
+            sim_pids.append(sim.pid)
         site = write_site(folder, names, ports)
         gateway_argv = [sys.executable, "-m", "gateway.cli", "run", "--site", str(site)]
         gateway_argv += ["--api", "127.0.0.1:0", "--stop-api", "off", "--log-level", "warning"]
@@ -209,23 +217,28 @@ def run(n: int, seconds: float, workdir: Path) -> Usage:
             with httpx.Client(base_url=found.group(1), timeout=30.0) as client:
                 wait_ready(client, n)
                 start_s = time.monotonic() - begun
-                kinds = processes(gateway.pid, sim.pid)
+                kinds = processes(gateway.pid, sim_pids)
                 wait_quiet(kinds)
                 usage = window(client, names, kinds, seconds)
                 usage.start_s = start_s
                 return usage
+    raise AssertionError("unreachable")  # the with block returns
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cranes", type=int, default=20)
     parser.add_argument("--seconds", type=float, default=20.0)
+    parser.add_argument(
+        "--sims", type=int, default=1, help="crane-sim processes the cranes are dealt over"
+    )
     args = parser.parse_args()
     n = args.cranes
     with tempfile.TemporaryDirectory(prefix="site-cost-") as tmp:
-        one = run(1, args.seconds, Path(tmp))
-        many = run(n, args.seconds, Path(tmp))
-    print(f"idle site over Modbus, {args.seconds:g} s each run; CPU % of one core, USS MB")
+        one = run(1, args.seconds, Path(tmp), args.sims)
+        many = run(n, args.seconds, Path(tmp), args.sims)
+    sims = f"{args.sims} crane-sim processes" if args.sims > 1 else "one crane-sim process"
+    print(f"idle site over Modbus ({sims}), {args.seconds:g} s each run; CPU % of one core, USS MB")
     print(
         f"{'process':<24} {'1: cpu':>8} {'1: uss':>8} {f'{n}: cpu':>8} {f'{n}: uss':>8}"
         f" {'per added: cpu':>15} {'uss':>7}"
