@@ -494,6 +494,12 @@ class ModbusMap(BaseModel):
         default="multiple",
         description="outputs by FC16/FC15, or one register or coil per request (FC6/FC5)",
     )
+    read_with_write: bool = Field(
+        default=False,
+        description="FC23: each holding-register write of the outputs also reads an input "
+        "read's registers, for the next cycle (one request for two; the inputs a cycle acts "
+        "on are then one cycle old)",
+    )
     inputs: RegisterBlock
     outputs: RegisterBlock
     sensors: RegisterBlock | None = None
@@ -567,6 +573,10 @@ class ModbusMap(BaseModel):
                             f"{_name(loc)}: '{entry.label}' at {entry.address} lies inside {name}"
                         )
         check_overlaps((entry for _, block in self.all_blocks() for entry in block.entries), "map")
+        if self.read_with_write and self.write == "single":
+            raise ValueError(
+                "read_with_write (FC23) writes registers together: not with write = 'single'"
+            )
         return self
 
     @property

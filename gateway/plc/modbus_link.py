@@ -18,6 +18,15 @@ nothing at all; the requests are not written atomically, and the PLC may scan be
 as it may between any two requests. Each read's request PDU is built once, with the map:
 only its transaction id changes from cycle to cycle.
 
+With ``read_with_write`` (FC23, where the PLC offers it) a holding-register write also reads
+an input block (``modbus_requests.reads_with_writes``: the block of the same axis), and the
+next ``read_inputs`` takes those registers instead of asking again: one request for two,
+which on a two-axis map halves the cycle's round trips, and with them the PLC's work. The
+function writes first and then reads, so those inputs are what the PLC held when the last
+write arrived: the cycle acts on inputs one cycle old (a button is seen a cycle later, and
+an observer fed a measured speed follows it one cycle late). Inputs carried longer than 1.5
+cycles (the cycle ran late), or by a write that failed, are not used: the read asks afresh.
+
 The connection is kept by ``PlcLink``'s task. Nothing is retried: a retry would resend an
 old request after its deadline, and the cycle sends fresh outputs every cycle anyway.
 
@@ -54,6 +63,7 @@ from pymodbus.pdu.bit_message import (
 from pymodbus.pdu.register_message import (
     ReadHoldingRegistersRequest,
     ReadInputRegistersRequest,
+    ReadWriteMultipleRegistersRequest,
     WriteMultipleRegistersRequest,
     WriteSingleRegisterRequest,
 )
@@ -65,6 +75,7 @@ from gateway.plc.modbus_requests import (
     Request,
     input_reads,
     output_writes,
+    reads_with_writes,
     sensor_reads,
     single_writes,
 )
@@ -103,7 +114,14 @@ class ModbusLink(PlcLink):
         self._order = modbus_map.default_order
         self._input_reads = self._read_pdus(input_reads(modbus_map))
         self._sensor_reads = self._read_pdus(sensor_reads(modbus_map))
-        self._writes = output_writes(modbus_map)
+        self._writes = tuple(
+            zip(output_writes(modbus_map), reads_with_writes(modbus_map), strict=True)
+        )
+        carried = {read for _write, read in self._writes if read is not None}
+        self._fresh_reads = tuple(pair for pair in self._input_reads if pair[0] not in carried)
+        # the inputs the last write read (FC23) and when; taken by the next read if fresh
+        self._carried: tuple[dict[str, float | int | bool], float] | None = None
+        self._carried_age_s = 1.5 * control.cycle_s
         self._connection: ModbusConnection | None = None
 
     def _read_pdus(self, requests: tuple[Request, ...]) -> tuple[tuple[Request, ModbusPDU], ...]:
@@ -132,7 +150,11 @@ class ModbusLink(PlcLink):
             connection.close()
 
     async def _read_inputs(self) -> PlcInputs:
-        values = await self._read_all(self._input_reads)
+        carried, self._carried = self._carried, None
+        if carried is not None and self.clock.now() - carried[1] <= self._carried_age_s:
+            values = carried[0] | await self._read_all(self._fresh_reads)
+        else:
+            values = await self._read_all(self._input_reads)
         self.last_read = values
         return self._validated(inputs_from_signals, "read inputs", values)
 
@@ -146,14 +168,40 @@ class ModbusLink(PlcLink):
 
     async def _write_outputs(self, outputs: PlcOutputs) -> None:
         values = signals_of_outputs(outputs)
-        writes = [(request, request.encode(values, self._order)) for request in self._writes]
-        for request, data in writes:
+        writes = [(w, read, w.encode(values, self._order)) for w, read in self._writes]
+        self._carried = None
+        carried: dict[str, float | int | bool] = {}
+        for request, read, data in writes:
             if self._map.write == "single":
                 for address, item in single_writes(request, data):
                     await self._write_one(request, address, item)
+            elif read is not None:
+                carried |= await self._write_and_read(request, [int(w) for w in data], read)
             else:
                 await self._write_many(request, data)
+        if carried:
+            self._carried = carried, self.clock.now()
         self.last_written = values
+
+    async def _write_and_read(
+        self, request: Request, words: list[int], read: Request
+    ) -> dict[str, float | int | bool]:
+        """One FC23 request: ``words`` written, then ``read``'s registers read (in that
+        order, as the function defines it); the answer carries the read alone."""
+        pdu = ReadWriteMultipleRegistersRequest(
+            read_address=read.start,
+            read_count=read.count,
+            write_address=request.start,
+            write_registers=words,
+            dev_id=self._map.unit_id,
+        )
+        response = await self._exchange(f"{request.what} and {read.what}", pdu)
+        if response.function_code != 23 or len(response.registers) != read.count:
+            raise self._refused(
+                f"{request.what} and {read.what}: {len(response.registers)} registers in the "
+                f"answer (function {response.function_code}), expected {read.count}"
+            )
+        return read.decode(list(response.registers), self._order)
 
     async def _write_many(self, request: Request, data: list[int] | list[bool]) -> None:
         """One FC16 (registers) or FC15 (coils) request and its echo checked."""

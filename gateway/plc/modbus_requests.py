@@ -7,7 +7,8 @@ addresses between two entries: many PLCs answer exception 2 for an unmapped addr
 ``max_gap = 0`` never reads one. Writes never span an unmapped address (a request would
 overwrite PLC memory the map does not own) and carry at most 123 registers or 1 968 coils.
 With ``write = "single"`` every register or coil of a write goes in a request of its own
-(FC6 / FC5): ``requests_per_cycle`` counts those.
+(FC6 / FC5): ``requests_per_cycle`` counts those. With ``read_with_write`` a holding-register
+write reads an input request's registers in the same request (FC23, ``reads_with_writes``).
 
 The gateway's link and the in-memory link both work through these requests, so both see
 the same requests, and the profile's timing check counts them.
@@ -24,6 +25,7 @@ from gateway.plc.register_codec import Codec, SignalValues
 
 READ_LIMIT = {"registers": 125, "bits": 2000}
 WRITE_LIMIT = {"registers": 123, "bits": 1968}
+FC23_WRITE_LIMIT = 121  # registers an FC23 request writes at most
 TABLE_ORDER: tuple[Table, ...] = ("discrete", "coil", "input", "holding")
 HEARTBEAT = "heartbeat"
 
@@ -148,12 +150,29 @@ def single_writes(request: Request, data: list[int] | list[bool]) -> list[tuple[
     return sorted(items, key=lambda item: item[0] not in first)
 
 
+def reads_with_writes(modbus_map: ModbusMap) -> tuple[Request | None, ...]:
+    """Per output write (``output_writes``' order), the input read its FC23 request
+    carries, or None: with ``read_with_write``, the holding-register writes and the
+    holding-register reads paired in their orders (a two-axis map's outputs block with
+    its inputs block, the bridge's with the bridge's), as far as both go."""
+    writes = output_writes(modbus_map)
+    if not modbus_map.read_with_write:
+        return (None,) * len(writes)
+    reads = iter(r for r in input_reads(modbus_map) if r.table == "holding")
+    return tuple(
+        next(reads, None) if w.table == "holding" and w.count <= FC23_WRITE_LIMIT else None
+        for w in writes
+    )
+
+
 def requests_per_cycle(modbus_map: ModbusMap) -> int:
     """Requests one cycle sends: its input reads and its output writes (with
-    ``write = "single"``, one per register or coil)."""
+    ``write = "single"``, one per register or coil), an input read that rides on a write
+    (``reads_with_writes``) not counted again."""
     writes = output_writes(modbus_map)
     if modbus_map.write == "single":
         written = sum(request.count for request in writes)
     else:
         written = len(writes)
-    return len(input_reads(modbus_map)) + written
+    carried = sum(read is not None for read in reads_with_writes(modbus_map))
+    return len(input_reads(modbus_map)) - carried + written
