@@ -1,6 +1,6 @@
 """A site of many cranes on this host, as it runs: what each added crane costs, and its lateness.
 
-    python bench/site_cost.py [--cranes 20] [--seconds 20] [--sims 1]
+    python bench/site_cost.py [--cranes 20] [--seconds 20] [--sims 1] [--read-with-write]
 
 Runs a site of one crane, then one of ``--cranes`` cranes, each exactly as an integrator
 runs it: one ``crane-gateway run --site SITE.toml`` process (its API, per crane a cycle
@@ -118,11 +118,15 @@ def started(argv: list[str], log: Path) -> Iterator[subprocess.Popen[str]]:
                 process.wait()
 
 
-def write_site(folder: Path, names: list[str], ports: dict[str, int]) -> Path:
+def write_site(
+    folder: Path, names: list[str], ports: dict[str, int], read_with_write: bool
+) -> Path:
     lines = []
     for k, name in enumerate(names):
         document = tomlkit.parse(PROFILES[k % len(PROFILES)].read_text(encoding="utf-8"))
         document["plc"]["modbus"]["port"] = ports[name]  # type: ignore[index]
+        if read_with_write:
+            document["plc"]["modbus"]["read_with_write"] = True  # type: ignore[index]
         (folder / f"{name}.toml").write_text(tomlkit.dumps(document), encoding="utf-8")
         lines.append(f'[cranes.{name}]\nprofile = "{name}.toml"\n')
     site = folder / "site.toml"
@@ -183,7 +187,7 @@ TOKEN = "bench-site-cost-0123456789"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 
 
-def run(n: int, seconds: float, workdir: Path, sims: int) -> Usage:
+def run(n: int, seconds: float, workdir: Path, sims: int, read_with_write: bool) -> Usage:
     folder = workdir / f"site-{n}"
     folder.mkdir()
     names = [f"crane-{k + 1:02d}" for k in range(n)]
@@ -206,7 +210,7 @@ def run(n: int, seconds: float, workdir: Path, sims: int) -> Usage:
                 assert found
                 ports[found.group(1)] = int(found.group(2))
             sim_pids.append(sim.pid)
-        site = write_site(folder, names, ports)
+        site = write_site(folder, names, ports, read_with_write)
         gateway_argv = [sys.executable, "-m", "gateway.cli", "run", "--site", str(site)]
         gateway_argv += ["--api", "127.0.0.1:0", "--stop-api", "off", "--log-level", "warning"]
         os.environ["CRANE_GATEWAY_TOKEN"] = TOKEN
@@ -232,13 +236,22 @@ def main() -> None:
     parser.add_argument(
         "--sims", type=int, default=1, help="crane-sim processes the cranes are dealt over"
     )
+    parser.add_argument(
+        "--read-with-write",
+        action="store_true",
+        help="every crane's map with read_with_write = true (FC23: one request per block)",
+    )
     args = parser.parse_args()
     n = args.cranes
     with tempfile.TemporaryDirectory(prefix="site-cost-") as tmp:
-        one = run(1, args.seconds, Path(tmp), args.sims)
-        many = run(n, args.seconds, Path(tmp), args.sims)
+        one = run(1, args.seconds, Path(tmp), args.sims, args.read_with_write)
+        many = run(n, args.seconds, Path(tmp), args.sims, args.read_with_write)
     sims = f"{args.sims} crane-sim processes" if args.sims > 1 else "one crane-sim process"
-    print(f"idle site over Modbus ({sims}), {args.seconds:g} s each run; CPU % of one core, USS MB")
+    fc23 = ", read_with_write (FC23)" if args.read_with_write else ""
+    print(
+        f"idle site over Modbus ({sims}{fc23}), {args.seconds:g} s each run;"
+        " CPU % of one core, USS MB"
+    )
     print(
         f"{'process':<24} {'1: cpu':>8} {'1: uss':>8} {f'{n}: cpu':>8} {f'{n}: uss':>8}"
         f" {'per added: cpu':>15} {'uss':>7}"
