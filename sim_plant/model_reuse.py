@@ -1,8 +1,9 @@
 """Rebuild a published model only when what it is built from has changed.
 
-The soft-PLC publishes its inputs and sensors as pydantic models after every 1 ms tick,
-and validating six of them was the largest part of an idle crane's tick (`bench/sim_many.py`;
-idle, nothing they carry changes from one tick to the next). A ``Reused`` keeps the last
+The soft-PLC publishes its inputs and sensors as pydantic models (built when the image is
+read, as of the latest 1 ms tick: ``ProcessImage.defer``), and validating six of them after
+every tick was the largest part of an idle crane's tick (`bench/sim_many.py`; idle,
+nothing they carry changes from one tick to the next). A ``Reused`` keeps the last
 model with the field values it was built from and hands the same object back while the
 new values compare equal to those: what is published is the same, at the cost of one
 tuple comparison. Equal is Python's ``==`` (after identity), so 0.0 and -0.0 count as the

@@ -11,12 +11,20 @@ gateway wrote them, constant bits included (a SINAMICS STW1), so a Modbus server
 hands over ``output_words`` (address -> word); and it answers with whole status words
 (ZSW1, a Delta 2101H) that no single signal describes, which the server serves from
 ``input_words`` (address -> word) over what the map encodes there.
+
+The plant's publication can be deferred (``defer``): the soft-PLC ticks every millisecond
+and a gateway reads every 20 ms or so, so building the inputs and sensors models after
+every tick is mostly work nobody sees (`bench/sim_many.py`). A deferred publication runs
+when ``inputs``, ``sensors`` or ``input_words`` is next read or assigned, before anything
+else touches them, and reads the plant as the tick that deferred it left it: whoever
+reads the image sees exactly what publishing after every tick would have shown, as of
+the latest tick, and a value assigned from outside (a test playing the plant) replaces
+that publication as it replaced the tick's own.
 """
 
 from __future__ import annotations
 
-from collections.abc import Collection, Mapping
-from dataclasses import dataclass, field
+from collections.abc import Callable, Collection, Mapping
 from typing import TypeVar
 
 from pydantic import BaseModel
@@ -41,20 +49,72 @@ from sim_plant.output_owner import OutputAccess, OutputOwnership
 __all__ = ["OutputAccess", "ProcessImage", "map_values", "safe_outputs"]
 
 
-@dataclass
 class ProcessImage:
-    inputs: PlcInputs = field(default_factory=PlcInputs)
-    outputs: PlcOutputs = field(default_factory=PlcOutputs)
-    sensors: PlantSensors = field(default_factory=PlantSensors)
-    output_writes: int = 0
-    access: OutputAccess = field(default_factory=OutputAccess)
-    output_words: Mapping[int, int] = field(default_factory=dict)
-    input_words: Mapping[int, int] = field(default_factory=dict)
-    safe_outs: int = 0
-    ownership: OutputOwnership = field(init=False)
+    """What the servers serve and accept (see the module); ``ownership`` rules the outputs."""
 
-    def __post_init__(self) -> None:
+    def __init__(
+        self,
+        inputs: PlcInputs | None = None,
+        outputs: PlcOutputs | None = None,
+        sensors: PlantSensors | None = None,
+    ) -> None:
+        self._inputs = PlcInputs() if inputs is None else inputs
+        self.outputs = PlcOutputs() if outputs is None else outputs
+        self._sensors = PlantSensors() if sensors is None else sensors
+        self.output_writes = 0
+        self.access = OutputAccess()
+        self.output_words: Mapping[int, int] = {}
+        self._input_words: Mapping[int, int] = {}
+        self.safe_outs = 0
         self.ownership = OutputOwnership(self.access)
+        self._deferred: Callable[[], None] | None = None
+
+    def defer(self, publish: Callable[[], None]) -> None:
+        """The plant has moved: ``publish`` (which calls ``publish_plant``) is to run before
+        the inputs, sensors or input words are next read or assigned (see the module)."""
+        self._deferred = publish
+
+    def publish_plant(
+        self, inputs: PlcInputs, sensors: PlantSensors, input_words: Mapping[int, int]
+    ) -> None:
+        """The plant's publication, all three at once (a deferred one is dropped)."""
+        self._deferred = None
+        self._inputs, self._sensors, self._input_words = inputs, sensors, input_words
+
+    def publish_deferred(self) -> None:
+        """Run a deferred publication now (before the plant is changed from outside)."""
+        publish = self._deferred
+        if publish is not None:
+            self._deferred = None
+            publish()
+
+    @property
+    def inputs(self) -> PlcInputs:
+        if self._deferred is not None:
+            self.publish_deferred()
+        return self._inputs
+
+    @inputs.setter
+    def inputs(self, inputs: PlcInputs) -> None:
+        self.publish_deferred()
+        self._inputs = inputs
+
+    @property
+    def sensors(self) -> PlantSensors:
+        if self._deferred is not None:
+            self.publish_deferred()
+        return self._sensors
+
+    @sensors.setter
+    def sensors(self, sensors: PlantSensors) -> None:
+        self.publish_deferred()
+        self._sensors = sensors
+
+    @property
+    def input_words(self) -> Mapping[int, int]:
+        if self._deferred is not None:
+            self.publish_deferred()
+        return self._input_words
 
     def accept_outputs(self, outputs: PlcOutputs, words: Mapping[int, int] | None = None) -> None:
         """Called by a protocol server when the gateway wrote its outputs (an output block,

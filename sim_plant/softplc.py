@@ -8,9 +8,11 @@ safe if that scan found their owner's heartbeat stale for the watchdog time, one
 the hoist drive's rope speed for the step, one plant step (trolley and rope together, so the
 swing sees the rope's motion), a waiting payload change (every 10 ms, once the crane is at
 rest: `sim_plant.rigging`), and the publication of the new inputs and sensors into the image
-(where the protocol servers read them), each plane's swing sensor sampled first
-(`sim_plant.swing_sensor`). Simulated time is the tick count times the step,
-never a sum of floats.
+(where the protocol servers read them), each plane's swing sensor and the rope encoder
+sampled first (`sim_plant.swing_sensor`). The models themselves are built when the image is
+next read (``ProcessImage.defer``): a reader sees the latest tick's, as if built after every
+tick, and an idle crane polled every 20 ms builds them once in 20 ticks, not every tick.
+Simulated time is the tick count times the step, never a sum of floats.
 
 Two ways to run it:
 
@@ -286,6 +288,9 @@ class SoftPlc:
         self.worst_stall_ms = 0.0
         self._stall_peak = 0.0
         self._inputs = Reused(PlcInputs)
+        self._deferred_publish = self._publish  # one bound method, deferred every tick
+        self._rope_reading = 0.0
+        self._sample()
         self._publish()
         if recorder is not None:
             recorder.add(self._row())
@@ -341,6 +346,9 @@ class SoftPlc:
         problem = axis_problem(command, tuple(self.axes))
         if problem is not None:
             raise ValueError(problem)
+        # the image shows the command's effect after the next tick, as when it published
+        # after every tick: what the latest tick left is published before anything changes
+        self.image.publish_deferred()
         if isinstance(command, HoistCommand):
             self.crane.check_rope_length(command.length_m)
             self.plc.hoist_target_m = command.length_m
@@ -403,7 +411,8 @@ class SoftPlc:
         if self.rigging.pending is not None and self.ticks % self._payload_check_steps == 0:
             self.rigging.change_if_at_rest(self._planes, self.hoist_moving)
         self.ticks += 1
-        self._publish()
+        self._sample()
+        self.image.defer(self._deferred_publish)
         if self.recorder is not None and self.ticks % self._record_steps == 0:
             self.recorder.add(self._row())
 
@@ -430,11 +439,19 @@ class SoftPlc:
                 )
         return self._applied
 
-    def _publish(self) -> None:
-        plant, plc, panel = self.plant, self.plc, self.panel
-        words: dict[int, int] = {}  # drives' whole status words, served over the map's
+    def _sample(self) -> None:
+        """What the tick's inputs carry from sensors with noise of their own: sampled every
+        tick, published or not, so that their generators draw what they always drew."""
         for axis in self.axes.values():
             axis.swing.sample(axis.plant.theta1)
+        self._rope_reading = self.encoder.read(self.plant.rope_length_m)
+
+    def _publish(self) -> None:
+        """The inputs and sensors as the latest tick left the crane, into the image: run
+        when the image is next read (``ProcessImage.defer``), not after every tick; it
+        reads only what ticks and ``apply`` change, and ``apply`` publishes first."""
+        plc, panel = self.plc, self.panel
+        words: dict[int, int] = {}  # drives' whole status words, served over the map's
         inputs = {
             name: axis.inputs(
                 {
@@ -445,12 +462,11 @@ class SoftPlc:
             )
             for name, axis in self.axes.items()
         }
-        self.image.input_words = words
-        self.image.inputs = self._inputs.build(
+        published = self._inputs.build(
             estop_ok=plc.estop_ok,
             hoist_moving=self.hoist_moving,
             remote_enable=panel.remote_enable,
-            rope_length_m=self.encoder.read(plant.rope_length_m),
+            rope_length_m=self._rope_reading,
             plc_heartbeat=plc.heartbeat,
             payload_id=self.rigging.carried,
             fault_reset_request=panel.fault_reset_request,
@@ -459,10 +475,11 @@ class SoftPlc:
             plc_watchdog_tripped=plc.watchdog_tripped,
             axes=inputs,
         )
-        self.image.sensors = PlantSensors(
+        sensors = PlantSensors(
             sim_time_s=self.time_s,
             axes={name: axis.sensors() for name, axis in self.axes.items()},
         )
+        self.image.publish_plant(published, sensors, words)
 
     def _row(self) -> dict[str, Value]:
         """The recorder's row: the crane's columns and each axis's (``sim_plant.recorder``)."""
