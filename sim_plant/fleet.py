@@ -77,11 +77,6 @@ class FleetCrane:
     _first: int = 0  # its tick count when the clock started
     _last: int | None = None  # the tick it stops at (None: no duration)
 
-    @property
-    def running(self) -> bool:
-        plc = self.plc
-        return self.failure is None and not plc.finished and plc.ticks != self._last
-
 
 async def serve(crane: PreparedCrane) -> FleetCrane:
     """Start ``crane``'s Modbus server (OSError if its address is taken)."""
@@ -129,13 +124,15 @@ class Fleet:
         tick of a crane still running is due: None when none is)."""
         behind, wake_s = False, math.inf
         for crane in self.cranes:
-            if not crane.running:
+            plc, last = crane.plc, crane._last
+            # still running: not failed, not ended, not at its last tick (checked inline:
+            # this loop runs for every crane every millisecond)
+            if crane.failure is not None or plc.finished or plc.ticks == last:
                 continue
-            plc = crane.plc
             step = plc.config.step_s
             due = crane._first + int(elapsed_s / step + 1e-9)
-            if crane._last is not None:
-                due = min(due, crane._last)
+            if last is not None and last < due:
+                due = last
             try:
                 plc.catch_up(due)
             except Exception as error:  # this crane's fault is not the others'
@@ -143,7 +140,7 @@ class Fleet:
                 continue
             if plc.ticks < due:
                 behind = True
-            elif crane.running:
+            elif not plc.finished and plc.ticks != last:  # still running: its next tick
                 wake_s = min(wake_s, (plc.ticks + 1 - crane._first) * step)
         return behind, wake_s if behind or wake_s < math.inf else None
 

@@ -384,7 +384,8 @@ class SoftPlc:
             self._next_action += 1
 
     def _tick(self) -> None:
-        self._run_due_actions()
+        if self._next_action < len(self._actions):  # a scenario's steps still to come
+            self._run_due_actions()
         if self.finished:
             return
         h = self.config.step_s
@@ -395,8 +396,9 @@ class SoftPlc:
         if self.plc.heartbeat_stale and self.image.ownership.expire():
             self.image.go_safe()  # the scan that found it stale has tripped the watchdog
         axes = self.axes.values()
+        now = self.time_s
         for axis in axes:
-            axis.unit.step(commands[axis.name], self.time_s, self.image)
+            axis.unit.step(commands[axis.name], now, self.image)
         plant = self.plant
         # Without permission the hoist brakes on its ramp and waits (the target is kept).
         target = self.plc.hoist_target_m if self.plc.hoist_permitted(outputs) else None
@@ -581,7 +583,9 @@ class SoftPlc:
         caller yields to the event loop and comes back for the rest), noting a stall when
         ``due`` is more than STALL_S ahead. The pacing step of ``run``, and of a driver
         that paces several soft-PLCs on one clock (`sim_plant.fleet`)."""
-        self._track_stall((due - self.ticks) * self.config.step_s)
+        behind_s = (due - self.ticks) * self.config.step_s
+        if behind_s > STALL_S or self._stall_peak:  # on time: nothing to note, no call
+            self._track_stall(behind_s)
         for _ in range(min(due - self.ticks, _MAX_BATCH)):
             self._tick()
             if self.finished:
