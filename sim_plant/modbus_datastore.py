@@ -40,6 +40,7 @@ a reader sees run off and setpoint 0, what the PLC acts on.
 from __future__ import annotations
 
 import logging
+from collections.abc import Mapping
 
 from pymodbus.constants import ExcCodes
 
@@ -93,10 +94,12 @@ class ImageRegisters:
         self.context = ModbusTables(modbus_map.unit_id, spans, self._action)
         # The image's models by map name, kept while the image holds the very same model
         # (the soft-PLC republishes an unchanged one: `sim_plant.model_reuse`), and per live
-        # span what its registers were last encoded from: an idle crane's reads skip
-        # mapping and encoding again what has not changed.
+        # span what its registers were last encoded from (those values by map name and the
+        # input words, the objects, and the values they held for it): an idle crane's reads
+        # skip mapping, collecting and encoding again what has not changed.
         self._mapped: dict[Kind, tuple[object, SignalValues]] = {}
-        self._encoded: list[tuple[object, ...] | None] = [None] * len(self._live)
+        self._encoded: list[tuple[SignalValues, Mapping[int, int], tuple[object, ...]] | None]
+        self._encoded = [None] * len(self._live)
         for request in self._outputs:
             self._store(request, request.encode(self._values("outputs"), self._order))
         self._safe_outs = image.safe_outs
@@ -143,12 +146,16 @@ class ImageRegisters:
         for index, (request, source) in enumerate(self._live):
             if not _overlaps(request, table, address, count):
                 continue
-            values = self._values(source)
+            values, words = self._values(source), self._image.input_words
+            last = self._encoded[index]
+            if last is not None and last[0] is values and last[1] is words:
+                continue  # encoded from these very objects (neither is changed in place)
             served = (
                 *(values.get(entry.signal) for entry in request.entries if entry.signal),
-                *self._image.input_words.items(),
+                *words.items(),
             )
-            if served == self._encoded[index]:
+            if last is not None and served == last[2]:
+                self._encoded[index] = (values, words, served)
                 continue  # what the registers hold was encoded from these very values
             try:
                 data = request.encode(values, self._order)
@@ -156,13 +163,13 @@ class ImageRegisters:
                 self.log.warning("cannot encode the plant's values at %d: %s", request.start, error)
                 return ExcCodes.DEVICE_FAILURE
             if table == "holding":
-                words = [int(w) for w in data]
-                for at, word in self._image.input_words.items():
+                held = [int(w) for w in data]
+                for at, word in words.items():
                     if request.start <= at < request.start + request.count:
-                        words[at - request.start] = word  # a drive's own status word
-                data = words
+                        held[at - request.start] = word  # a drive's own status word
+                data = held
             self._store(request, data)
-            self._encoded[index] = served
+            self._encoded[index] = (values, words, served)
         return None
 
     def _write_safe(self) -> None:

@@ -290,6 +290,7 @@ class SoftPlc:
         self._inputs = Reused(PlcInputs)
         self._deferred_publish = self._publish  # one bound method, deferred every tick
         self._rope_reading = 0.0
+        self._words: dict[int, int] = {}  # the input words last published
         self._sample()
         self._publish()
         if recorder is not None:
@@ -481,7 +482,9 @@ class SoftPlc:
             sim_time_s=self.time_s,
             axes={name: axis.sensors() for name, axis in self.axes.items()},
         )
-        self.image.publish_plant(published, sensors, words)
+        if words != self._words:  # the same object while equal: a reader compares less
+            self._words = words
+        self.image.publish_plant(published, sensors, self._words)
 
     def _row(self) -> dict[str, Value]:
         """The recorder's row: the crane's columns and each axis's (``sim_plant.recorder``)."""

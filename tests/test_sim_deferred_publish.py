@@ -87,3 +87,28 @@ async def test_a_modbus_read_serves_the_latest_tick() -> None:
     finally:
         client.close()
         await server.stop()
+
+
+async def test_a_drives_status_word_changed_alone_is_served_anew() -> None:
+    """The registers are encoded again when only the drive's own words changed (the same
+    inputs model, a new status word): a read never serves the word it encoded last."""
+    profile = load_profile(SINAMICS)
+    assert profile.plc is not None and profile.plc.modbus is not None
+    modbus_map = profile.plc.modbus
+    plc = SoftPlc.from_profile(profile, sim_config_from_profile(profile, str(SINAMICS)))
+    image = plc.image
+    zsw1 = plc.config.sinamics.zsw1_register
+    server = await serve_modbus(image, modbus_map, "127.0.0.1", 0)
+    client = AsyncModbusTcpClient("127.0.0.1", port=server.port, timeout=1, retries=0)
+    try:
+        assert await client.connect()
+        inputs, sensors = image.inputs, image.sensors
+        for word in (0x0231, 0x0237, 0x0231):
+            image.publish_plant(inputs, sensors, {**image.input_words, zsw1: word})
+            reply = await client.read_holding_registers(
+                address=zsw1, count=1, device_id=modbus_map.unit_id
+            )
+            assert not reply.isError() and reply.registers == [word]
+    finally:
+        client.close()
+        await server.stop()
