@@ -4,7 +4,8 @@ Each crane is what ``crane-sim --profile`` runs (its own `SoftPlc`, process imag
 TCP server), but one driver paces them all: every wake-up runs each crane's due ticks, then
 sleeps until the earliest crane's next tick. Each crane's own ``SoftPlc.run`` would wake the
 event loop once a millisecond per crane, and a bare wake-up (about 33 µs: 3.3 % of a core
-at 1 kHz) costs more than an idle crane's tick (10-16 µs; `bench/sim_many.py` measures
+at 1 kHz) costs as much as several idle cranes' ticks (3.6-5.2 µs each in process, the inputs
+and sensors built only when read: ``ProcessImage.defer``; `bench/sim_many.py` measures
 the whole). The ticks themselves, their order within a crane and their simulated times are
 those of ``SoftPlc.run``: ``SoftPlc.catch_up`` is its step.
 
