@@ -257,9 +257,10 @@ class PlcLink(abc.ABC):
     async def _keep_connected(self) -> None:
         """Connect, wait for the connection to be lost, back off, and again, until closed.
 
-        ``close`` cancels this task, but Python 3.11's ``wait_for`` (pymodbus connects with
-        it) can swallow a cancellation that arrives just as the connection is made, so the
-        loop also ends by itself once the link is closed.
+        ``close`` cancels this task, but a transport's connect can swallow a cancellation
+        that arrives just as the connection is made (Python 3.11's ``wait_for`` does, and
+        asyncua waits with its own), so the loop also ends by itself once the link is
+        closed.
         """
         delay = self._backoff_min
         ever_connected = False
