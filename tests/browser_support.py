@@ -38,10 +38,14 @@ class BrowserLog:
     def __init__(self, origin: str) -> None:
         self.origin = origin
         self.urls: list[str] = []
+        #: every request's URL with the URL of the document that asked for it: a page's
+        #: last poll can still go out while the browser navigates away from it
+        self.asked_by: list[tuple[str, str]] = []
         self.errors: list[str] = []
 
     def on_request(self, request: Any) -> None:
         self.urls.append(request.url)
+        self.asked_by.append((request.url, request.frame.url))
 
     def on_console(self, message: Any) -> None:
         if message.type == "error":

@@ -74,7 +74,7 @@ def test_the_site_page_lists_each_crane_and_opens_its_own_dashboard(
         for row in rows:
             assert row[1] == "DISABLED" and row[2].startswith("no: control cycle not running")
         assert page.inner_text("#api-badge") == "live"
-        before_click = len(log.urls)
+        before_click = len(log.asked_by)
         page.click("text=bay-2")
         page.wait_for_url(f"{site_url}/cranes/bay-2/")
         page.wait_for_function(
@@ -82,6 +82,11 @@ def test_the_site_page_lists_each_crane_and_opens_its_own_dashboard(
             timeout=15_000,
         )
         assert "lab-rig" not in page.inner_text("#profile-name")
-        asked = [url for url in log.urls[before_click:] if "/api/v1/" in url]
-        assert asked and all("/cranes/bay-2/api/v1/" in url for url in asked), asked
+        crane_page = f"{site_url}/cranes/bay-2/"
+        asked = [
+            url
+            for url, document in log.asked_by[before_click:]
+            if "/api/v1/" in url and document.startswith(crane_page)
+        ]
+        assert asked and all(url.startswith(f"{crane_page}api/v1/") for url in asked), asked
         log.check()

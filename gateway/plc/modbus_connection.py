@@ -69,9 +69,13 @@ class ModbusConnection(asyncio.Protocol):
         return connection
 
     async def execute(self, request: ModbusPDU) -> ModbusPDU:
-        """Send ``request`` (its transaction id is set here) and return its answer."""
+        """Send ``request`` (its transaction id is set here) and return its answer. One at
+        a time: the link's requests follow each other, so a second one while the first
+        waits is a bug, and raises rather than leave the first without its answer."""
         if self.closed or self._transport is None:
             raise ConnectionError("the connection is closed")
+        if self._waiting is not None:
+            raise RuntimeError("a Modbus request while another one waits for its answer")
         self._transaction = self._framer.next_transaction_id(self._transaction)
         request.transaction_id = self._transaction
         self._buffer = b""
