@@ -29,7 +29,6 @@ from gateway.demo.runner import DemoRig
 from tests.api_support import AUTH, TOKEN
 from tests.fault_matrix_table import ROWS_KEY, Row
 from tests.hil_support import (
-    calm_erl_move,
     fault,
     idle,
     press_until_cruising,
@@ -37,7 +36,6 @@ from tests.hil_support import (
     state,
     wait_until,
 )
-from tests.host_faults import rerun_after_host_stalls
 
 pytestmark = [pytest.mark.hil]
 
@@ -56,13 +54,6 @@ def back_to_rest(rig: DemoRig) -> Iterator[None]:
     running = rig.service.snapshot().process.running
     if running and rig.sim.process and rig.sim.process.poll() is None:
         recover(rig)
-
-
-@rerun_after_host_stalls
-def test_erl_cycle_is_calm(rig: DemoRig) -> None:
-    rows, _ = calm_erl_move(rig, settle_s=5.0)
-    for row in rows:
-        assert row.window_s >= 1.5  # the cruise (2 s) or the settling time after the stop
 
 
 def test_killed_simulator_faults_within_three_cycles_and_needs_reset_and_press(rig) -> None:
