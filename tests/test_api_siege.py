@@ -410,8 +410,10 @@ async def test_a_connection_that_sends_nothing_is_closed_after_the_keep_alive_ti
     offline: ApiServer,
 ) -> None:
     offline.server.config.timeout_keep_alive = 1  # read by each new connection
-    reader, writer = await asyncio.open_connection("127.0.0.1", offline.port)
+    # timed from before the connect: the server arms its timer when it accepts, which can
+    # be before this coroutine resumes (seen in CI: closed after 0.997 s from after it)
     start = time.monotonic()
+    reader, writer = await asyncio.open_connection("127.0.0.1", offline.port)
     answer = await asyncio.wait_for(reader.read(), 3.0)
     closed_after = time.monotonic() - start
     writer.close()

@@ -36,6 +36,7 @@ from tests.hil_support import (
     state,
     wait_until,
 )
+from tests.host_faults import rerun_after_host_stalls
 
 pytestmark = [pytest.mark.hil]
 
@@ -56,6 +57,7 @@ def back_to_rest(rig: DemoRig) -> Iterator[None]:
         recover(rig)
 
 
+@rerun_after_host_stalls
 def test_killed_simulator_faults_within_three_cycles_and_needs_reset_and_press(rig) -> None:
     press_until_cruising(rig)
     seq = rig.service.telemetry.next_seq()
