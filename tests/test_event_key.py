@@ -159,23 +159,11 @@ def test_the_links_state_error_and_error_count_change_the_key(
 ) -> None:
     status, sample = record
     layout, payload = payload_of(status, sample)
-    link = LinkCounters(
-        requests=LINK.requests,
-        errors=LINK.errors,
-        timeouts=LINK.timeouts,
-        reconnects=LINK.reconnects,
-        last_error=last_error,
-    )
+    link = dataclasses.replace(LINK, last_error=last_error)
     _, other = payload_of(status, sample, link_state=link_state, link=link)
     if observed(layout, other) != observed(layout, payload):
         assert key(layout, other) != key(layout, payload)
-    failing = LinkCounters(
-        requests=LINK.requests + 1,
-        errors=LINK.errors + 1,
-        timeouts=LINK.timeouts,
-        reconnects=LINK.reconnects,
-        last_error=LINK.last_error,
-    )
+    failing = dataclasses.replace(LINK, requests=LINK.requests + 1, errors=LINK.errors + 1)
     _, erred = payload_of(status, sample, link=failing)
     assert key(layout, erred) != key(layout, payload)
 

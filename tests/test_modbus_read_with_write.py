@@ -10,6 +10,8 @@ owns the outputs) carries nothing.
 from __future__ import annotations
 
 import asyncio
+import contextlib
+from collections.abc import AsyncIterator
 from pathlib import Path
 
 import pytest
@@ -18,7 +20,7 @@ from gateway.plc.link import PlcAnswerError
 from gateway.plc.maps import ModbusMap
 from gateway.plc.modbus_link import ModbusLink
 from gateway.plc.modbus_requests import requests_per_cycle
-from gateway.profiles import load_profile
+from gateway.profiles import Profile, load_profile
 from sim_plant.commands import AxisCommand
 from sim_plant.config import sim_config_from_profile
 from sim_plant.modbus_server import serve_modbus
@@ -46,49 +48,53 @@ def test_the_map_counts_the_reads_that_ride_on_writes_and_refuses_single_writes(
         with_fc23(plain, write="single")
 
 
-async def test_a_write_carries_the_next_cycles_inputs_one_cycle_old(tmp_path: Path) -> None:
+@contextlib.asynccontextmanager
+async def fc23_plc() -> AsyncIterator[tuple[Profile, SoftPlc, ModbusMap]]:
+    """The two-axis soft-PLC on a free port, and its map there with ``read_with_write``."""
     profile = load_profile(TWO_AXIS)
     assert profile.plc is not None and profile.plc.modbus is not None
     sim = SoftPlc.from_profile(profile, sim_config_from_profile(profile))
     async with await serve_modbus(sim.image, profile.plc.modbus, port=0) as handle:
-        modbus_map = with_fc23(profile.plc.modbus, port=handle.port)
-        async with connected(ModbusLink(modbus_map, CONTROL)) as link:
-            before = link.counters.requests
-            await link.write_outputs(every_axis(profile, {"heartbeat": 1}))
-            assert link.counters.requests - before == 2  # one FC23 per block
-            sim.apply(AxisCommand(do="press_forward", axis="bridge"))
-            sim.step(CYCLE_S)
-            carried = await link.read_inputs()
-            assert link.counters.requests - before == 2  # no request: the write read them
-            assert not carried.axes["bridge"].forward  # as the PLC held them at the write
-            fresh = await link.read_inputs()  # nothing carried now: both blocks read
-            assert link.counters.requests - before == 4
-            assert fresh.axes["bridge"].forward and not fresh.axes["trolley"].forward
+        yield profile, sim, with_fc23(profile.plc.modbus, port=handle.port)
 
-            await link.write_outputs(every_axis(profile, {"heartbeat": 2}))
-            await asyncio.sleep(1.5 * CONTROL.cycle_s + 0.005)
-            before = link.counters.requests
-            late = await link.read_inputs()  # older than 1.5 cycles: read again
-            assert link.counters.requests - before == 2
-            assert late.axes["bridge"].forward
-            assert link.counters.errors == 0
-            assert sim.image.outputs.heartbeat == 2
+
+async def test_a_write_carries_the_next_cycles_inputs_one_cycle_old(tmp_path: Path) -> None:
+    async with (
+        fc23_plc() as (profile, sim, modbus_map),
+        connected(ModbusLink(modbus_map, CONTROL)) as link,
+    ):
+        before = link.counters.requests
+        await link.write_outputs(every_axis(profile, {"heartbeat": 1}))
+        assert link.counters.requests - before == 2  # one FC23 per block
+        sim.apply(AxisCommand(do="press_forward", axis="bridge"))
+        sim.step(CYCLE_S)
+        carried = await link.read_inputs()
+        assert link.counters.requests - before == 2  # no request: the write read them
+        assert not carried.axes["bridge"].forward  # as the PLC held them at the write
+        fresh = await link.read_inputs()  # nothing carried now: both blocks read
+        assert link.counters.requests - before == 4
+        assert fresh.axes["bridge"].forward and not fresh.axes["trolley"].forward
+
+        await link.write_outputs(every_axis(profile, {"heartbeat": 2}))
+        await asyncio.sleep(1.5 * CONTROL.cycle_s + 0.005)
+        before = link.counters.requests
+        late = await link.read_inputs()  # older than 1.5 cycles: read again
+        assert link.counters.requests - before == 2
+        assert late.axes["bridge"].forward
+        assert link.counters.errors == 0
+        assert sim.image.outputs.heartbeat == 2
 
 
 async def test_a_refused_write_carries_no_inputs(tmp_path: Path) -> None:
-    profile = load_profile(TWO_AXIS)
-    assert profile.plc is not None and profile.plc.modbus is not None
-    sim = SoftPlc.from_profile(profile, sim_config_from_profile(profile))
-    async with await serve_modbus(sim.image, profile.plc.modbus, port=0) as handle:
-        modbus_map = with_fc23(profile.plc.modbus, port=handle.port)
-        async with (
-            connected(ModbusLink(modbus_map, CONTROL)) as owner,
-            connected(ModbusLink(modbus_map, CONTROL)) as other,
-        ):
-            await owner.write_outputs(every_axis(profile, {"heartbeat": 1, "bridge_run": True}))
-            with pytest.raises(PlcAnswerError, match="exception code 6"):
-                await other.write_outputs(every_axis(profile, {"heartbeat": 2}))
-            before = other.counters.requests
-            await other.read_inputs()
-            assert other.counters.requests - before == 2  # read, not taken from the refusal
-            assert sim.image.outputs.heartbeat == 1 and sim.image.outputs.axes["bridge"].run
+    async with (
+        fc23_plc() as (profile, sim, modbus_map),
+        connected(ModbusLink(modbus_map, CONTROL)) as owner,
+        connected(ModbusLink(modbus_map, CONTROL)) as other,
+    ):
+        await owner.write_outputs(every_axis(profile, {"heartbeat": 1, "bridge_run": True}))
+        with pytest.raises(PlcAnswerError, match="exception code 6"):
+            await other.write_outputs(every_axis(profile, {"heartbeat": 2}))
+        before = other.counters.requests
+        await other.read_inputs()
+        assert other.counters.requests - before == 2  # read, not taken from the refusal
+        assert sim.image.outputs.heartbeat == 1 and sim.image.outputs.axes["bridge"].run
